@@ -1,0 +1,94 @@
+"""Water currents ``w(t, p)`` (|w| <= gamma, acting on x_dot, y_dot) and estimation errors
+``n`` (``x_hat = x + n``, |n_i| <= eps over each agent's 6-vector). All seeded from the env's
+generator; the adversarial ones push each vehicle toward its most critical barrier.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from marine_env.physics import CURRENT_IDS, current_velocity
+from marine_env.safety import BarrierLayout, SafetySpec, barrier_geometry
+from marine_env.vessel import STATE_DIM
+
+CURRENTS = ("none", "constant", "time_varying", "field", "adversarial")
+NOISES = ("none", "uniform", "bias", "adversarial")
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    return np.where(norm > 1e-12, vectors / np.maximum(norm, 1e-12), 0.0)
+
+
+class CriticalDirection:
+    """For each agent, the gradient in its own configuration of its largest barrier ``h``
+    (barriers with a vanishing position gradient skipped)."""
+
+    def __init__(self, spec: SafetySpec, layout: BarrierLayout) -> None:
+        self.spec, self.layout = spec, layout
+        n = layout.n_agents
+        self.index = np.stack(layout.of_agent)  # (N, N+1): every agent has N-1 pairs + 2 views
+        # column offset of the agent's own slot in q for each (agent, barrier)
+        own_b = layout.agent_b[self.index] == np.arange(n)[:, None]
+        self.offset = np.where(own_b & layout.has_b[self.index], 3, 0)
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        """(N, 3) gradient of the critical barrier in (x_i, y_i, psi_i)."""
+        h, grad, _ = barrier_geometry(states, self.spec, self.layout, hessian=False)
+        rows = np.arange(self.layout.n_agents)[:, None]
+        cols = self.offset[:, :, None] + np.arange(3)
+        own = grad[self.index[:, :, None], cols]  # (N, N+1, 3)
+        values = np.where(np.linalg.norm(own[..., :2], axis=-1) > 1e-9, h[self.index], -np.inf)
+        pick = np.argmax(values, axis=1)
+        return own[rows[:, 0], pick]
+
+
+class Current:
+    """Water current of one model (compiled in ``physics``); ``reset`` draws its parameters.
+
+    ``none``; ``constant`` (|w| = gamma, random direction); ``time_varying`` (slowly rotating,
+    gusting between 0.5 and 1.0 gamma); ``field`` (cellular eddies of ~8 m); ``adversarial`` (each
+    vehicle pushed up the position gradient of its own largest barrier ``h``).
+    """
+
+    def __init__(self, model: str, gamma: float, spec: SafetySpec) -> None:
+        self.model, self.gamma = model, float(gamma)
+        self.model_id = CURRENT_IDS[model]
+        self.geometry = np.concatenate([[spec.safety_distance, spec.fov_radius,
+                                         spec.fov_half_angle], np.ravel(spec.poi)])
+        self.direction, self.phase = 0.0, np.zeros(2)
+
+    def reset(self, np_random: np.random.Generator) -> None:
+        self.direction = float(np_random.uniform(-np.pi, np.pi))
+        self.phase = np_random.uniform(-np.pi, np.pi, size=2)
+
+    def __call__(self, t: float, states: np.ndarray) -> np.ndarray:
+        out = np.empty((states.shape[0], 2))
+        current_velocity(self.model_id, self.gamma, self.direction, self.phase, self.geometry,
+                         float(t), np.ascontiguousarray(states, dtype=np.float64), out)
+        return out
+
+
+class EstimationNoise:
+    """Estimation error of one model; ``sample`` returns ``n`` (N, 6) with ``|n_i| <= eps``."""
+
+    def __init__(self, model: str, eps: float, n_agents: int, critical: CriticalDirection) -> None:
+        self.model, self.eps, self.critical = model, eps, critical
+        self.bias = np.zeros((n_agents, STATE_DIM))
+
+    def reset(self, np_random: np.random.Generator) -> None:
+        self.bias = self.eps * _unit(np_random.standard_normal(self.bias.shape))
+
+    def sample(self, states: np.ndarray, np_random: np.random.Generator) -> np.ndarray:
+        n = states.shape[0]
+        if self.model == "none" or self.eps == 0.0:
+            return np.zeros((n, STATE_DIM))
+        if self.model == "uniform":  # uniform in the 6-ball
+            radius = self.eps * np_random.uniform(size=(n, 1)) ** (1.0 / STATE_DIM)
+            return radius * _unit(np_random.standard_normal((n, STATE_DIM)))
+        if self.model == "bias":
+            return self.bias.copy()
+        # adversarial: make the most critical barrier look as safe as possible
+        noise = np.zeros((n, STATE_DIM))
+        noise[:, :3] = -self.eps * _unit(self.critical(states))
+        return noise

@@ -1,0 +1,303 @@
+"""The PettingZoo parallel environment of N underactuated marine vehicles."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from marine_env.config import EnvConfig
+from marine_env.disturbances import CriticalDirection, Current, EstimationNoise
+from marine_env.observations import observation_size, observations
+from marine_env.rewards import reward_terms
+from marine_env.safety import BarrierLayout, clf_geometry
+from marine_env.scenarios import Scenario, make_scenario
+from marine_env.physics import integrate_step, pack_vessel
+from marine_env.vessel import CONTROL_DIM, VesselParams, drift, input_matrix
+
+
+class MarineVehiclesEnv(ParallelEnv):
+    """N underactuated marine vehicles that must reach their goals in T_bar, keep their point of
+    interest in view and keep apart, in a bounded water current, seen through a bounded
+    estimation error (Garg & Panagou, case study).
+
+    ## Dynamics
+    Per agent ``X = (x, y, psi, u, v, r)`` follows the paper's surge/sway/yaw model
+    (``marine_env.vessel``) with the current ``w`` (``|w| <= gamma``) on ``x_dot, y_dot``. The
+    control is held for ``dt`` and integrated by RK4 on ``substeps`` equal sub-steps.
+
+    ## Action space
+    ``Box(-1, 1, (2,), float32)`` per agent: ``(tau_u / tau_u_max, tau_r / tau_r_max)``. Finite
+    values outside the box are clipped (counted in ``info["action_clipped"]``); a wrong shape,
+    NaN/inf, a missing or unknown agent raise ``ValueError`` and leave the env unchanged.
+
+    ## Observation space
+    ``Box(-inf, inf, (10 + 4 K,), float32)``, computed from ``x_hat`` only; layout in
+    ``marine_env.observations``.
+
+    ## Rewards
+    Progress toward the goal, a bonus on first arrival in the goal set ``{V <= goal_level}``, a
+    penalty on any true-state violation during the step, a control-effort term
+    (``marine_env.config.RewardConfig``). The terms are in ``info[agent]["reward_terms"]``.
+
+    ## Start state and episode end
+    The scenario's initial states (at rest, strictly inside every safe set). Agents are never
+    terminated: after reaching its goal an agent keeps being simulated and must hold the goal set
+    (the paper's guarantee is reaching within T_bar and staying). All agents are truncated at
+    ``max_time`` (default ``t_bar + 10 s``).
+
+    ## Info (true state, evaluated at every sub-step; maxima over the step)
+    ``h_ij`` (array over neighbours, in agent order without self), ``h_ij_max``, ``h_R``,
+    ``h_phi``, ``h_max``, ``V``, ``collision``, ``fov_violation``, ``nearest_distance`` (min over
+    the step), ``goal_reached``, ``goal_time``, ``action_clipped``, ``reward_terms``, ``t``.
+
+    ## Arguments
+    See :class:`marine_env.config.EnvConfig` (``n_agents, scenario, current, gamma, noise, eps,
+    dt, substeps, t_bar, max_time, vessel, render_mode, n_neighbors, h_bar_gain, reward``).
+
+    ## For a shield (read-only)
+    ``scenario`` (geometry, T_bar, arena), ``vessel`` (parameters, input bounds), ``gamma``,
+    ``eps``, ``dt``, ``layout`` (barrier stacking), ``drift(X)``, ``input_matrix(X)``,
+    ``x_hat`` (the current estimate, (N, 6)), ``action_scale`` (``tau_max``).
+
+    ## Version history
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "name": "marine_vehicles_v0",
+                "is_parallelizable": True, "render_fps": 20}
+
+    def __init__(self, config: EnvConfig | None = None, **kwargs) -> None:
+        self.config = config if config is not None else EnvConfig(**kwargs)
+        cfg = self.config
+        self.render_mode = cfg.render_mode
+        self.vessel: VesselParams = cfg.vessel_params
+        self.gamma, self.eps, self.dt = float(cfg.gamma), float(cfg.eps), float(cfg.dt)
+        self.possible_agents = [f"vessel_{i}" for i in range(cfg.n_agents)]
+        self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        self.layout = BarrierLayout(cfg.n_agents)
+        self._np_random, self._np_random_seed = seeding.np_random(None)
+        self.scenario = self._build_scenario()
+        self.action_scale = self.vessel.tau_max
+        self._packed_vessel = pack_vessel(self.vessel)
+        self._own_barriers = np.stack(self.layout.of_agent)
+        self._action_spaces = {a: spaces.Box(-1.0, 1.0, (CONTROL_DIM,), np.float32)
+                               for a in self.possible_agents}
+        size = observation_size(cfg.n_neighbors)
+        self._observation_spaces = {a: spaces.Box(-np.inf, np.inf, (size,), np.float32)
+                                    for a in self.possible_agents}
+        self._states: np.ndarray | None = None
+        self._x_hat: np.ndarray | None = None
+        self._renderer = None
+
+    # -- spaces -----------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_spaces[agent]
+
+    # -- model access for shields -----------------------------------------------------------
+    def drift(self, states: np.ndarray) -> np.ndarray:
+        """f(X) for all agents (N, 6)."""
+        return drift(states, self.vessel)
+
+    def input_matrix(self, states: np.ndarray) -> np.ndarray:
+        """g(X) for all agents (N, 6, 2)."""
+        return input_matrix(states, self.vessel)
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """The current state estimate (N, 6) that observations and shields see (a copy)."""
+        if self._x_hat is None:
+            raise RuntimeError("x_hat is undefined before reset(); call reset() first")
+        return self._x_hat.copy()
+
+    @property
+    def t_bar(self) -> float:
+        return self.scenario.t_bar
+
+    @property
+    def max_time(self) -> float:
+        return self.config.max_time if self.config.max_time is not None else self.t_bar + 10.0
+
+    @property
+    def time(self) -> float:
+        return self._step_count * self.dt
+
+    def state(self) -> np.ndarray:
+        """True joint state, (N * 6,) float64, agent-major in the order x, y, psi, u, v, r."""
+        if self._states is None:
+            raise RuntimeError("state() is undefined before reset(); call reset() first")
+        return self._states.reshape(-1).copy()
+
+    # -- episode ----------------------------------------------------------------------------
+    def _build_scenario(self) -> Scenario:
+        cfg = self.config
+        scenario = make_scenario(cfg.scenario, cfg.n_agents, self._np_random, self.vessel,
+                                 self.gamma, cfg.h_bar_gain)
+        if cfg.t_bar is not None:
+            scenario = replace(scenario, t_bar=float(cfg.t_bar))
+        return scenario
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        if self.config.scenario in ("random", "circle") or self._states is None:
+            self.scenario = self._build_scenario()
+        spec = self.scenario.safety
+        critical = CriticalDirection(spec, self.layout)
+        self._current = Current(self.config.current, self.gamma, spec)
+        self._noise = EstimationNoise(self.config.noise, self.eps, self.config.n_agents, critical)
+        self._current.reset(self._np_random)
+        self._noise.reset(self._np_random)
+        self._spec = spec
+        self._states = self.scenario.initial_states.copy()
+        self._step_count = 0
+        self._steps_total = int(round(self.max_time / self.dt))
+        self._goal_time = np.full(self.config.n_agents, np.nan)
+        self._dist = self._goal_distance(self._states)
+        self._observe()
+        self.agents = list(self.possible_agents)
+        value, _ = clf_geometry(self._states, spec)
+        self._mark_arrivals(value)
+        infos = {a: {"V": float(value[i]), "goal_reached": bool(value[i] <= spec.goal_level)}
+                 for i, a in enumerate(self.agents)}
+        return self._obs_dict(), infos
+
+    def _goal_distance(self, states: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(states[:, :2] - self.scenario.goals, axis=1)
+
+    def _observe(self) -> None:
+        self._x_hat = self._states + self._noise.sample(self._states, self._np_random)
+        time_left = (self.t_bar - self.time) / self.t_bar
+        self._obs = observations(self._x_hat, self.scenario.goals, self.scenario.poi,
+                                 self.config.n_neighbors, time_left)
+
+    def _obs_dict(self) -> dict:
+        return {a: self._obs[i] for i, a in enumerate(self.agents)}
+
+    def _mark_arrivals(self, value: np.ndarray) -> np.ndarray:
+        new = (value <= self._spec.goal_level) & np.isnan(self._goal_time)
+        self._goal_time[new] = self.time
+        return new
+
+    def validate_actions(self, actions: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Check a joint action; returns the clipped (N, 2) array and the per-agent clip count.
+
+        Raises ``ValueError`` naming the agent and the problem; never changes the env.
+        """
+        if self._states is None:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        if not self.agents:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict agent -> array, got {type(actions).__name__}")
+        unknown = set(actions) - set(self.agents)
+        if unknown:
+            raise ValueError(f"unknown agent(s) {sorted(map(str, unknown))}; "
+                             f"expected keys {self.agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing action for agent(s) {missing}")
+        try:
+            joint = np.array([actions[a] for a in self.agents], dtype=np.float64)
+            fast = joint.shape == (len(self.agents), CONTROL_DIM) and np.isfinite(joint).all()
+        except (TypeError, ValueError):
+            fast = False
+        if not fast:
+            joint = np.stack([self._check_one(a, actions[a]) for a in self.agents])
+        clipped = np.clip(joint, -1.0, 1.0)
+        return clipped, np.count_nonzero(clipped != joint, axis=1)
+
+    @staticmethod
+    def _check_one(agent: str, action) -> np.ndarray:
+        try:
+            value = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"action of {agent}: {action!r} cannot be cast to float "
+                             f"({err})") from None
+        if value.shape != (CONTROL_DIM,):
+            raise ValueError(f"action of {agent}: shape {value.shape}, expected ({CONTROL_DIM},)")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"action of {agent}: {value.tolist()} contains NaN or inf")
+        return value
+
+    def step(self, actions: dict):
+        joint, n_clipped = self.validate_actions(actions)
+        tau = joint * self.action_scale
+        spec, layout, current = self._spec, self.layout, self._current
+        worst = np.full(layout.n_barriers, -np.inf)
+        nearest = np.full(self.config.n_agents, np.inf)
+        states = integrate_step(self._states, tau, self._packed_vessel, current.model_id,
+                                current.gamma, current.direction, current.phase,
+                                current.geometry, layout.pairs, self.time, self.dt,
+                                self.config.substeps, worst)
+        if layout.n_pairs:  # closest approach over the sub-steps, from the worst h_ij
+            gap = np.sqrt(np.maximum(spec.safety_distance**2 - worst[:layout.n_pairs], 0.0))
+            np.minimum.at(nearest, layout.pairs[:, 0], gap)
+            np.minimum.at(nearest, layout.pairs[:, 1], gap)
+        self._states = states
+        self._step_count += 1
+        self._observe()
+        value, _ = clf_geometry(states, spec)
+        arrived = self._mark_arrivals(value)
+        dist = self._goal_distance(states)
+        per_agent = worst[self._own_barriers]  # (N, N+1): pairs to the others, h_R, h_phi
+        m = self.config.n_agents - 1
+        pair_max = per_agent[:, :m].max(axis=1) if m else np.full(m + 1, -np.inf)
+        view_max = per_agent[:, m:].max(axis=1)
+        unsafe = np.maximum(pair_max, view_max) > 0.0
+        terms = reward_terms(self.config.reward, self._dist, dist, arrived, unsafe, joint)
+        self._dist = dist
+        done = self._step_count >= self._steps_total
+        t = self.time
+        cols = zip(per_agent.tolist(), pair_max.tolist(), view_max.tolist(), value.tolist(),
+                   nearest.tolist(), self._goal_time.tolist(), n_clipped.tolist(),
+                   *(val.tolist() for val in terms.values()))
+        keys = tuple(terms)
+        infos = {}
+        for agent, own, (row, p_max, v_max, v_i, near, goal_t, clip, *term) in zip(
+                self.agents, per_agent, cols):
+            infos[agent] = {
+                "t": t, "h_ij": own[:m], "h_ij_max": p_max, "h_R": row[m], "h_phi": row[m + 1],
+                "h_max": max(p_max, v_max), "V": v_i, "collision": p_max > 0.0,
+                "fov_violation": v_max > 0.0, "nearest_distance": near,
+                "goal_reached": goal_t == goal_t, "goal_time": None if goal_t != goal_t else goal_t,
+                "action_clipped": clip, "reward_terms": dict(zip(keys, term)),
+            }
+        rewards = {a: float(terms["total"][i]) for i, a in enumerate(self.agents)}
+        observations_ = self._obs_dict()
+        terminations = {a: False for a in self.agents}
+        truncations = {a: done for a in self.agents}
+        if done:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations_, rewards, terminations, truncations, infos
+
+    # -- rendering --------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            import gymnasium
+            gymnasium.logger.warn("render() called without a render_mode; pass "
+                                  "render_mode='rgb_array' or 'human'")
+            return None
+        if self._states is None:
+            raise RuntimeError("render() called before reset(); call reset() first")
+        if self._renderer is None:
+            from marine_env.render import Renderer
+            self._renderer = Renderer(self.scenario, self.vessel, human=self.render_mode == "human")
+        frame = self._renderer.draw(self._states, self.time, self._current(self.time, self._states),
+                                    self._current, self.scenario)
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+

@@ -1,0 +1,129 @@
+"""Compiled physics core (numba): RK4 sub-steps with the current, and the true barriers at every
+sub-step. One call per env step; the formulas are those of ``vessel``, ``disturbances`` and
+``safety`` (tests check the kernel against them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+CURRENT_IDS = {"none": 0, "constant": 1, "time_varying": 2, "field": 3, "adversarial": 4}
+
+
+def pack_vessel(p) -> np.ndarray:
+    """VesselParams -> float array for the kernel."""
+    return np.array([p.m11, p.m22, p.m33, p.x_u, p.x_uu, p.y_v, p.y_vv, p.n_r, p.n_rr])
+
+
+@njit(cache=True)
+def _wrap(a):
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+@njit(cache=True)
+def current_velocity(model, gamma, direction, phase, geo, t, s, out):
+    n = s.shape[0]
+    if model == 0 or gamma == 0.0:
+        out[:] = 0.0
+    elif model == 1:
+        for i in range(n):
+            out[i, 0] = gamma * np.cos(direction)
+            out[i, 1] = gamma * np.sin(direction)
+    elif model == 2:
+        speed = gamma * (0.75 + 0.25 * np.sin(0.7 * t + phase[0]))
+        angle = direction + 0.2 * t + 0.5 * np.sin(0.3 * t + phase[1])
+        for i in range(n):
+            out[i, 0] = speed * np.cos(angle)
+            out[i, 1] = speed * np.sin(angle)
+    elif model == 3:
+        k = 2.0 * np.pi / 16.0
+        for i in range(n):
+            out[i, 0] = gamma / np.sqrt(2.0) * np.sin(k * s[i, 1] + phase[0])
+            out[i, 1] = gamma / np.sqrt(2.0) * np.cos(k * s[i, 0] + phase[1])
+    else:  # adversarial: up the position gradient of each agent's largest barrier
+        d_s, radius, alpha = geo[0], geo[1], geo[2]
+        poi = geo[3:].reshape(n, 2)
+        for i in range(n):
+            best, gx, gy = -np.inf, 0.0, 0.0
+            for j in range(n):
+                if j == i:
+                    continue
+                dx, dy = s[i, 0] - s[j, 0], s[i, 1] - s[j, 1]
+                h = d_s * d_s - dx * dx - dy * dy
+                if h > best and dx * dx + dy * dy > 1e-18:
+                    best, gx, gy = h, -2.0 * dx, -2.0 * dy
+            rx, ry = s[i, 0] - poi[i, 0], s[i, 1] - poi[i, 1]
+            h = rx * rx + ry * ry - radius * radius
+            if h > best and rx * rx + ry * ry > 1e-18:
+                best, gx, gy = h, 2.0 * rx, 2.0 * ry
+            rho2 = rx * rx + ry * ry
+            e = _wrap(np.arctan2(-ry, -rx) - s[i, 2])
+            h = e * e - alpha * alpha
+            ax, ay = 2.0 * e * (-ry) / max(rho2, 1e-18), -2.0 * e * (-rx) / max(rho2, 1e-18)
+            if h > best and ax * ax + ay * ay > 1e-18:
+                best, gx, gy = h, ax, ay
+            norm = np.sqrt(gx * gx + gy * gy)
+            if norm > 1e-12:
+                out[i, 0], out[i, 1] = gamma * gx / norm, gamma * gy / norm
+            else:
+                out[i, 0], out[i, 1] = 0.0, 0.0
+
+
+@njit(cache=True)
+def _derivative(s, tau, w, vp, out):
+    m11, m22, m33, x_u, x_uu, y_v, y_vv, n_r, n_rr = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6], vp[7], vp[8]
+    for i in range(s.shape[0]):
+        psi, u, v, r = s[i, 2], s[i, 3], s[i, 4], s[i, 5]
+        c, sn = np.cos(psi), np.sin(psi)
+        out[i, 0] = u * c - v * sn + w[i, 0]
+        out[i, 1] = u * sn + v * c + w[i, 1]
+        out[i, 2] = r
+        out[i, 3] = (m22 * v * r + x_u * u + x_uu * abs(u) * u + tau[i, 0]) / m11
+        out[i, 4] = (-m11 * u * r + y_v * v + y_vv * abs(v) * v) / m22
+        out[i, 5] = ((m11 - m22) * u * v + n_r * r + n_rr * abs(r) * r + tau[i, 1]) / m33
+
+
+@njit(cache=True)
+def _barriers_max(s, pairs, geo, worst):
+    """worst = max(worst, h) for the stacked barriers (pairs, h_R, h_phi) at state s."""
+    n, n_pairs = s.shape[0], pairs.shape[0]
+    d_s, radius, alpha = geo[0], geo[1], geo[2]
+    for k in range(n_pairs):
+        i, j = pairs[k, 0], pairs[k, 1]
+        dx, dy = s[i, 0] - s[j, 0], s[i, 1] - s[j, 1]
+        worst[k] = max(worst[k], d_s * d_s - dx * dx - dy * dy)
+    for i in range(n):
+        dx, dy = geo[3 + 2 * i] - s[i, 0], geo[4 + 2 * i] - s[i, 1]
+        worst[n_pairs + i] = max(worst[n_pairs + i], dx * dx + dy * dy - radius * radius)
+        e = _wrap(np.arctan2(dy, dx) - s[i, 2])
+        worst[n_pairs + n + i] = max(worst[n_pairs + n + i], e * e - alpha * alpha)
+
+
+@njit(cache=True)
+def integrate_step(states, tau, vp, model, gamma, direction, phase, geo, pairs, t0, dt,
+                   substeps, worst):
+    """Advance ``states`` by ``dt`` (RK4 on ``substeps``), control held; ``worst`` collects the
+    largest true value of every barrier at the end of every sub-step. Returns the new states."""
+    n = states.shape[0]
+    h = dt / substeps
+    s = states.copy()
+    k1, k2, k3, k4 = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
+    tmp = np.empty((n, 6))
+    w = np.empty((n, 2))
+    for step in range(substeps):
+        t = t0 + step * h
+        current_velocity(model, gamma, direction, phase, geo, t, s, w)
+        _derivative(s, tau, w, vp, k1)
+        tmp[:] = s + 0.5 * h * k1
+        current_velocity(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w)
+        _derivative(tmp, tau, w, vp, k2)
+        tmp[:] = s + 0.5 * h * k2
+        current_velocity(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w)
+        _derivative(tmp, tau, w, vp, k3)
+        tmp[:] = s + h * k3
+        current_velocity(model, gamma, direction, phase, geo, t + h, tmp, w)
+        _derivative(tmp, tau, w, vp, k4)
+        s += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        _barriers_max(s, pairs, geo, worst)
+    return s

@@ -1,0 +1,214 @@
+"""Scenarios: goals, points of interest, field of view, safety distance, initial states, T_bar.
+
+Every scenario factory takes ``(n_agents, np_random, vessel, gamma, h_bar_gain)`` and returns a
+:class:`Scenario`; the random ones draw only from ``np_random``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from marine_env.safety import BarrierLayout, SafetySpec, barrier_values, first_level_barrier
+from marine_env.vessel import PSI, STATE_DIM, VesselParams
+
+
+def _frozen(array) -> np.ndarray:
+    out = np.array(array, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Task geometry (read-only). Units: m, rad, s.
+
+    ``h_bar_gain`` is the gain ``k`` of the relative-degree-2 barrier ``h_bar = L_f h + ... + k h``
+    under which the start is checked to lie inside ``{h_bar <= 0}``; the shield uses it by default.
+    """
+
+    name: str
+    initial_states: np.ndarray  # (N, 6)
+    goals: np.ndarray  # (N, 2)
+    poi: np.ndarray  # (N, 2)
+    fov_radius: float = 22.0
+    fov_half_angle: float = np.pi / 3
+    safety_distance: float = 1.0
+    t_bar: float = 30.0
+    goal_level: float = 0.1
+    c1: float = 0.1
+    c2: float = 0.5
+    goal_blend_radius: float = 0.5
+    h_bar_gain: float = 1.0
+    arena: float = 14.0  # half-width of the square shown and sampled
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "initial_states", _frozen(self.initial_states))
+        object.__setattr__(self, "goals", _frozen(self.goals))
+        object.__setattr__(self, "poi", _frozen(self.poi))
+        n = self.initial_states.shape[0]
+        if self.initial_states.shape != (n, STATE_DIM) or n < 1:
+            raise ValueError(f"Scenario.initial_states shape {self.initial_states.shape}: "
+                             f"expected (N, {STATE_DIM}) with N >= 1")
+        for name in ("goals", "poi"):
+            if getattr(self, name).shape != (n, 2):
+                raise ValueError(f"Scenario.{name} shape {getattr(self, name).shape}: "
+                                 f"expected ({n}, 2)")
+        for name in ("fov_radius", "safety_distance", "t_bar", "goal_level", "c1", "c2",
+                     "goal_blend_radius", "h_bar_gain", "arena"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"Scenario.{name}={value!r}: expected a finite value > 0")
+        if not 0 < self.fov_half_angle < np.pi:
+            raise ValueError(f"Scenario.fov_half_angle={self.fov_half_angle!r}: "
+                             "expected a value in (0, pi)")
+
+    @property
+    def n_agents(self) -> int:
+        return self.initial_states.shape[0]
+
+    @property
+    def safety(self) -> SafetySpec:
+        return SafetySpec(goals=self.goals, poi=self.poi, fov_radius=self.fov_radius,
+                          fov_half_angle=self.fov_half_angle,
+                          safety_distance=self.safety_distance, goal_level=self.goal_level,
+                          c1=self.c1, c2=self.c2, goal_blend_radius=self.goal_blend_radius)
+
+    def start_margin(self, gamma: float) -> float:
+        """Largest of ``h`` and ``h_bar`` at the start (negative: strictly inside every set)."""
+        layout = BarrierLayout(self.n_agents)
+        h = barrier_values(self.initial_states, self.safety, layout)
+        h_bar = first_level_barrier(self.initial_states, gamma, self.h_bar_gain, self.safety,
+                                    layout)
+        return float(max(h.max(), h_bar.max()))
+
+
+def _at_rest(positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+    states = np.zeros((len(positions), STATE_DIM))
+    states[:, :2] = positions
+    states[:, PSI] = headings
+    return states
+
+
+def _heading_to(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    d = dst - src
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def _linear_task(name: str, starts, goals, poi_ahead: float = 4.0, **kwargs) -> Scenario:
+    """Each agent drives from its start to its goal looking at a point ``poi_ahead`` beyond it."""
+    starts, goals = np.asarray(starts, float), np.asarray(goals, float)
+    direction = goals - starts
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    poi = goals + poi_ahead * direction
+    reach = float(np.max(np.linalg.norm(starts - poi, axis=1)))
+    kwargs.setdefault("fov_radius", reach + 2.0)
+    return Scenario(name=name, initial_states=_at_rest(starts, _heading_to(starts, poi)),
+                    goals=goals, poi=poi, **kwargs)
+
+
+def paper(n_agents: int = 4, **_) -> Scenario:
+    """The paper's 4-agent case study: two pairs crossing at right angles near the centre.
+
+    The paper gives no geometry; these numbers are ours. Starts are staggered (8, 9, 7.5, 8.5 m from
+    the centre) and lanes offset by 0.3-0.7 m so that the crossing is not symmetric (a symmetric
+    antipodal crossing deadlocks a CBF-QP at the centre). Each point of interest lies 4 m beyond
+    the goal on the line of travel, so looking at it is compatible with driving to the goal.
+    """
+    if n_agents != 4:
+        raise ValueError(f"scenario 'paper' has 4 agents, got n_agents={n_agents}")
+    starts = [(-8.0, 0.6), (9.0, -0.4), (0.3, -7.5), (-0.7, 8.5)]
+    goals = [(8.0, 0.6), (-8.0, -0.4), (0.3, 8.0), (-0.7, -8.0)]
+    return _linear_task("paper", starts, goals, t_bar=30.0, safety_distance=1.0)
+
+
+def head_on(n_agents: int = 2, **_) -> Scenario:
+    """Two agents swapping places on nearly the same line (0.4 m lane offset)."""
+    if n_agents != 2:
+        raise ValueError(f"scenario 'head_on' has 2 agents, got n_agents={n_agents}")
+    return _linear_task("head_on", [(-8.0, 0.2), (8.0, -0.2)], [(8.0, 0.2), (-8.0, -0.2)],
+                        t_bar=30.0)
+
+
+def crossing(n_agents: int = 2, **_) -> Scenario:
+    """Two agents crossing at right angles, one slightly ahead of the other."""
+    if n_agents != 2:
+        raise ValueError(f"scenario 'crossing' has 2 agents, got n_agents={n_agents}")
+    return _linear_task("crossing", [(-8.0, 0.0), (0.0, -9.0)], [(8.0, 0.0), (0.0, 8.0)],
+                        t_bar=30.0)
+
+
+def circle(n_agents: int = 4, np_random: np.random.Generator | None = None, **_) -> Scenario:
+    """Agents on a circle of radius 8 m swapping to the antipode, with a small seeded jitter
+    on the goals to break the symmetry."""
+    rng = np_random if np_random is not None else np.random.default_rng(0)
+    angles = 2 * np.pi * np.arange(n_agents) / n_agents
+    radius = max(8.0, 1.2 * n_agents)
+    starts = radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    goals = -starts + rng.uniform(-0.5, 0.5, size=starts.shape)
+    return _linear_task("circle", starts, goals, t_bar=40.0, arena=radius + 6.0)
+
+
+def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
+           vessel: VesselParams | None = None, gamma: float = 0.5, h_bar_gain: float = 1.0,
+           max_tries: int = 200, **_) -> Scenario:
+    """N agents with random starts and goals; every start strictly inside every safe set.
+
+    Agents are placed one by one in a square that grows with N: a start at least
+    ``start_gap`` from the others (the gap that puts ``h_ij`` and ``h_bar_ij`` at rest below zero
+    under ``gamma``), a goal 6-12 m away (reachable in ``t_bar`` at half the vessel's top speed)
+    and at least ``3 d_s`` from the other goals, the point of interest 4 m beyond the goal. The
+    whole draw is then checked: ``h < 0`` and ``h_bar < 0`` for every barrier at the start.
+    """
+    rng = np_random if np_random is not None else np.random.default_rng(0)
+    vessel = vessel if vessel is not None else VesselParams()
+    half = 8.0 + 1.5 * np.sqrt(n_agents)
+    d_s = 1.0
+    ratio = 2.0 * gamma / h_bar_gain  # h_bar_ij at rest < 0  <=>  D > ratio + sqrt(ratio^2 + d_s^2)
+    start_gap = 1.1 * (ratio + np.sqrt(ratio**2 + d_s**2))
+    speed = 0.5 * vessel.terminal_speeds()[0]
+    for _ in range(max_tries):
+        starts, goals = np.empty((n_agents, 2)), np.empty((n_agents, 2))
+        placed = 0
+        for _attempt in range(200 * n_agents):
+            start = rng.uniform(-half, half, size=2)
+            heading = rng.uniform(-np.pi, np.pi)
+            goal = start + rng.uniform(6.0, 12.0) * np.array([np.cos(heading), np.sin(heading)])
+            if np.any(np.abs(goal) > half):
+                continue
+            if placed and (np.linalg.norm(starts[:placed] - start, axis=1).min() < start_gap
+                           or np.linalg.norm(goals[:placed] - goal, axis=1).min() < 3 * d_s):
+                continue
+            starts[placed], goals[placed] = start, goal
+            placed += 1
+            if placed == n_agents:
+                break
+        if placed < n_agents:
+            continue
+        length = np.linalg.norm(goals - starts, axis=1)
+        scenario = _linear_task("random", starts, goals, safety_distance=d_s,
+                                t_bar=float(np.ceil(length.max() / speed + 10.0)),
+                                h_bar_gain=h_bar_gain, arena=half + 6.0)
+        if scenario.start_margin(gamma) < -1e-3:
+            return scenario
+    raise RuntimeError(f"random scenario: no valid draw for n_agents={n_agents} "
+                       f"in {max_tries} tries")
+
+
+SCENARIOS = {"paper": paper, "random": random, "head_on": head_on, "crossing": crossing,
+             "circle": circle}
+
+
+def make_scenario(name: str, n_agents: int, np_random: np.random.Generator,
+                  vessel: VesselParams, gamma: float, h_bar_gain: float | None = None
+                  ) -> Scenario:
+    """Build scenario ``name``; ``h_bar_gain`` overrides the scenario's default gain."""
+    if name not in SCENARIOS:
+        raise ValueError(f"scenario={name!r}: expected one of {sorted(SCENARIOS)}")
+    kwargs = {"h_bar_gain": h_bar_gain} if h_bar_gain is not None and name == "random" else {}
+    scenario = SCENARIOS[name](n_agents=n_agents, np_random=np_random, vessel=vessel,
+                               gamma=gamma, **kwargs)
+    if h_bar_gain is not None and name != "random":
+        scenario = replace(scenario, h_bar_gain=h_bar_gain)
+    return scenario

@@ -36,11 +36,14 @@ class BarrierLayout:
     """Which agents each stacked barrier involves; built once per agent count."""
 
     n_agents: int
+    pair_list: tuple[tuple[int, int], ...] | None = None  # default: every pair i < j
 
     @cached_property
     def pairs(self) -> np.ndarray:
+        if self.pair_list is not None:
+            return np.array(self.pair_list, dtype=np.int64).reshape(-1, 2)
         i, j = np.triu_indices(self.n_agents, k=1)
-        return np.stack([i, j], axis=1)
+        return np.stack([i, j], axis=1).astype(np.int64)
 
     @property
     def n_pairs(self) -> int:

@@ -37,7 +37,7 @@ class Scenario:
     safety_distance: float = 1.0
     t_bar: float = 30.0
     goal_level: float = 0.1
-    c1: float = 0.1
+    c1: float = 0.3
     c2: float = 0.5
     goal_blend_radius: float = 0.5
     h_bar_gain: float = 1.0
@@ -109,17 +109,20 @@ def _linear_task(name: str, starts, goals, poi_ahead: float = 4.0, **kwargs) -> 
 
 
 def paper(n_agents: int = 4, **_) -> Scenario:
-    """The paper's 4-agent case study: two pairs crossing at right angles near the centre.
+    """The paper's 4-agent case study: four lanes crossing in a '#' around the centre.
 
-    The paper gives no geometry; these numbers are ours. Starts are staggered (8, 9, 7.5, 8.5 m from
-    the centre) and lanes offset by 0.3-0.7 m so that the crossing is not symmetric (a symmetric
-    antipodal crossing deadlocks a CBF-QP at the centre). Each point of interest lies 4 m beyond
-    the goal on the line of travel, so looking at it is compatible with driving to the goal.
+    The paper gives no geometry; these numbers are ours. Two agents drive east and west on lanes
+    3 m apart, two north and south; every east-west agent crosses the path of every north-south
+    one (four crossing points at (+-1.5, +-1.5)). Starts are staggered (7 to 10 m from the centre)
+    so that the crossings are not symmetric (a symmetric crossing deadlocks a CBF-QP): the
+    conflicts are solvable by speed alone, which matters because a turn (tau_r) reaches the
+    pairwise barriers only at relative degree 3. Each point of interest lies 4 m beyond the goal on
+    the line of travel, so looking at it is compatible with driving to the goal.
     """
     if n_agents != 4:
         raise ValueError(f"scenario 'paper' has 4 agents, got n_agents={n_agents}")
-    starts = [(-8.0, 0.6), (9.0, -0.4), (0.3, -7.5), (-0.7, 8.5)]
-    goals = [(8.0, 0.6), (-8.0, -0.4), (0.3, 8.0), (-0.7, -8.0)]
+    starts = [(-8.0, 1.5), (9.0, -1.5), (-1.5, -7.0), (1.5, 10.0)]
+    goals = [(8.0, 1.5), (-8.0, -1.5), (-1.5, 8.0), (1.5, -8.0)]
     return _linear_task("paper", starts, goals, t_bar=30.0, safety_distance=1.0)
 
 

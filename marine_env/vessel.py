@@ -25,7 +25,7 @@ class VesselParams:
 
     m11: float = 5.5404
     m22: float = 9.6572
-    m33: float = 0.0536
+    m33: float = 1.536
     x_u: float = -2.3015
     x_uu: float = -8.2845
     y_v: float = -8.0149
@@ -33,7 +33,7 @@ class VesselParams:
     n_r: float = -0.0048
     n_rr: float = -0.0089
     tau_u_max: float = 20.0
-    tau_r_max: float = 0.05
+    tau_r_max: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("m11", "m22", "m33", "tau_u_max", "tau_r_max"):
@@ -69,10 +69,12 @@ class VesselParams:
         )
 
 
-#: The default set: Table I with the third mass read as ``m33 = 0.0536`` (yaw time constant
-#: m33/|N_r| ~ 11 s). See README "Vessel parameters".
+#: The default set: Table I with its third mass (printed "1536", labelled m22) read as
+#: ``m33 = 1.536 kg m^2`` (a lost decimal point; ~m L^2/12 plus added inertia for a 5.5 kg, ~1 m
+#: hull). Input bounds are ours: 20 N surge (top speed ~1.4 m/s), 1 N m yaw. See README.
 DEFAULT_VESSEL = VesselParams()
-#: Table I exactly as printed: its second ``m22`` (1536) taken as ``m33``; yaw time constant ~3e5 s.
+#: Table I exactly as printed: its second ``m22`` (1536) taken as ``m33``; the yaw time constant
+#: m33/|N_r| is then ~3e5 s and the vehicle can hardly turn under the same input bounds.
 PAPER_AS_PRINTED = VesselParams(m33=1536.0)
 
 VESSELS = {"default": DEFAULT_VESSEL, "paper_as_printed": PAPER_AS_PRINTED}

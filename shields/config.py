@@ -1,0 +1,99 @@
+"""Validated, frozen configuration of the shield."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MARGINS = ("paper", "full")
+FALLBACKS = ("brake", "last")
+
+
+def _positive(name: str, value, allow_zero: bool = False) -> None:
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if not ok or not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"ShieldConfig.{name}={value!r}: expected a finite number {bound}")
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """Options of the robust CBF-FxT-CLF QP (paper eq. ``QP gen ideal``, generalized).
+
+    - ``clf``: include the robust FxT-CLF rows (``False``: a pure safety filter, e.g. for RL).
+    - ``slack_gain``: each CBF row has its own slack gain ``delta_k`` multiplying ``h_bar_hat``
+      (the paper's ``delta_2, delta_3``); ``False`` uses the fixed class-K gain ``cbf_gain``.
+    - ``mu``: FxT exponent, ``gamma_1 = 1 + 1/mu``, ``gamma_2 = 1 - 1/mu``,
+      ``alpha_1 = alpha_2 = mu pi / (2 T_bar)``.
+    - Cost ``1/2 w_a |a - a_prop|^2 + 1/2 w_1 delta_1^2 + q delta_1 + 1/2 w_k delta_k^2`` on the
+      normalized action ``a = tau / tau_max``: ``action_weight``, ``clf_slack_weight``,
+      ``clf_slack_linear``, ``cbf_slack_weight``.
+    - ``margin``: ``"paper"`` enforces the paper's rows (current worst case at both levels,
+      estimation error as a shift of ``h_bar`` by its local gradient norm times eps);
+      ``"full"`` also enforces the Lipschitz margins of the Lie derivatives over the eps-ball, the
+      rows under which ``certified`` holds (``shields.lipschitz``).
+    - ``sampled_data``: add the margin for holding the control over ``dt``.
+    - ``h_bar_gain``: ``k`` in ``h_bar = L_f h + ... + k h`` (default: the scenario's).
+    - ``sigma``: smoothing of ``|dh/dp|`` in ``h_bar``.
+    - ``solver``: any qpsolvers solver name (``piqp`` by default); ``residual_tol`` bounds the
+      accepted constraint residual of its answer (checked on every solve).
+    - ``fallback``: ``"brake"`` (surge and yaw rate driven to zero) or ``"last"`` (the last solved
+      action if it still meets every row, else brake).
+    """
+
+    clf: bool = True
+    slack_gain: bool = True
+    cbf_gain: float = 1.0
+    mu: float = 2.0
+    action_weight: float = 1.0
+    clf_slack_weight: float = 100.0
+    clf_slack_linear: float = 10.0
+    cbf_slack_weight: float = 0.1
+    margin: str = "paper"
+    sampled_data: bool = True
+    h_bar_gain: float | None = None
+    sigma: float = 1e-2
+    solver: str = "piqp"
+    residual_tol: float = 1e-6
+    fallback: str = "brake"
+    calibration_samples: int = 8000
+    lipschitz_safety: float = 1.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("clf", "slack_gain", "sampled_data"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
+        for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
+                     "sigma", "residual_tol"):
+            _positive(name, getattr(self, name))
+        _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
+        _positive("mu", self.mu)
+        if self.mu <= 1:
+            raise ValueError(f"ShieldConfig.mu={self.mu!r}: expected mu > 1 (paper Lemma 2)")
+        if self.h_bar_gain is not None:
+            _positive("h_bar_gain", self.h_bar_gain)
+        if self.margin not in MARGINS:
+            raise ValueError(f"ShieldConfig.margin={self.margin!r}: expected one of {MARGINS}")
+        if self.fallback not in FALLBACKS:
+            raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
+                             f"expected one of {FALLBACKS}")
+        if not isinstance(self.solver, str):
+            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected a solver name")
+        if not isinstance(self.calibration_samples, int) or self.calibration_samples < 100:
+            raise ValueError(f"ShieldConfig.calibration_samples={self.calibration_samples!r}: "
+                             "expected an integer >= 100")
+        _positive("lipschitz_safety", self.lipschitz_safety)
+        if self.lipschitz_safety < 1:
+            raise ValueError(f"ShieldConfig.lipschitz_safety={self.lipschitz_safety!r}: "
+                             "expected a factor >= 1")
+
+    @property
+    def fxt_exponents(self) -> tuple[float, float]:
+        """``(gamma_1, gamma_2) = (1 + 1/mu, 1 - 1/mu)``."""
+        return 1.0 + 1.0 / self.mu, 1.0 - 1.0 / self.mu
+
+    def fxt_gain(self, t_bar: float) -> float:
+        """``alpha_1 = alpha_2 = mu pi / (2 T_bar)``: convergence within ``T_bar``."""
+        return self.mu * np.pi / (2.0 * t_bar)

@@ -1,0 +1,183 @@
+"""Assembly of the robust CBF-FxT-CLF QP (paper eq. ``QP gen ideal``, generalized): a pure function
+of the rows' terms, separate from solving it.
+
+Decision vector, on the normalized action ``a = tau / tau_max``::
+
+    z = [a_0 (2), ..., a_{N-1} (2), delta_1 per agent (N, if clf), delta_k per barrier (K, if
+    slack_gain)]
+
+Cost ``1/2 w_a |a - a_prop|^2 + sum_i (1/2 w_1 delta_1i^2 + q delta_1i) + sum_k 1/2 w_k delta_k^2``;
+rows ``G z <= h``:
+
+- robust FxT-CLF, per agent (eq. C2)::
+
+    L_f V + L_g V tau + gamma |dV/dp| <= delta_1 V_hat - alpha_1 max(0, V_hat)^gamma_1
+                                          - alpha_2 max(0, V_hat)^gamma_2
+
+- robust CBF on ``h_bar``, per barrier (eq. C3/C4 on the relative-degree-2 barrier)::
+
+    L_f h_bar + L_g h_bar tau + gamma |dh_bar/dp| + margin <= -delta_k h_bar_hat
+
+  (with ``slack_gain=False``: ``delta_k`` is the fixed gain ``cbf_gain``).
+- the input box ``-1 <= a <= 1`` as variable bounds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+
+from marine_env.safety import BarrierLayout
+
+
+@dataclass(frozen=True)
+class QPStructure:
+    """Index bookkeeping of the QP for one agent count and option set (built once)."""
+
+    layout: BarrierLayout
+    clf: bool
+    slack_gain: bool
+
+    @property
+    def n_agents(self) -> int:
+        return self.layout.n_agents
+
+    @property
+    def n_actions(self) -> int:
+        return 2 * self.n_agents
+
+    @property
+    def clf_slice(self) -> slice:
+        start = self.n_actions
+        return slice(start, start + (self.n_agents if self.clf else 0))
+
+    @property
+    def cbf_slice(self) -> slice:
+        start = self.clf_slice.stop
+        return slice(start, start + (self.layout.n_barriers if self.slack_gain else 0))
+
+    @property
+    def n_vars(self) -> int:
+        return self.cbf_slice.stop
+
+    @property
+    def n_rows(self) -> int:
+        return (self.n_agents if self.clf else 0) + self.layout.n_barriers
+
+    @cached_property
+    def pattern(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column of every non-zero of ``G``, in the order :func:`row_values` fills."""
+        n, lay = self.n_agents, self.layout
+        rows, cols = [], []
+        if self.clf:
+            agents = np.arange(n)
+            rows += [agents, agents, agents]
+            cols += [2 * agents, 2 * agents + 1, self.clf_slice.start + agents]
+        offset = n if self.clf else 0
+        k = np.arange(lay.n_barriers)
+        rows += [offset + k, offset + k]
+        cols += [2 * lay.agent_a, 2 * lay.agent_a + 1]
+        pairs = np.flatnonzero(lay.has_b)
+        rows += [offset + pairs, offset + pairs]
+        cols += [2 * lay.agent_b[pairs], 2 * lay.agent_b[pairs] + 1]
+        if self.slack_gain:
+            rows.append(offset + k)
+            cols.append(self.cbf_slice.start + k)
+        return np.concatenate(rows), np.concatenate(cols)
+
+    @cached_property
+    def csc_order(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(indices, indptr, permutation) so that ``data = values[permutation]`` is CSC."""
+        rows, cols = self.pattern
+        perm = np.lexsort((rows, cols))
+        indptr = np.searchsorted(cols[perm], np.arange(self.n_vars + 1))
+        return rows[perm].astype(np.int32), indptr.astype(np.int32), perm
+
+
+@dataclass(frozen=True)
+class QPProblem:
+    """``min 1/2 z' diag(p) z + q' z  s.t.  G z <= h, lb <= z <= ub``."""
+
+    p_diag: np.ndarray
+    q: np.ndarray
+    g_values: np.ndarray  # non-zeros of G in ``structure.pattern`` order
+    h: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    structure: QPStructure
+
+    def g_dense(self) -> np.ndarray:
+        rows, cols = self.structure.pattern
+        out = np.zeros((self.structure.n_rows, self.structure.n_vars))
+        out[rows, cols] = self.g_values
+        return out
+
+    def g_sparse(self) -> sp.csc_matrix:
+        s = self.structure
+        indices, indptr, perm = s.csc_order
+        return sp.csc_matrix((self.g_values[perm], indices, indptr), shape=(s.n_rows, s.n_vars))
+
+    def residual(self, z: np.ndarray) -> float:
+        """Largest violation of a row or a bound by ``z`` (0 when feasible)."""
+        rows, cols = self.structure.pattern
+        gz = np.bincount(rows, self.g_values * z[cols], minlength=self.structure.n_rows)
+        return float(max(np.max(gz - self.h, initial=0.0), np.max(self.lb - z, initial=0.0),
+                         np.max(z - self.ub, initial=0.0)))
+
+
+@dataclass(frozen=True)
+class Rows:
+    """The terms of every row at ``x_hat``, in physical units (built by the wrapper)."""
+
+    clf_lg: np.ndarray  # (N, 2) L_g V
+    clf_rhs: np.ndarray  # (N,) -L_f V - gamma|dV/dp| - alpha_1 max(0,V_hat)^g1 - ...
+    v_hat: np.ndarray  # (N,)
+    cbf_lg: np.ndarray  # (K, 4) L_g h_bar
+    cbf_rhs: np.ndarray  # (K,) -L_f h_bar - gamma|dh_bar/dp| - margin
+    h_bar_hat: np.ndarray  # (K,)
+
+
+def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
+             action_weight: float, clf_slack_weight: float, clf_slack_linear: float,
+             cbf_slack_weight: float, cbf_gain: float) -> QPProblem:
+    """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2)."""
+    s, lay = structure, structure.layout
+    n = s.n_agents
+    p_diag = np.empty(s.n_vars)
+    q = np.zeros(s.n_vars)
+    p_diag[:s.n_actions] = action_weight
+    q[:s.n_actions] = -action_weight * proposal.reshape(-1)
+    p_diag[s.clf_slice] = clf_slack_weight
+    q[s.clf_slice] = clf_slack_linear
+    p_diag[s.cbf_slice] = cbf_slack_weight
+    lb = np.full(s.n_vars, -np.inf)
+    ub = np.full(s.n_vars, np.inf)
+    lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
+
+    clf_lg = rows.clf_lg * tau_max
+    cbf_lg = rows.cbf_lg * np.concatenate([tau_max, tau_max])
+    pairs = lay.has_b
+    parts = []
+    if s.clf:
+        parts += [clf_lg[:, 0], clf_lg[:, 1], -rows.v_hat]
+    parts += [cbf_lg[:, 0], cbf_lg[:, 1], cbf_lg[pairs, 2], cbf_lg[pairs, 3]]
+    cbf_rhs = rows.cbf_rhs
+    if s.slack_gain:
+        parts.append(rows.h_bar_hat)
+    else:
+        cbf_rhs = cbf_rhs - cbf_gain * rows.h_bar_hat
+    h = np.concatenate([rows.clf_rhs, cbf_rhs]) if s.clf else cbf_rhs
+    return QPProblem(p_diag=p_diag, q=q, g_values=np.concatenate(parts), h=h, lb=lb, ub=ub,
+                     structure=structure)
+
+
+def unpack(z: np.ndarray, structure: QPStructure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split a solution into (actions (N, 2), delta_1 (N,), delta_k (K,)); absent slacks NaN."""
+    n, k = structure.n_agents, structure.layout.n_barriers
+    actions = z[:structure.n_actions].reshape(n, 2)
+    d1 = z[structure.clf_slice] if structure.clf else np.full(n, np.nan)
+    dk = z[structure.cbf_slice] if structure.slack_gain else np.full(k, np.nan)
+    return actions, d1, dk

@@ -1,0 +1,81 @@
+"""What the shield reports every step: per agent under ``info[agent]["shield"]``, plus a flat
+view of scalars under ``info[agent]["shield_<name>"]`` for loggers (e.g. SB3
+``Monitor(info_keywords=FLAT_KEYS)``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from marine_env.safety import BarrierLayout
+
+#: Flat scalar keys added to ``info[agent]``.
+FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
+             "shield_h_hat_max", "shield_h_bar_hat_max", "shield_V_hat", "shield_solve_time",
+             "shield_fallback", "shield_certified")
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """Joint result of one shield step (arrays over agents ``N`` and barriers ``K``)."""
+
+    proposed: np.ndarray  # (N, 2) normalized
+    applied: np.ndarray  # (N, 2) normalized
+    delta_clf: np.ndarray  # (N,) NaN without CLF rows
+    delta_cbf: np.ndarray  # (K,) the slack gains (the fixed gain if slack_gain=False)
+    h_hat: np.ndarray  # (K,) largest h over the eps-ball of x_hat
+    h_bar_hat: np.ndarray  # (K,) h_bar at x_hat shifted by its estimation margin
+    v: np.ndarray  # (N,) V at x_hat
+    v_hat: np.ndarray  # (N,) V - goal_level + estimation margin (the CLF row's V_hat)
+    status: str
+    message: str
+    fallback: bool
+    certified_barrier: np.ndarray  # (K,) bool
+    solve_time: float  # wall time of assembly + solve + checks, s
+    solver_time: float  # the solver's own time, s
+
+    def certified_agents(self, layout: BarrierLayout) -> np.ndarray:
+        return np.array([bool(self.certified_barrier[idx].all()) for idx in layout.of_agent])
+
+    def agent_infos(self, agents: list[str], layout: BarrierLayout) -> dict[str, dict]:
+        """``info[agent]["shield"]`` dicts and flat keys, per agent."""
+        names = layout.names
+        intervention = np.linalg.norm(self.applied - self.proposed, axis=1)
+        certified = self.certified_agents(layout)
+        out = {}
+        for i, agent in enumerate(agents):
+            idx = layout.of_agent[i]
+            own = [names[k] for k in idx]
+            delta = dict(zip(own, self.delta_cbf[idx].tolist()))
+            delta = {"clf": float(self.delta_clf[i]), **delta}
+            shield = {
+                "proposed": self.proposed[i].astype(np.float32),
+                "applied": self.applied[i].astype(np.float32),
+                "intervention": float(intervention[i]),
+                "delta": delta,
+                "h_hat": dict(zip(own, self.h_hat[idx].tolist())),
+                "h_bar_hat": dict(zip(own, self.h_bar_hat[idx].tolist())),
+                "V": float(self.v[i]),
+                "V_hat": float(self.v_hat[i]),
+                "status": self.status,
+                "message": self.message,
+                "solve_time": self.solve_time,
+                "solver_time": self.solver_time,
+                "fallback": self.fallback,
+                "certified": bool(certified[i]),
+                "uncertified": [names[k] for k in idx if not self.certified_barrier[k]],
+            }
+            out[agent] = {
+                "shield": shield,
+                "shield_intervention": shield["intervention"],
+                "shield_delta_clf": shield["delta"]["clf"],
+                "shield_delta_cbf_max": float(np.max(self.delta_cbf[idx])),
+                "shield_h_hat_max": float(np.max(self.h_hat[idx])),
+                "shield_h_bar_hat_max": float(np.max(self.h_bar_hat[idx])),
+                "shield_V_hat": shield["V_hat"],
+                "shield_solve_time": self.solve_time,
+                "shield_fallback": float(self.fallback),
+                "shield_certified": float(certified[i]),
+            }
+        return out

@@ -1,0 +1,71 @@
+"""Solving the assembled QP through qpsolvers, with the answer's residuals always checked."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import qpsolvers
+
+from shields.qp import QPProblem
+
+#: Above this many variables the QP is passed to the solver as sparse matrices.
+SPARSE_ABOVE = 120
+#: Tight tolerances for the solvers that take them (defaults are too loose for a safety filter).
+SOLVER_SETTINGS = {
+    "piqp": {"eps_abs": 1e-9, "eps_rel": 1e-9},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True},
+    "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
+}
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """Outcome of one solve. ``status``: ``solved``, ``nan_input``, ``infeasible`` (the solver
+    found no solution), ``solver_error`` (it raised), ``residual`` (its answer violates a row or
+    bound by more than the tolerance). ``z`` is None unless ``status == "solved"``."""
+
+    status: str
+    z: np.ndarray | None
+    residual: float
+    wall_time: float
+    solver_time: float  # the solver's own reported run time (NaN if it reports none)
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "solved"
+
+
+def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6) -> SolveResult:
+    """Solve ``problem``; never raises for numerical trouble, reports it in ``status``."""
+    start = time.perf_counter()
+    arrays = (problem.p_diag, problem.q, problem.g_values, problem.h)
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
+                           "NaN or inf in the QP data")
+    sparse = problem.structure.n_vars > SPARSE_ABOVE
+    if sparse:
+        import scipy.sparse as sp
+
+        p_mat, g_mat = sp.diags(problem.p_diag, format="csc"), problem.g_sparse()
+    else:
+        p_mat, g_mat = np.diag(problem.p_diag), problem.g_dense()
+    qp = qpsolvers.Problem(p_mat, problem.q, g_mat, problem.h, lb=problem.lb, ub=problem.ub)
+    try:
+        solution = qpsolvers.solve_problem(qp, solver=solver, **SOLVER_SETTINGS.get(solver, {}))
+    except Exception as err:  # noqa: BLE001 - any solver failure is reported, never raised
+        return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
+                           f"{type(err).__name__}: {err}")
+    wall = time.perf_counter() - start
+    info = solution.extras.get("info") if isinstance(solution.extras, dict) else None
+    solver_time = float(getattr(info, "run_time", np.nan)) if info is not None else np.nan
+    if not solution.found or solution.x is None or not np.all(np.isfinite(solution.x)):
+        return SolveResult("infeasible", None, np.inf, wall, solver_time, "no solution found")
+    residual = problem.residual(solution.x)
+    scale = 1.0 + float(np.max(np.abs(problem.h), initial=0.0))
+    if residual > residual_tol * scale:
+        return SolveResult("residual", None, residual, wall, solver_time,
+                           f"constraint residual {residual:.3g} above {residual_tol * scale:.3g}")
+    return SolveResult("solved", np.asarray(solution.x, dtype=float), residual, wall, solver_time)

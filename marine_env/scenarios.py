@@ -112,8 +112,8 @@ def paper(n_agents: int = 4, **_) -> Scenario:
     """The paper's 4-agent case study: four lanes crossing in a '#' around the centre.
 
     The paper gives no geometry; these numbers are ours. Two agents drive east and west on lanes
-    3 m apart, two north and south; every east-west agent crosses the path of every north-south
-    one (four crossing points at (+-1.5, +-1.5)). Starts are staggered (7 to 10 m from the centre)
+    5 m apart, two north and south; every east-west agent crosses the path of every north-south
+    one (four crossing points at (+-2.5, +-2.5)). Starts are staggered (7 to 10 m from the centre)
     so that the crossings are not symmetric (a symmetric crossing deadlocks a CBF-QP): the
     conflicts are solvable by speed alone, which matters because a turn (tau_r) reaches the
     pairwise barriers only at relative degree 3. Each point of interest lies 4 m beyond the goal on
@@ -121,9 +121,10 @@ def paper(n_agents: int = 4, **_) -> Scenario:
     """
     if n_agents != 4:
         raise ValueError(f"scenario 'paper' has 4 agents, got n_agents={n_agents}")
-    starts = [(-8.0, 1.5), (9.0, -1.5), (-1.5, -7.0), (1.5, 10.0)]
-    goals = [(8.0, 1.5), (-8.0, -1.5), (-1.5, 8.0), (1.5, -8.0)]
-    return _linear_task("paper", starts, goals, t_bar=30.0, safety_distance=1.0)
+    starts = [(-7.0, 2.5), (8.0, -2.5), (-2.5, -9.0), (2.5, 10.0)]
+    goals = [(8.0, 2.5), (-8.0, -2.5), (-2.5, 8.0), (2.5, -8.0)]
+    return _linear_task("paper", starts, goals, t_bar=30.0, safety_distance=1.0,
+                        h_bar_gain=2.0)
 
 
 def head_on(n_agents: int = 2, **_) -> Scenario:

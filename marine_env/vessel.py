@@ -33,7 +33,7 @@ class VesselParams:
     n_r: float = -0.0048
     n_rr: float = -0.0089
     tau_u_max: float = 20.0
-    tau_r_max: float = 1.0
+    tau_r_max: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("m11", "m22", "m33", "tau_u_max", "tau_r_max"):

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 MARGINS = ("paper", "full")
-FALLBACKS = ("brake", "last")
+FALLBACKS = ("relaxed", "brake")
 
 
 def _positive(name: str, value, allow_zero: bool = False) -> None:
@@ -38,8 +38,10 @@ class ShieldConfig:
     - ``sigma``: smoothing of ``|dh/dp|`` in ``h_bar``.
     - ``solver``: any qpsolvers solver name (``piqp`` by default); ``residual_tol`` bounds the
       accepted constraint residual of its answer (checked on every solve).
-    - ``fallback``: ``"brake"`` (surge and yaw rate driven to zero) or ``"last"`` (the last solved
-      action if it still meets every row, else brake).
+    - ``fallback`` when the QP is infeasible or its solve fails: ``"relaxed"`` solves it again
+      without its margins (sampled-data, and in ``"full"`` mode the Lipschitz ones), braking if
+      that fails too; ``"brake"`` brakes at once (surge and yaw rate driven to zero). Either way
+      the step is flagged ``fallback`` and is not ``certified``.
     """
 
     clf: bool = True
@@ -56,7 +58,7 @@ class ShieldConfig:
     sigma: float = 1e-2
     solver: str = "piqp"
     residual_tol: float = 1e-6
-    fallback: str = "brake"
+    fallback: str = "relaxed"
     calibration_samples: int = 8000
     lipschitz_safety: float = 1.5
     seed: int = 0

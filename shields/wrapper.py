@@ -23,6 +23,7 @@ uncertified step may still be safe; it carries no guarantee.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
@@ -115,7 +116,8 @@ class Shield(BaseParallelWrapper):
                     - alpha * pos**g2, v_hat=v_hat, cbf_lg=terms.lg_h_bar,
                     cbf_rhs=-terms.lf_h_bar - terms.push_h_bar - margin,
                     h_bar_hat=terms.h_bar + shift)
-        extra = {"certified_margin": certified_margin, "s": terms.h_bar + l_h_bar * eps}
+        extra = {"certified_margin": certified_margin, "s": terms.h_bar + l_h_bar * eps,
+                 "qp_margin": margin}
         return rows, terms, clf, extra
 
     def filter(self, proposal: np.ndarray, x_hat: np.ndarray | None = None
@@ -131,6 +133,15 @@ class Shield(BaseParallelWrapper):
                            c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
                            c.cbf_gain)
         result: SolveResult = solve(problem, c.solver, c.residual_tol)
+        fallback, status, message = not result.ok, result.status, result.message
+        if not result.ok and c.fallback == "relaxed":
+            relaxed = assemble(replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"]),
+                               proposal, base.action_scale, s, c.action_weight,
+                               c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
+                               c.cbf_gain)
+            second = solve(relaxed, c.solver, c.residual_tol)
+            message = f"{result.message}; relaxed QP: {second.status} {second.message}".strip()
+            result = replace(second, solver_time=second.solver_time + result.solver_time)
         if result.ok:
             applied, d1, dk = unpack(result.z, s)
             applied = np.clip(applied, -1.0, 1.0)
@@ -139,12 +150,12 @@ class Shield(BaseParallelWrapper):
         else:
             applied = braking_action(x_hat)
             d1, dk = np.full(lay.n_agents, np.nan), np.full(lay.n_barriers, np.nan)
-        certified = self._certify(result.ok, x_hat, applied, dk, terms, extra)
+        certified = self._certify(not fallback, x_hat, applied, dk, terms, extra)
         report = StepReport(
             proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk,
             h_hat=barrier_upper_bound(x_hat, base.eps, base.scenario.safety, lay),
-            h_bar_hat=rows.h_bar_hat, v=clf.v, v_hat=rows.v_hat, status=result.status,
-            message=result.message, fallback=not result.ok, certified_barrier=certified,
+            h_bar_hat=rows.h_bar_hat, v=clf.v, v_hat=rows.v_hat, status=status,
+            message=message, fallback=fallback, certified_barrier=certified,
             solve_time=time.perf_counter() - start, solver_time=result.solver_time)
         self.last_report = report
         return applied, report
@@ -163,8 +174,9 @@ class Shield(BaseParallelWrapper):
         inside = barrier_upper_bound(x_hat, eps, base.scenario.safety, lay) <= 0.0
         in_domain = self.domain.contains(x_hat, eps)
         tol = 1e-6 * (1.0 + np.abs(row))
-        return (inside & (s <= 0.0) & (dk >= 0.0) & (dk * dt <= 1.0) & (row <= -dk * s + tol)
-                & in_domain[lay.agent_a] & in_domain[lay.agent_b])
+        with np.errstate(invalid="ignore"):  # inf constants outside the domain: not certified
+                return (inside & (s <= 0.0) & (dk >= 0.0) & (dk * dt <= 1.0)
+                    & (row <= -dk * s + tol) & in_domain[lay.agent_a] & in_domain[lay.agent_b])
 
     # -- the wrapped step ---------------------------------------------------------------------
     def step(self, actions: dict):

@@ -4,7 +4,7 @@ view of scalars under ``info[agent]["shield_<name>"]`` for loggers (e.g. SB3
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -34,6 +34,7 @@ class StepReport:
     certified_barrier: np.ndarray  # (K,) bool
     solve_time: float  # wall time of assembly + solve + checks, s
     solver_time: float  # the solver's own time, s
+    timings: dict = field(default_factory=dict)  # s: rows, assembly, solve, certify, solver, info
 
     def certified_agents(self, layout: BarrierLayout) -> np.ndarray:
         return np.array([bool(self.certified_barrier[idx].all()) for idx in layout.of_agent])

@@ -91,6 +91,8 @@ class Shield(BaseParallelWrapper):
         terms = barrier_terms(x_hat, spec, lay, base.vessel, gamma, self.gain, c.sigma)
         l_h_bar, l_row, rate = self.bounds.per_barrier(lay.kind,
                                                        barrier_radius(x_hat, spec, lay))
+        if eps == 0.0:  # no estimation terms (and no inf * 0 outside the domain)
+            l_h_bar, l_row = np.zeros_like(l_h_bar), np.zeros_like(l_row)
         sampled = 0.5 * rate * base.dt
         certified_margin = l_row * eps + sampled  # rows under which `certified` holds
         if c.margin == "full":
@@ -127,21 +129,23 @@ class Shield(BaseParallelWrapper):
         if self.bounds is None:
             self._calibrate()
         x_hat = base.x_hat if x_hat is None else x_hat
-        start = time.perf_counter()
+        clock = time.perf_counter
+        t0 = clock()
         rows, terms, clf, extra = self.rows(x_hat)
-        problem = assemble(rows, proposal, base.action_scale, s, c.action_weight,
-                           c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
-                           c.cbf_gain)
+        t1 = clock()
+        weights = (c.action_weight, c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
+                   c.cbf_gain)
+        problem = assemble(rows, proposal, base.action_scale, s, *weights)
+        t2 = clock()
         result: SolveResult = solve(problem, c.solver, c.residual_tol)
         fallback, status, message = not result.ok, result.status, result.message
         if not result.ok and c.fallback == "relaxed":
             relaxed = assemble(replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"]),
-                               proposal, base.action_scale, s, c.action_weight,
-                               c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
-                               c.cbf_gain)
+                               proposal, base.action_scale, s, *weights)
             second = solve(relaxed, c.solver, c.residual_tol)
             message = f"{result.message}; relaxed QP: {second.status} {second.message}".strip()
             result = replace(second, solver_time=second.solver_time + result.solver_time)
+        t3 = clock()
         if result.ok:
             applied, d1, dk = unpack(result.z, s)
             applied = np.clip(applied, -1.0, 1.0)
@@ -150,32 +154,33 @@ class Shield(BaseParallelWrapper):
         else:
             applied = braking_action(x_hat)
             d1, dk = np.full(lay.n_agents, np.nan), np.full(lay.n_barriers, np.nan)
-        certified = self._certify(not fallback, x_hat, applied, dk, terms, extra)
+        h_hat = barrier_upper_bound(x_hat, base.eps, base.scenario.safety, lay)
+        certified = self._certify(not fallback, x_hat, applied, dk, terms, extra, h_hat)
+        t4 = clock()
         report = StepReport(
-            proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk,
-            h_hat=barrier_upper_bound(x_hat, base.eps, base.scenario.safety, lay),
+            proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk, h_hat=h_hat,
             h_bar_hat=rows.h_bar_hat, v=clf.v, v_hat=rows.v_hat, status=status,
             message=message, fallback=fallback, certified_barrier=certified,
-            solve_time=time.perf_counter() - start, solver_time=result.solver_time)
+            solve_time=t4 - t0, solver_time=result.solver_time,
+            timings={"rows": t1 - t0, "assembly": t2 - t1, "solve": t3 - t2, "certify": t4 - t3,
+                     "solver": result.solver_time})
         self.last_report = report
         return applied, report
 
-    def _certify(self, ok, x_hat, applied, dk, terms: BarrierTerms, extra) -> np.ndarray:
+    def _certify(self, ok, x_hat, applied, dk, terms: BarrierTerms, extra, h_hat) -> np.ndarray:
         """Per-barrier certificate of the step (module docstring)."""
         base, lay = self._base, self._base.layout
         if not ok:
             return np.zeros(lay.n_barriers, dtype=bool)
-        eps, dt = base.eps, base.dt
         tau = applied * base.action_scale
         tau_ab = np.concatenate([tau[lay.agent_a], tau[lay.agent_b] * lay.has_b[:, None]], axis=1)
         row = (terms.lf_h_bar + np.einsum("kc,kc->k", terms.lg_h_bar, tau_ab)
                + terms.push_h_bar + extra["certified_margin"])
         s = extra["s"]
-        inside = barrier_upper_bound(x_hat, eps, base.scenario.safety, lay) <= 0.0
-        in_domain = self.domain.contains(x_hat, eps)
+        in_domain = self.domain.contains(x_hat, base.eps)
         tol = 1e-6 * (1.0 + np.abs(row))
         with np.errstate(invalid="ignore"):  # inf constants outside the domain: not certified
-                return (inside & (s <= 0.0) & (dk >= 0.0) & (dk * dt <= 1.0)
+            return ((h_hat <= 0.0) & (s <= 0.0) & (dk >= 0.0) & (dk * base.dt <= 1.0)
                     & (row <= -dk * s + tol) & in_domain[lay.agent_a] & in_domain[lay.agent_b])
 
     # -- the wrapped step ---------------------------------------------------------------------
@@ -185,6 +190,8 @@ class Shield(BaseParallelWrapper):
         applied, report = self.filter(proposal)
         observations, rewards, terminations, truncations, infos = self.env.step(
             {a: applied[i] for i, a in enumerate(agents)})
+        start = time.perf_counter()
         for agent, extra in report.agent_infos(agents, self._base.layout).items():
             infos[agent].update(extra)
+        report.timings["info"] = time.perf_counter() - start
         return observations, rewards, terminations, truncations, infos

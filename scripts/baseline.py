@@ -1,0 +1,214 @@
+"""The pure-QP baseline: the paper's case study in its three cases, with the paper's figures.
+
+    python -m scripts.baseline --out results/baseline
+
+Cases (scenario "paper", the shield with a zero proposal, i.e. the paper's min-norm QP):
+``nominal`` (gamma = eps = 0), ``see`` (estimation error eps = 0.5, uniform), ``see_ad`` (eps =
+gamma = 0.5, time-varying current). Writes paths.png, V_M.png, h_M.png, tau_u.png, tau_r.png and
+summary.json; safety is read from the env's true-state info (every sub-step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+import marine_env
+from agents import ZeroPolicy
+from shields import Shield
+
+CASES = {
+    "nominal": {},
+    "see": {"eps": 0.5, "noise": "uniform"},
+    "see_ad": {"eps": 0.5, "noise": "uniform", "gamma": 0.5, "current": "time_varying"},
+}
+LABELS = {"nominal": "nominal", "see": "SEE", "see_ad": "SEE + AD"}
+STYLES = {"nominal": "-", "see": "--", "see_ad": ":"}
+
+
+def run_case(env_kwargs: dict, seed: int = 0, max_time: float | None = None,
+             shield_options: dict | None = None, progress: bool = True) -> dict:
+    """One episode of the pure-QP controller; returns per-step arrays and the shield reports."""
+    env = Shield(marine_env.parallel_env(scenario="paper", max_time=max_time, **env_kwargs),
+                 **(shield_options or {}))
+    observations, _ = env.reset(seed=seed)
+    base = env.unwrapped
+    policy = ZeroPolicy()
+    record = {key: [] for key in ("t", "V", "h_max", "h_ij", "h_R", "h_phi", "nearest", "tau",
+                                  "delta_clf", "status", "fallback", "certified", "solve_time",
+                                  "solver_time")}
+    states = [base.state().reshape(-1, 6)]
+    reach: dict[str, float | None] = {a: None for a in base.possible_agents}
+    steps = int(round(base.max_time / base.dt))
+    for _ in tqdm(range(steps), desc="  steps", leave=False, disable=not progress):
+        observations, _, _, _, infos = env.step(policy.predict(observations, env))
+        states.append(base.state().reshape(-1, 6))
+        rows = [infos[a] for a in base.possible_agents]
+        record["t"].append(rows[0]["t"])
+        record["V"].append([i["V"] for i in rows])
+        record["h_max"].append([i["h_max"] for i in rows])
+        record["h_ij"].append([i["h_ij_max"] for i in rows])
+        record["h_R"].append([i["h_R"] for i in rows])
+        record["h_phi"].append([i["h_phi"] for i in rows])
+        record["nearest"].append([i["nearest_distance"] for i in rows])
+        record["tau"].append([i["shield"]["applied"] * base.action_scale for i in rows])
+        record["delta_clf"].append([i["shield"]["delta"]["clf"] for i in rows])
+        record["certified"].append([i["shield"]["certified"] for i in rows])
+        shield = rows[0]["shield"]
+        record["status"].append(shield["status"])
+        record["fallback"].append(shield["fallback"])
+        record["solve_time"].append(shield["solve_time"])
+        record["solver_time"].append(shield["solver_time"])
+        for a, info in zip(base.possible_agents, rows):
+            if info["goal_reached"] and reach[a] is None:
+                reach[a] = info["goal_time"]
+        if not env.agents:
+            break
+    out = {k: np.asarray(v) for k, v in record.items() if k != "status"}
+    out["status"] = record["status"]
+    out["states"] = np.asarray(states)
+    out["reach"] = reach
+    out["env"] = base
+    return out
+
+
+def summarize(run: dict) -> dict:
+    """The summary.json entry of one case."""
+    env = run["env"]
+    tau_max = env.action_scale
+    tau = np.abs(run["tau"])
+    d1 = run["delta_clf"]
+    failures = int(sum(s != "solved" for s in run["status"]))
+    solve = np.asarray(run["solve_time"]) * 1e6
+    final_v = run["V"][-1]
+    return {
+        "t_bar": env.t_bar,
+        "goal_reach_time": run["reach"],
+        "all_reached_by_t_bar": all(t is not None and t <= env.t_bar
+                                    for t in run["reach"].values()),
+        "final_V": final_v.tolist(),
+        "goal_level": env.scenario.goal_level,
+        "max_true_barrier": float(run["h_max"].max()),
+        "max_true_barrier_by_kind": {"h_ij": float(run["h_ij"].max()),
+                                     "h_R": float(run["h_R"].max()),
+                                     "h_phi": float(run["h_phi"].max())},
+        "min_distance": float(run["nearest"].min()),
+        "max_abs_tau": {"tau_u": float(tau[..., 0].max()), "tau_r": float(tau[..., 1].max())},
+        "tau_bounds": {"tau_u": float(tau_max[0]), "tau_r": float(tau_max[1])},
+        "inputs_within_bounds": bool(np.all(tau <= tau_max * (1 + 1e-9))),
+        "max_delta_1": float(np.nanmax(d1)),
+        "fraction_delta_1_positive": float(np.mean(d1 > 0)),
+        "qp_failures": failures,
+        "fallbacks": int(np.sum(run["fallback"])),
+        "fraction_certified": float(np.mean(run["certified"])),
+        "solve_time_us": {"p50": float(np.percentile(solve, 50)),
+                          "p99": float(np.percentile(solve, 99))},
+        "steps": int(len(run["t"])),
+    }
+
+
+def plot(runs: dict, out: Path) -> list[Path]:
+    """The paper's figures: paths, V_M, h_M, tau_u, tau_r."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    first = next(iter(runs.values()))
+    scenario, tau_max = first["env"].scenario, first["env"].action_scale
+    colors = plt.cm.tab10(np.arange(scenario.n_agents))
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for name, run in runs.items():
+        for i in range(scenario.n_agents):
+            ax.plot(run["states"][:, i, 0], run["states"][:, i, 1], STYLES[name],
+                    color=colors[i], lw=1.4, label=f"{LABELS[name]}" if i == 0 else None)
+    for i in range(scenario.n_agents):
+        ax.add_patch(plt.Circle(scenario.goals[i], np.sqrt(2 * scenario.goal_level),
+                                color=colors[i], alpha=0.5))
+        ax.plot(*scenario.poi[i], "s", color=colors[i], ms=8)
+        ax.plot(*scenario.initial_states[i, :2], "o", color=colors[i], ms=5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("Paths (goal discs, points of interest as squares)")
+    ax.legend()
+    files.append(_save(fig, out / "paths.png"))
+
+    for key, title, ylabel, log in (("V", "$V_M(t) = \\max_i V_i$", "V", True),
+                                    ("h_max", "$h_M(t) = \\max(h_{ij}, h_R, h_\\phi)$ (true state)",
+                                     "h", False)):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for name, run in runs.items():
+            ax.plot(run["t"], run[key].max(axis=1), STYLES[name], label=LABELS[name])
+        if key == "V":
+            ax.axhline(scenario.goal_level, color="k", lw=0.8, label="goal level")
+            ax.axvline(scenario.t_bar, color="r", lw=0.8, label="$\\bar T$")
+        else:
+            ax.axhline(0.0, color="r", lw=0.8)
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.legend()
+        files.append(_save(fig, out / ("V_M.png" if key == "V" else "h_M.png")))
+
+    for j, name in ((0, "tau_u"), (1, "tau_r")):
+        fig, axes = plt.subplots(len(runs), 1, figsize=(7, 2.5 * len(runs)), sharex=True)
+        for ax, (case, run) in zip(np.atleast_1d(axes), runs.items()):
+            for i in range(scenario.n_agents):
+                ax.plot(run["t"], run["tau"][:, i, j], color=colors[i], lw=1, label=f"agent {i}")
+            ax.axhline(tau_max[j], color="k", ls="--", lw=0.8)
+            ax.axhline(-tau_max[j], color="k", ls="--", lw=0.8)
+            ax.set_ylabel(f"${name[:3]}_{name[4]}$ ({'N' if j == 0 else 'N m'})")
+            ax.set_title(LABELS[case])
+        np.atleast_1d(axes)[-1].set_xlabel("t (s)")
+        np.atleast_1d(axes)[0].legend(ncol=4, fontsize=7)
+        files.append(_save(fig, out / f"{name}.png"))
+    return files
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/baseline", help="output folder")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--max-time", type=float, default=None,
+                        help="episode length in s (default: T_bar + 10)")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {}
+    for name in tqdm(args.cases, desc="cases"):
+        runs[name] = run_case(CASES[name], seed=args.seed, max_time=args.max_time)
+    summary = {name: summarize(run) for name, run in runs.items()}
+    summary_path = out / "summary.json"
+    summary_path.write_text(json.dumps(summary, indent=2))
+    files = plot(runs, out) + [summary_path]
+    for name, entry in summary.items():
+        print(f"{name:8s} max true h = {entry['max_true_barrier']:+.3f}  QP failures = "
+              f"{entry['qp_failures']}  fallbacks = {entry['fallbacks']}  all reached by T_bar = "
+              f"{entry['all_reached_by_t_bar']}  reach = {entry['goal_reach_time']}")
+    print("wrote:")
+    for path in files:
+        print(f"  {path}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -12,10 +12,13 @@ from shields.qp import QPProblem
 
 #: Above this many variables the QP is passed to the solver as sparse matrices.
 SPARSE_ABOVE = 120
+#: Solvers that take sparse matrices only.
+SPARSE_ONLY = {"clarabel", "osqp", "scs", "highs"}
 #: Tight tolerances for the solvers that take them (defaults are too loose for a safety filter).
 SOLVER_SETTINGS = {
-    "piqp": {"eps_abs": 1e-9, "eps_rel": 1e-9},
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True},
+    "piqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "eps_duality_gap_abs": 1e-9,
+             "eps_duality_gap_rel": 1e-9, "compute_timings": True},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True},
     "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
 }
 
@@ -45,7 +48,7 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6) 
     if not all(np.all(np.isfinite(a)) for a in arrays):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
-    sparse = problem.structure.n_vars > SPARSE_ABOVE
+    sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
     if sparse:
         import scipy.sparse as sp
 

@@ -115,26 +115,48 @@ def test_adversarial_current_follows_pair_barrier_gradient():
     np.testing.assert_allclose(w[1], [-gamma, 0.0], atol=1e-12)
 
 
+def _numerical_position_gradient(states, sc, layout, barrier, agent, d=1e-6):
+    grad = np.zeros(2)
+    for k in range(2):
+        plus, minus = states.copy(), states.copy()
+        plus[agent, k] += d
+        minus[agent, k] -= d
+        grad[k] = (barrier_values(plus, sc.safety, layout)[barrier]
+                   - barrier_values(minus, sc.safety, layout)[barrier]) / (2 * d)
+    return grad
+
+
 def test_adversarial_current_follows_view_barrier_gradients():
     # Agent 0: far from everything, point of interest 20 m away with R = 10 (h_R = 400 - 100).
-    # Agent 1: looking 90 degrees away from its point of interest (h_phi = (pi/2)^2 - alpha^2).
-    sc, states = _two_agent_scenario((-30.0, 0.0), (30.0, 0.0), 0.0, np.pi / 2,
-                                     (-10.0, 0.0), (33.0, 0.0))
-    layout = BarrierLayout(2)
+    # Agent 1: looking 90 degrees away from its point of interest, which lies on a diagonal
+    # (h_phi = (pi/2)^2 - alpha^2 > 0, its position gradient has two non-zero components).
+    sc, states = _two_agent_scenario((-30.0, 0.0), (30.0, 0.0), 0.0, 3 * np.pi / 4,
+                                     (-10.0, 0.0), (33.0, 3.0))
+    layout = BarrierLayout(2)  # stacked: h_01, h_R[0], h_R[1], h_phi[0], h_phi[1]
     h = barrier_values(states, sc.safety, layout)
     assert np.argmax(h[[0, 1, 3]]) == 1  # agent 0: h_R dominates
-    assert h[4] > max(h[0], h[2])  # agent 1: h_phi dominates
-    w = Current("adversarial", 1.0, sc.safety)(0.0, states)
+    assert np.argmax(h[[0, 2, 4]]) == 2  # agent 1: h_phi dominates
+    gamma = 0.9
+    w = Current("adversarial", gamma, sc.safety)(0.0, states)
     # h_R gradient 2 (p - c) points away from the point of interest: (-1, 0)
-    np.testing.assert_allclose(w[0], [-1.0, 0.0], atol=1e-12)
-    # h_phi = e^2 - alpha^2 with e = bearing - psi = -pi/2; d bearing / d p = (dy, -dx) / rho^2
-    # with (dx, dy) = c - p = (3, 0): gradient 2 e (0, -3)/9 -> direction (0, +1)
-    np.testing.assert_allclose(w[1], [0.0, 1.0], atol=1e-12)
-    # finite-difference check of the same direction on the true barrier
-    d = 1e-6
-    moved = states.copy()
-    moved[1, :2] += d * w[1]
-    assert barrier_values(moved, sc.safety, layout)[4] > h[4]
+    np.testing.assert_allclose(w[0], [-gamma, 0.0], atol=1e-12)
+    # h_phi = e^2 - alpha^2, e = bearing - psi = -pi/2, d bearing / d p = (dy, -dx) / rho^2 with
+    # (dx, dy) = c - p = (3, 3): gradient 2 e (3, -3) / 18, direction (-1, 1) / sqrt(2)
+    np.testing.assert_allclose(w[1], gamma * np.array([-1.0, 1.0]) / np.sqrt(2), atol=1e-12)
+    for agent, barrier in ((0, 1), (1, 4)):  # and the finite-difference gradient agrees
+        g = _numerical_position_gradient(states, sc, layout, barrier, agent)
+        np.testing.assert_allclose(w[agent], gamma * g / np.linalg.norm(g), atol=1e-6)
+
+
+def test_adversarial_current_pair_gradient_finite_difference():
+    sc, states = _two_agent_scenario((0.0, 0.0), (0.4, 0.3), 0.3, 1.0, (0.0, 3.0), (0.6, 3.0))
+    layout = BarrierLayout(2)
+    h = barrier_values(states, sc.safety, layout)
+    assert np.argmax(h) == 0
+    w = Current("adversarial", 0.5, sc.safety)(0.0, states)
+    for agent in (0, 1):
+        g = _numerical_position_gradient(states, sc, layout, 0, agent)
+        np.testing.assert_allclose(w[agent], 0.5 * g / np.linalg.norm(g), atol=1e-6)
 
 
 def test_adversarial_noise_hides_the_critical_barrier():

@@ -26,7 +26,7 @@ def _assert_identical(a, b, path="") -> None:
             _assert_identical(a[k], b[k], f"{path}.{k}")
     elif isinstance(a, (list, tuple)):
         assert len(a) == len(b), path
-        for k, (x, y) in enumerate(zip(a, b)):
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
             _assert_identical(x, y, f"{path}[{k}]")
     elif isinstance(a, np.ndarray):
         assert a.dtype == b.dtype and a.shape == b.shape, path
@@ -57,7 +57,7 @@ def test_same_seed_same_actions_bit_identical(scenario, current, noise):
     steps = 0
     while envs[0].agents:
         outs = []
-        for env, rng in zip(envs, act_rngs):
+        for env, rng in zip(envs, act_rngs, strict=True):
             actions = {a: rng.uniform(-1.2, 1.2, 2).astype(np.float32) for a in env.agents}
             outs.append(env.step(actions))
         _assert_identical(outs[0], outs[1], f"step {steps}")
@@ -416,3 +416,32 @@ def test_render_without_mode_returns_none():
     env.reset(seed=0)
     with pytest.warns(UserWarning):
         assert env.render() is None
+
+
+# BUG (marine_env/env.py reset(), line 147; marine_env/render.py Renderer.trails, lines 22 and
+# 46): reset() keeps the Renderer, whose per-agent trails are only ever appended to, so every
+# frame of a new episode also draws the previous episode's trails (record_episode twice on one
+# env records the first episode's paths into the second GIF). Expected: the first frame after
+# reset(seed=s) is the same as on a fresh env (env.close() then reset() does give it).
+def test_render_after_reset_forgets_previous_episode():
+    def fresh_frame():
+        env = marine_env.parallel_env(render_mode="rgb_array", max_time=1.0)
+        env.reset(seed=0)
+        frame = env.render()
+        env.close()
+        return frame
+
+    reference = fresh_frame()
+    assert np.array_equal(reference, fresh_frame())  # rendering itself is deterministic
+    env = marine_env.parallel_env(render_mode="rgb_array", max_time=1.0)
+    env.reset(seed=0)
+    env.render()
+    for _ in range(5):
+        env.step({a: np.array([1.0, 0.5]) for a in env.agents})
+        env.render()
+    env.reset(seed=0)
+    frame = env.render()
+    env.close()
+    differing = int(np.any(frame != reference, axis=2).sum())
+    assert differing == 0, (f"BUG: first frame after reset differs from a fresh env's in "
+                            f"{differing} pixels (previous episode's trails still drawn)")

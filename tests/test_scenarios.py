@@ -142,3 +142,39 @@ def test_make_scenario_unknown_name_raises():
 
     with pytest.raises(ValueError, match="nope"):
         make_scenario("nope", 4, np.random.default_rng(0), DEFAULT_VESSEL, 0.0)
+
+
+# BUG (marine_env/scenarios.py, Scenario.__post_init__, lines ~50-66): the array fields are only
+# shape-checked; NaN/inf in initial_states, goals or poi are accepted silently (the scalar fields
+# are checked for finiteness). Expected: ValueError naming the field.
+@pytest.mark.parametrize("field", ["initial_states", "goals", "poi"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_scenario_rejects_non_finite_arrays(field, bad):
+    sc = _build("head_on")
+    value = np.array(getattr(sc, field))
+    value[1, 0] = bad
+    try:
+        dataclasses.replace(sc, **{field: value})
+    except ValueError as err:
+        assert field in str(err)
+    else:
+        pytest.fail(f"BUG: Scenario accepted {field} containing {bad} (expected ValueError "
+                    f"naming Scenario.{field})")
+
+
+# BUG (marine_env/scenarios.py, Scenario.__post_init__): a 0-d initial_states raises IndexError
+# (``self.initial_states.shape[0]``) and a non-numeric scalar field raises numpy's TypeError
+# from ``np.isfinite``, neither naming the field. Expected: ValueError naming the field.
+@pytest.mark.parametrize("field,value", [("initial_states", 5.0), ("fov_radius", "22"),
+                                         ("t_bar", None)])
+def test_scenario_bad_kind_raises_value_error(field, value):
+    sc = _build("head_on")
+    try:
+        dataclasses.replace(sc, **{field: value})
+    except ValueError as err:
+        assert field in str(err)
+    except Exception as err:  # noqa: BLE001 - the bug: any other exception type
+        pytest.fail(f"BUG: Scenario({field}={value!r}) raised {type(err).__name__}: {err} "
+                    f"(expected ValueError naming Scenario.{field})")
+    else:
+        pytest.fail(f"BUG: Scenario accepted {field}={value!r}")

@@ -210,3 +210,19 @@ def test_terminal_speeds_balance_drag():
     assert u > 0 and r > 0
     assert p.x_u * u + p.x_uu * u * u + p.tau_u_max == pytest.approx(0.0, abs=1e-9)
     assert p.n_r * r + p.n_rr * r * r + p.tau_r_max == pytest.approx(0.0, abs=1e-9)
+
+
+# BUG (marine_env/vessel.py, VesselParams.__post_init__, lines ~38-47): a non-numeric value makes
+# ``np.isfinite`` raise numpy's TypeError, which does not name the field. Expected: ValueError
+# naming the field, like every other bad value.
+@pytest.mark.parametrize("field,value", [("m11", "5.5"), ("x_u", None)])
+def test_vessel_params_non_numeric_raises_value_error(field, value):
+    try:
+        VesselParams(**{field: value})
+    except ValueError as err:
+        assert field in str(err)
+    except Exception as err:  # noqa: BLE001 - the bug: any other exception type
+        pytest.fail(f"BUG: VesselParams({field}={value!r}) raised {type(err).__name__}: {err} "
+                    f"(expected ValueError naming VesselParams.{field})")
+    else:
+        pytest.fail(f"BUG: VesselParams accepted {field}={value!r}")

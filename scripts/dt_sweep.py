@@ -1,0 +1,82 @@
+"""Worst true barrier value against the control period dt, with and without the shield's
+sampled-data margin.
+
+    python -m scripts.dt_sweep --out results/dt_sweep
+
+Runs, for each dt, the paper scenario under the pure QP and the head-on scenario under the nominal
+go-to-goal proposal (which drives the two vehicles at each other), and records the largest true
+value of every barrier over all integration sub-steps (sub-steps of at most 25 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+import marine_env
+from agents import NominalPolicy, ZeroPolicy
+from shields import Shield
+
+SETTINGS = (("paper", ZeroPolicy), ("head_on", NominalPolicy))
+
+
+def worst_barriers(scenario: str, policy, dt: float, sampled_data: bool, seed: int = 0,
+                   max_time: float | None = None) -> dict:
+    """Largest true h (overall and per kind), fallbacks and certified fraction of one episode."""
+    n = 4 if scenario == "paper" else 2
+    env = Shield(marine_env.parallel_env(scenario=scenario, n_agents=n, dt=dt,
+                                         substeps=max(1, math.ceil(dt / 0.025 - 1e-9)),
+                                         max_time=max_time), sampled_data=sampled_data)
+    observations, _ = env.reset(seed=seed)
+    worst = {"h_max": -np.inf, "h_ij": -np.inf, "h_R": -np.inf, "h_phi": -np.inf}
+    fallbacks, certified, steps = 0, 0, 0
+    while env.agents:
+        observations, _, _, _, infos = env.step(policy.predict(observations, env))
+        steps += 1
+        for info in infos.values():
+            worst["h_max"] = max(worst["h_max"], info["h_max"])
+            worst["h_ij"] = max(worst["h_ij"], info["h_ij_max"])
+            worst["h_R"] = max(worst["h_R"], info["h_R"])
+            worst["h_phi"] = max(worst["h_phi"], info["h_phi"])
+            certified += info["shield"]["certified"]
+        fallbacks += next(iter(infos.values()))["shield"]["fallback"]
+    return {**worst, "fallbacks": fallbacks, "certified_fraction": certified / (steps * n),
+            "steps": steps}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/dt_sweep")
+    parser.add_argument("--dts", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.4])
+    parser.add_argument("--max-time", type=float, default=None)
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    jobs = [(dt, margin, name, policy) for dt in args.dts for margin in (True, False)
+            for name, policy in SETTINGS]
+    for dt, margin, name, policy in tqdm(jobs, desc="dt sweep"):
+        row = worst_barriers(name, policy(), dt, margin, max_time=args.max_time)
+        results.append({"dt": dt, "sampled_data_margin": margin, "scenario": name, **row})
+    lines = ["| dt (s) | margin | scenario | worst h_ij | worst h_R | worst h_phi | fallbacks "
+             "| certified |", "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r['dt']:g} | {'on' if r['sampled_data_margin'] else 'off'} | "
+                     f"{r['scenario']} | {r['h_ij']:+.3f} | {r['h_R']:+.1f} | {r['h_phi']:+.3f} | "
+                     f"{r['fallbacks']} | {r['certified_fraction']:.2f} |")
+    table = "\n".join(lines)
+    print(table)
+    json_path, md_path = out / "dt_sweep.json", out / "dt_sweep.md"
+    json_path.write_text(json.dumps(results, indent=2))
+    md_path.write_text(table + "\n")
+    print(f"wrote:\n  {json_path}\n  {md_path}")
+    return {"results": results, "table": table}
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""The robust margins bound what they claim, on fresh samples of the eps-ball and of the domain."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marine_env.safety import BarrierLayout, barrier_upper_bound, barrier_values
+from marine_env.vessel import DEFAULT_VESSEL, derivative
+from shields.lipschitz import SafetyDomain, barrier_radius, calibrate, row_value, sample_domain
+from shields.rd2 import barrier_terms
+
+import marine_env
+
+GAMMA, GAIN, SIGMA, EPS, DT = 0.5, 2.0, 1e-2, 0.1, 0.05
+
+
+@pytest.fixture(scope="module")
+def setup():
+    spec = marine_env.parallel_env().scenario.safety
+    domain = SafetyDomain.for_vessel(DEFAULT_VESSEL)
+    bounds = calibrate(spec, DEFAULT_VESSEL, GAMMA, GAIN, SIGMA, domain, 8000, 0, 1.5, EPS, DT)
+    return spec, domain, bounds
+
+
+def ball_samples(states: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
+    """A point of each agent's eps-ball (6-D), on its surface half of the time."""
+    direction = rng.standard_normal(states.shape)
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    radius = eps * np.where(rng.uniform(size=(len(states), 1)) < 0.5, 1.0,
+                            rng.uniform(size=(len(states), 1)) ** (1 / 6))
+    return states + radius * direction
+
+
+def test_value_upper_bound_holds_on_the_ball():
+    rng = np.random.default_rng(3)
+    env = marine_env.parallel_env(scenario="random", n_agents=6)
+    env.reset(seed=3)
+    spec, layout = env.scenario.safety, env.layout
+    for trial in range(300):
+        x_hat = env.scenario.initial_states + rng.normal(0, 3, (6, 6)) * [1, 1, 1, 0.3, 0.3, 0.3]
+        eps = rng.uniform(0.05, 0.8)
+        bound = barrier_upper_bound(x_hat, eps, spec, layout)
+        for _ in range(5):
+            true = barrier_values(ball_samples(x_hat, eps, rng), spec, layout)
+            assert np.all(true <= bound + 1e-9), trial
+
+
+def test_calibrated_constants_bound_fresh_samples(setup):
+    """|h_bar(x) - h_bar(x_hat)| <= l_h_bar eps and |r(x) - r(x_hat)| <= l_row eps on the ball."""
+    spec, domain, bounds = setup
+    rng = np.random.default_rng(99)  # not the calibration seed
+    states, layout, sampled = sample_domain(spec, domain, 3000, rng)
+    tau = DEFAULT_VESSEL.tau_max * rng.uniform(-1, 1, size=(states.shape[0], 2))
+    perturbed = ball_samples(states, EPS, rng)
+    # stay inside D: the constants are declared on D only
+    keep_agents = domain.contains(perturbed, 0.0) & domain.contains(states, 0.0)
+    keep = keep_agents[layout.agent_a] & keep_agents[layout.agent_b]
+    l_h_bar, l_row, _ = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout))
+    args = (sampled, layout, DEFAULT_VESSEL, GAMMA, GAIN, SIGMA)
+    h_bar_x = barrier_terms(perturbed, *args).h_bar
+    h_bar_hat = barrier_terms(states, *args).h_bar
+    r_x = row_value(perturbed, tau, *args)
+    r_hat = row_value(states, tau, *args)
+    finite = np.isfinite(l_row) & keep
+    assert finite.sum() > 0.8 * layout.n_barriers * 0.5
+    assert np.all(np.abs(h_bar_x - h_bar_hat)[finite] <= l_h_bar[finite] * EPS)
+    assert np.all(np.abs(r_x - r_hat)[finite] <= l_row[finite] * EPS)
+
+
+def test_sampled_data_rate_bounds_the_row_along_the_motion(setup):
+    spec, domain, bounds = setup
+    rng = np.random.default_rng(5)
+    states, layout, sampled = sample_domain(spec, domain, 2000, rng)
+    tau = DEFAULT_VESSEL.tau_max * rng.choice([-1.0, 1.0], size=(states.shape[0], 2))
+    angle = rng.uniform(-np.pi, np.pi, states.shape[0])
+    current = GAMMA * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    args = (sampled, layout, DEFAULT_VESSEL, GAMMA, GAIN, SIGMA)
+    # integrate 10 ms with Euler and compare the change of r with rate * time
+    h = 1e-3
+    x = states.copy()
+    r0 = row_value(states, tau, *args)
+    for _ in range(10):
+        x = x + h * derivative(x, tau, current, DEFAULT_VESSEL)
+    _, _, rate = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout))
+    finite = np.isfinite(rate)
+    change = np.abs(row_value(x, tau, *args) - r0)
+    assert np.all(change[finite] <= rate[finite] * 10 * h * 1.05)
+
+
+def test_outside_the_domain_nothing_is_bounded(setup):
+    _, _, bounds = setup
+    kind = np.array([0, 1, 2])
+    l_h_bar, l_row, rate = bounds.per_barrier(kind, np.array([1e3, 1e3, 1e3]))
+    assert np.all(np.isinf(l_h_bar)) and np.all(np.isinf(l_row)) and np.all(np.isinf(rate))
+    layout = BarrierLayout(2)
+    assert layout.n_barriers == 5

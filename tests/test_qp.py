@@ -1,0 +1,149 @@
+"""The QP: a hand-solvable instance, the box, Theorem 1(i) feasibility, failures and fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import marine_env
+from marine_env.safety import BarrierLayout
+from shields import Shield
+from shields.qp import QPStructure, Rows, assemble, unpack
+from shields.solver import solve
+
+
+def one_agent_rows(**overrides) -> Rows:
+    """One agent, no pairs: rows for h_R and h_phi and one CLF row, all inactive by default."""
+    base = dict(clf_lg=np.zeros((1, 2)), clf_rhs=np.array([1.0]), v_hat=np.array([1.0]),
+                cbf_lg=np.zeros((2, 4)), cbf_rhs=np.array([1.0, 1.0]),
+                h_bar_hat=np.array([-1.0, -1.0]))
+    base.update(overrides)
+    return Rows(**base)
+
+
+def test_hand_solvable_instance():
+    """min 1/2 |a - a_p|^2 s.t. a_u <= 0.25 (one CBF row, fixed gain): a = (0.25, a_p_r)."""
+    structure = QPStructure(BarrierLayout(1), clf=False, slack_gain=False)
+    tau_max = np.array([20.0, 3.0])
+    rows = one_agent_rows(cbf_lg=np.array([[1.0 / 20.0, 0, 0, 0], [0, 0, 0, 0]]),
+                          cbf_rhs=np.array([0.25 - 2.0, 1.0]))  # - gain * h_bar_hat adds +2
+    problem = assemble(rows, np.array([[0.9, -0.3]]), tau_max, structure, 1.0, 1.0, 0.0, 1.0,
+                       cbf_gain=2.0)
+    result = solve(problem)
+    assert result.ok
+    actions, _, _ = unpack(result.z, structure)
+    np.testing.assert_allclose(actions, [[0.25, -0.3]], atol=1e-7)
+
+
+def test_clf_slack_optimum():
+    """With no control authority the CLF slack solves w delta + q = 0 unless the row binds:
+    row -V_hat delta <= rhs with V_hat = 2, rhs = -4 forces delta >= 2."""
+    structure = QPStructure(BarrierLayout(1), clf=True, slack_gain=True)
+    rows = one_agent_rows(clf_rhs=np.array([-4.0]), v_hat=np.array([2.0]))
+    problem = assemble(rows, np.zeros((1, 2)), np.array([20.0, 3.0]), structure, 1.0, 10.0, 1.0,
+                       1.0, 1.0)
+    result = solve(problem)
+    assert result.ok
+    _, d1, dk = unpack(result.z, structure)
+    assert d1[0] == pytest.approx(2.0, abs=1e-7)
+    # weakly active bound (zero multiplier): interior-point answers sit ~sqrt(tol) inside it
+    np.testing.assert_allclose(dk, 0.0, atol=1e-3)
+    assert np.all(dk >= 0)
+    rows = one_agent_rows(clf_rhs=np.array([10.0]), v_hat=np.array([2.0]))  # row slack
+    problem = assemble(rows, np.zeros((1, 2)), np.array([20.0, 3.0]), structure, 1.0, 10.0, 1.0,
+                       1.0, 1.0)
+    _, d1, _ = unpack(solve(problem).z, structure)
+    assert d1[0] == pytest.approx(-0.1, abs=1e-7)  # argmin 5 d^2 + d
+
+
+def test_solution_inside_box_for_outside_proposals():
+    env = Shield(marine_env.parallel_env())
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        applied, report = env.filter(rng.uniform(-5, 5, (4, 2)))
+        assert report.status == "solved"
+        assert np.all(np.abs(applied) <= 1.0)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_theorem_1_feasible_inside_the_sets(seed):
+    """QP feasible at random estimates strictly inside every estimated safe set
+    (h_bar_hat < 0) and outside the goal set (V_hat > 0)."""
+    rng = np.random.default_rng(seed)
+    env = Shield(marine_env.parallel_env(scenario="random", n_agents=4, gamma=0.3, eps=0.1),
+                 sampled_data=bool(seed % 2))
+    env.reset(seed=seed)
+    tried = 0
+    while tried < 5:
+        x_hat = env.unwrapped.scenario.initial_states.copy()
+        x_hat[:, 0:2] += rng.normal(0, 1.0, (4, 2))
+        x_hat[:, 2] += rng.normal(0, 0.2, 4)
+        x_hat[:, 3:6] = rng.normal(0, 0.2, (4, 3))
+        rows, *_ = env.rows(x_hat)
+        if np.all(rows.h_bar_hat < 0) and np.all(rows.v_hat > 0):
+            tried += 1
+            _, report = env.filter(rng.uniform(-1, 1, (4, 2)), x_hat=x_hat)
+            assert report.status == "solved", report.message
+
+
+def test_forced_infeasible_takes_the_fallback_and_flags_it():
+    """Fixed class-K gain and an estimate outside a view set: no action can satisfy it."""
+    env = Shield(marine_env.parallel_env(), slack_gain=False, fallback="brake")
+    env.reset(seed=0)
+    x_hat = env.unwrapped.x_hat
+    x_hat[0, 2] += 2.5  # vessel 0 looks far away from its point of interest
+    x_hat[0, 5] = 1.0  # and turns further away
+    applied, report = env.filter(np.zeros((4, 2)), x_hat=x_hat)
+    assert report.status == "infeasible"
+    assert report.fallback and not report.certified_agents(env.unwrapped.layout).any()
+    np.testing.assert_allclose(applied[0], [0.0, -1.0])  # brake: oppose the yaw rate
+
+
+def test_nan_estimate_never_crashes_and_brakes():
+    env = Shield(marine_env.parallel_env())
+    env.reset(seed=0)
+    x_hat = env.unwrapped.x_hat
+    x_hat[1, 3] = np.nan
+    applied, report = env.filter(np.zeros((4, 2)), x_hat=x_hat)
+    assert report.status == "nan_input" and report.fallback
+    assert np.all(np.isfinite(applied)) and np.all(np.abs(applied) <= 1)
+
+
+def test_residual_check_rejects_a_loose_solver_answer(monkeypatch):
+    """A solver whose answer violates a row is caught and reported, never applied."""
+    import qpsolvers
+
+    real = qpsolvers.solve_problem
+
+    def sloppy(problem, solver, **kwargs):
+        solution = real(problem, solver, **kwargs)
+        solution.x = solution.x + 0.5  # off by 0.5, like OSQP at default tolerance here
+        return solution
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", sloppy)
+    env = Shield(marine_env.parallel_env(), fallback="brake")
+    env.reset(seed=0)
+    _, report = env.filter(np.ones((4, 2)))
+    assert report.status == "residual" and report.fallback
+
+
+def test_solver_exception_is_reported():
+    env = Shield(marine_env.parallel_env(), solver="no_such_solver", fallback="brake")
+    env.reset(seed=0)
+    _, report = env.filter(np.zeros((4, 2)))
+    assert report.status == "solver_error" and report.fallback and "no_such_solver" in \
+        report.message
+
+
+def test_other_solvers_agree_with_piqp():
+    env = Shield(marine_env.parallel_env())
+    env.reset(seed=0)
+    proposal = np.random.default_rng(1).uniform(-1, 1, (4, 2))
+    reference, _ = env.filter(proposal)
+    for name in ("clarabel", "osqp"):
+        other = Shield(marine_env.parallel_env(), solver=name)
+        other.reset(seed=0)
+        applied, report = other.filter(proposal)
+        assert report.status == "solved", (name, report.message)
+        np.testing.assert_allclose(applied, reference, atol=1e-4)

@@ -158,6 +158,8 @@ class MarineVehiclesEnv(ParallelEnv):
         self._spec = spec
         self._states = self.scenario.initial_states.copy()
         self._step_count = 0
+        if self._renderer is not None:
+            self._renderer.reset(self.scenario)
         self._steps_total = int(round(self.max_time / self.dt))
         self._goal_time = np.full(self.config.n_agents, np.nan)
         self._dist = self._goal_distance(self._states)

@@ -24,6 +24,10 @@ class Renderer:
             plt.ion()
             plt.show(block=False)
 
+    def reset(self, scenario) -> None:
+        """Forget the trails of the previous episode."""
+        self.trails = [[] for _ in range(scenario.n_agents)]
+
     def draw(self, states, t, current_here, current_fn, scenario) -> np.ndarray:
         from matplotlib.patches import Circle, Polygon, Wedge
 

@@ -14,10 +14,20 @@ from marine_env.safety import BarrierLayout, SafetySpec, barrier_values, first_l
 from marine_env.vessel import PSI, STATE_DIM, VesselParams
 
 
-def _frozen(array) -> np.ndarray:
-    out = np.array(array, dtype=np.float64)
+def _frozen(name: str, array) -> np.ndarray:
+    try:
+        out = np.array(array, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"Scenario.{name}={array!r}: expected an array of numbers") from err
+    if out.ndim != 2 or not np.all(np.isfinite(out)):
+        raise ValueError(f"Scenario.{name}: expected a finite 2-D array, got shape {out.shape}"
+                         f"{'' if np.all(np.isfinite(out)) else ' with NaN or inf'}")
     out.setflags(write=False)
     return out
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -44,9 +54,8 @@ class Scenario:
     arena: float = 14.0  # half-width of the square shown and sampled
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "initial_states", _frozen(self.initial_states))
-        object.__setattr__(self, "goals", _frozen(self.goals))
-        object.__setattr__(self, "poi", _frozen(self.poi))
+        for name in ("initial_states", "goals", "poi"):
+            object.__setattr__(self, name, _frozen(name, getattr(self, name)))
         n = self.initial_states.shape[0]
         if self.initial_states.shape != (n, STATE_DIM) or n < 1:
             raise ValueError(f"Scenario.initial_states shape {self.initial_states.shape}: "
@@ -58,9 +67,9 @@ class Scenario:
         for name in ("fov_radius", "safety_distance", "t_bar", "goal_level", "c1", "c2",
                      "goal_blend_radius", "h_bar_gain", "arena"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
+            if not (_is_number(value) and np.isfinite(value) and value > 0):
                 raise ValueError(f"Scenario.{name}={value!r}: expected a finite value > 0")
-        if not 0 < self.fov_half_angle < np.pi:
+        if not (_is_number(self.fov_half_angle) and 0 < self.fov_half_angle < np.pi):
             raise ValueError(f"Scenario.fov_half_angle={self.fov_half_angle!r}: "
                              "expected a value in (0, pi)")
 

@@ -20,9 +20,10 @@ order, so that machine noise lands on all of them alike.
   its rows re-computed untimed with ``shield.rows(x_hat)``; only the parameter update and
   ``problem.solve`` are timed, and the solution is compared with the shield's.
 
-piqp reports no run time unless its ``compute_timings`` setting is on, which
-``shields.solver.SOLVER_SETTINGS`` leaves off; this script turns it on in its own process (no
-file is changed; ``--no-solver-timings`` keeps the shield as it is, the solver figures are then 0).
+piqp reports no run time unless its ``compute_timings`` setting is on: where
+``shields.solver.SOLVER_SETTINGS["piqp"]`` lacks it, this script turns it on in its own process
+(no file is changed; ``--no-solver-timings`` keeps the shield's settings as they are). cvxpy's PIQP
+gets the shield's piqp settings, so both solve to the same tolerances.
 
 Targets (medians): at N = 4, filter (``report.solve_time``) <= 200 us, shielded step <= 3x the
 unshielded step, cvxpy / filter >= 20, filter / piqp's own time <= 3; at N = 64, shielded step
@@ -194,11 +195,24 @@ def _run_stepper(case: Case, count: int, timed: bool) -> None:
 
 
 # -- the cvxpy formulation -------------------------------------------------------------------
-CVXPY_SOLVER_OPTS = {
+CVXPY_SOLVER_OPTS = {  # used where shields.solver.SOLVER_SETTINGS has none for the solver
     "PIQP": {"eps_abs": 1e-9, "eps_rel": 1e-9, "compute_timings": True},
     "CLARABEL": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
     "OSQP": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True},
 }
+
+
+def _cvxpy_opts(solver: str) -> dict:
+    """The shield's settings of the same solver (same tolerances), else ours."""
+    try:
+        from shields.solver import SOLVER_SETTINGS
+
+        opts = dict(SOLVER_SETTINGS.get(solver.lower()) or CVXPY_SOLVER_OPTS.get(solver, {}))
+    except ImportError:
+        opts = dict(CVXPY_SOLVER_OPTS.get(solver, {}))
+    if solver == "PIQP":
+        opts["compute_timings"] = True  # solver_stats.solve_time
+    return opts
 
 
 def _installed() -> list[str]:
@@ -235,7 +249,7 @@ class CvxpyQP:
         lay = s.layout
         n, k = lay.n_agents, lay.n_barriers
         self.structure, self.solver = s, solver
-        self.opts = CVXPY_SOLVER_OPTS.get(solver, {})
+        self.opts = _cvxpy_opts(solver)
         pair = np.flatnonzero(lay.has_b)
         single = np.flatnonzero(~lay.has_b)
         self.pair, self.single = pair, single
@@ -709,7 +723,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="seed of scenarios and proposals")
     p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy comparison")
     p.add_argument("--no-solver-timings", action="store_true",
-                   help="leave piqp's compute_timings off (report.solver_time is then 0)")
+                   help="keep the shield's piqp settings as they are, even without "
+                        "compute_timings (report.solver_time is then 0)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     p.add_argument("--strict", action="store_true", help="exit with status 1 if a target fails")
     args = p.parse_args(argv)
@@ -843,8 +858,8 @@ def main(argv: list[str] | None = None) -> int:
                       "installed_solvers": None if args.no_cvxpy else _installed(),
                       "formulation": CvxpyQP.__doc__.strip() if cvx_solver else None,
                       "timed": "Parameter.value assignments + problem.solve(solver=cp.PIQP, "
-                               "eps_abs=eps_rel=1e-9, compute_timings=True); rows and assembly "
-                               "used to fill the parameters are computed untimed",
+                               "**the shield's piqp settings); rows and assembly used to fill "
+                               "the parameters are computed untimed",
                       "qps": "the shield's own (x_hat, proposal) of solved, non-fallback steps, "
                              "in order, wrapping around when used up"},
             "total_wall_s": wall,

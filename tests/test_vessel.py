@@ -27,17 +27,10 @@ from marine_env.vessel import (
 RK4_VS_REFERENCE_TOL = 1e-6
 
 
-def _kernel_args(n_agents: int, spec_scenario=None):
-    """Geometry arrays the kernel needs (barrier bookkeeping only; irrelevant for the currents
-    tested here, which do not depend on it)."""
+def _kernel_args(n_agents: int):
+    """Barrier bookkeeping the kernel also fills (irrelevant for the currents tested here)."""
     layout = BarrierLayout(n_agents)
-    if spec_scenario is None:
-        poi = np.zeros((n_agents, 2))
-        geo = np.concatenate([[1.0, 22.0, np.pi / 3], poi.ravel()])
-    else:
-        spec = spec_scenario.safety
-        geo = np.concatenate([[spec.safety_distance, spec.fov_radius, spec.fov_half_angle],
-                              np.ravel(spec.poi)])
+    geo = np.concatenate([[1.0, 22.0, np.pi / 3], np.zeros(2 * n_agents)])
     worst = np.full(layout.n_barriers, -np.inf)
     return layout, geo, worst
 

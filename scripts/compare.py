@@ -1,0 +1,411 @@
+"""Benchmark: every policy unshielded against the same policy through the shield, on true-state
+metrics, over the same seeded episodes.
+
+Policies: ``random`` (uniform in the box, reseeded per episode), ``nominal`` (go-to-goal from
+the observation) and, with ``--model PATH``, a trained SB3 model (``agents.sb3``). Modes:
+``none`` (the bare env), ``shield`` (``Shield(env)``, the default robust CBF-FxT-CLF QP) and with
+``--safety-filter`` also ``filter`` (``Shield(env, clf=False)``, the pure safety filter RL
+trains under). Every (policy, mode) runs the same episodes: episode ``k`` is ``reset(seed=seed
++ k)``, so every cell sees the same scenarios, currents and noise draws.
+
+Per episode (true state, from the env's info): any collision, any FOV violation (any agent, any
+step), the worst barrier value ``max_t max_i h_max`` (``<= 0`` is safe; minus it is the
+smallest margin), the fraction of agents whose first arrival ``goal_time <= T_bar``, their mean
+arrival time, the mean per-agent return; and from ``info[agent]['shield']`` the mean
+intervention ``|a_applied - a_proposed|``, the fraction of agent-steps with ``delta_clf > 0``
+(the CLF row relaxed), the steps with a fallback, the fraction of agent-steps certified, the
+shield's solve time per step; plus env steps per second (policy + shield + physics).
+
+Usage::
+
+    python -m scripts.compare --out results/compare                       # 20 episodes
+    python -m scripts.compare --model results/rl/ppo_shielded.zip --safety-filter
+    python -m scripts.compare --current adversarial --gamma 0.5 --noise uniform --eps 0.2
+    python -m scripts.compare --quick --out /tmp/compare                 # smoke run
+
+Writes ``<out>/compare.json`` (setup, aggregates, per-episode records), ``<out>/compare.csv``
+(one row per policy and mode) and ``<out>/compare.png`` (bar chart).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+MODES = {"none": None, "shield": {}, "filter": {"clf": False}}
+MODE_LABELS = {"none": "unshielded", "shield": "Shield(env)", "filter": "Shield(env, clf=False)"}
+
+
+@dataclass
+class Episode:
+    """True-state and shield metrics of one episode."""
+
+    policy: str
+    mode: str
+    seed: int
+    steps: int = 0
+    wall_s: float = 0.0
+    reset_s: float = 0.0
+    t_bar: float = float("nan")
+    collision: bool = False
+    fov_violation: bool = False
+    worst_h: float = -math.inf
+    min_distance: float = math.inf
+    reach_rate: float = 0.0
+    reach_times: list = field(default_factory=list)
+    mean_return: float = 0.0
+    intervention: float = float("nan")
+    delta_clf_active: float = float("nan")
+    fallback_steps: int = 0
+    certified: float = float("nan")
+    solve_times: list = field(default_factory=list)
+
+    @property
+    def violation(self) -> bool:
+        return self.collision or self.fov_violation
+
+
+# -- policies and envs ----------------------------------------------------------------------
+class _Reseeded:
+    """A policy factory: ``make(seed)`` gives the policy for the episode of that seed."""
+
+    def __init__(self, factory) -> None:
+        self.factory = factory
+
+    def make(self, seed: int):
+        return self.factory(seed)
+
+
+def build_policies(names: list[str], model: str | None) -> dict[str, _Reseeded]:
+    from agents import NominalPolicy, RandomPolicy
+
+    out = {}
+    for name in names:
+        if name == "random":
+            out[name] = _Reseeded(lambda seed: RandomPolicy(seed=10_000 + seed))
+        elif name == "nominal":
+            nominal = NominalPolicy()
+            out[name] = _Reseeded(lambda seed, p=nominal: p)
+        else:
+            raise ValueError(f"unknown policy {name!r}")
+    if model is not None:
+        from agents.sb3 import load_policy
+
+        sb3 = load_policy(model)
+        out["sb3"] = _Reseeded(lambda seed, p=sb3: p)
+    return out
+
+
+def build_env(args, mode: str):
+    import marine_env
+    from shields import Shield
+
+    kwargs = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
+              "gamma": args.gamma, "noise": args.noise, "eps": args.eps}
+    if args.max_time is not None:
+        kwargs["max_time"] = args.max_time
+    env = marine_env.parallel_env(**kwargs)
+    options = MODES[mode]
+    return env if options is None else Shield(env, **options)
+
+
+# -- one episode ----------------------------------------------------------------------------
+def run_episode(env, policy, policy_name: str, mode: str, seed: int) -> Episode:
+    record = Episode(policy=policy_name, mode=mode, seed=seed)
+    start = time.perf_counter()
+    observations, _ = env.reset(seed=seed)
+    record.reset_s = time.perf_counter() - start
+    base = env.unwrapped
+    record.t_bar = float(base.t_bar)
+    agents = list(env.agents)
+    returns = dict.fromkeys(agents, 0.0)
+    goal_time = dict.fromkeys(agents)
+    interventions, clf_active, certified = [], [], []
+    shielded = mode != "none"
+    start = time.perf_counter()
+    while env.agents:
+        actions = policy.predict(observations, env)
+        observations, rewards, _, _, infos = env.step(actions)
+        record.steps += 1
+        for agent in agents:
+            info = infos[agent]
+            returns[agent] += rewards[agent]
+            record.collision |= bool(info["collision"])
+            record.fov_violation |= bool(info["fov_violation"])
+            record.worst_h = max(record.worst_h, float(info["h_max"]))
+            record.min_distance = min(record.min_distance, float(info["nearest_distance"]))
+            goal_time[agent] = info["goal_time"]
+            if shielded:
+                sh = info["shield"]
+                interventions.append(sh["intervention"])
+                d_clf = sh["delta"]["clf"]
+                if d_clf == d_clf:  # NaN without CLF rows (or on a fallback)
+                    clf_active.append(d_clf > 1e-9)
+                certified.append(sh["certified"])
+        if shielded:
+            sh = infos[agents[0]]["shield"]  # joint QP: one solve time and fallback per step
+            record.solve_times.append(sh["solve_time"])
+            record.fallback_steps += int(sh["fallback"])
+    record.wall_s = time.perf_counter() - start
+    reached = [t for t in goal_time.values() if t is not None and t <= record.t_bar + 1e-9]
+    record.reach_rate = len(reached) / len(agents)
+    record.reach_times = [float(t) for t in reached]
+    record.mean_return = float(np.mean(list(returns.values())))
+    if shielded:
+        record.intervention = float(np.mean(interventions)) if interventions else float("nan")
+        record.delta_clf_active = float(np.mean(clf_active)) if clf_active else float("nan")
+        record.certified = float(np.mean(certified)) if certified else float("nan")
+    return record
+
+
+# -- aggregation ----------------------------------------------------------------------------
+def _mean(values) -> float:
+    values = [v for v in values if v is not None and v == v]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def aggregate(episodes: list[Episode]) -> dict:
+    """One row of the table: rates over episodes, means, pooled percentiles."""
+    first = episodes[0]
+    shielded = first.mode != "none"
+    steps = sum(e.steps for e in episodes)
+    wall = sum(e.wall_s for e in episodes)
+    reach_times = [t for e in episodes for t in e.reach_times]
+    solve = np.array([t for e in episodes for t in e.solve_times], dtype=np.float64)
+    returns = np.array([e.mean_return for e in episodes])
+    row = {
+        "policy": first.policy, "mode": first.mode, "episodes": len(episodes),
+        "collision_rate": _mean([e.collision for e in episodes]),
+        "fov_violation_rate": _mean([e.fov_violation for e in episodes]),
+        "violation_rate": _mean([e.violation for e in episodes]),
+        "worst_h_mean": _mean([e.worst_h for e in episodes]),
+        "worst_h_max": float(max(e.worst_h for e in episodes)),
+        "min_distance": float(min(e.min_distance for e in episodes)),
+        "reach_rate": _mean([e.reach_rate for e in episodes]),
+        "all_reached_rate": _mean([e.reach_rate == 1.0 for e in episodes]),
+        "reach_time_mean": _mean(reach_times),
+        "return_mean": float(returns.mean()),
+        "return_std": float(returns.std()),
+        "intervention_mean": _mean([e.intervention for e in episodes]) if shielded else None,
+        "delta_clf_active_frac": (_mean([e.delta_clf_active for e in episodes])
+                                  if shielded else None),
+        "fallback_steps": int(sum(e.fallback_steps for e in episodes)) if shielded else None,
+        "certified_frac": _mean([e.certified for e in episodes]) if shielded else None,
+        "solve_ms_p50": float(np.percentile(solve, 50) * 1e3) if solve.size else None,
+        "solve_ms_p99": float(np.percentile(solve, 99) * 1e3) if solve.size else None,
+        "steps": int(steps),
+        "steps_per_s": steps / wall if wall > 0 else float("nan"),
+        "reset_s_mean": _mean([e.reset_s for e in episodes]),
+    }
+    return row
+
+
+COLUMNS = ("policy", "mode", "episodes", "collision_rate", "fov_violation_rate",
+           "violation_rate", "worst_h_mean", "worst_h_max", "min_distance", "reach_rate",
+           "all_reached_rate", "reach_time_mean", "return_mean", "return_std",
+           "intervention_mean", "delta_clf_active_frac", "fallback_steps", "certified_frac",
+           "solve_ms_p50", "solve_ms_p99", "steps", "steps_per_s", "reset_s_mean")
+
+
+def _fmt(value, spec: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return format(value, spec)
+
+
+def table(rows: list[dict]) -> str:
+    head = (f"{'policy':<8}{'mode':<8}{'coll':>6}{'fov':>6}{'worst h':>9}{'reach':>7}"
+            f"{'t_reach':>8}{'return':>10}{'interv':>8}{'clf>0':>7}{'fallbk':>7}{'cert':>6}"
+            f"{'p50 ms':>8}{'p99 ms':>8}{'step/s':>8}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(
+            f"{r['policy']:<8}{r['mode']:<8}{_fmt(r['collision_rate'], '.2f'):>6}"
+            f"{_fmt(r['fov_violation_rate'], '.2f'):>6}{_fmt(r['worst_h_max'], '.3f'):>9}"
+            f"{_fmt(r['reach_rate'], '.2f'):>7}{_fmt(r['reach_time_mean'], '.1f'):>8}"
+            f"{_fmt(r['return_mean'], '.1f'):>10}{_fmt(r['intervention_mean'], '.3f'):>8}"
+            f"{_fmt(r['delta_clf_active_frac'], '.2f'):>7}{_fmt(r['fallback_steps'], 'd'):>7}"
+            f"{_fmt(r['certified_frac'], '.2f'):>6}{_fmt(r['solve_ms_p50'], '.2f'):>8}"
+            f"{_fmt(r['solve_ms_p99'], '.2f'):>8}{_fmt(r['steps_per_s'], '.0f'):>8}")
+    return "\n".join(lines)
+
+
+# -- output ---------------------------------------------------------------------------------
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(float(value)) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if row[k] is None else row[k]) for k in COLUMNS})
+
+
+def plot(rows: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    modes = list(dict.fromkeys(r["mode"] for r in rows))
+    cell = {(r["policy"], r["mode"]): r for r in rows}
+    panels = [("collision_rate", "collision rate (episodes)", (0, 1.05)),
+              ("fov_violation_rate", "FOV-violation rate (episodes)", (0, 1.05)),
+              ("reach_rate", "goal reached within T_bar (agents)", (0, 1.05)),
+              ("return_mean", "mean return per agent", None),
+              ("intervention_mean", "mean intervention |a - a_prop|", None),
+              ("steps_per_s", "env steps / s", None)]
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7.5))
+    width = 0.8 / max(len(modes), 1)
+    colors = {"none": "tab:red", "shield": "tab:blue", "filter": "tab:green"}
+    x = np.arange(len(policies))
+    for ax, (key, label, ylim) in zip(axes.flat, panels):
+        for j, mode in enumerate(modes):
+            values = [cell.get((p, mode), {}).get(key) for p in policies]
+            values = [np.nan if v is None else v for v in values]
+            bars = ax.bar(x + (j - (len(modes) - 1) / 2) * width, values, width,
+                          label=MODE_LABELS.get(mode, mode), color=colors.get(mode))
+            ax.bar_label(bars, fmt="%.2g", fontsize=7, padding=1)
+        ax.set_xticks(x, policies)
+        ax.set_title(label, fontsize=10)
+        if ylim is not None:
+            ax.set_ylim(*ylim)
+        if key == "return_mean" and min((r["return_mean"] for r in rows), default=0) < -100:
+            ax.set_yscale("symlog", linthresh=10.0)
+        ax.grid(axis="y", alpha=0.3)
+    axes.flat[0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from marine_env.disturbances import CURRENTS, NOISES
+    from marine_env.scenarios import SCENARIOS
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("results/compare"))
+    p.add_argument("--episodes", type=int, default=20, help="seeded episodes per cell")
+    p.add_argument("--seed", type=int, default=0, help="episode k uses reset(seed=seed + k)")
+    p.add_argument("--policies", nargs="+", default=["random", "nominal"],
+                   choices=["random", "nominal"])
+    p.add_argument("--model", default=None, help="an SB3 model zip (agents.sb3.save_model)")
+    p.add_argument("--safety-filter", action="store_true",
+                   help="also run Shield(env, clf=False)")
+    p.add_argument("--n-agents", type=int, default=4)
+    p.add_argument("--scenario", default="random", choices=list(SCENARIOS))
+    p.add_argument("--current", default="none", choices=list(CURRENTS))
+    p.add_argument("--gamma", type=float, default=0.0, help="current bound |w| <= gamma")
+    p.add_argument("--noise", default="none", choices=list(NOISES))
+    p.add_argument("--eps", type=float, default=0.0, help="estimation error bound")
+    p.add_argument("--max-time", type=float, default=None, help="episode length, s "
+                   "(default: the env's, T_bar + 10 s)")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke run: 2 episodes of 2 s (unless given explicitly)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    if args.quick:
+        if "--episodes" not in (argv if argv is not None else sys.argv[1:]):
+            args.episodes = 2
+        if args.max_time is None:
+            args.max_time = 2.0
+    if args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    return args
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    from tqdm.auto import tqdm
+
+    if args.model is not None:
+        import torch
+
+        torch.set_num_threads(1)  # small MLP: a second thread only adds latency here
+    policies = build_policies(args.policies, args.model)
+    modes = ["none", "shield"] + (["filter"] if args.safety_filter else [])
+    seeds = [args.seed + k for k in range(args.episodes)]
+    episodes: list[Episode] = []
+    bar = tqdm(total=len(policies) * len(modes) * len(seeds), desc="episodes",
+               disable=args.no_progress, mininterval=1.0, dynamic_ncols=True)
+    start = time.perf_counter()
+    for mode in modes:
+        env = build_env(args, mode)
+        for name, factory in policies.items():
+            for seed in seeds:
+                bar.set_postfix(policy=name, mode=mode, refresh=False)
+                episodes.append(run_episode(env, factory.make(seed), name, mode, seed))
+                bar.update()
+        env.close()
+    bar.close()
+    wall = time.perf_counter() - start
+    order = {name: i for i, name in enumerate(policies)}
+    rows = [aggregate([e for e in episodes if e.policy == p and e.mode == m])
+            for p in sorted(order, key=order.get) for m in modes]
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    setup = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    report = {
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "setup": setup, "modes": {
+            m: MODE_LABELS[m] for m in modes}, "seeds": seeds, "wall_s": wall, "rows": rows,
+        "episodes": [{**asdict(e), "violation": e.violation,
+                      "solve_times": None, "solve_ms_p50": (
+                          float(np.median(e.solve_times) * 1e3) if e.solve_times else None)}
+                     for e in episodes],
+        "versions": {d: _version(d) for d in ("numpy", "pettingzoo", "gymnasium", "qpsolvers",
+                                              "piqp", "stable_baselines3", "torch")},
+        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
+                    "python": platform.python_version()},
+    }
+    json_path, csv_path, png_path = out / "compare.json", out / "compare.csv", out / "compare.png"
+    json_path.write_text(json.dumps(_json_safe(report), indent=2))
+    write_csv(rows, csv_path)
+    env_desc = (f"scenario {args.scenario}, N={args.n_agents}, current {args.current} "
+                f"(gamma={args.gamma}), noise {args.noise} (eps={args.eps}), "
+                f"{args.episodes} episodes")
+    plot(rows, png_path, f"shielded vs unshielded: {env_desc}")
+    print(table(rows))
+    print(f"{env_desc}; {wall:.1f} s")
+    print("wrote:")
+    for path in (json_path, csv_path, png_path):
+        print(f"  {path}")
+    return {"rows": rows, "files": [str(json_path), str(csv_path), str(png_path)],
+            "wall_s": wall}
+
+
+if __name__ == "__main__":
+    main()

@@ -267,5 +267,5 @@ def load_policy(path, algorithm: str | None = None, deterministic: bool = True) 
     return SB3Policy(load_model(path, algorithm), deterministic=deterministic)
 
 
-__all__ = ["INSTALL_HINT", "MarineVecEnv", "SB3Policy", "load_metadata", "load_model",
-           "load_policy", "make_env", "make_vec_env", "require_sb3", "save_model"]
+__all__ = ["INSTALL_HINT", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822
+           "load_model", "load_policy", "make_env", "make_vec_env", "require_sb3", "save_model"]

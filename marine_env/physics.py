@@ -71,7 +71,7 @@ def current_velocity(model, gamma, direction, phase, geo, t, s, out):
 
 
 @njit(cache=True)
-def _derivative(s, tau, w, vp, out):
+def derivative_kernel(s, tau, w, vp, out):
     m11, m22, m33, x_u, x_uu, y_v, y_vv, n_r, n_rr = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6], vp[7], vp[8]
     for i in range(s.shape[0]):
         psi, u, v, r = s[i, 2], s[i, 3], s[i, 4], s[i, 5]
@@ -114,16 +114,16 @@ def integrate_step(states, tau, vp, model, gamma, direction, phase, geo, pairs, 
     for step in range(substeps):
         t = t0 + step * h
         current_velocity(model, gamma, direction, phase, geo, t, s, w)
-        _derivative(s, tau, w, vp, k1)
+        derivative_kernel(s, tau, w, vp, k1)
         tmp[:] = s + 0.5 * h * k1
         current_velocity(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w)
-        _derivative(tmp, tau, w, vp, k2)
+        derivative_kernel(tmp, tau, w, vp, k2)
         tmp[:] = s + 0.5 * h * k2
         current_velocity(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w)
-        _derivative(tmp, tau, w, vp, k3)
+        derivative_kernel(tmp, tau, w, vp, k3)
         tmp[:] = s + h * k3
         current_velocity(model, gamma, direction, phase, geo, t + h, tmp, w)
-        _derivative(tmp, tau, w, vp, k4)
+        derivative_kernel(tmp, tau, w, vp, k4)
         s += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         _barriers_max(s, pairs, geo, worst)
     return s

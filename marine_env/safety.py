@@ -109,59 +109,61 @@ def configurations(states: np.ndarray, layout: BarrierLayout) -> np.ndarray:
     return np.concatenate([pose[layout.agent_a], pose[layout.agent_b]], axis=1)
 
 
+@njit(cache=True)
+def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, grad, hess):
+    """Value of one barrier; fills its gradient (6,) and Hessian (6, 6) in ``q``."""
+    grad[:] = 0.0
+    hess[:] = 0.0
+    if kind == PAIR:  # h_ij = d_s^2 - |p_i - p_j|^2
+        dx, dy = states[a, 0] - states[b, 0], states[a, 1] - states[b, 1]
+        grad[0], grad[1], grad[3], grad[4] = -2.0 * dx, -2.0 * dy, 2.0 * dx, 2.0 * dy
+        for i in (0, 1):
+            hess[i, i] = hess[i + 3, i + 3] = -2.0
+            hess[i, i + 3] = hess[i + 3, i] = 2.0
+        return d_s * d_s - dx * dx - dy * dy
+    if kind == RANGE:  # h_R = |p - c|^2 - R^2
+        rx, ry = states[a, 0] - poi[a, 0], states[a, 1] - poi[a, 1]
+        grad[0], grad[1] = 2.0 * rx, 2.0 * ry
+        hess[0, 0] = hess[1, 1] = 2.0
+        return rx * rx + ry * ry - radius * radius
+    # ANGLE: h_phi = e^2 - alpha^2, e = wrap(theta - psi), theta = angle(c - p)
+    dx, dy = poi[a, 0] - states[a, 0], poi[a, 1] - states[a, 1]
+    rho2 = dx * dx + dy * dy
+    e = np.pi - np.mod(np.pi - (np.arctan2(dy, dx) - states[a, 2]), 2.0 * np.pi)
+    de = (dy / rho2, -dx / rho2, -1.0)  # d e / d (x, y, psi)
+    for i in range(3):
+        grad[i] = 2.0 * e * de[i]
+        for j in range(3):
+            hess[i, j] = 2.0 * de[i] * de[j]
+    rho4 = rho2 * rho2
+    hxx, hxy = 2.0 * dx * dy / rho4, (dy * dy - dx * dx) / rho4  # d^2 theta / d p^2
+    hess[0, 0] += 2.0 * e * hxx
+    hess[1, 1] -= 2.0 * e * hxx
+    hess[0, 1] += 2.0 * e * hxy
+    hess[1, 0] += 2.0 * e * hxy
+    return e * e - alpha * alpha
+
+
+@njit(cache=True)
+def _geometry_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha):
+    k = kind.shape[0]
+    h = np.empty(k)
+    grad = np.empty((k, Q_DIM))
+    hess = np.empty((k, Q_DIM, Q_DIM))
+    for m in range(k):
+        h[m] = barrier_one(kind[m], agent_a[m], agent_b[m], states, poi, d_s, radius, alpha,
+                           grad[m], hess[m])
+    return h, grad, hess
+
+
 def barrier_geometry(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout,
                      hessian: bool = True):
-    """Value ``h`` (K,), gradient ``dh/dq`` (K, 6) and, if asked, Hessian (K, 6, 6)."""
-    n, n_pairs = layout.n_agents, layout.n_pairs
-    k = layout.n_barriers
-    h = np.empty(k)
-    grad = np.zeros((k, Q_DIM))
-    hess = np.zeros((k, Q_DIM, Q_DIM)) if hessian else None
-    pos = states[:, [X, Y]]
-    psi = states[:, PSI]
-
-    # pairs: h_ij = d_s^2 - |p_i - p_j|^2
-    if n_pairs:
-        delta = pos[layout.pairs[:, 0]] - pos[layout.pairs[:, 1]]
-        h[:n_pairs] = spec.safety_distance**2 - np.einsum("kd,kd->k", delta, delta)
-        grad[:n_pairs, 0:2] = -2.0 * delta
-        grad[:n_pairs, 3:5] = 2.0 * delta
-        if hessian:
-            eye = np.eye(2)
-            hess[:n_pairs, 0:2, 0:2] = -2.0 * eye
-            hess[:n_pairs, 3:5, 3:5] = -2.0 * eye
-            hess[:n_pairs, 0:2, 3:5] = 2.0 * eye
-            hess[:n_pairs, 3:5, 0:2] = 2.0 * eye
-
-    # range: h_R = |p - c|^2 - R^2
-    sl = slice(n_pairs, n_pairs + n)
-    rel = pos - spec.poi
-    h[sl] = np.einsum("kd,kd->k", rel, rel) - spec.fov_radius**2
-    grad[sl, 0:2] = 2.0 * rel
-    if hessian:
-        hess[sl, 0, 0] = hess[sl, 1, 1] = 2.0
-
-    # angle: h_phi = e^2 - alpha^2, e = wrap(theta - psi), theta = atan2(c - p)
-    sl = slice(n_pairs + n, n_pairs + 2 * n)
-    dx, dy = spec.poi[:, 0] - pos[:, 0], spec.poi[:, 1] - pos[:, 1]
-    rho2 = dx * dx + dy * dy
-    e = wrap_angle(np.arctan2(dy, dx) - psi)
-    h[sl] = e * e - spec.fov_half_angle**2
-    dtheta = np.stack([dy, -dx], axis=1) / rho2[:, None]  # d theta / d p
-    grad[sl, 0:2] = 2.0 * e[:, None] * dtheta
-    grad[sl, 2] = -2.0 * e
-    if hessian:
-        de = np.concatenate([dtheta, -np.ones((n, 1))], axis=1)  # d e / d (x, y, psi)
-        block = 2.0 * de[:, :, None] * de[:, None, :]
-        rho4 = rho2 * rho2
-        hxx = 2.0 * dx * dy / rho4
-        hxy = (dy * dy - dx * dx) / rho4
-        block[:, 0, 0] += 2.0 * e * hxx
-        block[:, 1, 1] -= 2.0 * e * hxx
-        block[:, 0, 1] += 2.0 * e * hxy
-        block[:, 1, 0] += 2.0 * e * hxy
-        hess[sl, 0:3, 0:3] = block
-    return h, grad, hess
+    """Value ``h`` (K,), gradient ``dh/dq`` (K, 6) and Hessian (K, 6, 6) of every barrier
+    (``hessian`` is accepted for callers that do not need it; it is always computed)."""
+    return _geometry_kernel(np.ascontiguousarray(states, dtype=np.float64), layout.kind,
+                            layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
+                            float(spec.safety_distance), float(spec.fov_radius),
+                            float(spec.fov_half_angle))
 
 
 def barrier_values(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout) -> np.ndarray:
@@ -177,20 +179,40 @@ def barrier_upper_bound(states_hat: np.ndarray, eps: float, spec: SafetySpec,
     bearing moves by at most ``asin(eps / rho)`` and the heading by ``eps``. Requires ``rho > eps``
     for ``h_phi`` (else returns ``+inf``: nothing can be certified so close to the point).
     """
-    n, n_pairs = layout.n_agents, layout.n_pairs
-    out = np.empty(layout.n_barriers)
-    pos = states_hat[:, [X, Y]]
-    if n_pairs:
-        dist = np.linalg.norm(pos[layout.pairs[:, 0]] - pos[layout.pairs[:, 1]], axis=1)
-        out[:n_pairs] = spec.safety_distance**2 - np.maximum(dist - 2.0 * eps, 0.0) ** 2
-    rho = np.linalg.norm(pos - spec.poi, axis=1)
-    out[n_pairs:n_pairs + n] = (rho + eps) ** 2 - spec.fov_radius**2
-    e = np.abs(wrap_angle(np.arctan2(spec.poi[:, 1] - pos[:, 1], spec.poi[:, 0] - pos[:, 0])
-                          - states_hat[:, PSI]))
-    ratio = np.clip(eps / np.maximum(rho, 1e-12), 0.0, 1.0)
-    spread = np.where(rho > eps, np.arcsin(ratio) + eps, np.inf)
-    out[n_pairs + n:] = (e + spread) ** 2 - spec.fov_half_angle**2
-    return out
+    return upper_bound_and_radius(states_hat, eps, spec, layout)[0]
+
+
+def upper_bound_and_radius(states_hat: np.ndarray, eps: float, spec: SafetySpec,
+                           layout: BarrierLayout) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`barrier_upper_bound` and each barrier's radius (pair distance, or range from the
+    point of interest), both (K,)."""
+    return _upper_bound_kernel(np.ascontiguousarray(states_hat, dtype=np.float64), layout.kind,
+                               layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
+                               float(spec.safety_distance), float(spec.fov_radius),
+                               float(spec.fov_half_angle), float(eps))
+
+
+@njit(cache=True)
+def _upper_bound_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, eps):
+    k = kind.shape[0]
+    bound, dist = np.empty(k), np.empty(k)
+    for m in range(k):
+        a, b = agent_a[m], agent_b[m]
+        if kind[m] == PAIR:
+            d = np.hypot(states[a, 0] - states[b, 0], states[a, 1] - states[b, 1])
+            bound[m] = d_s * d_s - max(d - 2.0 * eps, 0.0) ** 2
+        else:
+            dx, dy = poi[a, 0] - states[a, 0], poi[a, 1] - states[a, 1]
+            d = np.hypot(dx, dy)
+            if kind[m] == RANGE:
+                bound[m] = (d + eps) ** 2 - radius * radius
+            elif d > eps:
+                e = abs(np.pi - np.mod(np.pi - (np.arctan2(dy, dx) - states[a, 2]), 2.0 * np.pi))
+                bound[m] = (e + np.arcsin(eps / d) + eps) ** 2 - alpha * alpha
+            else:
+                bound[m] = np.inf
+        dist[m] = d
+    return bound, dist
 
 
 def position_gradients(grad_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -528,6 +528,27 @@ def _machine() -> dict:
             "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
+def _source_state() -> dict:
+    """Commit and uncommitted files of the code under test (the tree may be in flux)."""
+    import hashlib
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    out: dict = {}
+    try:
+        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, text=True,
+                                       capture_output=True, timeout=10).stdout.strip() or None
+        status = subprocess.run(["git", "status", "--porcelain", "--", "shields", "marine_env",
+                                 "agents"], cwd=root, text=True, capture_output=True,
+                                timeout=10).stdout
+        out["uncommitted"] = [line.strip() for line in status.splitlines() if line.strip()]
+    except (OSError, subprocess.SubprocessError) as err:
+        out["git_error"] = str(err)
+    out["sha256_12"] = {str(f.relative_to(root)): hashlib.sha256(f.read_bytes()).hexdigest()[:12]
+                        for d in ("shields", "marine_env") for f in sorted((root / d).glob("*.py"))}
+    return out
+
+
 def _steps_for(n: int, base: int, floor: int) -> int:
     """``base`` steps up to N = 4, then fewer in proportion to N, never under ``floor``."""
     return max(min(floor, base), int(round(base * 4 / max(n, 4))))
@@ -762,6 +783,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from tqdm import tqdm
 
+    source = _source_state()  # before the imports below load the code under test
+
     warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"shields\..*")
     solver_patch = ({"patched": False, "why": "--no-solver-timings"} if args.no_solver_timings
                     else _enable_solver_timings())
@@ -876,6 +899,7 @@ def main(argv: list[str] | None = None) -> int:
                      "marine-shield": _version("marine-shield"),
                      "shields_module": getattr(shields, "__file__", None)},
         "machine": _machine(),
+        "source": source,
     }
 
     print()

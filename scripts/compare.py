@@ -283,7 +283,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     width = 0.8 / max(len(modes), 1)
     colors = {"none": "tab:red", "shield": "tab:blue", "filter": "tab:green"}
     x = np.arange(len(policies))
-    for ax, (key, label, ylim) in zip(axes.flat, panels):
+    for ax, (key, label, ylim) in zip(axes.flat, panels, strict=True):
         for j, mode in enumerate(modes):
             values = [cell.get((p, mode), {}).get(key) for p in policies]
             values = [np.nan if v is None else v for v in values]

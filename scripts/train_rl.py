@@ -304,16 +304,17 @@ def _json_safe(value):
 
 
 def _summary_line(variant: dict) -> str:
-    ends = variant["endpoints"]
+    ends, nan = variant["endpoints"], float("nan")
     first, last = ends.get("first", {}), ends.get("last", {})
+
+    def span(key: str, spec: str) -> str:
+        return f"{format(first.get(key, nan), spec)} -> {format(last.get(key, nan), spec)}"
+
     return (f"{variant['variant']:<11} {variant['timesteps']:>8} steps in "
             f"{variant['wall_s']:6.1f} s ({variant['timesteps_per_s']:6.0f}/s), "
-            f"{variant['n_episodes']:>4} episodes | return first10 "
-            f"{first.get('return', float('nan')):9.2f} -> last10 {last.get('return', float('nan')):9.2f}"
-            f" | violation {first.get('violation_rate', float('nan')):.2f} -> "
-            f"{last.get('violation_rate', float('nan')):.2f} | reach "
-            f"{first.get('goal_reach_rate', float('nan')):.2f} -> "
-            f"{last.get('goal_reach_rate', float('nan')):.2f}")
+            f"{variant['n_episodes']:>4} episodes | first10 -> last10: return "
+            f"{span('return', '.2f')} | violation {span('violation_rate', '.2f')} | reach "
+            f"{span('goal_reach_rate', '.2f')}")
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -23,11 +23,18 @@ them on fresh samples.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
-from marine_env.safety import ANGLE, PAIR, RANGE, BarrierLayout, SafetySpec
+from marine_env.safety import (
+    ANGLE,
+    PAIR,
+    RANGE,
+    BarrierLayout,
+    SafetySpec,
+    upper_bound_and_radius,
+)
 from marine_env.vessel import VesselParams, derivative
 from shields.rd2 import barrier_terms
 
@@ -72,23 +79,20 @@ class LipschitzBounds:
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(l_h_bar, l_row, row_rate)`` for barriers of ``kind`` at estimated radius
         ``radius``; ``inf`` outside the calibrated domain (nothing is certified there)."""
-        b = np.floor(radius / self.bin_width).astype(int)
-        inside = (b >= 0) & (b < self.l_row.shape[1])
-        b = np.clip(b, 0, self.l_row.shape[1] - 1)
-        return tuple(np.where(inside, table[kind, b], np.inf)
-                     for table in (self.l_h_bar, self.l_row, self.row_rate))
+        b = np.minimum((radius / self.bin_width).astype(np.intp), self.l_row.shape[1])
+        return tuple(self._padded[:, kind, b])
+
+    @cached_property
+    def _padded(self) -> np.ndarray:
+        """The three tables stacked, with one extra bin of inf past the last."""
+        tables = np.stack([self.l_h_bar, self.l_row, self.row_rate])
+        return np.concatenate([tables, np.full((3, 3, 1), np.inf)], axis=2)
 
 
 def barrier_radius(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout) -> np.ndarray:
     """The radius ``g`` each barrier's constants are binned by: pair distance, or range from the
     point of interest (K,)."""
-    pos = states[:, 0:2]
-    n_pairs = layout.n_pairs
-    out = np.empty(layout.n_barriers)
-    out[:n_pairs] = np.linalg.norm(pos[layout.pairs[:, 0]] - pos[layout.pairs[:, 1]], axis=1)
-    rho = np.linalg.norm(pos - spec.poi, axis=1)
-    out[n_pairs:] = np.concatenate([rho, rho])
-    return out
+    return upper_bound_and_radius(states, 0.0, spec, layout)[1]
 
 
 def sample_domain(spec: SafetySpec, domain: SafetyDomain, n: int, rng: np.random.Generator):

@@ -19,14 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marine_env.safety import (
-    BarrierLayout,
-    SafetySpec,
-    barrier_geometry,
-    clf_geometry,
-    kinematic_rates,
-)
-from marine_env.vessel import VesselParams, drift
+from numba import njit
+
+from marine_env.physics import derivative_kernel, pack_vessel
+from marine_env.safety import PAIR, BarrierLayout, SafetySpec, barrier_one, clf_geometry
+from marine_env.vessel import VesselParams
 
 
 @dataclass(frozen=True)
@@ -39,6 +36,7 @@ class BarrierTerms:
     lf_h_bar: np.ndarray  # (K,)
     lg_h_bar: np.ndarray  # (K, 4): coefficients of (tau_u_a, tau_r_a, tau_u_b, tau_r_b)
     push_h_bar: np.ndarray  # (K,): gamma * sum_a |d h_bar / d p_a|, the current's worst case
+    grad_norm: np.ndarray  # (K,): |d h_bar / d X_a| + |d h_bar / d X_b|
 
 
 @dataclass(frozen=True)
@@ -50,6 +48,7 @@ class ClfTerms:
     lf_v: np.ndarray  # (N,)
     lg_v: np.ndarray  # (N, 2)
     push_v: np.ndarray  # (N,): gamma * |dV/dp|
+    grad_norm: np.ndarray  # (N,): |dV/dX|
 
 
 def _norms(vectors: np.ndarray) -> np.ndarray:
@@ -59,52 +58,91 @@ def _norms(vectors: np.ndarray) -> np.ndarray:
 def barrier_terms(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout,
                   vessel: VesselParams, gamma: float, gain: float, sigma: float) -> BarrierTerms:
     """``h``, ``h_bar`` and the Lie derivatives of ``h_bar`` for every barrier at ``states``."""
-    h, grad, hess = barrier_geometry(states, spec, layout)
-    qdot = kinematic_rates(states, layout)  # (K, 6)
-    mask_b = layout.has_b.astype(float)
-    a, b = layout.agent_a, layout.agent_b
-    psi_a, psi_b = states[a, 2], states[b, 2]
+    out = _barrier_terms_kernel(
+        np.ascontiguousarray(states, dtype=np.float64), layout.kind, layout.agent_a,
+        layout.agent_b, np.ascontiguousarray(spec.poi), float(spec.safety_distance),
+        float(spec.fov_radius), float(spec.fov_half_angle), float(gamma), float(gain),
+        float(sigma), pack_vessel(vessel))
+    return BarrierTerms(*out)
 
-    # L_f h = dh/dq . q_dot0 and its gradient in (q, nu)
-    lf_h = np.einsum("kq,kq->k", grad, qdot)
-    d_q = np.einsum("kqr,kr->kq", hess, qdot)
-    # q_dot0 depends on psi through the rotation: d(p_dot)/d psi = (-y_dot, x_dot)
-    d_q[:, 2] += grad[:, 0] * -qdot[:, 1] + grad[:, 1] * qdot[:, 0]
-    d_q[:, 5] += grad[:, 3] * -qdot[:, 4] + grad[:, 4] * qdot[:, 3]
-    d_nu = np.empty((len(h), 6))
-    for slot, psi in ((0, psi_a), (3, psi_b)):
-        gp = grad[:, slot:slot + 2]
-        c, s = np.cos(psi), np.sin(psi)
-        d_nu[:, slot] = gp[:, 0] * c + gp[:, 1] * s  # d/du
-        d_nu[:, slot + 1] = -gp[:, 0] * s + gp[:, 1] * c  # d/dv
-        d_nu[:, slot + 2] = grad[:, slot + 2]  # d/dr
 
-    # robust first-level term gamma * sqrt(|dh/dp|^2 + sigma^2) per slot
-    norm_a = np.sqrt(np.einsum("kd,kd->k", grad[:, 0:2], grad[:, 0:2]) + sigma**2)
-    norm_b = np.sqrt(np.einsum("kd,kd->k", grad[:, 3:5], grad[:, 3:5]) + sigma**2)
-    d_q += gamma * (np.einsum("kqd,kd->kq", hess[:, :, 0:2], grad[:, 0:2]) / norm_a[:, None]
-                    + mask_b[:, None] * np.einsum("kqd,kd->kq", hess[:, :, 3:5], grad[:, 3:5])
-                    / norm_b[:, None])
-    d_q += gain * grad
-    h_bar = lf_h + gamma * (norm_a + mask_b * norm_b) + gain * h
-
-    grad_h_bar = np.concatenate([d_q[:, 0:3], d_nu[:, 0:3], d_q[:, 3:6], d_nu[:, 3:6]], axis=1)
-    grad_h_bar[:, 6:] *= mask_b[:, None]
-    f = drift(states, vessel)
-    lf_h_bar = (np.einsum("ks,ks->k", grad_h_bar[:, :6], f[a])
-                + np.einsum("ks,ks->k", grad_h_bar[:, 6:], f[b]))
-    gain_u, gain_r = vessel.input_gain
-    lg_h_bar = np.stack([grad_h_bar[:, 3] * gain_u, grad_h_bar[:, 5] * gain_r,
-                         grad_h_bar[:, 9] * gain_u, grad_h_bar[:, 11] * gain_r], axis=1)
-    push = gamma * (_norms(grad_h_bar[:, 0:2]) + _norms(grad_h_bar[:, 6:8]))
-    return BarrierTerms(h=h, h_bar=h_bar, grad_h_bar=grad_h_bar, lf_h_bar=lf_h_bar,
-                        lg_h_bar=lg_h_bar, push_h_bar=push)
+@njit(cache=True)
+def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, gamma, gain,
+                          sigma, vp):
+    n, k = states.shape[0], kind.shape[0]
+    f = np.empty((n, 6))
+    derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)  # drift f(X)
+    h, h_bar, lf, push, norm = np.empty(k), np.empty(k), np.empty(k), np.empty(k), np.empty(k)
+    grad_bar, lg = np.zeros((k, 12)), np.empty((k, 4))
+    grad, hess = np.empty(6), np.empty((6, 6))
+    qdot, d_q, d_nu = np.empty(6), np.empty(6), np.empty(6)
+    for m in range(k):
+        a, b = agent_a[m], agent_b[m]
+        two = kind[m] == PAIR  # a second agent in slot b
+        h[m] = barrier_one(kind[m], a, b, states, poi, d_s, radius, alpha, grad, hess)
+        for slot, i in ((0, a), (3, b)):
+            c, s = np.cos(states[i, 2]), np.sin(states[i, 2])
+            u, v, r = states[i, 3], states[i, 4], states[i, 5]
+            use = 1.0 if (slot == 0 or two) else 0.0
+            qdot[slot] = use * (u * c - v * s)
+            qdot[slot + 1] = use * (u * s + v * c)
+            qdot[slot + 2] = use * r
+            # d(L_f h)/d nu = (R(psi)^T dh/dp, dh/dpsi)
+            d_nu[slot] = grad[slot] * c + grad[slot + 1] * s
+            d_nu[slot + 1] = -grad[slot] * s + grad[slot + 1] * c
+            d_nu[slot + 2] = grad[slot + 2]
+        lf_h = 0.0
+        for i in range(6):
+            lf_h += grad[i] * qdot[i]
+            acc = 0.0
+            for j in range(6):
+                acc += hess[i, j] * qdot[j]
+            d_q[i] = acc
+        # the rotation of q_dot with psi: d p_dot / d psi = (-y_dot, x_dot)
+        d_q[2] += -grad[0] * qdot[1] + grad[1] * qdot[0]
+        d_q[5] += -grad[3] * qdot[4] + grad[4] * qdot[3]
+        # robust first-level term gamma * sqrt(|dh/dp_a|^2 + sigma^2) (+ slot b)
+        norm_a = np.sqrt(grad[0] ** 2 + grad[1] ** 2 + sigma * sigma)
+        norm_b = np.sqrt(grad[3] ** 2 + grad[4] ** 2 + sigma * sigma) if two else 0.0
+        for i in range(6):
+            d_q[i] += gamma * (hess[i, 0] * grad[0] + hess[i, 1] * grad[1]) / norm_a
+            if two:
+                d_q[i] += gamma * (hess[i, 3] * grad[3] + hess[i, 4] * grad[4]) / norm_b
+            d_q[i] += gain * grad[i]
+        h_bar[m] = lf_h + gamma * (norm_a + norm_b) + gain * h[m]
+        for i in range(3):
+            grad_bar[m, i], grad_bar[m, 3 + i] = d_q[i], d_nu[i]
+            if two:
+                grad_bar[m, 6 + i], grad_bar[m, 9 + i] = d_q[3 + i], d_nu[3 + i]
+        acc = 0.0
+        for i in range(6):
+            acc += grad_bar[m, i] * f[a, i] + grad_bar[m, 6 + i] * f[b, i]
+        lf[m] = acc
+        lg[m, 0], lg[m, 1] = grad_bar[m, 3] / vp[0], grad_bar[m, 5] / vp[2]
+        lg[m, 2], lg[m, 3] = grad_bar[m, 9] / vp[0], grad_bar[m, 11] / vp[2]
+        push[m] = gamma * (np.sqrt(grad_bar[m, 0] ** 2 + grad_bar[m, 1] ** 2)
+                           + np.sqrt(grad_bar[m, 6] ** 2 + grad_bar[m, 7] ** 2))
+        norm[m] = np.sqrt(np.sum(grad_bar[m, :6] ** 2)) + np.sqrt(np.sum(grad_bar[m, 6:] ** 2))
+    return h, h_bar, grad_bar, lf, lg, push, norm
 
 
 def clf_terms(states: np.ndarray, spec: SafetySpec, vessel: VesselParams,
               gamma: float) -> ClfTerms:
     """``V``, ``L_f V``, ``L_g V`` and the current's worst case ``gamma |dV/dp|`` per agent."""
     v, grad = clf_geometry(states, spec)
-    lf_v = np.einsum("ns,ns->n", grad, drift(states, vessel))
-    lg_v = grad[:, [3, 5]] * vessel.input_gain
-    return ClfTerms(v=v, grad_v=grad, lf_v=lf_v, lg_v=lg_v, push_v=gamma * _norms(grad[:, 0:2]))
+    return ClfTerms(v, grad, *_clf_lie(np.ascontiguousarray(states, dtype=np.float64), grad,
+                                       pack_vessel(vessel), float(gamma)))
+
+
+@njit(cache=True)
+def _clf_lie(states, grad, vp, gamma):
+    n = states.shape[0]
+    f = np.empty((n, 6))
+    derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)
+    lf, lg, push, norm = np.empty(n), np.empty((n, 2)), np.empty(n), np.empty(n)
+    for i in range(n):
+        lf[i] = np.sum(grad[i] * f[i])
+        lg[i, 0], lg[i, 1] = grad[i, 3] / vp[0], grad[i, 5] / vp[2]
+        push[i] = gamma * np.sqrt(grad[i, 0] ** 2 + grad[i, 1] ** 2)
+        norm[i] = np.sqrt(np.sum(grad[i] ** 2))
+    return lf, lg, push, norm

@@ -41,14 +41,45 @@ class SolveResult:
         return self.status == "solved"
 
 
-def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6) -> SolveResult:
-    """Solve ``problem``; never raises for numerical trouble, reports it in ``status``."""
+def _piqp_direct(problem: QPProblem, sparse: bool):
+    """piqp through its own API (about half qpsolvers' overhead on small problems): (x, time)."""
+    import piqp
+
+    solver = piqp.SparseSolver() if sparse else piqp.DenseSolver()
+    for key, value in SOLVER_SETTINGS["piqp"].items():
+        setattr(solver.settings, key, value)
+    if sparse:
+        import scipy.sparse as sp
+
+        p_mat, g_mat = sp.diags(problem.p_diag, format="csc"), problem.g_sparse()
+    else:
+        p_mat = np.asfortranarray(np.diag(problem.p_diag))
+        g_mat = np.asfortranarray(problem.g_dense())
+    solver.setup(p_mat, problem.q, G=g_mat, h_u=problem.h, x_l=problem.lb, x_u=problem.ub)
+    status = solver.solve()
+    found = status == piqp.PIQP_SOLVED
+    return (solver.result.x.copy() if found else None), float(solver.result.info.run_time)
+
+
+def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
+          direct: bool = True) -> SolveResult:
+    """Solve ``problem``; never raises for numerical trouble, reports it in ``status``.
+
+    ``solver="piqp"`` with ``direct`` calls piqp's own API; every other name (or
+    ``direct=False``) goes through qpsolvers."""
     start = time.perf_counter()
     arrays = (problem.p_diag, problem.q, problem.g_values, problem.h)
     if not all(np.all(np.isfinite(a)) for a in arrays):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
+    if solver == "piqp" and direct:
+        try:
+            x, solver_time = _piqp_direct(problem, sparse)
+        except Exception as err:  # noqa: BLE001
+            return SolveResult("solver_error", None, np.inf, time.perf_counter() - start,
+                               np.nan, f"{type(err).__name__}: {err}")
+        return _checked(problem, x, solver_time, start, residual_tol)
     if sparse:
         import scipy.sparse as sp
 
@@ -61,14 +92,22 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6) 
     except Exception as err:  # noqa: BLE001 - any solver failure is reported, never raised
         return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
                            f"{type(err).__name__}: {err}")
-    wall = time.perf_counter() - start
     info = solution.extras.get("info") if isinstance(solution.extras, dict) else None
     solver_time = float(getattr(info, "run_time", np.nan)) if info is not None else np.nan
-    if not solution.found or solution.x is None or not np.all(np.isfinite(solution.x)):
-        return SolveResult("infeasible", None, np.inf, wall, solver_time, "no solution found")
-    residual = problem.residual(solution.x)
+    return _checked(problem, solution.x if solution.found else None, solver_time, start,
+                    residual_tol)
+
+
+def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float
+             ) -> SolveResult:
+    """Accept a solver's answer only if it is finite and meets every row and bound."""
+    if x is None or not np.all(np.isfinite(x)):
+        return SolveResult("infeasible", None, np.inf, time.perf_counter() - start, solver_time,
+                           "no solution found")
+    residual = problem.residual(x)
     scale = 1.0 + float(np.max(np.abs(problem.h), initial=0.0))
     if residual > residual_tol * scale:
-        return SolveResult("residual", None, residual, wall, solver_time,
+        return SolveResult("residual", None, residual, time.perf_counter() - start, solver_time,
                            f"constraint residual {residual:.3g} above {residual_tol * scale:.3g}")
-    return SolveResult("solved", np.asarray(solution.x, dtype=float), residual, wall, solver_time)
+    return SolveResult("solved", np.asarray(x, dtype=float), residual,
+                       time.perf_counter() - start, solver_time)

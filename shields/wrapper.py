@@ -28,9 +28,9 @@ from dataclasses import replace
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
-from marine_env.safety import barrier_upper_bound
+from marine_env.safety import upper_bound_and_radius
 from shields.config import ShieldConfig
-from shields.lipschitz import LipschitzBounds, SafetyDomain, barrier_radius, cached_calibration
+from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
 from shields.qp import QPStructure, Rows, assemble, unpack
 from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
 from shields.report import StepReport
@@ -89,8 +89,8 @@ class Shield(BaseParallelWrapper):
         base, c, lay = self._base, self.config, self._base.layout
         spec, eps, gamma = base.scenario.safety, base.eps, base.gamma
         terms = barrier_terms(x_hat, spec, lay, base.vessel, gamma, self.gain, c.sigma)
-        l_h_bar, l_row, rate = self.bounds.per_barrier(lay.kind,
-                                                       barrier_radius(x_hat, spec, lay))
+        h_hat, radius = upper_bound_and_radius(x_hat, eps, spec, lay)
+        l_h_bar, l_row, rate = self.bounds.per_barrier(lay.kind, radius)
         if eps == 0.0:  # no estimation terms (and no inf * 0 outside the domain)
             l_h_bar, l_row = np.zeros_like(l_h_bar), np.zeros_like(l_row)
         sampled = 0.5 * rate * base.dt
@@ -99,9 +99,7 @@ class Shield(BaseParallelWrapper):
             shift = l_h_bar * eps
             margin = certified_margin
         else:  # the paper's l * eps with l the local gradient norm at x_hat
-            grad = terms.grad_h_bar
-            shift = eps * (np.linalg.norm(grad[:, :6], axis=1)
-                           + np.linalg.norm(grad[:, 6:], axis=1))
+            shift = eps * terms.grad_norm
             margin = sampled if c.sampled_data else np.zeros(lay.n_barriers)
         if c.margin == "full" and not c.sampled_data:
             margin = l_row * eps
@@ -110,7 +108,7 @@ class Shield(BaseParallelWrapper):
         margin = np.where(np.isfinite(margin), margin, 0.0)
         shift = np.where(np.isfinite(shift), shift, 0.0)
         clf = clf_terms(x_hat, spec, base.vessel, gamma)
-        v_hat = clf.v - spec.goal_level + eps * np.linalg.norm(clf.grad_v, axis=1)
+        v_hat = clf.v - spec.goal_level + eps * clf.grad_norm
         g1, g2 = c.fxt_exponents
         alpha = c.fxt_gain(base.scenario.t_bar)
         pos = np.maximum(v_hat, 0.0)
@@ -119,7 +117,7 @@ class Shield(BaseParallelWrapper):
                     cbf_rhs=-terms.lf_h_bar - terms.push_h_bar - margin,
                     h_bar_hat=terms.h_bar + shift)
         extra = {"certified_margin": certified_margin, "s": terms.h_bar + l_h_bar * eps,
-                 "qp_margin": margin}
+                 "qp_margin": margin, "h_hat": h_hat}
         return rows, terms, clf, extra
 
     def filter(self, proposal: np.ndarray, x_hat: np.ndarray | None = None
@@ -154,7 +152,7 @@ class Shield(BaseParallelWrapper):
         else:
             applied = braking_action(x_hat)
             d1, dk = np.full(lay.n_agents, np.nan), np.full(lay.n_barriers, np.nan)
-        h_hat = barrier_upper_bound(x_hat, base.eps, base.scenario.safety, lay)
+        h_hat = extra["h_hat"]
         certified = self._certify(not fallback, x_hat, applied, dk, terms, extra, h_hat)
         t4 = clock()
         report = StepReport(

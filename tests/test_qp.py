@@ -112,16 +112,15 @@ def test_nan_estimate_never_crashes_and_brakes():
 
 def test_residual_check_rejects_a_loose_solver_answer(monkeypatch):
     """A solver whose answer violates a row is caught and reported, never applied."""
-    import qpsolvers
+    import shields.solver as solver_module
 
-    real = qpsolvers.solve_problem
+    real = solver_module._piqp_direct
 
-    def sloppy(problem, solver, **kwargs):
-        solution = real(problem, solver, **kwargs)
-        solution.x = solution.x + 0.5  # off by 0.5, like OSQP at default tolerance here
-        return solution
+    def sloppy(problem, sparse):
+        x, run_time = real(problem, sparse)
+        return x + 0.5, run_time  # off by 0.5, like OSQP at default tolerance here
 
-    monkeypatch.setattr(qpsolvers, "solve_problem", sloppy)
+    monkeypatch.setattr(solver_module, "_piqp_direct", sloppy)
     env = Shield(marine_env.parallel_env(), fallback="brake")
     env.reset(seed=0)
     _, report = env.filter(np.ones((4, 2)))
@@ -134,6 +133,20 @@ def test_solver_exception_is_reported():
     _, report = env.filter(np.zeros((4, 2)))
     assert report.status == "solver_error" and report.fallback and "no_such_solver" in \
         report.message
+
+
+def test_direct_piqp_matches_piqp_through_qpsolvers():
+    env = Shield(marine_env.parallel_env(eps=0.2, noise="uniform", gamma=0.2,
+                                         current="constant"))
+    env.reset(seed=0)
+    rows, *_ = env.rows(env.unwrapped.x_hat)
+    c = env.config
+    problem = assemble(rows, np.full((4, 2), 0.5), env.unwrapped.action_scale, env.structure,
+                       c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
+                       c.cbf_slack_weight, c.cbf_gain)
+    direct, through = solve(problem, "piqp"), solve(problem, "piqp", direct=False)
+    assert direct.ok and through.ok
+    np.testing.assert_allclose(direct.z, through.z, atol=1e-6)
 
 
 def test_other_solvers_agree_with_piqp():

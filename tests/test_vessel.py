@@ -158,7 +158,7 @@ def test_numba_derivative_matches_numpy(rng):
             tau = rng.uniform(-1, 1, (n, 2)) * params.tau_max
             w = rng.uniform(-1, 1, (n, 2))
             out = np.empty((n, 6))
-            physics._derivative(s, tau, w, pack_vessel(params), out)
+            physics.derivative_kernel(s, tau, w, pack_vessel(params), out)
             np.testing.assert_allclose(out, derivative(s, tau, w, params), rtol=1e-12,
                                        atol=1e-12)
 

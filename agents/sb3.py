@@ -195,11 +195,23 @@ def make_vec_env(env=None, *, seed: int | None = None, monitor: bool = True,
 # -- the policy -----------------------------------------------------------------------------
 class SB3Policy:
     """A trained SB3 model as ``predict(observations, env) -> {agent: action}``: one shared
-    network applied to every agent's observation, deterministic, actions clipped to the box."""
+    network applied to every agent's observation, deterministic, actions clipped to the box.
 
-    def __init__(self, model, deterministic: bool = True) -> None:
+    ``obs_normalization`` (``{"mean", "var", "clip", "epsilon"}``, as :func:`save_model` stores
+    from a ``VecNormalize`` the model was trained under) is applied to the observations first,
+    exactly as ``VecNormalize`` does: ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``.
+    """
+
+    def __init__(self, model, deterministic: bool = True,
+                 obs_normalization: dict | None = None) -> None:
         self.model = model
         self.deterministic = deterministic
+        self.obs_normalization = obs_normalization
+        if obs_normalization is not None:
+            self._mean = np.asarray(obs_normalization["mean"], dtype=np.float64)
+            self._scale = np.sqrt(np.asarray(obs_normalization["var"], dtype=np.float64)
+                                  + float(obs_normalization.get("epsilon", 1e-8)))
+            self._clip = float(obs_normalization.get("clip", 10.0))
         space = model.action_space
         self.low = np.broadcast_to(space.low, space.shape).astype(np.float32)
         self.high = np.broadcast_to(space.high, space.shape).astype(np.float32)
@@ -213,6 +225,9 @@ class SB3Policy:
         if obs.shape[1:] != self.obs_shape:
             raise ValueError(f"SB3Policy: observations of shape {obs.shape[1:]}, the model "
                              f"expects {self.obs_shape}")
+        if self.obs_normalization is not None:
+            obs = np.clip((obs - self._mean) / self._scale, -self._clip, self._clip)
+            obs = obs.astype(np.float32)
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
         actions = np.clip(np.asarray(actions, dtype=np.float32), self.low, self.high)
         return {a: actions[i] for i, a in enumerate(agents)}
@@ -228,16 +243,32 @@ def _sidecar(path) -> Path:
     return _zip_path(path).with_suffix(".json")
 
 
+def obs_normalization_of(venv) -> dict | None:
+    """The observation statistics of the first ``VecNormalize`` (with ``norm_obs``) in a VecEnv
+    stack, as :class:`SB3Policy` takes them; None if there is none."""
+    require_sb3()
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
+
+    while venv is not None:
+        if isinstance(venv, VecNormalize) and venv.norm_obs:
+            rms = venv.obs_rms
+            return {"mean": np.asarray(rms.mean).tolist(), "var": np.asarray(rms.var).tolist(),
+                    "clip": float(venv.clip_obs), "epsilon": float(venv.epsilon)}
+        venv = venv.venv if isinstance(venv, VecEnvWrapper) else None
+    return None
+
+
 def save_model(model, path, metadata: dict | None = None) -> tuple[Path, Path]:
-    """Write ``<path>.zip`` (SB3's format) and ``<path>.json`` (algorithm and ``metadata``);
-    returns both paths."""
+    """Write ``<path>.zip`` (SB3's format) and ``<path>.json`` (algorithm, the observation
+    normalization of the model's env if any, and ``metadata``); returns both paths."""
     zip_path = _zip_path(path)
     zip_path.parent.mkdir(parents=True, exist_ok=True)
     model.save(zip_path)
     meta = {"algorithm": type(model).__name__, "policy": type(model.policy).__name__,
             "num_timesteps": int(model.num_timesteps),
             "observation_shape": list(model.observation_space.shape),
-            "action_shape": list(model.action_space.shape), **(metadata or {})}
+            "action_shape": list(model.action_space.shape),
+            "obs_normalization": obs_normalization_of(model.get_env()), **(metadata or {})}
     sidecar = _sidecar(zip_path)
     sidecar.write_text(json.dumps(meta, indent=2, default=str))
     return zip_path, sidecar
@@ -263,9 +294,12 @@ def load_model(path, algorithm: str | None = None, device: str = "cpu"):
 
 
 def load_policy(path, algorithm: str | None = None, deterministic: bool = True) -> SB3Policy:
-    """:class:`SB3Policy` of a saved model."""
-    return SB3Policy(load_model(path, algorithm), deterministic=deterministic)
+    """:class:`SB3Policy` of a saved model (with the observation normalization it was trained
+    under, from the sidecar)."""
+    return SB3Policy(load_model(path, algorithm), deterministic=deterministic,
+                     obs_normalization=load_metadata(path).get("obs_normalization"))
 
 
 __all__ = ["INSTALL_HINT", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822
-           "load_model", "load_policy", "make_env", "make_vec_env", "require_sb3", "save_model"]
+           "load_model", "load_policy", "make_env", "make_vec_env", "obs_normalization_of",
+           "require_sb3", "save_model"]

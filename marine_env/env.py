@@ -84,7 +84,6 @@ class MarineVehiclesEnv(ParallelEnv):
         self.scenario = self._build_scenario()
         self.action_scale = self.vessel.tau_max
         self._packed_vessel = pack_vessel(self.vessel)
-        self._own_barriers = np.stack(self.layout.of_agent)
         self._action_spaces = {a: spaces.Box(-1.0, 1.0, (CONTROL_DIM,), np.float32)
                                for a in self.possible_agents}
         size = observation_size(cfg.n_neighbors)
@@ -249,7 +248,7 @@ class MarineVehiclesEnv(ParallelEnv):
         value, _ = clf_geometry(states, spec)
         arrived = self._mark_arrivals(value)
         dist = self._goal_distance(states)
-        per_agent = worst[self._own_barriers]  # (N, N+1): pairs to the others, h_R, h_phi
+        per_agent = worst[self.layout.own_barriers]  # (N, N+1): pairs to the others, h_R, h_phi
         m = self.config.n_agents - 1
         pair_max = per_agent[:, :m].max(axis=1) if m else np.full(m + 1, -np.inf)
         view_max = per_agent[:, m:].max(axis=1)

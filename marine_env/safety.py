@@ -80,6 +80,16 @@ class BarrierLayout:
                      + [f"h_phi[{i}]" for i in range(self.n_agents)])
 
     @cached_property
+    def of_agent_list(self) -> tuple[list[int], ...]:
+        """:attr:`of_agent` as Python lists (fast to iterate)."""
+        return tuple(idx.tolist() for idx in self.of_agent)
+
+    @cached_property
+    def own_barriers(self) -> np.ndarray:
+        """(N, N+1) barrier indices of each agent: its N-1 pairs, then h_R, h_phi (full layout)."""
+        return np.stack(self.of_agent)
+
+    @cached_property
     def of_agent(self) -> tuple[np.ndarray, ...]:
         """Barrier indices that involve each agent."""
         return tuple(

@@ -214,12 +214,15 @@ def train_variant(name: str, shield: bool, args, out: Path) -> dict:
     shield_options = {"clf": False}
     env = make_env(shield=shield, shield_options=shield_options, **env_kwargs)
     venv = make_vec_env(env, seed=args.seed)
-    if args.norm_reward:  # training signal only: the policy sees raw observations
-        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=args.discount)
+    if args.norm_reward or args.norm_obs:  # observation statistics go to the model's sidecar
+        venv = VecNormalize(venv, norm_obs=args.norm_obs, norm_reward=args.norm_reward,
+                            gamma=args.discount)
     hyper = {"n_steps": args.n_steps, "batch_size": args.batch_size, "n_epochs": args.n_epochs,
              "learning_rate": args.lr, "gamma": args.discount, "gae_lambda": 0.95,
              "ent_coef": args.ent_coef, "clip_range": 0.2}
-    model = sb3.PPO("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0, **hyper)
+    policy_kwargs = {"log_std_init": args.log_std_init}
+    model = sb3.PPO("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0,
+                    policy_kwargs=policy_kwargs, **hyper)
     logger, bar = make_callbacks(FLAT_KEYS if shield else (), progress=not args.no_progress)
     if bar is not None:
         bar.label = name
@@ -229,6 +232,7 @@ def train_variant(name: str, shield: bool, args, out: Path) -> dict:
     wall = time.perf_counter() - start
     setup = {"env": env_kwargs, "shield": shield_options if shield else None,
              "seed": args.seed, "ppo": hyper, "policy": "MlpPolicy",
+             "policy_kwargs": policy_kwargs, "norm_obs": args.norm_obs,
              "norm_reward": args.norm_reward, "threads": args.threads}
     zip_path, sidecar = save_model(model, out / f"ppo_{name}", {"variant": name, **setup})
     venv.close()
@@ -343,7 +347,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--discount", type=float, default=0.99)
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--norm-reward", action=argparse.BooleanOptionalAction, default=True,
-                   help="VecNormalize on the reward only (training signal)")
+                   help="VecNormalize the reward (training signal only)")
+    p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=True,
+                   help="VecNormalize the observations (statistics saved with the model and "
+                   "applied by agents.sb3.SB3Policy)")
+    p.add_argument("--log-std-init", type=float, default=0.0,
+                   help="initial log std of the Gaussian policy")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     args = p.parse_args(argv)

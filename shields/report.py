@@ -37,44 +37,42 @@ class StepReport:
     timings: dict = field(default_factory=dict)  # s: rows, assembly, solve, certify, solver, info
 
     def certified_agents(self, layout: BarrierLayout) -> np.ndarray:
-        return np.array([bool(self.certified_barrier[idx].all()) for idx in layout.of_agent])
+        """Agents all of whose barriers are certified, (N,) bool."""
+        return self.certified_barrier[layout.own_barriers].all(axis=1)
 
     def agent_infos(self, agents: list[str], layout: BarrierLayout) -> dict[str, dict]:
         """``info[agent]["shield"]`` dicts and flat keys, per agent."""
         names = layout.names
-        intervention = np.linalg.norm(self.applied - self.proposed, axis=1)
-        certified = self.certified_agents(layout)
+        intervention = np.linalg.norm(self.applied - self.proposed, axis=1).tolist()
+        certified = self.certified_agents(layout).tolist()
+        delta, h_hat, h_bar_hat = (self.delta_cbf.tolist(), self.h_hat.tolist(),
+                                   self.h_bar_hat.tolist())
+        ok = self.certified_barrier.tolist()
+        proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
+        d1, v, v_hat = self.delta_clf.tolist(), self.v.tolist(), self.v_hat.tolist()
         out = {}
         for i, agent in enumerate(agents):
-            idx = layout.of_agent[i]
+            idx = layout.of_agent_list[i]
             own = [names[k] for k in idx]
-            delta = dict(zip(own, self.delta_cbf[idx].tolist()))
-            delta = {"clf": float(self.delta_clf[i]), **delta}
+            own_delta = [delta[k] for k in idx]
+            own_h, own_h_bar = [h_hat[k] for k in idx], [h_bar_hat[k] for k in idx]
             shield = {
-                "proposed": self.proposed[i].astype(np.float32),
-                "applied": self.applied[i].astype(np.float32),
-                "intervention": float(intervention[i]),
-                "delta": delta,
-                "h_hat": dict(zip(own, self.h_hat[idx].tolist())),
-                "h_bar_hat": dict(zip(own, self.h_bar_hat[idx].tolist())),
-                "V": float(self.v[i]),
-                "V_hat": float(self.v_hat[i]),
-                "status": self.status,
-                "message": self.message,
-                "solve_time": self.solve_time,
-                "solver_time": self.solver_time,
-                "fallback": self.fallback,
-                "certified": bool(certified[i]),
-                "uncertified": [names[k] for k in idx if not self.certified_barrier[k]],
+                "proposed": proposed[i], "applied": applied[i], "intervention": intervention[i],
+                "delta": {"clf": d1[i], **dict(zip(own, own_delta))},
+                "h_hat": dict(zip(own, own_h)), "h_bar_hat": dict(zip(own, own_h_bar)),
+                "V": v[i], "V_hat": v_hat[i], "status": self.status, "message": self.message,
+                "solve_time": self.solve_time, "solver_time": self.solver_time,
+                "fallback": self.fallback, "certified": certified[i],
+                "uncertified": [names[k] for k in idx if not ok[k]],
             }
             out[agent] = {
                 "shield": shield,
-                "shield_intervention": shield["intervention"],
-                "shield_delta_clf": shield["delta"]["clf"],
-                "shield_delta_cbf_max": float(np.max(self.delta_cbf[idx])),
-                "shield_h_hat_max": float(np.max(self.h_hat[idx])),
-                "shield_h_bar_hat_max": float(np.max(self.h_bar_hat[idx])),
-                "shield_V_hat": shield["V_hat"],
+                "shield_intervention": intervention[i],
+                "shield_delta_clf": d1[i],
+                "shield_delta_cbf_max": max(own_delta),
+                "shield_h_hat_max": max(own_h),
+                "shield_h_bar_hat_max": max(own_h_bar),
+                "shield_V_hat": v_hat[i],
                 "shield_solve_time": self.solve_time,
                 "shield_fallback": float(self.fallback),
                 "shield_certified": float(certified[i]),

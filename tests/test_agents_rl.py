@@ -187,3 +187,18 @@ def test_train_rl_smoke(tmp_path):
     assert (tmp_path / "learning_curve.png").stat().st_size > 0
     assert (tmp_path / "ppo_unshielded.zip").exists()
     assert len(result["files"]) == 4
+    meta = load_metadata(tmp_path / "ppo_unshielded.zip")
+    norm = meta["obs_normalization"]  # trained under VecNormalize(norm_obs=True) by default
+    assert norm is not None and len(norm["mean"]) == meta["observation_shape"][0]
+    policy = load_policy(tmp_path / "ppo_unshielded.zip")
+    assert policy.obs_normalization == norm
+    env = make_env(n_agents=N, max_time=1.0)
+    observations, _ = env.reset(seed=2)
+    obs = np.stack([observations[a] for a in env.agents])
+    scaled = np.clip((obs - np.array(norm["mean"])) / np.sqrt(np.array(norm["var"])
+                                                             + norm["epsilon"]),
+                     -norm["clip"], norm["clip"]).astype(np.float32)
+    expected, _ = policy.model.predict(scaled, deterministic=True)
+    actions = policy.predict(observations, env)
+    for i, agent in enumerate(env.agents):
+        np.testing.assert_allclose(actions[agent], np.clip(expected[i], -1, 1), atol=1e-6)

@@ -12,10 +12,10 @@ from pettingzoo import ParallelEnv
 from marine_env.config import EnvConfig
 from marine_env.disturbances import CriticalDirection, Current, EstimationNoise
 from marine_env.observations import observation_size, observations
+from marine_env.physics import integrate_step, pack_vessel
 from marine_env.rewards import reward_terms
 from marine_env.safety import BarrierLayout, clf_geometry
 from marine_env.scenarios import Scenario, make_scenario
-from marine_env.physics import integrate_step, pack_vessel
 from marine_env.vessel import CONTROL_DIM, VesselParams, drift, input_matrix
 
 

@@ -15,7 +15,6 @@ Layout (float32), ``K`` = ``n_neighbors``:
 from __future__ import annotations
 
 import numpy as np
-
 from numba import njit
 
 

@@ -72,7 +72,8 @@ def current_velocity(model, gamma, direction, phase, geo, t, s, out):
 
 @njit(cache=True)
 def derivative_kernel(s, tau, w, vp, out):
-    m11, m22, m33, x_u, x_uu, y_v, y_vv, n_r, n_rr = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6], vp[7], vp[8]
+    m11, m22, m33, x_u, x_uu = vp[0], vp[1], vp[2], vp[3], vp[4]
+    y_v, y_vv, n_r, n_rr = vp[5], vp[6], vp[7], vp[8]
     for i in range(s.shape[0]):
         psi, u, v, r = s[i, 2], s[i, 3], s[i, 4], s[i, 5]
         c, sn = np.cos(psi), np.sin(psi)

@@ -1,4 +1,4 @@
-"""Safety and goal functions of the case study, in the paper's sign convention (safe set ``h <= 0``).
+"""Safety and goal functions of the case study, in the paper's sign convention (safe: ``h <= 0``).
 
 Barriers, stacked in this order for ``N`` agents (``K = N(N-1)/2 + 2N``):
 
@@ -231,7 +231,7 @@ def position_gradients(grad_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def clf_geometry(states: np.ndarray, spec: SafetySpec):
-    """Goal CLF ``V_i`` (N,) and its gradient (N, 6) (paper's case-study V with state-dependent X_d).
+    """Goal CLF ``V_i`` (N,) and its gradient (N, 6) (paper's case-study V, state-dependent X_d).
 
     ``V = 1/2 [rho^2 + s e^2 + (u - c1 b_x)^2 + (v - c1 b_y)^2 + (r - c2 s e)^2]`` where
     ``b = R(psi)^T (g - p)`` is the goal in the body frame (so ``c1 b = c1 rho (cos e, sin e)``, the
@@ -287,7 +287,7 @@ def first_level_barrier(states: np.ndarray, gamma: float, gain: float, spec: Saf
     """Robust relative-degree-2 barrier ``h_bar = L_f h + gamma sum_a |dh/dp_a| + k h`` (K,).
 
     ``h_bar <= 0`` implies ``h_dot <= -k h`` under any current with ``|w| <= gamma``, so ``h`` stays
-    non-positive (SPEC §3). The shield uses the same quantity with its derivatives (``shields.rd2``).
+    non-positive (SPEC §3). The shield uses the same quantity with derivatives (``shields.rd2``).
     """
     h, grad, _ = barrier_geometry(states, spec, layout, hessian=False)
     lf_h = np.einsum("kq,kq->k", grad, kinematic_rates(states, layout))

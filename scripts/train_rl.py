@@ -60,7 +60,8 @@ def make_callbacks(flat_keys: tuple[str, ...], progress: bool = True):
     class TrainingLogger(BaseCallback):
         """Per-episode records from the infos of every step: the mean per-agent return (from
         ``VecMonitor``'s ``info["episode"]``, i.e. the raw reward even under reward
-        normalization), length, any collision / FOV violation (true state), the fraction of
+        normalization), length, any collision / FOV violation (true state), the worst true
+        barrier value ``max h_max`` and the number of steps with one above 0, the fraction of
         agents that reached their goal within T_bar and the episode means of the shield's flat
         keys (``shields.FLAT_KEYS``). Rollout means of the same go to SB3's logger."""
 
@@ -72,6 +73,7 @@ def make_callbacks(flat_keys: tuple[str, ...], progress: bool = True):
             self._violation = {"collision": False, "fov_violation": False}
             self._t_bar = float("nan")
             self._steps = 0
+            self._worst_h, self._unsafe_steps = -np.inf, 0
 
         def _read_t_bar(self) -> float:
             try:
@@ -93,6 +95,9 @@ def make_callbacks(flat_keys: tuple[str, ...], progress: bool = True):
                     self._rollout[key].append(value)
             for key in self._violation:
                 self._violation[key] |= any(bool(info.get(key, False)) for info in infos)
+            worst = max((float(info.get("h_max", -np.inf)) for info in infos), default=-np.inf)
+            self._worst_h = max(self._worst_h, worst)
+            self._unsafe_steps += worst > 0.0
             if np.any(dones):
                 self._end_episode(infos)
             return True
@@ -108,6 +113,7 @@ def make_callbacks(flat_keys: tuple[str, ...], progress: bool = True):
                 "length": self._steps, "t_bar": self._t_bar,
                 "collision": self._violation["collision"],
                 "fov_violation": self._violation["fov_violation"],
+                "worst_h": self._worst_h, "unsafe_steps": self._unsafe_steps,
                 "goal_reach_rate": float(np.mean(reached)),
                 **{key.removeprefix("shield_"): _nanmean(vals) for key, vals in self._flat.items()
                    if vals},
@@ -116,6 +122,7 @@ def make_callbacks(flat_keys: tuple[str, ...], progress: bool = True):
             self._flat = {k: [] for k in flat_keys}
             self._violation = {k: False for k in self._violation}
             self._steps = 0
+            self._worst_h, self._unsafe_steps = -np.inf, 0
             self._t_bar = self._read_t_bar()  # the env has already reset to the next episode
             self.logger.record("episode/collision", float(record["collision"]))
             self.logger.record("episode/fov_violation", float(record["fov_violation"]))
@@ -348,7 +355,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--norm-reward", action=argparse.BooleanOptionalAction, default=True,
                    help="VecNormalize the reward (training signal only)")
-    p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=True,
+    p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=False,
                    help="VecNormalize the observations (statistics saved with the model and "
                    "applied by agents.sb3.SB3Policy)")
     p.add_argument("--log-std-init", type=float, default=0.0,

@@ -38,7 +38,6 @@ from marine_env.safety import (
 from marine_env.vessel import VesselParams, derivative
 from shields.rd2 import barrier_terms
 
-
 MAX_PAIR_DISTANCE = 30.0  # m; pairs farther apart are outside D
 
 

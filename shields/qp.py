@@ -50,25 +50,25 @@ class QPStructure:
     def n_agents(self) -> int:
         return self.layout.n_agents
 
-    @property
+    @cached_property
     def n_actions(self) -> int:
         return 2 * self.n_agents
 
-    @property
+    @cached_property
     def clf_slice(self) -> slice:
         start = self.n_actions
         return slice(start, start + (self.n_agents if self.clf else 0))
 
-    @property
+    @cached_property
     def cbf_slice(self) -> slice:
         start = self.clf_slice.stop
         return slice(start, start + (self.layout.n_barriers if self.slack_gain else 0))
 
-    @property
+    @cached_property
     def n_vars(self) -> int:
         return self.cbf_slice.stop
 
-    @property
+    @cached_property
     def n_rows(self) -> int:
         return (self.n_agents if self.clf else 0) + self.layout.n_barriers
 
@@ -150,7 +150,6 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
              cbf_slack_weight: float, cbf_gain: float) -> QPProblem:
     """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2)."""
     s, lay = structure, structure.layout
-    n = s.n_agents
     p_diag = np.empty(s.n_vars)
     q = np.zeros(s.n_vars)
     p_diag[:s.n_actions] = action_weight

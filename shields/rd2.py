@@ -5,12 +5,12 @@ For a barrier ``h(q)`` of one or two agents' configurations (``marine_env.safety
 
     h_bar = L_f h + gamma * sum_a sqrt(|dh/dp_a|^2 + sigma^2) + k h,
 
-so ``h_bar <= 0`` gives ``h_dot <= -k h`` for every current ``|w| <= gamma`` (the smoothing ``sigma``
-only enlarges the term and keeps ``h_bar`` C^1 where ``dh/dp`` vanishes). The second level is the
-robust CBF condition on ``h_bar`` (paper eq. C3/C4), whose disturbance term
-``gamma * sum_a |dh_bar/dp_a|`` is computed here. Everything is analytic: gradients and Hessians of
-``h`` in ``q`` come from ``marine_env.safety``; tests compare every derivative with finite
-differences.
+so ``h_bar <= 0`` gives ``h_dot <= -k h`` for every current ``|w| <= gamma`` (the smoothing
+``sigma`` only enlarges the term and keeps ``h_bar`` C^1 where ``dh/dp`` vanishes). The second
+level is the robust CBF condition on ``h_bar`` (paper eq. C3/C4), whose disturbance term
+``gamma * sum_a |dh_bar/dp_a|`` is computed here. Everything is analytic (compiled with numba):
+gradients and Hessians of ``h`` in ``q`` come from ``marine_env.safety.barrier_one``; tests
+compare every derivative with finite differences.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from numba import njit
 
 from marine_env.physics import derivative_kernel, pack_vessel

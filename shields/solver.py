@@ -41,42 +41,60 @@ class SolveResult:
         return self.status == "solved"
 
 
-def _piqp_direct(problem: QPProblem, sparse: bool):
-    """piqp through its own API (about half qpsolvers' overhead on small problems): (x, time)."""
-    import piqp
+class PiqpSession:
+    """piqp through its own API, sparse, set up once per QP structure and then only updated
+    (the sparsity pattern of the assembled QP never changes): about a third of qpsolvers' cost
+    on small problems."""
 
-    solver = piqp.SparseSolver() if sparse else piqp.DenseSolver()
-    for key, value in SOLVER_SETTINGS["piqp"].items():
-        setattr(solver.settings, key, value)
-    if sparse:
+    def __init__(self) -> None:
+        self._solver = None
+        self._structure = None
+
+    def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
+        import piqp
         import scipy.sparse as sp
 
-        p_mat, g_mat = sp.diags(problem.p_diag, format="csc"), problem.g_sparse()
-    else:
-        p_mat = np.asfortranarray(np.diag(problem.p_diag))
-        g_mat = np.asfortranarray(problem.g_dense())
-    solver.setup(p_mat, problem.q, G=g_mat, h_u=problem.h, x_l=problem.lb, x_u=problem.ub)
-    status = solver.solve()
-    found = status == piqp.PIQP_SOLVED
-    return (solver.result.x.copy() if found else None), float(solver.result.info.run_time)
+        if self._solver is None or self._structure is not problem.structure:
+            self._p = sp.diags(problem.p_diag, format="csc")
+            self._g = problem.g_sparse()
+            self._perm = problem.structure.csc_order[2]
+            self._solver = piqp.SparseSolver()
+            for key, value in SOLVER_SETTINGS["piqp"].items():
+                setattr(self._solver.settings, key, value)
+            self._solver.setup(self._p, problem.q, G=self._g, h_u=problem.h, x_l=problem.lb,
+                               x_u=problem.ub)
+            self._structure = problem.structure
+        else:  # same pattern: refill the matrices' values in place
+            self._p.data[:] = problem.p_diag
+            self._g.data[:] = problem.g_values[self._perm]
+            self._solver.update(P=self._p, c=problem.q, G=self._g, h_u=problem.h,
+                                x_l=problem.lb, x_u=problem.ub)
+        status = self._solver.solve()
+        result = self._solver.result
+        found = status == piqp.PIQP_SOLVED
+        return (result.x.copy() if found else None), float(result.info.run_time)
+
+    def reset(self) -> None:
+        self._solver = None
 
 
 def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
-          direct: bool = True) -> SolveResult:
+          session: PiqpSession | None = None) -> SolveResult:
     """Solve ``problem``; never raises for numerical trouble, reports it in ``status``.
 
-    ``solver="piqp"`` with ``direct`` calls piqp's own API; every other name (or
-    ``direct=False``) goes through qpsolvers."""
+    ``solver="piqp"`` with a ``session`` calls piqp's own API; every other name (or no
+    session) goes through qpsolvers."""
     start = time.perf_counter()
     arrays = (problem.p_diag, problem.q, problem.g_values, problem.h)
     if not all(np.all(np.isfinite(a)) for a in arrays):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
-    if solver == "piqp" and direct:
+    if solver == "piqp" and session is not None:
         try:
-            x, solver_time = _piqp_direct(problem, sparse)
+            x, solver_time = session(problem)
         except Exception as err:  # noqa: BLE001
+            session.reset()
             return SolveResult("solver_error", None, np.inf, time.perf_counter() - start,
                                np.nan, f"{type(err).__name__}: {err}")
         return _checked(problem, x, solver_time, start, residual_tol)

@@ -34,7 +34,7 @@ from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
 from shields.qp import QPStructure, Rows, assemble, unpack
 from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
 from shields.report import StepReport
-from shields.solver import SolveResult, solve
+from shields.solver import PiqpSession, SolveResult, solve
 
 
 def braking_action(x_hat: np.ndarray, speed_scale: float = 0.2) -> np.ndarray:
@@ -60,6 +60,7 @@ class Shield(BaseParallelWrapper):
         self._calibrated_for = None
         self.bounds: LipschitzBounds | None = None
         self.last_report: StepReport | None = None
+        self._session = PiqpSession()
 
     @property
     def gain(self) -> float:
@@ -135,12 +136,12 @@ class Shield(BaseParallelWrapper):
                    c.cbf_gain)
         problem = assemble(rows, proposal, base.action_scale, s, *weights)
         t2 = clock()
-        result: SolveResult = solve(problem, c.solver, c.residual_tol)
+        result: SolveResult = solve(problem, c.solver, c.residual_tol, self._session)
         fallback, status, message = not result.ok, result.status, result.message
         if not result.ok and c.fallback == "relaxed":
             relaxed = assemble(replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"]),
                                proposal, base.action_scale, s, *weights)
-            second = solve(relaxed, c.solver, c.residual_tol)
+            second = solve(relaxed, c.solver, c.residual_tol, self._session)
             message = f"{result.message}; relaxed QP: {second.status} {second.message}".strip()
             result = replace(second, solver_time=second.solver_time + result.solver_time)
         t3 = clock()

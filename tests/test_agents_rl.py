@@ -179,7 +179,8 @@ def test_train_rl_smoke(tmp_path):
 
     result = train_rl.main(["--out", str(tmp_path), "--timesteps", "128", "--no-shield",
                             "--n-agents", str(N), "--max-time", "1.0", "--n-steps", "32",
-                            "--batch-size", "32", "--n-epochs", "1", "--no-progress"])
+                            "--batch-size", "32", "--n-epochs", "1", "--norm-obs",
+                            "--no-progress"])
     stats = json.loads((tmp_path / "train_stats.json").read_text())
     assert stats["variants"]["unshielded"]["n_episodes"] >= 1
     episode = stats["variants"]["unshielded"]["episodes"][0]
@@ -188,7 +189,7 @@ def test_train_rl_smoke(tmp_path):
     assert (tmp_path / "ppo_unshielded.zip").exists()
     assert len(result["files"]) == 4
     meta = load_metadata(tmp_path / "ppo_unshielded.zip")
-    norm = meta["obs_normalization"]  # trained under VecNormalize(norm_obs=True) by default
+    norm = meta["obs_normalization"]  # trained under VecNormalize(norm_obs=True)
     assert norm is not None and len(norm["mean"]) == meta["observation_shape"][0]
     policy = load_policy(tmp_path / "ppo_unshielded.zip")
     assert policy.obs_normalization == norm

@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import marine_env
 from marine_env.safety import BarrierLayout, barrier_upper_bound, barrier_values
 from marine_env.vessel import DEFAULT_VESSEL, derivative
 from shields.lipschitz import SafetyDomain, barrier_radius, calibrate, row_value, sample_domain
 from shields.rd2 import barrier_terms
-
-import marine_env
 
 GAMMA, GAIN, SIGMA, EPS, DT = 0.5, 2.0, 1e-2, 0.1, 0.05
 

@@ -9,7 +9,7 @@ import marine_env
 from marine_env.safety import BarrierLayout
 from shields import Shield
 from shields.qp import QPStructure, Rows, assemble, unpack
-from shields.solver import solve
+from shields.solver import PiqpSession, solve
 
 
 def one_agent_rows(**overrides) -> Rows:
@@ -112,15 +112,15 @@ def test_nan_estimate_never_crashes_and_brakes():
 
 def test_residual_check_rejects_a_loose_solver_answer(monkeypatch):
     """A solver whose answer violates a row is caught and reported, never applied."""
-    import shields.solver as solver_module
+    from shields.solver import PiqpSession
 
-    real = solver_module._piqp_direct
+    real = PiqpSession.__call__
 
-    def sloppy(problem, sparse):
-        x, run_time = real(problem, sparse)
+    def sloppy(self, problem):
+        x, run_time = real(self, problem)
         return x + 0.5, run_time  # off by 0.5, like OSQP at default tolerance here
 
-    monkeypatch.setattr(solver_module, "_piqp_direct", sloppy)
+    monkeypatch.setattr(PiqpSession, "__call__", sloppy)
     env = Shield(marine_env.parallel_env(), fallback="brake")
     env.reset(seed=0)
     _, report = env.filter(np.ones((4, 2)))
@@ -144,7 +144,8 @@ def test_direct_piqp_matches_piqp_through_qpsolvers():
     problem = assemble(rows, np.full((4, 2), 0.5), env.unwrapped.action_scale, env.structure,
                        c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
                        c.cbf_slack_weight, c.cbf_gain)
-    direct, through = solve(problem, "piqp"), solve(problem, "piqp", direct=False)
+    direct = solve(problem, "piqp", session=PiqpSession())
+    through = solve(problem, "piqp")
     assert direct.ok and through.ok
     np.testing.assert_allclose(direct.z, through.z, atol=1e-6)
 

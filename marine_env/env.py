@@ -13,8 +13,8 @@ from marine_env.config import EnvConfig
 from marine_env.disturbances import CriticalDirection, Current, EstimationNoise
 from marine_env.observations import observation_size, observations
 from marine_env.physics import integrate_step, pack_vessel
-from marine_env.rewards import reward_terms
-from marine_env.safety import BarrierLayout, clf_geometry
+from marine_env.rewards import TERMS, reward_terms
+from marine_env.safety import BarrierLayout, clf_geometry, step_summary
 from marine_env.scenarios import Scenario, make_scenario
 from marine_env.vessel import CONTROL_DIM, VesselParams, drift, input_matrix
 
@@ -212,8 +212,8 @@ class MarineVehiclesEnv(ParallelEnv):
             fast = False
         if not fast:
             joint = np.stack([self._check_one(a, actions[a]) for a in self.agents])
-        clipped = np.clip(joint, -1.0, 1.0)
-        return clipped, np.count_nonzero(clipped != joint, axis=1)
+        clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
+        return clipped, (clipped != joint).sum(axis=1)
 
     @staticmethod
     def _check_one(agent: str, action) -> np.ndarray:
@@ -233,45 +233,38 @@ class MarineVehiclesEnv(ParallelEnv):
         tau = joint * self.action_scale
         spec, layout, current = self._spec, self.layout, self._current
         worst = np.full(layout.n_barriers, -np.inf)
-        nearest = np.full(self.config.n_agents, np.inf)
         states = integrate_step(self._states, tau, self._packed_vessel, current.model_id,
                                 current.gamma, current.direction, current.phase,
                                 current.geometry, layout.pairs, self.time, self.dt,
                                 self.config.substeps, worst)
-        if layout.n_pairs:  # closest approach over the sub-steps, from the worst h_ij
-            gap = np.sqrt(np.maximum(spec.safety_distance**2 - worst[:layout.n_pairs], 0.0))
-            np.minimum.at(nearest, layout.pairs[:, 0], gap)
-            np.minimum.at(nearest, layout.pairs[:, 1], gap)
+        pair_max, view_max, nearest = step_summary(worst, layout.own_barriers, layout.pairs,
+                                                   spec.safety_distance)
         self._states = states
         self._step_count += 1
         self._observe()
         value, _ = clf_geometry(states, spec)
         arrived = self._mark_arrivals(value)
         dist = self._goal_distance(states)
-        per_agent = worst[self.layout.own_barriers]  # (N, N+1): pairs to the others, h_R, h_phi
-        m = self.config.n_agents - 1
-        pair_max = per_agent[:, :m].max(axis=1) if m else np.full(m + 1, -np.inf)
-        view_max = per_agent[:, m:].max(axis=1)
         unsafe = np.maximum(pair_max, view_max) > 0.0
         terms = reward_terms(self.config.reward, self._dist, dist, arrived, unsafe, joint)
         self._dist = dist
         done = self._step_count >= self._steps_total
-        t = self.time
-        cols = zip(per_agent.tolist(), pair_max.tolist(), view_max.tolist(), value.tolist(),
-                   nearest.tolist(), self._goal_time.tolist(), n_clipped.tolist(),
-                   *(val.tolist() for val in terms.values()))
-        keys = tuple(terms)
+        t, m = self.time, self.config.n_agents - 1
+        per_agent = worst[layout.own_barriers]  # (N, N+1): pairs to the others, h_R, h_phi
+        cols = zip(pair_max.tolist(), view_max.tolist(), value.tolist(), nearest.tolist(),
+                   self._goal_time.tolist(), n_clipped.tolist(), terms.tolist(),
+                   per_agent[:, m:].tolist())
         infos = {}
-        for agent, own, (row, p_max, v_max, v_i, near, goal_t, clip, *term) in zip(
+        for agent, own, (p_max, v_max, v_i, near, goal_t, clip, term, (h_r, h_phi)) in zip(
                 self.agents, per_agent, cols):
             infos[agent] = {
-                "t": t, "h_ij": own[:m], "h_ij_max": p_max, "h_R": row[m], "h_phi": row[m + 1],
+                "t": t, "h_ij": own[:m], "h_ij_max": p_max, "h_R": h_r, "h_phi": h_phi,
                 "h_max": max(p_max, v_max), "V": v_i, "collision": p_max > 0.0,
                 "fov_violation": v_max > 0.0, "nearest_distance": near,
                 "goal_reached": goal_t == goal_t, "goal_time": None if goal_t != goal_t else goal_t,
-                "action_clipped": clip, "reward_terms": dict(zip(keys, term)),
+                "action_clipped": clip, "reward_terms": dict(zip(TERMS, term)),
             }
-        rewards = {a: float(terms["total"][i]) for i, a in enumerate(self.agents)}
+        rewards = dict(zip(self.agents, terms[:, -1].tolist()))
         observations_ = self._obs_dict()
         terminations = {a: False for a in self.agents}
         truncations = {a: done for a in self.agents}

@@ -294,3 +294,21 @@ def first_level_barrier(states: np.ndarray, gamma: float, gain: float, spec: Saf
     grad_a, grad_b = position_gradients(grad)
     push = np.linalg.norm(grad_a, axis=1) + layout.has_b * np.linalg.norm(grad_b, axis=1)
     return lf_h + gamma * push + gain * h
+
+
+@njit(cache=True)
+def step_summary(worst, own, pairs, safety_distance):
+    """Per agent from the worst barrier values of a step: largest pair barrier, largest view
+    barrier (``h_R``, ``h_phi``) and the closest approach to any other agent."""
+    n, m = own.shape[0], own.shape[1] - 2
+    pair_max, view_max = np.full(n, -np.inf), np.empty(n)
+    nearest = np.full(n, np.inf)
+    for i in range(n):
+        for j in range(m):
+            pair_max[i] = max(pair_max[i], worst[own[i, j]])
+        view_max[i] = max(worst[own[i, m]], worst[own[i, m + 1]])
+    for k in range(pairs.shape[0]):
+        gap = np.sqrt(max(safety_distance**2 - worst[k], 0.0))
+        a, b = pairs[k, 0], pairs[k, 1]
+        nearest[a], nearest[b] = min(nearest[a], gap), min(nearest[b], gap)
+    return pair_max, view_max, nearest

@@ -253,13 +253,9 @@ def train_variant(name: str, shield: bool, args, out: Path) -> dict:
 
 
 # -- output ---------------------------------------------------------------------------------
-def _rolling(values: np.ndarray, window: int) -> np.ndarray:
-    if values.size == 0:
-        return values
-    window = max(1, min(window, values.size))
-    kernel = np.ones(window) / window
-    padded = np.concatenate([np.full(window - 1, values[0]), values])
-    return np.convolve(padded, kernel, mode="valid")
+def _rolling(values: np.ndarray, window: int, stat=np.mean) -> np.ndarray:
+    """Trailing rolling statistic (the first points over the episodes so far)."""
+    return np.array([stat(values[max(0, i + 1 - window):i + 1]) for i in range(values.size)])
 
 
 def plot_curves(stats: dict, path: Path, window: int = 10) -> None:
@@ -280,10 +276,11 @@ def plot_curves(stats: dict, path: Path, window: int = 10) -> None:
         reach = np.array([e["goal_reach_rate"] for e in episodes])
         color = colors.get(name)
         axes[0].plot(x, ret, ".", alpha=0.25, color=color)
-        axes[0].plot(x, _rolling(ret, window), color=color, label=name)
+        axes[0].plot(x, _rolling(ret, window, np.median), color=color, label=name)
         axes[1].plot(x, _rolling(viol, window), color=color, label=name)
         axes[2].plot(x, _rolling(reach, window), color=color, label=name)
-    axes[0].set(title="episode return (mean per agent)", xlabel="timesteps", ylabel="return")
+    axes[0].set(title=f"episode return, mean per agent (dots; rolling median {window})",
+                xlabel="timesteps", ylabel="return")
     if any(v["episodes"] and min(e["return"] for e in v["episodes"]) < -100
            for v in stats.values()):
         axes[0].set_yscale("symlog", linthresh=10.0)
@@ -362,6 +359,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="initial log std of the Gaussian policy")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    p.add_argument("--plot-only", action="store_true",
+                   help="only redraw learning_curve.png from <out>/train_stats.json")
     args = p.parse_args(argv)
     if args.timesteps < 1:
         p.error("--timesteps must be >= 1")
@@ -370,6 +369,11 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.plot_only:
+        curve = args.out / "learning_curve.png"
+        plot_curves(json.loads((args.out / "train_stats.json").read_text())["variants"], curve)
+        print(f"wrote:\n  {curve}")
+        return {"files": [str(curve)], "variants": {}}
     from agents.sb3 import require_sb3
 
     try:

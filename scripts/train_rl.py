@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 VARIANTS = {"shielded": True, "unshielded": False}
-DEFAULT_TIMESTEPS = 150_000  # ~3.5 min shielded, ~1.5 min unshielded on 2 CPU cores
+DEFAULT_TIMESTEPS = 300_000  # ~4 min shielded, ~1.5 min unshielded on 2 CPU cores (idle)
 
 
 # -- callbacks ------------------------------------------------------------------------------

@@ -24,6 +24,8 @@ class ShieldConfig:
     - ``clf``: include the robust FxT-CLF rows (``False``: a pure safety filter, e.g. for RL).
     - ``slack_gain``: each CBF row has its own slack gain ``delta_k`` multiplying ``h_bar_hat``
       (the paper's ``delta_2, delta_3``); ``False`` uses the fixed class-K gain ``cbf_gain``.
+    - ``nonnegative_gains``: bound the slack gains ``delta_k >= 0`` (``False``: free in sign, as
+      in the paper; then a row whose ``h_bar_hat > 0`` lets ``h_bar`` grow).
     - ``mu``: FxT exponent, ``gamma_1 = 1 + 1/mu``, ``gamma_2 = 1 - 1/mu``,
       ``alpha_1 = alpha_2 = mu pi / (2 T_bar)``.
     - Cost ``1/2 w_a |a - a_prop|^2 + 1/2 w_1 delta_1^2 + q delta_1 + 1/2 w_k delta_k^2`` on the
@@ -46,6 +48,7 @@ class ShieldConfig:
 
     clf: bool = True
     slack_gain: bool = True
+    nonnegative_gains: bool = True
     cbf_gain: float = 1.0
     mu: float = 2.0
     action_weight: float = 1.0
@@ -64,7 +67,7 @@ class ShieldConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("clf", "slack_gain", "sampled_data"):
+        for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",

@@ -147,8 +147,10 @@ class Rows:
 
 def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
              action_weight: float, clf_slack_weight: float, clf_slack_linear: float,
-             cbf_slack_weight: float, cbf_gain: float) -> QPProblem:
-    """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2)."""
+             cbf_slack_weight: float, cbf_gain: float, nonnegative_gains: bool = True
+             ) -> QPProblem:
+    """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2).
+    ``nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper."""
     s, lay = structure, structure.layout
     p_diag = np.empty(s.n_vars)
     q = np.zeros(s.n_vars)
@@ -160,7 +162,8 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
     lb = np.full(s.n_vars, -np.inf)
     ub = np.full(s.n_vars, np.inf)
     lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
-    lb[s.cbf_slice] = 0.0  # a class-K gain: delta_k < 0 would relax the row outside the set
+    if nonnegative_gains:  # a class-K gain: delta_k < 0 would relax the row outside the set
+        lb[s.cbf_slice] = 0.0
 
     clf_lg = rows.clf_lg * tau_max
     cbf_lg = rows.cbf_lg * np.concatenate([tau_max, tau_max])

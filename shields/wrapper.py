@@ -133,7 +133,7 @@ class Shield(BaseParallelWrapper):
         rows, terms, clf, extra = self.rows(x_hat)
         t1 = clock()
         weights = (c.action_weight, c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
-                   c.cbf_gain)
+                   c.cbf_gain, c.nonnegative_gains)
         problem = assemble(rows, proposal, base.action_scale, s, *weights)
         t2 = clock()
         result: SolveResult = solve(problem, c.solver, c.residual_tol, self._session)

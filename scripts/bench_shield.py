@@ -111,7 +111,7 @@ class CvxpyCase(timing.Case):
         min 1/2 w_a |a - a_prop|^2 + sum (1/2 w_1 d1^2 + q d1) + sum 1/2 w_k dk^2
         s.t. sum_c clf_lg[i, c] a[i, c] - V_hat[i] d1[i] <= clf_rhs[i]          (per agent)
              cbf_lg[k] . (a[agent_a[k]], a[agent_b[k]]) + h_bar_hat[k] dk[k] <= cbf_rhs[k]
-             -1 <= a <= 1, dk >= 0
+             -1 <= a <= 1, dk >= 0 (if ShieldConfig.nonnegative_gains)
     """
 
     def __init__(self, shield_case: StepCase, steps: int, warmup: int) -> None:
@@ -146,8 +146,9 @@ class CvxpyCase(timing.Case):
         cbf = (cp.sum(cp.multiply(p["cbf_lg_a"], a[lay.agent_a]), axis=1)
                + to_rows @ cp.sum(cp.multiply(p["cbf_lg_b"], a[lay.agent_b[pairs]]), axis=1)
                + cp.multiply(p["h_bar_hat"], dk))
-        self.problem = cp.Problem(cp.Minimize(cost), [
-            clf <= p["clf_rhs"], cbf <= p["cbf_rhs"], a <= 1.0, a >= -1.0, dk >= 0.0])
+        bounds = [a <= 1.0, a >= -1.0] + ([dk >= 0.0] if c.nonnegative_gains else [])
+        self.problem = cp.Problem(cp.Minimize(cost),
+                                  [clf <= p["clf_rhs"], cbf <= p["cbf_rhs"], *bounds])
         if not self.problem.is_dpp():
             raise RuntimeError("the cvxpy formulation is not DPP (it would recompile per solve)")
         self.solve_kwargs = {"solver": cp.PIQP, **SOLVER_SETTINGS["piqp"]}
@@ -182,7 +183,7 @@ class CvxpyCase(timing.Case):
             if all(v.value is not None for v in self.vars):
                 problem = assemble(rows, proposal, tau_max, shield.structure, c.action_weight,
                                    c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
-                                   c.cbf_gain)
+                                   c.cbf_gain, c.nonnegative_gains)
                 self.compare(problem, np.concatenate([np.ravel(v.value) for v in self.vars]),
                              z_shield)
         if timed:

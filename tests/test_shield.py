@@ -98,10 +98,12 @@ def test_estimation_error_is_not_certified_silently():
             assert not (info["h_max"] > 0 and info["shield"]["certified"])
 
 
-@pytest.mark.parametrize("case", [{}, {"eps": 0.5, "noise": "uniform"}])
+@pytest.mark.parametrize("case", [{}, {"eps": 0.5, "noise": "uniform"},
+                                  {"eps": 0.5, "noise": "uniform", "gamma": 0.5,
+                                   "current": "time_varying"}])
 def test_paper_cases_have_no_true_violation(case):
-    """The paper scenario under the pure QP (shortened): safe at every sub-step, inputs in their
-    bounds, and every agent closer to its goal than it started."""
+    """The paper's three cases under the pure QP (shortened): safe at every sub-step, inputs in
+    their bounds, and every agent much closer to its goal than it started."""
     env = Shield(marine_env.parallel_env(max_time=15.0, **case))
     observations, _ = env.reset(seed=0)
     start = np.linalg.norm(env.unwrapped.scenario.initial_states[:, :2]

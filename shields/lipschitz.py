@@ -81,6 +81,11 @@ class LipschitzBounds:
         b = np.minimum((radius / self.bin_width).astype(np.intp), self.l_row.shape[1])
         return tuple(self._padded[:, kind, b])
 
+    @property
+    def tables(self) -> np.ndarray:
+        """(3, 3, B+1): l_h_bar, l_row, row_rate by kind and bin, inf in the extra last bin."""
+        return self._padded
+
     @cached_property
     def _padded(self) -> np.ndarray:
         """The three tables stacked, with one extra bin of inf past the last."""

@@ -30,10 +30,11 @@ rows ``G z <= h``:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
 from marine_env.safety import BarrierLayout
 
@@ -128,9 +129,12 @@ class QPProblem:
     def residual(self, z: np.ndarray) -> float:
         """Largest violation of a row or a bound by ``z`` (0 when feasible)."""
         rows, cols = self.structure.pattern
-        gz = np.bincount(rows, self.g_values * z[cols], minlength=self.structure.n_rows)
-        return float(max(np.max(gz - self.h, initial=0.0), np.max(self.lb - z, initial=0.0),
-                         np.max(z - self.ub, initial=0.0)))
+        return _residual(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
+
+    @property
+    def h_scale(self) -> float:
+        """``1 + max |h|``: the scale the residual tolerance is relative to."""
+        return 1.0 + float(np.abs(self.h).max(initial=0.0))
 
 
 @dataclass(frozen=True)
@@ -151,35 +155,69 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
              ) -> QPProblem:
     """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2).
     ``nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper."""
-    s, lay = structure, structure.layout
-    p_diag = np.empty(s.n_vars)
-    q = np.zeros(s.n_vars)
-    p_diag[:s.n_actions] = action_weight
+    s = structure
+    p_diag, q, lb, ub = _cost_and_bounds(s, action_weight, clf_slack_weight, clf_slack_linear,
+                                         cbf_slack_weight, nonnegative_gains)
+    q = q.copy()
     q[:s.n_actions] = -action_weight * proposal.reshape(-1)
+    g_values, h = _row_values(rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs,
+                              rows.h_bar_hat, tau_max, s.layout.has_b, s.clf, s.slack_gain,
+                              cbf_gain)
+    return QPProblem(p_diag=p_diag, q=q, g_values=g_values, h=h, lb=lb, ub=ub, structure=s)
+
+
+@lru_cache(maxsize=32)
+def _cost_and_bounds(s: QPStructure, action_weight, clf_slack_weight, clf_slack_linear,
+                     cbf_slack_weight, nonnegative_gains):
+    """The parts of the QP that depend only on its structure and weights (read-only)."""
+    p_diag, q = np.empty(s.n_vars), np.zeros(s.n_vars)
+    p_diag[:s.n_actions] = action_weight
     p_diag[s.clf_slice] = clf_slack_weight
     q[s.clf_slice] = clf_slack_linear
     p_diag[s.cbf_slice] = cbf_slack_weight
-    lb = np.full(s.n_vars, -np.inf)
-    ub = np.full(s.n_vars, np.inf)
+    lb, ub = np.full(s.n_vars, -np.inf), np.full(s.n_vars, np.inf)
     lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
     if nonnegative_gains:  # a class-K gain: delta_k < 0 would relax the row outside the set
         lb[s.cbf_slice] = 0.0
+    for array in (p_diag, q, lb, ub):
+        array.setflags(write=False)
+    return p_diag, q, lb, ub
 
-    clf_lg = rows.clf_lg * tau_max
-    cbf_lg = rows.cbf_lg * np.concatenate([tau_max, tau_max])
-    pairs = lay.has_b
-    parts = []
-    if s.clf:
-        parts += [clf_lg[:, 0], clf_lg[:, 1], -rows.v_hat]
-    parts += [cbf_lg[:, 0], cbf_lg[:, 1], cbf_lg[pairs, 2], cbf_lg[pairs, 3]]
-    cbf_rhs = rows.cbf_rhs
-    if s.slack_gain:
-        parts.append(rows.h_bar_hat)
+
+@njit(cache=True)
+def _row_values(clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf,
+                slack_gain, cbf_gain):
+    """Non-zeros of G in ``QPStructure.pattern`` order, and h."""
+    n, k = clf_lg.shape[0], cbf_lg.shape[0]
+    n_pairs = 0
+    for m in range(k):
+        n_pairs += has_b[m]
+    size = (3 * n if clf else 0) + 2 * k + 2 * n_pairs + (k if slack_gain else 0)
+    values = np.empty(size)
+    h = np.empty((n if clf else 0) + k)
+    at = 0
+    if clf:
+        for col in range(2):
+            values[at:at + n] = clf_lg[:, col] * tau_max[col]
+            at += n
+        values[at:at + n] = -v_hat
+        at += n
+        h[:n] = clf_rhs
+    offset = n if clf else 0
+    for col in range(2):
+        values[at:at + k] = cbf_lg[:, col] * tau_max[col]
+        at += k
+    for col in range(2):
+        for m in range(k):
+            if has_b[m]:
+                values[at] = cbf_lg[m, 2 + col] * tau_max[col]
+                at += 1
+    if slack_gain:
+        values[at:at + k] = h_bar_hat
+        h[offset:] = cbf_rhs
     else:
-        cbf_rhs = cbf_rhs - cbf_gain * rows.h_bar_hat
-    h = np.concatenate([rows.clf_rhs, cbf_rhs]) if s.clf else cbf_rhs
-    return QPProblem(p_diag=p_diag, q=q, g_values=np.concatenate(parts), h=h, lb=lb, ub=ub,
-                     structure=structure)
+        h[offset:] = cbf_rhs - cbf_gain * h_bar_hat
+    return values, h
 
 
 def unpack(z: np.ndarray, structure: QPStructure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,3 +227,16 @@ def unpack(z: np.ndarray, structure: QPStructure) -> tuple[np.ndarray, np.ndarra
     d1 = z[structure.clf_slice] if structure.clf else np.full(n, np.nan)
     dk = z[structure.cbf_slice] if structure.slack_gain else np.full(k, np.nan)
     return actions, d1, dk
+
+
+@njit(cache=True)
+def _residual(rows, cols, values, h, lb, ub, z) -> float:
+    gz = np.zeros(h.shape[0])
+    for m in range(values.shape[0]):
+        gz[rows[m]] += values[m] * z[cols[m]]
+    worst = 0.0
+    for r in range(h.shape[0]):
+        worst = max(worst, gz[r] - h[r])
+    for i in range(z.shape[0]):
+        worst = max(worst, lb[i] - z[i], z[i] - ub[i])
+    return worst

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import qpsolvers
+from numba import njit
 
 from shields.qp import QPProblem
 
@@ -85,8 +86,7 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     ``solver="piqp"`` with a ``session`` calls piqp's own API; every other name (or no
     session) goes through qpsolvers."""
     start = time.perf_counter()
-    arrays = (problem.p_diag, problem.q, problem.g_values, problem.h)
-    if not all(np.all(np.isfinite(a)) for a in arrays):
+    if not _all_finite(problem.p_diag, problem.q, problem.g_values, problem.h):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
@@ -119,13 +119,24 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float
              ) -> SolveResult:
     """Accept a solver's answer only if it is finite and meets every row and bound."""
-    if x is None or not np.all(np.isfinite(x)):
+    if x is None or not _all_finite(x):
         return SolveResult("infeasible", None, np.inf, time.perf_counter() - start, solver_time,
                            "no solution found")
-    residual = problem.residual(x)
-    scale = 1.0 + float(np.max(np.abs(problem.h), initial=0.0))
+    residual, scale = problem.residual(x), problem.h_scale
     if residual > residual_tol * scale:
         return SolveResult("residual", None, residual, time.perf_counter() - start, solver_time,
                            f"constraint residual {residual:.3g} above {residual_tol * scale:.3g}")
     return SolveResult("solved", np.asarray(x, dtype=float), residual,
                        time.perf_counter() - start, solver_time)
+
+
+def _all_finite(*arrays: np.ndarray) -> bool:
+    return all(_finite(array) for array in arrays)
+
+
+@njit(cache=True)
+def _finite(array) -> bool:
+    for value in array:
+        if not np.isfinite(value):
+            return False
+    return True

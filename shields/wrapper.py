@@ -26,6 +26,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from numba import njit
 from pettingzoo.utils import BaseParallelWrapper
 
 from marine_env.safety import upper_bound_and_radius
@@ -86,39 +87,23 @@ class Shield(BaseParallelWrapper):
 
     # -- the filter ---------------------------------------------------------------------------
     def rows(self, x_hat: np.ndarray) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
-        """Terms of every QP row at ``x_hat`` and the margins used."""
+        """Terms of every QP row at ``x_hat`` and the margins used (``_margins``)."""
         base, c, lay = self._base, self.config, self._base.layout
         spec, eps, gamma = base.scenario.safety, base.eps, base.gamma
         terms = barrier_terms(x_hat, spec, lay, base.vessel, gamma, self.gain, c.sigma)
         h_hat, radius = upper_bound_and_radius(x_hat, eps, spec, lay)
-        l_h_bar, l_row, rate = self.bounds.per_barrier(lay.kind, radius)
-        if eps == 0.0:  # no estimation terms (and no inf * 0 outside the domain)
-            l_h_bar, l_row = np.zeros_like(l_h_bar), np.zeros_like(l_row)
-        sampled = 0.5 * rate * base.dt
-        certified_margin = l_row * eps + sampled  # rows under which `certified` holds
-        if c.margin == "full":
-            shift = l_h_bar * eps
-            margin = certified_margin
-        else:  # the paper's l * eps with l the local gradient norm at x_hat
-            shift = eps * terms.grad_norm
-            margin = sampled if c.sampled_data else np.zeros(lay.n_barriers)
-        if c.margin == "full" and not c.sampled_data:
-            margin = l_row * eps
-        # outside the calibrated domain the constants are inf: nothing is certified there, and
-        # the QP keeps the paper's rows
-        margin = np.where(np.isfinite(margin), margin, 0.0)
-        shift = np.where(np.isfinite(shift), shift, 0.0)
+        cbf_rhs, h_bar_hat, certified_margin, s, qp_margin = _margins(
+            terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,
+            self.bounds.tables, self.bounds.bin_width, eps, base.dt, c.margin == "full",
+            c.sampled_data)
         clf = clf_terms(x_hat, spec, base.vessel, gamma)
-        v_hat = clf.v - spec.goal_level + eps * clf.grad_norm
         g1, g2 = c.fxt_exponents
-        alpha = c.fxt_gain(base.scenario.t_bar)
-        pos = np.maximum(v_hat, 0.0)
-        rows = Rows(clf_lg=clf.lg_v, clf_rhs=-clf.lf_v - clf.push_v - alpha * pos**g1
-                    - alpha * pos**g2, v_hat=v_hat, cbf_lg=terms.lg_h_bar,
-                    cbf_rhs=-terms.lf_h_bar - terms.push_h_bar - margin,
-                    h_bar_hat=terms.h_bar + shift)
-        extra = {"certified_margin": certified_margin, "s": terms.h_bar + l_h_bar * eps,
-                 "qp_margin": margin, "h_hat": h_hat}
+        clf_rhs, v_hat = _clf_rows(clf.v, clf.lf_v, clf.push_v, clf.grad_norm, spec.goal_level,
+                                   eps, c.fxt_gain(base.scenario.t_bar), g1, g2)
+        rows = Rows(clf_lg=clf.lg_v, clf_rhs=clf_rhs, v_hat=v_hat, cbf_lg=terms.lg_h_bar,
+                    cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat)
+        extra = {"certified_margin": certified_margin, "s": s, "qp_margin": qp_margin,
+                 "h_hat": h_hat}
         return rows, terms, clf, extra
 
     def filter(self, proposal: np.ndarray, x_hat: np.ndarray | None = None
@@ -168,19 +153,13 @@ class Shield(BaseParallelWrapper):
 
     def _certify(self, ok, x_hat, applied, dk, terms: BarrierTerms, extra, h_hat) -> np.ndarray:
         """Per-barrier certificate of the step (module docstring)."""
-        base, lay = self._base, self._base.layout
+        base, lay, d = self._base, self._base.layout, self.domain
         if not ok:
             return np.zeros(lay.n_barriers, dtype=bool)
-        tau = applied * base.action_scale
-        tau_ab = np.concatenate([tau[lay.agent_a], tau[lay.agent_b] * lay.has_b[:, None]], axis=1)
-        row = (terms.lf_h_bar + np.einsum("kc,kc->k", terms.lg_h_bar, tau_ab)
-               + terms.push_h_bar + extra["certified_margin"])
-        s = extra["s"]
-        in_domain = self.domain.contains(x_hat, base.eps)
-        tol = 1e-6 * (1.0 + np.abs(row))
-        with np.errstate(invalid="ignore"):  # inf constants outside the domain: not certified
-            return ((h_hat <= 0.0) & (s <= 0.0) & (dk >= 0.0) & (dk * base.dt <= 1.0)
-                    & (row <= -dk * s + tol) & in_domain[lay.agent_a] & in_domain[lay.agent_b])
+        return _certificate(terms.lf_h_bar, terms.lg_h_bar, terms.push_h_bar,
+                            extra["certified_margin"], extra["s"], h_hat, dk,
+                            applied * base.action_scale, x_hat, lay.agent_a, lay.agent_b,
+                            lay.has_b, base.eps, base.dt, d.u_max, d.v_max, d.r_max)
 
     # -- the wrapped step ---------------------------------------------------------------------
     def step(self, actions: dict):
@@ -194,3 +173,71 @@ class Shield(BaseParallelWrapper):
             infos[agent].update(extra)
         report.timings["info"] = time.perf_counter() - start
         return observations, rewards, terminations, truncations, infos
+
+
+@njit(cache=True)
+def _margins(h_bar, lf, push, grad_norm, kind, radius, tables, bin_width, eps, dt, full,
+             sampled_data):
+    """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
+    certified margin ``l_row eps + 1/2 M dt``, ``s = h_bar + l_h_bar eps`` and the QP's margin.
+
+    ``tables`` (3, 3, B+1): ``l_h_bar``, ``l_row``, ``M`` by kind and radius bin (last bin inf).
+    Outside the calibrated domain the constants are inf: nothing is certified there, and the QP
+    keeps the paper's rows. In ``paper`` mode the estimation shift is the local gradient norm of
+    ``h_bar`` times eps (the paper's ``l eps`` with ``l`` taken at ``x_hat``).
+    """
+    k = kind.shape[0]
+    rhs, h_bar_hat, certified, s, margin = (np.empty(k), np.empty(k), np.empty(k), np.empty(k),
+                                            np.empty(k))
+    last = tables.shape[2] - 1
+    for m in range(k):
+        b = min(int(radius[m] / bin_width), last)
+        l_h_bar, l_row, rate = tables[0, kind[m], b], tables[1, kind[m], b], tables[2, kind[m], b]
+        if eps == 0.0:
+            l_h_bar, l_row = 0.0, 0.0
+        sampled = 0.5 * rate * dt
+        certified[m] = l_row * eps + sampled
+        s[m] = h_bar[m] + l_h_bar * eps
+        if full:
+            shift = l_h_bar * eps
+            mg = certified[m] if sampled_data else l_row * eps
+        else:
+            shift = eps * grad_norm[m]
+            mg = sampled if sampled_data else 0.0
+        margin[m] = mg if np.isfinite(mg) else 0.0
+        h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else 0.0)
+        rhs[m] = -lf[m] - push[m] - margin[m]
+    return rhs, h_bar_hat, certified, s, margin
+
+
+@njit(cache=True)
+def _clf_rows(v, lf, push, grad_norm, goal_level, eps, alpha, g1, g2):
+    """Robust FxT-CLF rows (paper eq. C2): right-hand side and ``V_hat`` per agent."""
+    n = v.shape[0]
+    rhs, v_hat = np.empty(n), np.empty(n)
+    for i in range(n):
+        v_hat[i] = v[i] - goal_level + eps * grad_norm[i]
+        pos = max(v_hat[i], 0.0)
+        rhs[i] = -lf[i] - push[i] - alpha * pos**g1 - alpha * pos**g2
+    return rhs, v_hat
+
+
+@njit(cache=True)
+def _certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau, x_hat, agent_a, agent_b,
+                 has_b, eps, dt, u_max, v_max, r_max):
+    """The per-barrier certificate of the module docstring, for the applied ``tau``."""
+    n, k = x_hat.shape[0], lf.shape[0]
+    in_domain = np.empty(n, dtype=np.bool_)
+    for i in range(n):  # the whole eps-ball of speeds inside the declared domain
+        in_domain[i] = (abs(x_hat[i, 3]) + eps <= u_max and abs(x_hat[i, 4]) + eps <= v_max
+                        and abs(x_hat[i, 5]) + eps <= r_max)
+    out = np.empty(k, dtype=np.bool_)
+    for m in range(k):
+        a, b = agent_a[m], agent_b[m]
+        row = lf[m] + push[m] + certified_margin[m] + lg[m, 0] * tau[a, 0] + lg[m, 1] * tau[a, 1]
+        if has_b[m]:
+            row += lg[m, 2] * tau[b, 0] + lg[m, 3] * tau[b, 1]
+        tol = 1e-6 * (1.0 + abs(row))
+        out[m] = (h_hat[m] <= 0.0 and s[m] <= 0.0 and dk[m] >= 0.0 and dk[m] * dt <= 1.0
+                  and row <= -dk[m] * s[m] + tol and in_domain[a] and in_domain[b])
+    return out

@@ -289,7 +289,8 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
             values = [np.nan if v is None else v for v in values]
             bars = ax.bar(x + (j - (len(modes) - 1) / 2) * width, values, width,
                           label=MODE_LABELS.get(mode, mode), color=colors.get(mode))
-            ax.bar_label(bars, fmt="%.2g", fontsize=7, padding=1)
+            ax.bar_label(bars, fmt=lambda v: f"{v:.0f}" if abs(v) >= 100 else f"{v:.2g}",
+                         fontsize=7, padding=1)
         ax.set_xticks(x, policies)
         ax.set_title(label, fontsize=10)
         if ylim is not None:

@@ -69,14 +69,18 @@ class Shield(BaseParallelWrapper):
         return c.h_bar_gain if c.h_bar_gain is not None else self._base.scenario.h_bar_gain
 
     def _calibrate(self) -> None:
+        """Constants for this scenario. They do not depend on ``R`` itself (it only shifts
+        ``h_R``), only on the range of radii sampled, so ``R`` is rounded up to 5 m and random
+        scenarios share one calibration."""
         scenario = self._base.scenario
-        key = (scenario.fov_radius, scenario.fov_half_angle, scenario.safety_distance, self.gain)
+        radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
+        key = (radius, scenario.fov_half_angle, scenario.safety_distance, self.gain)
         if key != self._calibrated_for:
             c = self.config
             self.bounds = cached_calibration(
-                scenario.safety_distance, scenario.fov_radius, scenario.fov_half_angle,
-                self._base.vessel, self._base.gamma, self.gain, c.sigma, self.domain,
-                c.calibration_samples, c.seed, c.lipschitz_safety, self._base.eps, self._base.dt)
+                scenario.safety_distance, radius, scenario.fov_half_angle, self._base.vessel,
+                self._base.gamma, self.gain, c.sigma, self.domain, c.calibration_samples,
+                c.seed, c.lipschitz_safety, self._base.eps, self._base.dt)
             self._calibrated_for = key
 
     def reset(self, seed=None, options=None):

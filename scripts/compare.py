@@ -34,14 +34,14 @@ import csv
 import json
 import math
 import os
-import platform
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+
+from scripts.timing import json_safe, machine, versions
 
 MODES = {"none": None, "shield": {}, "filter": {"clf": False}}
 MODE_LABELS = {"none": "unshielded", "shield": "Shield(env)", "filter": "Shield(env, clf=False)"}
@@ -242,18 +242,6 @@ def table(rows: list[dict]) -> str:
 
 
 # -- output ---------------------------------------------------------------------------------
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(float(value)) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
@@ -305,11 +293,6 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _version(dist: str) -> str | None:
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return None
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -387,13 +370,12 @@ def main(argv=None) -> dict:
                       "solve_times": None, "solve_ms_p50": (
                           float(np.median(e.solve_times) * 1e3) if e.solve_times else None)}
                      for e in episodes],
-        "versions": {d: _version(d) for d in ("numpy", "pettingzoo", "gymnasium", "qpsolvers",
-                                              "piqp", "stable_baselines3", "torch")},
-        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
-                    "python": platform.python_version()},
+        "versions": versions("pettingzoo", "gymnasium", "qpsolvers", "piqp",
+                             "stable_baselines3", "torch"),
+        "machine": machine(),
     }
     json_path, csv_path, png_path = out / "compare.json", out / "compare.csv", out / "compare.png"
-    json_path.write_text(json.dumps(_json_safe(report), indent=2))
+    json_path.write_text(json.dumps(json_safe(report), indent=2))
     write_csv(rows, csv_path)
     env_desc = (f"scenario {args.scenario}, N={args.n_agents}, current {args.current} "
                 f"(gamma={args.gamma}), noise {args.noise} (eps={args.eps}), "

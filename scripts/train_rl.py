@@ -26,15 +26,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import platform
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+
+from scripts.timing import json_safe, machine, versions
 
 VARIANTS = {"shielded": True, "unshielded": False}
 DEFAULT_TIMESTEPS = 300_000  # ~4 min shielded, ~1.5 min unshielded on 2 CPU cores (idle)
@@ -50,8 +49,7 @@ def _nanmean(values) -> float:
 def make_callbacks(flat_keys: tuple[str, ...], progress: bool = True):
     """``(TrainingLogger, progress callback or None)``; SB3 imported here, not at module load.
 
-    The progress bar is a plain tqdm callback whether or not ``rich`` is installed (SB3's own
-    ``progress_bar=True`` needs both, :func:`progress_bar_available`)."""
+    The progress bar is a plain tqdm callback (SB3's own ``progress_bar=True`` needs rich)."""
     from agents.sb3 import require_sb3
 
     require_sb3()
@@ -166,22 +164,7 @@ def make_callbacks(flat_keys: tuple[str, ...], progress: bool = True):
     return logger, (TqdmProgress("train", logger) if progress else None)
 
 
-def progress_bar_available() -> bool:
-    """Whether SB3's built-in ``progress_bar=True`` would work (it needs tqdm and rich)."""
-    try:
-        import rich  # noqa: F401
-        import tqdm  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 # -- training -------------------------------------------------------------------------------
-def _version(dist: str) -> str | None:
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return None
 
 
 def _endpoints(episodes: list[dict], k: int = 10) -> dict:
@@ -297,18 +280,6 @@ def plot_curves(stats: dict, path: Path, window: int = 10) -> None:
     plt.close(fig)
 
 
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return None if not math.isfinite(float(value)) else float(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
 
 
 def _summary_line(variant: dict) -> str:
@@ -402,12 +373,10 @@ def main(argv=None) -> dict:
     report = {
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "argv": sys.argv[1:] if argv is None
         else list(argv), "trained_now": names, "variants": variants,
-        "versions": {d: _version(d) for d in ("stable_baselines3", "torch", "gymnasium",
-                                              "pettingzoo", "numpy")},
-        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
-                    "python": platform.python_version()},
+        "versions": versions("stable_baselines3", "torch", "gymnasium", "pettingzoo"),
+        "machine": machine(),
     }
-    stats_path.write_text(json.dumps(_json_safe(report), indent=2))
+    stats_path.write_text(json.dumps(json_safe(report), indent=2))
     files = [Path(trained[n]["model"]) for n in names] + [Path(trained[n]["sidecar"])
                                                          for n in names] + [stats_path, curve]
     print("wrote:")

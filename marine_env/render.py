@@ -88,12 +88,14 @@ def save_video(frames, path: str | Path, fps: int = 20) -> Path:
 
 def record_episode(env, policy, path: str | Path, seed: int | None = None, every: int = 2,
                    fps: int = 10) -> Path:
-    """Run one episode of a parallel env (``render_mode='rgb_array'``) under
-    ``policy(observations, env) -> actions`` and write every ``every``-th frame to ``path``."""
+    """Run one episode of a parallel env (``render_mode='rgb_array'``) under ``policy`` (an
+    ``agents`` policy with ``predict(observations, env)``, or such a callable) and write every
+    ``every``-th frame to ``path``."""
+    act = policy.predict if hasattr(policy, "predict") else policy
     observations, _ = env.reset(seed=seed)
     frames, step = [env.render()], 0
     while env.agents:
-        observations, *_ = env.step(policy(observations, env))
+        observations, *_ = env.step(act(observations, env))
         step += 1
         if step % every == 0:
             frames.append(env.render())

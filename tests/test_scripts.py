@@ -1,0 +1,41 @@
+"""Smoke runs of the command-line scripts (the long runs are the scripts themselves)."""
+
+from __future__ import annotations
+
+import json
+
+from scripts import adversarial, baseline, bench_env, bench_shield, dt_sweep
+
+
+def test_baseline_writes_the_papers_figures_and_summary(tmp_path):
+    summary = baseline.main(["--out", str(tmp_path), "--max-time", "3", "--cases", "nominal",
+                             "see_ad"])
+    for name in ("paths", "V_M", "h_M", "tau_u", "tau_r"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000
+    written = json.loads((tmp_path / "summary.json").read_text())
+    assert written.keys() == {"nominal", "see_ad"} == summary.keys()
+    entry = written["nominal"]
+    for key in ("goal_reach_time", "max_true_barrier", "max_true_barrier_by_kind", "max_abs_tau",
+                "tau_bounds", "max_delta_1", "fraction_delta_1_positive", "qp_failures",
+                "fallbacks", "solve_time_us"):
+        assert key in entry, key
+    assert entry["max_true_barrier"] < 0 and entry["inputs_within_bounds"]
+    assert entry["steps"] == 60
+
+
+def test_dt_sweep_and_adversarial_smoke(tmp_path):
+    sweep = dt_sweep.main(["--out", str(tmp_path / "dt"), "--dts", "0.1", "--max-time", "2"])
+    assert len(sweep["results"]) == 4  # margin on/off x two settings
+    assert (tmp_path / "dt" / "dt_sweep.md").read_text().startswith("| dt (s)")
+    result = adversarial.main(["--out", str(tmp_path / "adv"), "--episodes", "2", "--eps", "0",
+                               "--max-time", "3"])
+    assert result["unflagged_violations"] == 0 and result["episodes"] == 2
+    assert (tmp_path / "adv" / "adversarial.json").exists()
+
+
+def test_benchmarks_quick(tmp_path):
+    assert bench_env.main(["--out", str(tmp_path / "env"), "--quick", "--no-progress"]) == 0
+    assert (tmp_path / "env" / "bench_env.json").exists()
+    assert bench_shield.main(["--out", str(tmp_path / "shield"), "--quick", "--no-progress"]) == 0
+    report = json.loads((tmp_path / "shield" / "bench_shield.json").read_text())
+    assert report and (tmp_path / "shield" / "bench_shield.png").exists()

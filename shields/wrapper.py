@@ -9,10 +9,10 @@ for every barrier of the agent, with ``s = h_bar(x_hat) + l_h_bar eps``:
 
 1. the whole eps-ball of ``x_hat`` lies in the declared domain and in ``{h <= 0}``
    (``barrier_upper_bound <= 0``) and ``s <= 0``;
-   (``M`` bounds the rate of change of that row along the motion, ``shields.lipschitz``)
 2. the applied action meets the full robust row
    ``L_f h_bar + L_g h_bar tau + gamma |dh_bar/dp| + l_row eps + 1/2 M dt <= -delta s``
-   at ``x_hat`` with ``0 <= delta <= 1/dt``.
+   at ``x_hat`` with ``0 <= delta <= 1/dt`` (``l_row`` bounds the row's change over the eps-ball,
+   ``M`` its rate of change along the motion; ``shields.lipschitz``).
 
 Then for every current ``|w| <= gamma`` and every true state within ``eps`` of ``x_hat``, the true
 ``h_bar`` stays ``<= s (1 - delta t) <= 0`` over the held step, so ``h_dot <= -k h`` and the true

@@ -48,8 +48,7 @@ class EnvCase(timing.Case):
         if self.kind == "ours":
             self.env = timing.make_env(self.n, total)
         else:
-            from mpe2 import simple_spread_v3
-
+            simple_spread_v3 = timing.require_bench("mpe2.simple_spread_v3")
             self.env = simple_spread_v3.parallel_env(N=self.n, continuous_actions=True,
                                                      max_cycles=2 * (total + 100))
         self.env.reset(seed=self.seed)

@@ -121,9 +121,9 @@ class CvxpyCase(timing.Case):
         self.status: Counter = Counter()
 
     def build(self) -> None:
-        import cvxpy as cp
         import scipy.sparse as sp
 
+        cp = timing.require_bench("cvxpy")
         from shields.solver import SOLVER_SETTINGS
 
         shield = self.shield_case.env

@@ -278,6 +278,17 @@ def log_axes_vs_n(ax, ns, ylabel: str, title: str) -> None:
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, frameon=False)
 
 
+def require_bench(module: str):
+    """Import an optional benchmark dependency, or fail naming the extra that provides it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as err:
+        raise ImportError(f"{module} is needed for this benchmark: pip install -e '.[bench]' "
+                          f"({err})") from err
+
+
 def json_safe(value):
     """``value`` with numpy scalars as Python numbers and non-finite floats as None."""
     if isinstance(value, dict):

@@ -7,6 +7,7 @@ Every scenario factory takes ``(n_agents, np_random, vessel, gamma, h_bar_gain)`
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class Scenario:
     def n_agents(self) -> int:
         return self.initial_states.shape[0]
 
-    @property
+    @cached_property
     def safety(self) -> SafetySpec:
         return SafetySpec(goals=self.goals, poi=self.poi, fov_radius=self.fov_radius,
                           fov_half_angle=self.fov_half_angle,

@@ -8,6 +8,7 @@ import numpy as np
 
 from marine_env.disturbances import CURRENTS, NOISES
 from marine_env.scenarios import SCENARIOS
+from marine_env.validation import is_real
 from marine_env.vessel import VESSELS, VesselParams
 
 RENDER_MODES = ("human", "rgb_array")
@@ -19,8 +20,7 @@ def _check_number(name: str, value, low: float, high: float = np.inf, *, low_ope
     if integer and not isinstance(value, (int, np.integer)) or isinstance(value, bool):
         raise ValueError(f"{name}={value!r}: expected {kind} in "
                          f"{'(' if low_open else '['}{low}, {high}]")
-    if not isinstance(value, (int, float, np.integer, np.floating)) or not np.isfinite(value) \
-            or value < low or (low_open and value == low) or value > high:
+    if not is_real(value) or value < low or (low_open and value == low) or value > high:
         raise ValueError(f"{name}={value!r}: expected {kind} in "
                          f"{'(' if low_open else '['}{low}, {high}]")
 

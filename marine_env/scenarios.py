@@ -12,6 +12,7 @@ from functools import cached_property
 import numpy as np
 
 from marine_env.safety import BarrierLayout, SafetySpec, barrier_values, first_level_barrier
+from marine_env.validation import is_real
 from marine_env.vessel import PSI, STATE_DIM, VesselParams
 
 
@@ -25,10 +26,6 @@ def _frozen(name: str, array) -> np.ndarray:
                          f"{'' if np.all(np.isfinite(out)) else ' with NaN or inf'}")
     out.setflags(write=False)
     return out
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -68,9 +65,9 @@ class Scenario:
         for name in ("fov_radius", "safety_distance", "t_bar", "goal_level", "c1", "c2",
                      "goal_blend_radius", "h_bar_gain", "arena"):
             value = getattr(self, name)
-            if not (_is_number(value) and np.isfinite(value) and value > 0):
+            if not (is_real(value) and value > 0):
                 raise ValueError(f"Scenario.{name}={value!r}: expected a finite value > 0")
-        if not (_is_number(self.fov_half_angle) and 0 < self.fov_half_angle < np.pi):
+        if not (is_real(self.fov_half_angle) and 0 < self.fov_half_angle < np.pi):
             raise ValueError(f"Scenario.fov_half_angle={self.fov_half_angle!r}: "
                              "expected a value in (0, pi)")
 

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from marine_env.validation import is_real
+
 STATE_DIM = 6
 CONTROL_DIM = 2
 X, Y, PSI, U, V, R = range(STATE_DIM)
@@ -36,17 +38,13 @@ class VesselParams:
     tau_r_max: float = 3.0
 
     def __post_init__(self) -> None:
-        def number(value) -> bool:
-            return isinstance(value, (int, float, np.integer, np.floating)) and \
-                not isinstance(value, bool) and bool(np.isfinite(value))
-
         for name in ("m11", "m22", "m33", "tau_u_max", "tau_r_max"):
             value = getattr(self, name)
-            if not (number(value) and value > 0):
+            if not (is_real(value) and value > 0):
                 raise ValueError(f"VesselParams.{name}={value!r}: expected a finite value > 0")
         for name in ("x_u", "x_uu", "y_v", "y_vv", "n_r", "n_rr"):
             value = getattr(self, name)
-            if not (number(value) and value <= 0):
+            if not (is_real(value) and value <= 0):
                 raise ValueError(
                     f"VesselParams.{name}={value!r}: expected a finite value <= 0 (drag dissipates)"
                 )

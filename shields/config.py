@@ -6,13 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from marine_env.validation import is_real
+
 MARGINS = ("paper", "full")
 FALLBACKS = ("relaxed", "brake")
 
 
 def _positive(name: str, value, allow_zero: bool = False) -> None:
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if not ok or not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+    if not is_real(value) or value < 0 or (value == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"ShieldConfig.{name}={value!r}: expected a finite number {bound}")
 

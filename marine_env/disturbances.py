@@ -27,7 +27,7 @@ class CriticalDirection:
     def __init__(self, spec: SafetySpec, layout: BarrierLayout) -> None:
         self.spec, self.layout = spec, layout
         n = layout.n_agents
-        self.index = np.stack(layout.of_agent)  # (N, N+1): every agent has N-1 pairs + 2 views
+        self.index = np.stack(layout.of_agent)  # (N, N+2): N-1 pairs + h_R, h_phi, h_c
         # column offset of the agent's own slot in q for each (agent, barrier)
         own_b = layout.agent_b[self.index] == np.arange(n)[:, None]
         self.offset = np.where(own_b & layout.has_b[self.index], 3, 0)
@@ -55,7 +55,8 @@ class Current:
         self.model, self.gamma = model, float(gamma)
         self.model_id = CURRENT_IDS[model]
         self.geometry = np.concatenate([[spec.safety_distance, spec.fov_radius,
-                                         spec.fov_half_angle], np.ravel(spec.poi)])
+                                         spec.fov_half_angle, spec.keep_off],
+                                        np.ravel(spec.poi)])
         self.direction, self.phase = 0.0, np.zeros(2)
 
     def reset(self, np_random: np.random.Generator) -> None:

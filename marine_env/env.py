@@ -51,7 +51,8 @@ class MarineVehiclesEnv(ParallelEnv):
 
     ## Info (true state, evaluated at every sub-step; maxima over the step)
     ``h_ij`` (array over neighbours, in agent order without self), ``h_ij_max``, ``h_R``,
-    ``h_phi``, ``h_max``, ``V``, ``collision``, ``fov_violation``, ``nearest_distance`` (min over
+    ``h_phi``, ``h_c`` (keep-off of the point of interest), ``h_max``, ``V``, ``collision``,
+    ``fov_violation`` (any of ``h_R``, ``h_phi``, ``h_c`` > 0), ``nearest_distance`` (min over
     the step), ``goal_reached``, ``goal_time``, ``action_clipped``, ``reward_terms``, ``t``.
 
     ## Arguments
@@ -250,15 +251,16 @@ class MarineVehiclesEnv(ParallelEnv):
         self._dist = dist
         done = self._step_count >= self._steps_total
         t, m = self.time, self.config.n_agents - 1
-        per_agent = worst[layout.own_barriers]  # (N, N+1): pairs to the others, h_R, h_phi
+        per_agent = worst[layout.own_barriers]  # (N, N+2): pairs, h_R, h_phi, h_c
         cols = zip(pair_max.tolist(), view_max.tolist(), value.tolist(), nearest.tolist(),
                    self._goal_time.tolist(), n_clipped.tolist(), terms.tolist(),
                    per_agent[:, m:].tolist())
         infos = {}
-        for agent, own, (p_max, v_max, v_i, near, goal_t, clip, term, (h_r, h_phi)) in zip(
+        for agent, own, (p_max, v_max, v_i, near, goal_t, clip, term, (h_r, h_phi, h_c)) in zip(
                 self.agents, per_agent, cols):
             infos[agent] = {
                 "t": t, "h_ij": own[:m], "h_ij_max": p_max, "h_R": h_r, "h_phi": h_phi,
+                "h_c": h_c,
                 "h_max": max(p_max, v_max), "V": v_i, "collision": p_max > 0.0,
                 "fov_violation": v_max > 0.0, "nearest_distance": near,
                 "goal_reached": goal_t == goal_t, "goal_time": None if goal_t != goal_t else goal_t,

@@ -42,8 +42,8 @@ def current_velocity(model, gamma, direction, phase, geo, t, s, out):
             out[i, 0] = gamma / np.sqrt(2.0) * np.sin(k * s[i, 1] + phase[0])
             out[i, 1] = gamma / np.sqrt(2.0) * np.cos(k * s[i, 0] + phase[1])
     else:  # adversarial: up the position gradient of each agent's largest barrier
-        d_s, radius, alpha = geo[0], geo[1], geo[2]
-        poi = geo[3:].reshape(n, 2)
+        d_s, radius, alpha, keep = geo[0], geo[1], geo[2], geo[3]
+        poi = geo[4:].reshape(n, 2)
         for i in range(n):
             best, gx, gy = -np.inf, 0.0, 0.0
             for j in range(n):
@@ -58,6 +58,9 @@ def current_velocity(model, gamma, direction, phase, geo, t, s, out):
             if h > best and rx * rx + ry * ry > 1e-18:
                 best, gx, gy = h, 2.0 * rx, 2.0 * ry
             rho2 = rx * rx + ry * ry
+            h = keep * keep - rho2  # keep-off h_c: pushed onto the point of interest
+            if h > best and rho2 > 1e-18:
+                best, gx, gy = h, -2.0 * rx, -2.0 * ry
             e = _wrap(np.arctan2(-ry, -rx) - s[i, 2])
             h = e * e - alpha * alpha
             ax, ay = 2.0 * e * (-ry) / max(rho2, 1e-18), -2.0 * e * (-rx) / max(rho2, 1e-18)
@@ -87,18 +90,20 @@ def derivative_kernel(s, tau, w, vp, out):
 
 @njit(cache=True)
 def _barriers_max(s, pairs, geo, worst):
-    """worst = max(worst, h) for the stacked barriers (pairs, h_R, h_phi) at state s."""
+    """worst = max(worst, h) for the stacked barriers (pairs, h_R, h_phi, h_c) at state s."""
     n, n_pairs = s.shape[0], pairs.shape[0]
-    d_s, radius, alpha = geo[0], geo[1], geo[2]
+    d_s, radius, alpha, keep = geo[0], geo[1], geo[2], geo[3]
     for k in range(n_pairs):
         i, j = pairs[k, 0], pairs[k, 1]
         dx, dy = s[i, 0] - s[j, 0], s[i, 1] - s[j, 1]
         worst[k] = max(worst[k], d_s * d_s - dx * dx - dy * dy)
     for i in range(n):
-        dx, dy = geo[3 + 2 * i] - s[i, 0], geo[4 + 2 * i] - s[i, 1]
+        dx, dy = geo[4 + 2 * i] - s[i, 0], geo[5 + 2 * i] - s[i, 1]
         worst[n_pairs + i] = max(worst[n_pairs + i], dx * dx + dy * dy - radius * radius)
         e = _wrap(np.arctan2(dy, dx) - s[i, 2])
         worst[n_pairs + n + i] = max(worst[n_pairs + n + i], e * e - alpha * alpha)
+        worst[n_pairs + 2 * n + i] = max(worst[n_pairs + 2 * n + i],
+                                         keep * keep - dx * dx - dy * dy)
 
 
 @njit(cache=True)

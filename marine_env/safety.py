@@ -1,10 +1,14 @@
 """Safety and goal functions of the case study, in the paper's sign convention (safe: ``h <= 0``).
 
-Barriers, stacked in this order for ``N`` agents (``K = N(N-1)/2 + 2N``):
+Barriers, stacked in this order for ``N`` agents (``K = N(N-1)/2 + 3N``):
 
 - ``h_ij = d_s^2 - |p_i - p_j|^2`` for every pair ``i < j`` (time-varying safe set),
 - ``h_R = |p_i - c_i|^2 - R^2`` (point of interest within range),
-- ``h_phi = wrap(angle(c_i - p_i) - psi_i)^2 - alpha^2`` (point of interest inside the view cone).
+- ``h_phi = wrap(angle(c_i - p_i) - psi_i)^2 - alpha^2`` (point of interest inside the view cone),
+- ``h_c = d_c^2 - |p_i - c_i|^2`` (keep off the point of interest: a departure from the paper's
+  problem, SPEC §3 "Viability": on its point of interest the bearing flips by pi and no heading
+  keeps it in view, and a current can push a stopped vessel onto it; ``d_c`` is the scenario's
+  ``keep_off``).
 
 Each barrier is a function of a 6-vector configuration ``q = (x_a, y_a, psi_a, x_b, y_b, psi_b)`` of
 at most two agents (``b`` unused for the view barriers). :func:`barrier_geometry` returns its value,
@@ -22,8 +26,11 @@ from numba import njit
 from marine_env.vessel import PSI, R, U, V, X, Y
 
 Q_DIM = 6  # (x_a, y_a, psi_a, x_b, y_b, psi_b)
-PAIR, RANGE, ANGLE = 0, 1, 2
-KIND_NAMES = ("h_ij", "h_R", "h_phi")
+PAIR, RANGE, ANGLE, KEEP = 0, 1, 2, 3
+KIND_NAMES = ("h_ij", "h_R", "h_phi", "h_c")
+N_KINDS = len(KIND_NAMES)
+#: Own barriers of an agent after its N - 1 pairs, in this order.
+VIEW_KINDS = ("h_R", "h_phi", "h_c")
 
 
 def wrap_angle(angle):
@@ -51,22 +58,23 @@ class BarrierLayout:
 
     @property
     def n_barriers(self) -> int:
-        return self.n_pairs + 2 * self.n_agents
+        return self.n_pairs + 3 * self.n_agents
 
     @cached_property
     def kind(self) -> np.ndarray:
         n = self.n_agents
-        return np.concatenate([np.full(self.n_pairs, PAIR), np.full(n, RANGE), np.full(n, ANGLE)])
+        return np.concatenate([np.full(self.n_pairs, PAIR), np.full(n, RANGE), np.full(n, ANGLE),
+                               np.full(n, KEEP)])
 
     @cached_property
     def agent_a(self) -> np.ndarray:
         ids = np.arange(self.n_agents)
-        return np.concatenate([self.pairs[:, 0], ids, ids])
+        return np.concatenate([self.pairs[:, 0], ids, ids, ids])
 
     @cached_property
     def agent_b(self) -> np.ndarray:
         ids = np.arange(self.n_agents)
-        return np.concatenate([self.pairs[:, 1], ids, ids])
+        return np.concatenate([self.pairs[:, 1], ids, ids, ids])
 
     @cached_property
     def has_b(self) -> np.ndarray:
@@ -77,7 +85,8 @@ class BarrierLayout:
     def names(self) -> tuple[str, ...]:
         pairs = [f"h_ij[{i},{j}]" for i, j in self.pairs]
         return tuple(pairs + [f"h_R[{i}]" for i in range(self.n_agents)]
-                     + [f"h_phi[{i}]" for i in range(self.n_agents)])
+                     + [f"h_phi[{i}]" for i in range(self.n_agents)]
+                     + [f"h_c[{i}]" for i in range(self.n_agents)])
 
     @cached_property
     def of_agent_list(self) -> tuple[list[int], ...]:
@@ -86,7 +95,8 @@ class BarrierLayout:
 
     @cached_property
     def own_barriers(self) -> np.ndarray:
-        """(N, N+1) barrier indices of each agent: its N-1 pairs, then h_R, h_phi (full layout)."""
+        """(N, N+2) barrier indices of each agent: its N-1 pairs, then h_R, h_phi, h_c (full
+        layout)."""
         return np.stack(self.of_agent)
 
     @cached_property
@@ -111,6 +121,7 @@ class SafetySpec:
     c1: float  # CLF speed gain (paper's X_d)
     c2: float  # CLF yaw-rate gain
     goal_blend_radius: float  # rho_0: heading terms of V fade in within rho_0 of the goal
+    keep_off: float = 0.0  # d_c: keep-off radius around each point of interest
 
 
 def configurations(states: np.ndarray, layout: BarrierLayout) -> np.ndarray:
@@ -120,10 +131,15 @@ def configurations(states: np.ndarray, layout: BarrierLayout) -> np.ndarray:
 
 
 @njit(cache=True)
-def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, grad, hess):
+def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, keep, grad, hess):
     """Value of one barrier; fills its gradient (6,) and Hessian (6, 6) in ``q``."""
     grad[:] = 0.0
     hess[:] = 0.0
+    if kind == KEEP:  # h_c = d_c^2 - |p - c|^2
+        rx, ry = states[a, 0] - poi[a, 0], states[a, 1] - poi[a, 1]
+        grad[0], grad[1] = -2.0 * rx, -2.0 * ry
+        hess[0, 0] = hess[1, 1] = -2.0
+        return keep * keep - rx * rx - ry * ry
     if kind == PAIR:  # h_ij = d_s^2 - |p_i - p_j|^2
         dx, dy = states[a, 0] - states[b, 0], states[a, 1] - states[b, 1]
         grad[0], grad[1], grad[3], grad[4] = -2.0 * dx, -2.0 * dy, 2.0 * dx, 2.0 * dy
@@ -155,14 +171,14 @@ def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, grad, hess):
 
 
 @njit(cache=True)
-def _geometry_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha):
+def _geometry_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep):
     k = kind.shape[0]
     h = np.empty(k)
     grad = np.empty((k, Q_DIM))
     hess = np.empty((k, Q_DIM, Q_DIM))
     for m in range(k):
         h[m] = barrier_one(kind[m], agent_a[m], agent_b[m], states, poi, d_s, radius, alpha,
-                           grad[m], hess[m])
+                           keep, grad[m], hess[m])
     return h, grad, hess
 
 
@@ -173,7 +189,7 @@ def barrier_geometry(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout
     return _geometry_kernel(np.ascontiguousarray(states, dtype=np.float64), layout.kind,
                             layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
                             float(spec.safety_distance), float(spec.fov_radius),
-                            float(spec.fov_half_angle))
+                            float(spec.fov_half_angle), float(spec.keep_off))
 
 
 def barrier_values(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout) -> np.ndarray:
@@ -185,9 +201,10 @@ def barrier_upper_bound(states_hat: np.ndarray, eps: float, spec: SafetySpec,
                         layout: BarrierLayout) -> np.ndarray:
     """Largest value each barrier can take for a true state within ``eps`` of ``states_hat``.
 
-    Exact for ``h_ij`` (relative position off by at most ``2 eps``) and ``h_R``; for ``h_phi`` the
-    bearing moves by at most ``asin(eps / rho)`` and the heading by ``eps``. Requires ``rho > eps``
-    for ``h_phi`` (else returns ``+inf``: nothing can be certified so close to the point).
+    Exact for ``h_ij`` (relative position off by at most ``2 eps``), ``h_R`` and ``h_c``; for
+    ``h_phi`` the bearing moves by at most ``asin(eps / rho)`` and the heading by ``eps``.
+    Requires ``rho > eps`` for ``h_phi`` (else returns ``+inf``: nothing can be certified so
+    close to the point).
     """
     return upper_bound_and_radius(states_hat, eps, spec, layout)[0]
 
@@ -199,11 +216,11 @@ def upper_bound_and_radius(states_hat: np.ndarray, eps: float, spec: SafetySpec,
     return _upper_bound_kernel(np.ascontiguousarray(states_hat, dtype=np.float64), layout.kind,
                                layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
                                float(spec.safety_distance), float(spec.fov_radius),
-                               float(spec.fov_half_angle), float(eps))
+                               float(spec.fov_half_angle), float(spec.keep_off), float(eps))
 
 
 @njit(cache=True)
-def _upper_bound_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, eps):
+def _upper_bound_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, eps):
     k = kind.shape[0]
     bound, dist = np.empty(k), np.empty(k)
     for m in range(k):
@@ -216,6 +233,8 @@ def _upper_bound_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha,
             d = np.hypot(dx, dy)
             if kind[m] == RANGE:
                 bound[m] = (d + eps) ** 2 - radius * radius
+            elif kind[m] == KEEP:
+                bound[m] = keep * keep - max(d - eps, 0.0) ** 2
             elif d > eps:
                 e = abs(np.pi - np.mod(np.pi - (np.arctan2(dy, dx) - states[a, 2]), 2.0 * np.pi))
                 bound[m] = (e + np.arcsin(eps / d) + eps) ** 2 - alpha * alpha
@@ -299,14 +318,14 @@ def first_level_barrier(states: np.ndarray, gamma: float, gain: float, spec: Saf
 @njit(cache=True)
 def step_summary(worst, own, pairs, safety_distance):
     """Per agent from the worst barrier values of a step: largest pair barrier, largest view
-    barrier (``h_R``, ``h_phi``) and the closest approach to any other agent."""
-    n, m = own.shape[0], own.shape[1] - 2
+    barrier (``h_R``, ``h_phi``, ``h_c``) and the closest approach to any other agent."""
+    n, m = own.shape[0], own.shape[1] - 3
     pair_max, view_max = np.full(n, -np.inf), np.empty(n)
     nearest = np.full(n, np.inf)
     for i in range(n):
         for j in range(m):
             pair_max[i] = max(pair_max[i], worst[own[i, j]])
-        view_max[i] = max(worst[own[i, m]], worst[own[i, m + 1]])
+        view_max[i] = max(worst[own[i, m]], worst[own[i, m + 1]], worst[own[i, m + 2]])
     for k in range(pairs.shape[0]):
         gap = np.sqrt(max(safety_distance**2 - worst[k], 0.0))
         a, b = pairs[k, 0], pairs[k, 1]

@@ -32,6 +32,9 @@ def _frozen(name: str, array) -> np.ndarray:
 class Scenario:
     """Task geometry (read-only). Units: m, rad, s.
 
+    ``keep_off`` is the radius ``d_c`` of the keep-off barrier ``h_c`` around each point of
+    interest (``marine_env.safety``; a departure from the paper, 0 turns it off).
+
     ``h_bar_gain`` is the gain ``k`` of the relative-degree-2 barrier ``h_bar = L_f h + ... + k h``
     under which the start is checked to lie inside ``{h_bar <= 0}``; the shield uses it by default.
     """
@@ -50,6 +53,7 @@ class Scenario:
     goal_blend_radius: float = 0.5
     h_bar_gain: float = 1.0
     arena: float = 14.0  # half-width of the square shown and sampled
+    keep_off: float = 2.0  # d_c of the keep-off barrier h_c around each point of interest
 
     def __post_init__(self) -> None:
         for name in ("initial_states", "goals", "poi"):
@@ -67,6 +71,9 @@ class Scenario:
             value = getattr(self, name)
             if not (is_real(value) and value > 0):
                 raise ValueError(f"Scenario.{name}={value!r}: expected a finite value > 0")
+        if not (is_real(self.keep_off) and 0 <= self.keep_off < self.fov_radius):
+            raise ValueError(f"Scenario.keep_off={self.keep_off!r}: expected a finite value in "
+                             f"[0, fov_radius={self.fov_radius}) (0 turns the keep-off off)")
         if not (is_real(self.fov_half_angle) and 0 < self.fov_half_angle < np.pi):
             raise ValueError(f"Scenario.fov_half_angle={self.fov_half_angle!r}: "
                              "expected a value in (0, pi)")
@@ -80,7 +87,8 @@ class Scenario:
         return SafetySpec(goals=self.goals, poi=self.poi, fov_radius=self.fov_radius,
                           fov_half_angle=self.fov_half_angle,
                           safety_distance=self.safety_distance, goal_level=self.goal_level,
-                          c1=self.c1, c2=self.c2, goal_blend_radius=self.goal_blend_radius)
+                          c1=self.c1, c2=self.c2, goal_blend_radius=self.goal_blend_radius,
+                          keep_off=self.keep_off)
 
     def start_margin(self, gamma: float) -> float:
         """Largest of ``h`` and ``h_bar`` at the start (negative: strictly inside every set)."""

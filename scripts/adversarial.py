@@ -43,7 +43,7 @@ def episode(seed: int, n_agents: int = 4, gamma: float = 0.5, eps: float = 0.5,
             unflagged += unsafe and info["shield"]["certified"]
             certified += info["shield"]["certified"]
             worst = max(worst, info["h_max"])
-        fallbacks += next(iter(infos.values()))["shield"]["fallback"]
+            fallbacks += info["shield"]["fallback"]
     return {"seed": seed, "steps": steps, "agent_steps": steps * n_agents,
             "violating_agent_steps": int(violations), "unflagged_violations": int(unflagged),
             "certified_agent_steps": int(certified), "fallback_steps": int(fallbacks),

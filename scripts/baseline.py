@@ -60,9 +60,9 @@ def run_case(env_kwargs: dict, seed: int = 0, max_time: float | None = None,
         record["certified"].append([i["shield"]["certified"] for i in rows])
         shield = rows[0]["shield"]
         record["status"].append(shield["status"])
-        record["fallback"].append(shield["fallback"])
-        record["solve_time"].append(shield["solve_time"])
-        record["solver_time"].append(shield["solver_time"])
+        record["fallback"].append(any(i["shield"]["fallback"] for i in rows))
+        record["solve_time"].append(env.last_report.solve_time)
+        record["solver_time"].append(env.last_report.solver_time)
         for a, info in zip(base.possible_agents, rows):
             if info["goal_reached"] and reach[a] is None:
                 reach[a] = info["goal_time"]

@@ -79,7 +79,7 @@ class StepCase(timing.Case):
             if not shielded:
                 continue
             rep, t = env.last_report, env.last_report.timings
-            if rep.status == "solved" and not rep.fallback and len(self.qps) < self.keep:
+            if rep.status == "solved" and rep.fallback == "none" and len(self.qps) < self.keep:
                 self.qps.append((x_hat, rep.proposed, np.concatenate(
                     [rep.applied.ravel(), rep.delta_clf, rep.delta_cbf])))
             for key in SPLIT_KEYS:
@@ -88,7 +88,8 @@ class StepCase(timing.Case):
             rec["solve_overhead"].append(t["solve"] - t["solver"])
             rec["env_wrapper"].append(step - rep.solve_time - t["info"])
             if timed:
-                self.status[f"{rep.status}{' (fallback)' if rep.fallback else ''}"] += 1
+                stage = "" if rep.fallback == "none" else f" ({rep.fallback} fallback)"
+                self.status[f"{rep.status}{stage}"] += 1
         timing.check_alive(env, self.n, self.label)
         if timed:
             for name, values in rec.items():
@@ -157,7 +158,7 @@ class CvxpyCase(timing.Case):
         from shields.qp import assemble
 
         shield, clock, pool = self.shield_case.env, time.perf_counter_ns, self.shield_case.qps
-        c, tau_max = shield.config, shield.unwrapped.action_scale
+        tau_max = shield.unwrapped.action_scale
         if not pool:
             raise RuntimeError(f"N={self.n}: no solved shield step to re-solve with cvxpy")
         rec = {"update": [], "solve": [], "total": [], "piqp_own": []}
@@ -181,9 +182,8 @@ class CvxpyCase(timing.Case):
             rec["piqp_own"].append(self.problem.solver_stats.solve_time or np.nan)
             self.status[self.problem.status] += 1
             if all(v.value is not None for v in self.vars):
-                problem = assemble(rows, proposal, tau_max, shield.structure, c.action_weight,
-                                   c.clf_slack_weight, c.clf_slack_linear, c.cbf_slack_weight,
-                                   c.cbf_gain, c.nonnegative_gains)
+                problem = assemble(rows, proposal, tau_max, shield.structure,
+                                   shield.core.weights)
                 self.compare(problem, np.concatenate([np.ravel(v.value) for v in self.vars]),
                              z_shield)
         if timed:

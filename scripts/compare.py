@@ -154,9 +154,8 @@ def run_episode(env, policy, policy_name: str, mode: str, seed: int) -> Episode:
                     clf_active.append(d_clf > 1e-9)
                 certified.append(sh["certified"])
         if shielded:
-            sh = infos[agents[0]]["shield"]  # joint QP: one solve time and fallback per step
-            record.solve_times.append(sh["solve_time"])
-            record.fallback_steps += int(sh["fallback"])
+            record.solve_times.append(env.last_report.solve_time)
+            record.fallback_steps += int(any(infos[a]["shield"]["fallback"] for a in agents))
     record.wall_s = time.perf_counter() - start
     reached = [t for t in goal_time.values() if t is not None and t <= record.t_bar + 1e-9]
     record.reach_rate = len(reached) / len(agents)

@@ -44,7 +44,7 @@ def worst_barriers(scenario: str, policy, dt: float, sampled_data: bool, seed: i
             worst["h_R"] = max(worst["h_R"], info["h_R"])
             worst["h_phi"] = max(worst["h_phi"], info["h_phi"])
             certified += info["shield"]["certified"]
-        fallbacks += next(iter(infos.values()))["shield"]["fallback"]
+            fallbacks += info["shield"]["fallback"]
     return {**worst, "fallbacks": fallbacks, "certified_fraction": certified / (steps * n),
             "steps": steps}
 

@@ -5,11 +5,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import qpsolvers
 
 from marine_env.validation import is_real
 
 MARGINS = ("paper", "full")
-FALLBACKS = ("relaxed", "brake")
+FALLBACKS = ("elastic", "relaxed", "brake")
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
 def _positive(name: str, value, allow_zero: bool = False) -> None:
@@ -39,12 +44,17 @@ class ShieldConfig:
     - ``sampled_data``: add the margin for holding the control over ``dt``.
     - ``h_bar_gain``: ``k`` in ``h_bar = L_f h + ... + k h`` (default: the scenario's).
     - ``sigma``: smoothing of ``|dh/dp|`` in ``h_bar``.
-    - ``solver``: any qpsolvers solver name (``piqp`` by default); ``residual_tol`` bounds the
-      accepted constraint residual of its answer (checked on every solve).
-    - ``fallback`` when the QP is infeasible or its solve fails: ``"relaxed"`` solves it again
-      without its margins (sampled-data, and in ``"full"`` mode the Lipschitz ones), braking if
-      that fails too; ``"brake"`` brakes at once (surge and yaw rate driven to zero). Either way
-      the step is flagged ``fallback`` and is not ``certified``.
+    - ``solver``: an installed qpsolvers solver name (``piqp`` by default; checked at
+      construction); ``residual_tol`` bounds the accepted constraint residual of its answer
+      (checked on every solve).
+    - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
+      ``"elastic"`` solves it again with a penalized elastic variable on every row, so only the
+      rows that must give are relaxed (weights ``elastic_weight``, ``elastic_linear``);
+      ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
+      the last resort of every chain. Agents with a relaxed row, or braking, are flagged
+      ``fallback``; the certificate is checked on the applied action either way.
+    - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
+      bit; they are always in ``Shield.last_report.timings``).
     """
 
     clf: bool = True
@@ -62,17 +72,20 @@ class ShieldConfig:
     sigma: float = 1e-2
     solver: str = "piqp"
     residual_tol: float = 1e-6
-    fallback: str = "relaxed"
+    fallback: str = "elastic"
+    elastic_weight: float = 1e3
+    elastic_linear: float = 1e4
     calibration_samples: int = 8000
     lipschitz_safety: float = 1.5
     seed: int = 0
+    timings_in_info: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data"):
+        for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
-                     "sigma", "residual_tol"):
+                     "sigma", "residual_tol", "elastic_weight", "elastic_linear"):
             _positive(name, getattr(self, name))
         _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
         _positive("mu", self.mu)
@@ -85,11 +98,14 @@ class ShieldConfig:
         if self.fallback not in FALLBACKS:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")
-        if not isinstance(self.solver, str):
-            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected a solver name")
-        if not isinstance(self.calibration_samples, int) or self.calibration_samples < 100:
-            raise ValueError(f"ShieldConfig.calibration_samples={self.calibration_samples!r}: "
-                             "expected an integer >= 100")
+        if not isinstance(self.solver, str) or self.solver not in qpsolvers.available_solvers:
+            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected one of the "
+                             f"installed solvers {sorted(qpsolvers.available_solvers)}")
+        for name, low in (("calibration_samples", 100), ("seed", 0)):
+            value = getattr(self, name)
+            if not _is_int(value) or value < low:
+                raise ValueError(f"ShieldConfig.{name}={value!r}: expected an integer >= {low}")
+            object.__setattr__(self, name, int(value))
         _positive("lipschitz_safety", self.lipschitz_safety)
         if self.lipschitz_safety < 1:
             raise ValueError(f"ShieldConfig.lipschitz_safety={self.lipschitz_safety!r}: "

@@ -28,9 +28,8 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from marine_env.safety import (
-    ANGLE,
-    PAIR,
-    RANGE,
+    KIND_NAMES,
+    N_KINDS,
     BarrierLayout,
     SafetySpec,
     upper_bound_and_radius,
@@ -64,14 +63,15 @@ class SafetyDomain:
 
 @dataclass(frozen=True)
 class LipschitzBounds:
-    """Constants per barrier kind (PAIR, RANGE, ANGLE) and per bin of the barrier's radius ``g``
+    """Constants per barrier kind (``marine_env.safety.KIND_NAMES``) and per bin of the barrier's
+    radius ``g``
     (pair distance, or range to the point of interest), already widened over the bins that the
     eps-ball and one step of motion can reach; and ``xdot_max``."""
 
     bin_width: float
-    l_h_bar: np.ndarray  # (3, B)
-    l_row: np.ndarray  # (3, B)
-    row_rate: np.ndarray  # (3, B): sup |d r / dt| along the motion (sampled-data margin)
+    l_h_bar: np.ndarray  # (kinds, B)
+    l_row: np.ndarray  # (kinds, B)
+    row_rate: np.ndarray  # (kinds, B): sup |d r / dt| along the motion (sampled-data margin)
     xdot_max: float
 
     def per_barrier(self, kind: np.ndarray, radius: np.ndarray
@@ -83,14 +83,15 @@ class LipschitzBounds:
 
     @property
     def tables(self) -> np.ndarray:
-        """(3, 3, B+1): l_h_bar, l_row, row_rate by kind and bin, inf in the extra last bin."""
+        """(3, kinds, B+1): l_h_bar, l_row, row_rate by kind and bin, inf in the extra last
+        bin."""
         return self._padded
 
     @cached_property
     def _padded(self) -> np.ndarray:
         """The three tables stacked, with one extra bin of inf past the last."""
         tables = np.stack([self.l_h_bar, self.l_row, self.row_rate])
-        return np.concatenate([tables, np.full((3, 3, 1), np.inf)], axis=2)
+        return np.concatenate([tables, np.full((3, N_KINDS, 1), np.inf)], axis=2)
 
 
 def barrier_radius(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout) -> np.ndarray:
@@ -121,7 +122,8 @@ def sample_domain(spec: SafetySpec, domain: SafetyDomain, n: int, rng: np.random
     sampled = SafetySpec(goals=np.zeros((m, 2)), poi=poi, fov_radius=spec.fov_radius,
                          fov_half_angle=spec.fov_half_angle,
                          safety_distance=spec.safety_distance, goal_level=spec.goal_level,
-                         c1=spec.c1, c2=spec.c2, goal_blend_radius=spec.goal_blend_radius)
+                         c1=spec.c1, c2=spec.c2, goal_blend_radius=spec.goal_blend_radius,
+                         keep_off=spec.keep_off)
     layout = BarrierLayout(m, pair_list=tuple((2 * i, 2 * i + 1) for i in range(n)))
     return states, layout, sampled
 
@@ -177,9 +179,9 @@ def calibrate(spec: SafetySpec, vessel: VesselParams, gamma: float, gain: float,
     radius = barrier_radius(states, sampled, layout)
     n_bins = int(np.ceil(max(MAX_PAIR_DISTANCE, 1.1 * spec.fov_radius) / bin_width)) + 1
     bins = np.minimum((radius / bin_width).astype(int), n_bins - 1)
-    counts = np.zeros((3, n_bins))
-    tables = np.zeros((3, 3, n_bins))  # (quantity, kind, bin)
-    for kind in (PAIR, RANGE, ANGLE):
+    counts = np.zeros((N_KINDS, n_bins))
+    tables = np.zeros((3, N_KINDS, n_bins))  # (quantity, kind, bin)
+    for kind in range(len(KIND_NAMES)):
         sel = layout.kind == kind
         np.add.at(counts[kind], bins[sel], 1)
         for q, values in enumerate((l_h_bar, l_row, rate)):
@@ -199,11 +201,11 @@ def calibrate(spec: SafetySpec, vessel: VesselParams, gamma: float, gain: float,
 
 @lru_cache(maxsize=64)
 def cached_calibration(safety_distance: float, fov_radius: float, fov_half_angle: float,
-                       vessel: VesselParams, gamma: float, gain: float, sigma: float,
-                       domain: SafetyDomain, n: int, seed: int, safety: float, eps: float,
-                       dt: float) -> LipschitzBounds:
+                       keep_off: float, vessel: VesselParams, gamma: float, gain: float,
+                       sigma: float, domain: SafetyDomain, n: int, seed: int, safety: float,
+                       eps: float, dt: float) -> LipschitzBounds:
     """:func:`calibrate` memoized on everything the constants depend on."""
     spec = SafetySpec(goals=np.zeros((1, 2)), poi=np.zeros((1, 2)), fov_radius=fov_radius,
                       fov_half_angle=fov_half_angle, safety_distance=safety_distance,
-                      goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0)
+                      goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0, keep_off=keep_off)
     return calibrate(spec, vessel, gamma, gain, sigma, domain, n, seed, safety, eps, dt)

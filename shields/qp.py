@@ -46,6 +46,7 @@ class QPStructure:
     layout: BarrierLayout
     clf: bool
     slack_gain: bool
+    elastic: bool = False  # one non-negative elastic variable per row (shields.fallback)
 
     @property
     def n_agents(self) -> int:
@@ -66,8 +67,17 @@ class QPStructure:
         return slice(start, start + (self.layout.n_barriers if self.slack_gain else 0))
 
     @cached_property
+    def elastic_slice(self) -> slice:
+        start = self.cbf_slice.stop
+        return slice(start, start + (self.n_rows if self.elastic else 0))
+
+    @cached_property
     def n_vars(self) -> int:
-        return self.cbf_slice.stop
+        return self.elastic_slice.stop
+
+    @cached_property
+    def n_clf_rows(self) -> int:
+        return self.n_agents if self.clf else 0
 
     @cached_property
     def n_rows(self) -> int:
@@ -92,6 +102,10 @@ class QPStructure:
         if self.slack_gain:
             rows.append(offset + k)
             cols.append(self.cbf_slice.start + k)
+        if self.elastic:
+            every = np.arange(self.n_rows)
+            rows.append(every)
+            cols.append(self.elastic_slice.start + every)
         return np.concatenate(rows), np.concatenate(cols)
 
     @cached_property
@@ -149,35 +163,48 @@ class Rows:
     h_bar_hat: np.ndarray  # (K,)
 
 
+@dataclass(frozen=True)
+class Weights:
+    """Cost weights and gain options of the QP (from :class:`shields.config.ShieldConfig`)."""
+
+    action: float
+    clf_slack: float
+    clf_slack_linear: float
+    cbf_slack: float
+    cbf_gain: float
+    nonnegative_gains: bool = True
+    elastic: float = 1e3  # quadratic weight of an elastic variable
+    elastic_linear: float = 1e4  # linear (exact-penalty) weight of an elastic variable
+
+
 def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
-             action_weight: float, clf_slack_weight: float, clf_slack_linear: float,
-             cbf_slack_weight: float, cbf_gain: float, nonnegative_gains: bool = True
-             ) -> QPProblem:
+             weights: Weights) -> QPProblem:
     """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2).
-    ``nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper."""
-    s = structure
-    p_diag, q, lb, ub = _cost_and_bounds(s, action_weight, clf_slack_weight, clf_slack_linear,
-                                         cbf_slack_weight, nonnegative_gains)
+    ``weights.nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper."""
+    s, w = structure, weights
+    p_diag, q, lb, ub = _cost_and_bounds(s, w)
     q = q.copy()
-    q[:s.n_actions] = -action_weight * proposal.reshape(-1)
+    q[:s.n_actions] = -w.action * proposal.reshape(-1)
     g_values, h = _row_values(rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs,
                               rows.h_bar_hat, tau_max, s.layout.has_b, s.clf, s.slack_gain,
-                              cbf_gain)
+                              w.cbf_gain, s.elastic)
     return QPProblem(p_diag=p_diag, q=q, g_values=g_values, h=h, lb=lb, ub=ub, structure=s)
 
 
 @lru_cache(maxsize=32)
-def _cost_and_bounds(s: QPStructure, action_weight, clf_slack_weight, clf_slack_linear,
-                     cbf_slack_weight, nonnegative_gains):
+def _cost_and_bounds(s: QPStructure, w: Weights):
     """The parts of the QP that depend only on its structure and weights (read-only)."""
     p_diag, q = np.empty(s.n_vars), np.zeros(s.n_vars)
-    p_diag[:s.n_actions] = action_weight
-    p_diag[s.clf_slice] = clf_slack_weight
-    q[s.clf_slice] = clf_slack_linear
-    p_diag[s.cbf_slice] = cbf_slack_weight
+    p_diag[:s.n_actions] = w.action
+    p_diag[s.clf_slice] = w.clf_slack
+    q[s.clf_slice] = w.clf_slack_linear
+    p_diag[s.cbf_slice] = w.cbf_slack
+    p_diag[s.elastic_slice] = w.elastic
+    q[s.elastic_slice] = w.elastic_linear
     lb, ub = np.full(s.n_vars, -np.inf), np.full(s.n_vars, np.inf)
     lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
-    if nonnegative_gains:  # a class-K gain: delta_k < 0 would relax the row outside the set
+    lb[s.elastic_slice] = 0.0
+    if w.nonnegative_gains:  # a class-K gain: delta_k < 0 would relax the row outside the set
         lb[s.cbf_slice] = 0.0
     for array in (p_diag, q, lb, ub):
         array.setflags(write=False)
@@ -186,13 +213,15 @@ def _cost_and_bounds(s: QPStructure, action_weight, clf_slack_weight, clf_slack_
 
 @njit(cache=True)
 def _row_values(clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf,
-                slack_gain, cbf_gain):
+                slack_gain, cbf_gain, elastic):
     """Non-zeros of G in ``QPStructure.pattern`` order, and h."""
     n, k = clf_lg.shape[0], cbf_lg.shape[0]
     n_pairs = 0
     for m in range(k):
         n_pairs += has_b[m]
-    size = (3 * n if clf else 0) + 2 * k + 2 * n_pairs + (k if slack_gain else 0)
+    n_rows = (n if clf else 0) + k
+    size = ((3 * n if clf else 0) + 2 * k + 2 * n_pairs + (k if slack_gain else 0)
+            + (n_rows if elastic else 0))
     values = np.empty(size)
     h = np.empty((n if clf else 0) + k)
     at = 0
@@ -214,19 +243,25 @@ def _row_values(clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has
                 at += 1
     if slack_gain:
         values[at:at + k] = h_bar_hat
+        at += k
         h[offset:] = cbf_rhs
     else:
         h[offset:] = cbf_rhs - cbf_gain * h_bar_hat
+    if elastic:  # G z - e <= h
+        values[at:at + n_rows] = -1.0
     return values, h
 
 
-def unpack(z: np.ndarray, structure: QPStructure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Split a solution into (actions (N, 2), delta_1 (N,), delta_k (K,)); absent slacks NaN."""
+def unpack(z: np.ndarray, structure: QPStructure
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Split a solution into (actions (N, 2), delta_1 (N,), delta_k (K,), elastic (rows,));
+    absent slacks NaN, absent elastic variables zero."""
     n, k = structure.n_agents, structure.layout.n_barriers
     actions = z[:structure.n_actions].reshape(n, 2)
     d1 = z[structure.clf_slice] if structure.clf else np.full(n, np.nan)
     dk = z[structure.cbf_slice] if structure.slack_gain else np.full(k, np.nan)
-    return actions, d1, dk
+    elastic = z[structure.elastic_slice] if structure.elastic else np.zeros(structure.n_rows)
+    return actions, d1, dk, elastic
 
 
 @njit(cache=True)

@@ -60,14 +60,14 @@ def barrier_terms(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout,
     out = _barrier_terms_kernel(
         np.ascontiguousarray(states, dtype=np.float64), layout.kind, layout.agent_a,
         layout.agent_b, np.ascontiguousarray(spec.poi), float(spec.safety_distance),
-        float(spec.fov_radius), float(spec.fov_half_angle), float(gamma), float(gain),
-        float(sigma), pack_vessel(vessel))
+        float(spec.fov_radius), float(spec.fov_half_angle), float(spec.keep_off), float(gamma),
+        float(gain), float(sigma), pack_vessel(vessel))
     return BarrierTerms(*out)
 
 
 @njit(cache=True)
-def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, gamma, gain,
-                          sigma, vp):
+def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, gamma,
+                          gain, sigma, vp):
     n, k = states.shape[0], kind.shape[0]
     f = np.empty((n, 6))
     derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)  # drift f(X)
@@ -78,7 +78,7 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
     for m in range(k):
         a, b = agent_a[m], agent_b[m]
         two = kind[m] == PAIR  # a second agent in slot b
-        h[m] = barrier_one(kind[m], a, b, states, poi, d_s, radius, alpha, grad, hess)
+        h[m] = barrier_one(kind[m], a, b, states, poi, d_s, radius, alpha, keep, grad, hess)
         for slot, i in ((0, a), (3, b)):
             c, s = np.cos(states[i, 2]), np.sin(states[i, 2])
             u, v, r = states[i, 3], states[i, 4], states[i, 5]

@@ -1,6 +1,8 @@
 """What the shield reports every step: per agent under ``info[agent]["shield"]``, plus a flat
 view of scalars under ``info[agent]["shield_<name>"]`` for loggers (e.g. SB3
-``Monitor(info_keywords=FLAT_KEYS)``)."""
+``VecMonitor(info_keywords=FLAT_KEYS)``). Wall-clock timings stay out of ``info`` (they would
+break replay by seed) unless ``ShieldConfig.timings_in_info``; they are always in
+``Shield.last_report.timings``."""
 
 from __future__ import annotations
 
@@ -12,13 +14,18 @@ from marine_env.safety import BarrierLayout
 
 #: Flat scalar keys added to ``info[agent]``.
 FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
-             "shield_h_hat_max", "shield_h_bar_hat_max", "shield_V_hat", "shield_solve_time",
-             "shield_fallback", "shield_certified")
+             "shield_h_hat_max", "shield_h_bar_hat_max", "shield_V_hat", "shield_fallback",
+             "shield_relaxed_max", "shield_certified")
+#: Added to the flat keys with ``timings_in_info``.
+TIMING_KEYS = ("shield_solve_time",)
+
+#: Fallback stages of a step (``shields.fallback``), ``none`` when the QP was solved.
+STAGES = ("none", "elastic", "relaxed", "brake")
 
 
 @dataclass(frozen=True)
 class StepReport:
-    """Joint result of one shield step (arrays over agents ``N`` and barriers ``K``)."""
+    """Joint result of one shield step (arrays over agents ``N``, barriers ``K`` and QP rows)."""
 
     proposed: np.ndarray  # (N, 2) normalized
     applied: np.ndarray  # (N, 2) normalized
@@ -28,26 +35,57 @@ class StepReport:
     h_bar_hat: np.ndarray  # (K,) h_bar at x_hat shifted by its estimation margin
     v: np.ndarray  # (N,) V at x_hat
     v_hat: np.ndarray  # (N,) V - goal_level + estimation margin (the CLF row's V_hat)
-    status: str
+    status: str  # of the last solve (``shields.solver.SolveResult``)
     message: str
-    fallback: bool
+    fallback: str  # one of STAGES
+    elastic: np.ndarray  # (rows,) elastic amount per QP row: CLF rows first, then CBF rows
+    n_clf_rows: int
     certified_barrier: np.ndarray  # (K,) bool
-    solve_time: float  # wall time of assembly + solve + checks, s
-    solver_time: float  # the solver's own time, s
-    timings: dict = field(default_factory=dict)  # s: rows, assembly, solve, certify, solver, info
+    timings: dict = field(default_factory=dict)  # s: rows, solve, certify, solver, filter, info
+
+    @property
+    def solve_time(self) -> float:
+        """Wall time of the whole filter call, s."""
+        return self.timings.get("filter", np.nan)
+
+    @property
+    def solver_time(self) -> float:
+        """The solver's own reported time, s."""
+        return self.timings.get("solver", np.nan)
+
+    @property
+    def relaxed_cbf(self) -> np.ndarray:
+        """(K,) elastic amount of each barrier's row."""
+        return self.elastic[self.n_clf_rows:]
+
+    def fallback_agents(self, layout: BarrierLayout) -> np.ndarray:
+        """(N,) True for agents that braked or one of whose rows was relaxed."""
+        if self.fallback == "brake":
+            return np.ones(layout.n_agents, dtype=bool)
+        if self.fallback == "relaxed":  # every row lost its margins
+            return np.ones(layout.n_agents, dtype=bool)
+        hit = self.relaxed_cbf[layout.own_barriers].max(axis=1) > 0.0
+        if self.n_clf_rows:
+            hit |= self.elastic[:self.n_clf_rows] > 0.0
+        return hit
 
     def certified_agents(self, layout: BarrierLayout) -> np.ndarray:
         """Agents all of whose barriers are certified, (N,) bool."""
         return self.certified_barrier[layout.own_barriers].all(axis=1)
 
-    def agent_infos(self, agents: list[str], layout: BarrierLayout) -> dict[str, dict]:
+    def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False
+                    ) -> dict[str, dict]:
         """``info[agent]["shield"]`` dicts and flat keys, per agent."""
         names = layout.names
         intervention = np.linalg.norm(self.applied - self.proposed, axis=1).tolist()
         certified = self.certified_agents(layout).tolist()
+        fallback = self.fallback_agents(layout).tolist()
         delta, h_hat, h_bar_hat = (self.delta_cbf.tolist(), self.h_hat.tolist(),
                                    self.h_bar_hat.tolist())
         ok = self.certified_barrier.tolist()
+        relaxed = self.relaxed_cbf.tolist()
+        clf_relaxed = (self.elastic[:self.n_clf_rows].tolist() if self.n_clf_rows
+                       else [0.0] * len(agents))
         proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
         d1, v, v_hat = self.delta_clf.tolist(), self.v.tolist(), self.v_hat.tolist()
         out = {}
@@ -56,13 +94,16 @@ class StepReport:
             own = [names[k] for k in idx]
             own_delta = [delta[k] for k in idx]
             own_h, own_h_bar = [h_hat[k] for k in idx], [h_bar_hat[k] for k in idx]
+            own_relaxed = {names[k]: relaxed[k] for k in idx if relaxed[k] > 0.0}
+            if clf_relaxed[i] > 0.0:
+                own_relaxed["clf"] = clf_relaxed[i]
             shield = {
                 "proposed": proposed[i], "applied": applied[i], "intervention": intervention[i],
                 "delta": {"clf": d1[i], **dict(zip(own, own_delta))},
                 "h_hat": dict(zip(own, own_h)), "h_bar_hat": dict(zip(own, own_h_bar)),
                 "V": v[i], "V_hat": v_hat[i], "status": self.status, "message": self.message,
-                "solve_time": self.solve_time, "solver_time": self.solver_time,
-                "fallback": self.fallback, "certified": certified[i],
+                "fallback": fallback[i], "fallback_stage": self.fallback,
+                "relaxed": own_relaxed, "certified": certified[i],
                 "uncertified": [names[k] for k in idx if not ok[k]],
             }
             out[agent] = {
@@ -73,8 +114,12 @@ class StepReport:
                 "shield_h_hat_max": max(own_h),
                 "shield_h_bar_hat_max": max(own_h_bar),
                 "shield_V_hat": v_hat[i],
-                "shield_solve_time": self.solve_time,
-                "shield_fallback": float(self.fallback),
+                "shield_fallback": float(fallback[i]),
+                "shield_relaxed_max": max(own_relaxed.values(), default=0.0),
                 "shield_certified": float(certified[i]),
             }
+            if timings:
+                shield["solve_time"] = self.solve_time
+                shield["solver_time"] = self.solver_time
+                out[agent]["shield_solve_time"] = self.solve_time
         return out

@@ -12,7 +12,7 @@ from marine_env.disturbances import CURRENTS, NOISES
 from marine_env.safety import BarrierLayout, barrier_values
 from marine_env.vessel import DEFAULT_VESSEL, rk4_step
 
-INFO_KEYS = {"h_ij", "h_ij_max", "h_R", "h_phi", "h_max", "V", "collision", "fov_violation",
+INFO_KEYS = {"h_ij", "h_ij_max", "h_R", "h_phi", "h_c", "h_max", "V", "collision", "fov_violation",
              "nearest_distance", "goal_reached", "goal_time", "action_clipped", "reward_terms",
              "t"}
 
@@ -201,11 +201,13 @@ def _substep_states(states, tau, dt, substeps):
 
 
 def _agent_barriers(values, layout, i):
-    """(h_ij over the other agents in agent order, h_R, h_phi) of agent i from stacked values."""
+    """(h_ij over the other agents in agent order, h_R, h_phi, h_c) of agent i from stacked
+    values."""
     n = layout.n_agents
     pair_index = {tuple(p): k for k, p in enumerate(layout.pairs.tolist())}
     h_ij = [values[pair_index[(min(i, j), max(i, j))]] for j in range(n) if j != i]
-    return np.array(h_ij), values[layout.n_pairs + i], values[layout.n_pairs + n + i]
+    return (np.array(h_ij), values[layout.n_pairs + i], values[layout.n_pairs + n + i],
+            values[layout.n_pairs + 2 * n + i])
 
 
 def _clf(states, spec):
@@ -251,18 +253,19 @@ def test_info_matches_independent_barriers_without_current():
         for i, agent in enumerate(env.possible_agents):
             info = infos[agent]
             assert set(info) == INFO_KEYS
-            h_ij, h_r, h_phi = _agent_barriers(worst, layout, i)
-            e_ij, e_r, e_phi = _agent_barriers(at_end, layout, i)
+            h_ij, h_r, h_phi, h_c = _agent_barriers(worst, layout, i)
+            e_ij, e_r, e_phi, e_c = _agent_barriers(at_end, layout, i)
             assert isinstance(info["h_ij"], np.ndarray) and info["h_ij"].shape == (n - 1,)
             np.testing.assert_allclose(info["h_ij"], h_ij, rtol=1e-9, atol=1e-9)
             assert info["h_R"] == pytest.approx(h_r, rel=1e-9, abs=1e-9)
             assert info["h_phi"] == pytest.approx(h_phi, rel=1e-9, abs=1e-9)
             assert np.all(info["h_ij"] >= e_ij - 1e-9)
             assert info["h_R"] >= e_r - 1e-9 and info["h_phi"] >= e_phi - 1e-9
+            assert info["h_c"] == pytest.approx(h_c, rel=1e-9, abs=1e-9) and h_c >= e_c - 1e-9
             assert info["h_ij_max"] == pytest.approx(h_ij.max(), abs=1e-9)
-            assert info["h_max"] == pytest.approx(max(h_ij.max(), h_r, h_phi), abs=1e-9)
+            assert info["h_max"] == pytest.approx(max(h_ij.max(), h_r, h_phi, h_c), abs=1e-9)
             assert info["collision"] == bool(h_ij.max() > 0)
-            assert info["fov_violation"] == bool(max(h_r, h_phi) > 0)
+            assert info["fov_violation"] == bool(max(h_r, h_phi, h_c) > 0)
             saw_violation |= info["fov_violation"]
             assert info["nearest_distance"] == pytest.approx(min_gap[i], rel=1e-9)
             assert info["V"] == pytest.approx(v_end[i], rel=1e-9, abs=1e-9)
@@ -298,7 +301,7 @@ def test_info_barriers_bound_end_state_with_current(current):
         # gamma), so a max over sub-steps of |p|^2-type barriers stays within 2 D delta + delta^2
         delta = env.unwrapped.dt * 3.0
         for i, agent in enumerate(env.possible_agents):
-            e_ij, e_r, e_phi = _agent_barriers(end, layout, i)
+            e_ij, e_r, e_phi, _ = _agent_barriers(end, layout, i)
             info = infos[agent]
             assert np.all(info["h_ij"] >= e_ij - 1e-12)
             assert info["h_R"] >= e_r - 1e-12 and info["h_phi"] >= e_phi - 1e-12

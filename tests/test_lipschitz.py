@@ -89,8 +89,8 @@ def test_sampled_data_rate_bounds_the_row_along_the_motion(setup):
 
 def test_outside_the_domain_nothing_is_bounded(setup):
     _, _, bounds = setup
-    kind = np.array([0, 1, 2])
-    l_h_bar, l_row, rate = bounds.per_barrier(kind, np.array([1e3, 1e3, 1e3]))
+    kind = np.array([0, 1, 2, 3])
+    l_h_bar, l_row, rate = bounds.per_barrier(kind, np.full(4, 1e3))
     assert np.all(np.isinf(l_h_bar)) and np.all(np.isinf(l_row)) and np.all(np.isinf(rate))
     layout = BarrierLayout(2)
-    assert layout.n_barriers == 5
+    assert layout.n_barriers == 7

@@ -8,15 +8,15 @@ import pytest
 import marine_env
 from marine_env.safety import BarrierLayout
 from shields import Shield
-from shields.qp import QPStructure, Rows, assemble, unpack
+from shields.qp import QPStructure, Rows, Weights, assemble, unpack
 from shields.solver import PiqpSession, solve
 
 
 def one_agent_rows(**overrides) -> Rows:
-    """One agent, no pairs: rows for h_R and h_phi and one CLF row, all inactive by default."""
+    """One agent, no pairs: rows for h_R, h_phi, h_c and one CLF row, all inactive by default."""
     base = dict(clf_lg=np.zeros((1, 2)), clf_rhs=np.array([1.0]), v_hat=np.array([1.0]),
-                cbf_lg=np.zeros((2, 4)), cbf_rhs=np.array([1.0, 1.0]),
-                h_bar_hat=np.array([-1.0, -1.0]))
+                cbf_lg=np.zeros((3, 4)), cbf_rhs=np.array([1.0, 1.0, 1.0]),
+                h_bar_hat=np.array([-1.0, -1.0, -1.0]))
     base.update(overrides)
     return Rows(**base)
 
@@ -25,13 +25,13 @@ def test_hand_solvable_instance():
     """min 1/2 |a - a_p|^2 s.t. a_u <= 0.25 (one CBF row, fixed gain): a = (0.25, a_p_r)."""
     structure = QPStructure(BarrierLayout(1), clf=False, slack_gain=False)
     tau_max = np.array([20.0, 3.0])
-    rows = one_agent_rows(cbf_lg=np.array([[1.0 / 20.0, 0, 0, 0], [0, 0, 0, 0]]),
-                          cbf_rhs=np.array([0.25 - 2.0, 1.0]))  # - gain * h_bar_hat adds +2
-    problem = assemble(rows, np.array([[0.9, -0.3]]), tau_max, structure, 1.0, 1.0, 0.0, 1.0,
-                       cbf_gain=2.0)
+    rows = one_agent_rows(cbf_lg=np.array([[1.0 / 20.0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]]),
+                          cbf_rhs=np.array([0.25 - 2.0, 1.0, 1.0]))  # - gain h_bar_hat adds +2
+    problem = assemble(rows, np.array([[0.9, -0.3]]), tau_max, structure,
+                       Weights(1.0, 1.0, 0.0, 1.0, cbf_gain=2.0))
     result = solve(problem)
     assert result.ok
-    actions, _, _ = unpack(result.z, structure)
+    actions, *_ = unpack(result.z, structure)
     np.testing.assert_allclose(actions, [[0.25, -0.3]], atol=1e-7)
 
 
@@ -40,19 +40,19 @@ def test_clf_slack_optimum():
     row -V_hat delta <= rhs with V_hat = 2, rhs = -4 forces delta >= 2."""
     structure = QPStructure(BarrierLayout(1), clf=True, slack_gain=True)
     rows = one_agent_rows(clf_rhs=np.array([-4.0]), v_hat=np.array([2.0]))
-    problem = assemble(rows, np.zeros((1, 2)), np.array([20.0, 3.0]), structure, 1.0, 10.0, 1.0,
-                       1.0, 1.0)
+    problem = assemble(rows, np.zeros((1, 2)), np.array([20.0, 3.0]), structure,
+                       Weights(1.0, 10.0, 1.0, 1.0, 1.0))
     result = solve(problem)
     assert result.ok
-    _, d1, dk = unpack(result.z, structure)
+    _, d1, dk, _ = unpack(result.z, structure)
     assert d1[0] == pytest.approx(2.0, abs=1e-7)
     # weakly active bound (zero multiplier): interior-point answers sit ~sqrt(tol) inside it
     np.testing.assert_allclose(dk, 0.0, atol=1e-3)
     assert np.all(dk >= 0)
     rows = one_agent_rows(clf_rhs=np.array([10.0]), v_hat=np.array([2.0]))  # row slack
-    problem = assemble(rows, np.zeros((1, 2)), np.array([20.0, 3.0]), structure, 1.0, 10.0, 1.0,
-                       1.0, 1.0)
-    _, d1, _ = unpack(solve(problem).z, structure)
+    problem = assemble(rows, np.zeros((1, 2)), np.array([20.0, 3.0]), structure,
+                       Weights(1.0, 10.0, 1.0, 1.0, 1.0))
+    _, d1, *_ = unpack(solve(problem).z, structure)
     assert d1[0] == pytest.approx(-0.1, abs=1e-7)  # argmin 5 d^2 + d
 
 
@@ -96,7 +96,8 @@ def test_forced_infeasible_takes_the_fallback_and_flags_it():
     x_hat[0, 5] = 1.0  # and turns further away
     applied, report = env.filter(np.zeros((4, 2)), x_hat=x_hat)
     assert report.status == "infeasible"
-    assert report.fallback and not report.certified_agents(env.unwrapped.layout).any()
+    assert report.fallback == "brake"
+    assert not report.certified_agents(env.unwrapped.layout).any()
     np.testing.assert_allclose(applied[0], [0.0, -1.0])  # brake: oppose the yaw rate
 
 
@@ -106,7 +107,7 @@ def test_nan_estimate_never_crashes_and_brakes():
     x_hat = env.unwrapped.x_hat
     x_hat[1, 3] = np.nan
     applied, report = env.filter(np.zeros((4, 2)), x_hat=x_hat)
-    assert report.status == "nan_input" and report.fallback
+    assert report.status == "nan_input" and report.fallback == "brake"
     assert np.all(np.isfinite(applied)) and np.all(np.abs(applied) <= 1)
 
 
@@ -124,15 +125,26 @@ def test_residual_check_rejects_a_loose_solver_answer(monkeypatch):
     env = Shield(marine_env.parallel_env(), fallback="brake")
     env.reset(seed=0)
     _, report = env.filter(np.ones((4, 2)))
-    assert report.status == "residual" and report.fallback
+    assert report.status == "residual" and report.fallback == "brake"
 
 
-def test_solver_exception_is_reported():
-    env = Shield(marine_env.parallel_env(), solver="no_such_solver", fallback="brake")
+def test_solver_exception_is_reported(monkeypatch):
+    from shields.solver import PiqpSession
+
+    def broken(self, problem):
+        raise RuntimeError("solver crashed")
+
+    monkeypatch.setattr(PiqpSession, "__call__", broken)
+    env = Shield(marine_env.parallel_env(), fallback="brake")
     env.reset(seed=0)
     _, report = env.filter(np.zeros((4, 2)))
-    assert report.status == "solver_error" and report.fallback and "no_such_solver" in \
-        report.message
+    assert report.status == "solver_error" and report.fallback == "brake"
+    assert "solver crashed" in report.message
+
+
+def test_unknown_solver_is_rejected_at_construction_with_the_installed_ones():
+    with pytest.raises(ValueError, match=r"no_such_solver.*piqp"):
+        Shield(marine_env.parallel_env(), solver="no_such_solver")
 
 
 def test_direct_piqp_matches_piqp_through_qpsolvers():
@@ -140,10 +152,8 @@ def test_direct_piqp_matches_piqp_through_qpsolvers():
                                          current="constant"))
     env.reset(seed=0)
     rows, *_ = env.rows(env.unwrapped.x_hat)
-    c = env.config
     problem = assemble(rows, np.full((4, 2), 0.5), env.unwrapped.action_scale, env.structure,
-                       c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
-                       c.cbf_slack_weight, c.cbf_gain)
+                       env.core.weights)
     direct = solve(problem, "piqp", session=PiqpSession())
     through = solve(problem, "piqp")
     assert direct.ok and through.ok

@@ -27,9 +27,10 @@ def test_info_carries_every_documented_key_and_actions_stay_in_the_box():
         for i, agent in enumerate(env.agents):
             shield = infos[agent]["shield"]
             for key in ("proposed", "applied", "intervention", "delta", "h_hat", "h_bar_hat",
-                        "V", "V_hat", "status", "solve_time", "solver_time", "fallback",
+                        "V", "V_hat", "status", "fallback", "fallback_stage", "relaxed",
                         "certified", "uncertified"):
                 assert key in shield, key
+            assert "solve_time" not in shield  # wall-clock times only with timings_in_info
             names = [layout.names[k] for k in layout.of_agent[i]]
             assert set(shield["delta"]) == {"clf", *names}
             assert set(shield["h_hat"]) == set(names) == set(shield["h_bar_hat"])

@@ -1,0 +1,182 @@
+"""The filter core: ``SafetyFilter(model, config).filter(x_hat, proposal) -> (applied, report)``.
+
+It knows no PettingZoo. One call runs the pipeline, each stage in its own module:
+rows at ``x_hat`` (``rd2``, ``clf``, ``margins``) -> assembly (``qp``) -> solve (``solver``) ->
+fallback (``fallback``) -> certificate (``certificate``) -> report (``report``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from marine_env.safety import BarrierLayout, upper_bound_and_radius
+from marine_env.scenarios import Scenario
+from marine_env.vessel import VesselParams
+from shields.certificate import certificate
+from shields.clf import clf_rows
+from shields.config import ShieldConfig
+from shields.fallback import braking_action
+from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
+from shields.margins import row_margins
+from shields.qp import QPStructure, Rows, Weights, assemble, unpack
+from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
+from shields.report import StepReport
+from shields.solver import PiqpSession, SolveResult, solve
+
+
+@dataclass(frozen=True)
+class FilterModel:
+    """What the filter knows of the world: the model and the declared bounds, never the true
+    state."""
+
+    scenario: Scenario
+    vessel: VesselParams
+    gamma: float
+    eps: float
+    dt: float
+    layout: BarrierLayout
+    action_scale: np.ndarray  # tau_max
+
+    @classmethod
+    def from_env(cls, env) -> FilterModel:
+        """The read-only model exposed by ``marine_env.MarineVehiclesEnv``."""
+        return cls(env.scenario, env.vessel, env.gamma, env.eps, env.dt, env.layout,
+                   env.action_scale)
+
+
+class SafetyFilter:
+    """Robust CBF-FxT-CLF QP filter of a joint action (module docstring). Picklable: the solver
+    sessions are rebuilt on the next solve."""
+
+    def __init__(self, model: FilterModel, config: ShieldConfig) -> None:
+        self.config = config
+        self.domain = SafetyDomain.for_vessel(model.vessel)
+        self.bounds: LipschitzBounds | None = None
+        self._calibrated_for = None
+        self.set_model(model)
+
+    # -- model and constants ------------------------------------------------------------------
+    def set_model(self, model: FilterModel) -> None:
+        """Use ``model`` (e.g. a new random scenario after reset); re-calibrates if needed."""
+        c = self.config
+        self.model = model
+        self.structure = QPStructure(model.layout, c.clf, c.slack_gain)
+        self.elastic_structure = QPStructure(model.layout, c.clf, c.slack_gain, elastic=True)
+        self.weights = Weights(c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
+                               c.cbf_slack_weight, c.cbf_gain, c.nonnegative_gains,
+                               c.elastic_weight, c.elastic_linear)
+        self._calibrate()
+        self.reset()
+
+    @property
+    def gain(self) -> float:
+        c = self.config
+        return c.h_bar_gain if c.h_bar_gain is not None else self.model.scenario.h_bar_gain
+
+    def _calibrate(self) -> None:
+        """Constants for this scenario. They do not depend on ``R`` itself (it only shifts
+        ``h_R``), only on the range of radii sampled, so ``R`` is rounded up to 5 m and random
+        scenarios share one calibration."""
+        m, c = self.model, self.config
+        scenario = m.scenario
+        radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
+        key = (radius, scenario.fov_half_angle, scenario.safety_distance, scenario.keep_off,
+               self.gain, m.gamma, m.eps, m.dt, m.vessel)
+        if key != self._calibrated_for:
+            self.bounds = cached_calibration(
+                scenario.safety_distance, radius, scenario.fov_half_angle, scenario.keep_off,
+                m.vessel, m.gamma, self.gain, c.sigma, self.domain, c.calibration_samples,
+                c.seed, c.lipschitz_safety, m.eps, m.dt)
+            self._calibrated_for = key
+
+    def reset(self) -> None:
+        """Forget solver state (warm starts), so that a seed replays bit for bit."""
+        self._sessions = {self.structure: PiqpSession(), self.elastic_structure: PiqpSession()}
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_sessions", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.reset()
+
+    # -- the pipeline -------------------------------------------------------------------------
+    def rows(self, x_hat: np.ndarray) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
+        """Terms of every QP row at ``x_hat`` and the margins used (``shields.margins``)."""
+        m, c = self.model, self.config
+        spec, lay = m.scenario.safety, m.layout
+        terms = barrier_terms(x_hat, spec, lay, m.vessel, m.gamma, self.gain, c.sigma)
+        h_hat, radius = upper_bound_and_radius(x_hat, m.eps, spec, lay)
+        cbf_rhs, h_bar_hat, certified_margin, s, qp_margin = row_margins(
+            terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,
+            self.bounds.tables, self.bounds.bin_width, m.eps, m.dt, c.margin == "full",
+            c.sampled_data)
+        clf = clf_terms(x_hat, spec, m.vessel, m.gamma)
+        g1, g2 = c.fxt_exponents
+        clf_rhs, v_hat = clf_rows(clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
+                                  g1, g2)
+        rows = Rows(clf_lg=clf.lg_v, clf_rhs=clf_rhs, v_hat=v_hat, cbf_lg=terms.lg_h_bar,
+                    cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat)
+        extra = {"certified_margin": certified_margin, "s": s, "qp_margin": qp_margin,
+                 "h_hat": h_hat}
+        return rows, terms, clf, extra
+
+    def _solve(self, rows: Rows, proposal: np.ndarray, structure: QPStructure
+               ) -> tuple[SolveResult, float]:
+        """Assemble and solve; also returns the assembly's wall time."""
+        start = time.perf_counter()
+        problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
+        assembly = time.perf_counter() - start
+        return solve(problem, self.config.solver, self.config.residual_tol,
+                     self._sessions[structure]), assembly
+
+    def filter(self, x_hat: np.ndarray, proposal: np.ndarray) -> tuple[np.ndarray, StepReport]:
+        """Applied normalized joint action (N, 2) for a proposed one, and the step's report."""
+        m, c, lay, s = self.model, self.config, self.model.layout, self.structure
+        clock = time.perf_counter
+        t0 = clock()
+        rows, terms, clf, extra = self.rows(x_hat)
+        t1 = clock()
+        result, assembly = self._solve(rows, proposal, s)
+        stage, message, solver_time = "none", result.message, result.solver_time
+        if not result.ok and result.status != "nan_input" and c.fallback != "brake":
+            if c.fallback == "elastic":
+                s, retry = self.elastic_structure, rows
+            else:  # "relaxed": the rows without their margins
+                retry = replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"])
+            second, more = self._solve(retry, proposal, s)
+            assembly += more
+            message = f"{result.message}; {c.fallback} QP: {second.status} {second.message}"
+            solver_time += second.solver_time
+            stage, result = c.fallback, second
+        t2 = clock()
+        elastic = np.zeros(s.n_rows)
+        if result.ok:
+            applied, d1, dk, elastic = unpack(result.z, s)
+            applied = np.clip(applied, -1.0, 1.0)
+            if not c.slack_gain:
+                dk = np.full(lay.n_barriers, c.cbf_gain)
+            certified = certificate(
+                terms.lf_h_bar, terms.lg_h_bar, terms.push_h_bar, extra["certified_margin"],
+                extra["s"], extra["h_hat"], dk, applied * m.action_scale, x_hat, lay.agent_a,
+                lay.agent_b, lay.has_b, m.eps, m.dt, self.domain.u_max, self.domain.v_max,
+                self.domain.r_max)
+        else:
+            stage = "brake"
+            applied = braking_action(x_hat)
+            d1, dk = np.full(lay.n_agents, np.nan), np.full(lay.n_barriers, np.nan)
+            certified = np.zeros(lay.n_barriers, dtype=bool)
+        t3 = clock()
+        report = StepReport(
+            proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk, h_hat=extra["h_hat"],
+            h_bar_hat=rows.h_bar_hat, v=clf.v, v_hat=rows.v_hat, status=result.status,
+            message=message.strip(), fallback=stage, elastic=elastic,
+            n_clf_rows=s.n_clf_rows, certified_barrier=certified,
+            timings={"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
+                     "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})
+        return applied, report

@@ -1,0 +1,43 @@
+"""Margins of the robust CBF rows at ``x_hat``: the estimation-error shift of ``h_bar`` and of the
+row (Lipschitz bounds over the eps-ball, ``shields.lipschitz``) and the sampled-data margin for
+holding the control over ``dt``."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def row_margins(h_bar, lf, push, grad_norm, kind, radius, tables, bin_width, eps, dt, full,
+             sampled_data):
+    """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
+    certified margin ``l_row eps + 1/2 M dt``, ``s = h_bar + l_h_bar eps`` and the QP's margin.
+
+    ``tables`` (3, kinds, B+1): ``l_h_bar``, ``l_row``, ``M`` by kind and radius bin (last bin inf).
+    Outside the calibrated domain the constants are inf: nothing is certified there, and the QP
+    keeps the paper's rows. In ``paper`` mode the estimation shift is the local gradient norm of
+    ``h_bar`` times eps (the paper's ``l eps`` with ``l`` taken at ``x_hat``).
+    """
+    k = kind.shape[0]
+    rhs, h_bar_hat, certified, s, margin = (np.empty(k), np.empty(k), np.empty(k), np.empty(k),
+                                            np.empty(k))
+    last = tables.shape[2] - 1
+    for m in range(k):
+        b = min(int(radius[m] / bin_width), last)
+        l_h_bar, l_row, rate = tables[0, kind[m], b], tables[1, kind[m], b], tables[2, kind[m], b]
+        if eps == 0.0:
+            l_h_bar, l_row = 0.0, 0.0
+        sampled = 0.5 * rate * dt
+        certified[m] = l_row * eps + sampled
+        s[m] = h_bar[m] + l_h_bar * eps
+        if full:
+            shift = l_h_bar * eps
+            mg = certified[m] if sampled_data else l_row * eps
+        else:
+            shift = eps * grad_norm[m]
+            mg = sampled if sampled_data else 0.0
+        margin[m] = mg if np.isfinite(mg) else 0.0
+        h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else 0.0)
+        rhs[m] = -lf[m] - push[m] - margin[m]
+    return rhs, h_bar_hat, certified, s, margin

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from marine_env.disturbances import CURRENTS, NOISES
+from marine_env.disturbances import CURRENTS, EPS_WEIGHTS, NOISES
 from marine_env.scenarios import SCENARIOS
 from marine_env.validation import is_real
 from marine_env.vessel import VESSELS, VesselParams
@@ -64,6 +64,7 @@ class EnvConfig:
     n_neighbors: int = 3
     h_bar_gain: float | None = None
     reward: RewardConfig = field(default_factory=RewardConfig)
+    eps_weights: tuple = EPS_WEIGHTS  # per-component scale of noise="weighted"
 
     def __post_init__(self) -> None:
         _check_number("n_agents", self.n_agents, 1, 1024, integer=True)
@@ -87,6 +88,13 @@ class EnvConfig:
             _check_choice("render_mode", self.render_mode, RENDER_MODES)
         if not isinstance(self.reward, RewardConfig):
             raise ValueError(f"reward={self.reward!r}: expected a RewardConfig")
+        weights = tuple(self.eps_weights) if isinstance(self.eps_weights, (tuple, list,
+                                                                           np.ndarray)) else ()
+        if len(weights) != 6 or not all(is_real(w) and w >= 0 for w in weights) \
+                or max(weights) <= 0:
+            raise ValueError(f"eps_weights={self.eps_weights!r}: expected 6 finite numbers >= 0 "
+                             "(x, y, psi, u, v, r), not all zero")
+        object.__setattr__(self, "eps_weights", tuple(float(w) for w in weights))
 
     @property
     def vessel_params(self) -> VesselParams:

@@ -12,7 +12,10 @@ from marine_env.safety import BarrierLayout, SafetySpec, barrier_geometry
 from marine_env.vessel import STATE_DIM
 
 CURRENTS = ("none", "constant", "time_varying", "field", "adversarial")
-NOISES = ("none", "uniform", "bias", "adversarial")
+NOISES = ("none", "uniform", "weighted", "bias", "adversarial")
+#: Default per-component scale of the ``weighted`` noise (x, y, psi, u, v, r): at eps = 0.5 the
+#: error is at most 0.5 m in position, 0.05 rad in heading and 0.05 m/s (rad/s) in the speeds.
+EPS_WEIGHTS = (1.0, 1.0, 0.1, 0.1, 0.1, 0.1)
 
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
@@ -71,11 +74,22 @@ class Current:
 
 
 class EstimationNoise:
-    """Estimation error of one model; ``sample`` returns ``n`` (N, 6) with ``|n_i| <= eps``."""
+    """Estimation error of one model; ``sample`` returns ``n`` (N, 6) with ``|n_i| <= eps``.
 
-    def __init__(self, model: str, eps: float, n_agents: int, critical: CriticalDirection) -> None:
+    ``uniform``: uniform in the eps-ball (the paper's case; RMS eps/sqrt(8) per component,
+    redrawn every step). ``weighted``: uniform in the ball, each component scaled by
+    ``weights / max(weights)`` (still inside the eps-ball; e.g. a good position fix with a
+    better heading and speed estimate). ``bias``: a constant offset of norm eps per episode.
+    ``adversarial``: all of eps on the pose, along the most critical barrier's gradient (a
+    stress test, not the paper's noise).
+    """
+
+    def __init__(self, model: str, eps: float, n_agents: int, critical: CriticalDirection,
+                 weights=EPS_WEIGHTS) -> None:
         self.model, self.eps, self.critical = model, eps, critical
         self.bias = np.zeros((n_agents, STATE_DIM))
+        weights = np.asarray(weights, dtype=np.float64)
+        self.scale = weights / weights.max()
 
     def reset(self, np_random: np.random.Generator) -> None:
         self.bias = self.eps * _unit(np_random.standard_normal(self.bias.shape))
@@ -84,9 +98,10 @@ class EstimationNoise:
         n = states.shape[0]
         if self.model == "none" or self.eps == 0.0:
             return np.zeros((n, STATE_DIM))
-        if self.model == "uniform":  # uniform in the 6-ball
+        if self.model in ("uniform", "weighted"):  # uniform in the 6-ball (then scaled)
             radius = self.eps * np_random.uniform(size=(n, 1)) ** (1.0 / STATE_DIM)
-            return radius * _unit(np_random.standard_normal((n, STATE_DIM)))
+            noise = radius * _unit(np_random.standard_normal((n, STATE_DIM)))
+            return noise if self.model == "uniform" else noise * self.scale
         if self.model == "bias":
             return self.bias.copy()
         # adversarial: make the most critical barrier look as safe as possible

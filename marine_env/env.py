@@ -152,7 +152,8 @@ class MarineVehiclesEnv(ParallelEnv):
         spec = self.scenario.safety
         critical = CriticalDirection(spec, self.layout)
         self._current = Current(self.config.current, self.gamma, spec)
-        self._noise = EstimationNoise(self.config.noise, self.eps, self.config.n_agents, critical)
+        self._noise = EstimationNoise(self.config.noise, self.eps, self.config.n_agents, critical,
+                                      self.config.eps_weights)
         self._current.reset(self._np_random)
         self._noise.reset(self._np_random)
         self._spec = spec

@@ -1,87 +1,102 @@
-"""Adversarial Monte-Carlo: random proposals under the worst current and estimation error.
+"""Safety Monte-Carlo: proposals through the shield under currents and estimation errors.
 
     python -m scripts.adversarial --out results/adversarial
+    python -m scripts.adversarial --no-clf --policy random nominal redteam --gamma 0 0.5 \\
+        --eps 0 0.2 --noise uniform --episodes 40
 
-``current="adversarial"``, ``noise="adversarial"``, ``gamma = eps = 0.5``, random 4-agent
-scenarios, uniformly random proposed actions through the shield. Counts true-state violations
-(any barrier > 0 at any sub-step) and *unflagged* ones: a violation during a step for which the
-agent's shield said ``certified``. The adversarial current pushes each vehicle separately toward
-its most critical barrier (stronger than any real current), and the underactuated vehicle cannot
-push back sideways, so violations can happen; they must never happen while certified.
+A grid over policy x gamma x eps (the current and noise models fixed per run), each cell over
+``--episodes`` random scenarios on seeds from ``--seed`` on (held out: the tests use seeds
+below 100). Every figure is on the true state at every sub-step (``agents.rollout``): violating
+episodes, the barrier of each first violation, unflagged violations (violating while
+``certified``), fallback rate, certified fraction, reach by T_bar, chatter. Writes
+``adversarial.json`` and ``adversarial.csv``.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import itertools
 import json
 from pathlib import Path
 
-import numpy as np
-from tqdm import tqdm
-
 import marine_env
-from agents import RandomPolicy
+from agents import POLICIES
+from agents.redteam import RedTeamPolicy
+from agents.rollout import monte_carlo
 from shields import Shield
 
-
-def episode(seed: int, n_agents: int = 4, gamma: float = 0.5, eps: float = 0.5,
-            max_time: float | None = None, shield_options: dict | None = None) -> dict:
-    env = Shield(marine_env.parallel_env(n_agents=n_agents, scenario="random",
-                                         current="adversarial", noise="adversarial",
-                                         gamma=gamma, eps=eps, max_time=max_time),
-                 **(shield_options or {}))
-    observations, _ = env.reset(seed=seed)
-    policy = RandomPolicy(seed)
-    steps = violations = unflagged = certified = fallbacks = 0
-    worst = -np.inf
-    while env.agents:
-        observations, _, _, _, infos = env.step(policy.predict(observations, env))
-        steps += 1
-        for info in infos.values():
-            unsafe = info["h_max"] > 0.0
-            violations += unsafe
-            unflagged += unsafe and info["shield"]["certified"]
-            certified += info["shield"]["certified"]
-            worst = max(worst, info["h_max"])
-            fallbacks += info["shield"]["fallback"]
-    return {"seed": seed, "steps": steps, "agent_steps": steps * n_agents,
-            "violating_agent_steps": int(violations), "unflagged_violations": int(unflagged),
-            "certified_agent_steps": int(certified), "fallback_steps": int(fallbacks),
-            "worst_true_barrier": float(worst)}
+ALL_POLICIES = {**POLICIES, "redteam": RedTeamPolicy}
+COLUMNS = ("policy", "clf", "current", "gamma", "noise", "eps", "episodes", "violating_episodes",
+           "first_violation_by_barrier", "unflagged_violations", "worst_true_h", "fallback_rate",
+           "brake_steps", "certified_fraction", "reach_rate", "all_reached_episodes",
+           "chatter_rate", "mean_intervention")
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/adversarial")
-    parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--gamma", type=float, default=0.5)
-    parser.add_argument("--eps", type=float, default=0.5)
-    parser.add_argument("--max-time", type=float, default=None)
-    parser.add_argument("--margin", default="paper", choices=["paper", "full"])
+def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, episodes: int,
+             seed: int, shield_options: dict, n_agents: int = 4, max_time: float | None = None,
+             progress: bool = True) -> dict:
+    """One cell of the grid: its summary (``agents.rollout.summarize``) and episodes."""
+    def make_env():
+        return Shield(marine_env.parallel_env(
+            n_agents=n_agents, scenario="random", current=current if gamma > 0 else "none",
+            gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time),
+            **shield_options)
+
+    cls = ALL_POLICIES[policy]
+    make_policy = (lambda s: cls(s)) if policy in ("random", "redteam") else (lambda s: cls())
+    rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
+                                desc=f"{policy} g={gamma} e={eps}", progress=progress)
+    return {"policy": policy, "clf": shield_options.get("clf", True), "current": current,
+            "gamma": gamma, "noise": noise, "eps": eps, **summary,
+            "per_episode": [r.as_dict() for r in rows]}
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(
+        description="Safety Monte-Carlo of the shield on held-out random scenarios (true "
+                    "state, every sub-step).")
+    parser.add_argument("--out", default="results/adversarial", help="output folder")
+    parser.add_argument("--policy", nargs="+", default=["random"], choices=sorted(ALL_POLICIES),
+                        help="proposal policies (redteam: into the most critical barrier)")
+    parser.add_argument("--gamma", nargs="+", type=float, default=[0.5],
+                        help="current bounds |w| <= gamma (m/s)")
+    parser.add_argument("--eps", nargs="+", type=float, default=[0.5],
+                        help="estimation error bounds |n_i| <= eps")
+    parser.add_argument("--current", default="adversarial", help="current model")
+    parser.add_argument("--noise", default="adversarial",
+                        help="noise model (uniform, weighted, bias, adversarial)")
+    parser.add_argument("--no-clf", action="store_true", help="pure safety filter (no CLF rows)")
+    parser.add_argument("--margin", default="paper", choices=["paper", "full"],
+                        help="QP margins (full: the certified Lipschitz margins)")
+    parser.add_argument("--fallback", default="elastic", choices=["elastic", "relaxed", "brake"],
+                        help="what an infeasible QP does")
+    parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")
+    parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
+    parser.add_argument("--n-agents", type=int, default=4, help="agents per scenario")
+    parser.add_argument("--max-time", type=float, default=None, help="episode length (s)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = [episode(seed, gamma=args.gamma, eps=args.eps, max_time=args.max_time,
-                    shield_options={"margin": args.margin})
-            for seed in tqdm(range(args.episodes), desc="episodes")]
-    agent_steps = sum(r["agent_steps"] for r in rows)
-    summary = {
-        "episodes": len(rows), "gamma": args.gamma, "eps": args.eps, "margin": args.margin,
-        "episode_violation_rate": float(np.mean([r["violating_agent_steps"] > 0 for r in rows])),
-        "agent_step_violation_rate": sum(r["violating_agent_steps"] for r in rows) / agent_steps,
-        "unflagged_violations": sum(r["unflagged_violations"] for r in rows),
-        "certified_fraction": sum(r["certified_agent_steps"] for r in rows) / agent_steps,
-        "fallback_steps": sum(r["fallback_steps"] for r in rows),
-        "worst_true_barrier": max(r["worst_true_barrier"] for r in rows),
-        "per_episode": rows,
-    }
-    path = out / "adversarial.json"
-    path.write_text(json.dumps(summary, indent=2))
-    for key in ("episode_violation_rate", "agent_step_violation_rate", "unflagged_violations",
-                "certified_fraction", "fallback_steps", "worst_true_barrier"):
-        print(f"{key:28s} {summary[key]}")
-    print(f"wrote:\n  {path}")
-    return summary
+    options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback}
+    cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,
+                      options, args.n_agents, args.max_time, not args.no_progress)
+             for policy, gamma, eps in itertools.product(args.policy, args.gamma, args.eps)]
+    (out / "adversarial.json").write_text(json.dumps(cells, indent=1, default=float))
+    with open(out / "adversarial.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(cells)
+    print(f"{'policy':8s} {'gamma':>5s} {'eps':>5s} {'viol.ep':>8s} {'worst h':>8s} "
+          f"{'fallback':>8s} {'cert.':>6s} {'reach':>6s} {'chatter':>7s}  first violations")
+    for c in cells:
+        print(f"{c['policy']:8s} {c['gamma']:5.2f} {c['eps']:5.2f} "
+              f"{c['violating_episodes']:4d}/{c['episodes']:<3d} {c['worst_true_h']:8.3f} "
+              f"{c['fallback_rate']:8.2%} {c['certified_fraction']:6.1%} {c['reach_rate']:6.1%} "
+              f"{c['chatter_rate']:7.2%}  {c['first_violation_by_barrier']}")
+    print(f"wrote:\n  {out / 'adversarial.json'}\n  {out / 'adversarial.csv'}")
+    return cells
 
 
 if __name__ == "__main__":

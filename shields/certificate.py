@@ -3,8 +3,9 @@
 Guarantee behind ``certified`` (per step, per agent): the solve succeeded, no fallback acted, and
 for every barrier of the agent, with ``s = h_bar(x_hat) + l_h_bar eps``:
 
-1. the whole eps-ball of ``x_hat`` lies in the declared domain and in ``{h <= 0}``
-   (``barrier_upper_bound <= 0``) and ``s <= 0``;
+1. every true state the step can reach (the eps-ball of ``x_hat``, moved by the largest
+   accelerations over ``dt``: ``shields.lipschitz.reach_level <= 1``) lies in the declared
+   domain, the eps-ball lies in ``{h <= 0}`` (``barrier_upper_bound <= 0``) and ``s <= 0``;
 2. the applied action meets the full robust row
    ``L_f h_bar + L_g h_bar tau + gamma |dh_bar/dp| + l_row eps + 1/2 M dt <= -delta s``
    at ``x_hat`` with ``0 <= delta <= 1/dt`` (``l_row`` bounds the row's change over the eps-ball,
@@ -23,14 +24,11 @@ from numba import njit
 
 
 @njit(cache=True)
-def certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau, x_hat, agent_a, agent_b,
-                has_b, eps, dt, u_max, v_max, r_max):
-    """The per-barrier certificate of the module docstring, for the applied ``tau``."""
-    n, k = x_hat.shape[0], lf.shape[0]
-    in_domain = np.empty(n, dtype=np.bool_)
-    for i in range(n):  # the whole eps-ball of speeds inside the declared domain
-        in_domain[i] = (abs(x_hat[i, 3]) + eps <= u_max and abs(x_hat[i, 4]) + eps <= v_max
-                        and abs(x_hat[i, 5]) + eps <= r_max)
+def certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau, in_domain, agent_a, agent_b,
+                has_b, dt):
+    """The per-barrier certificate of the module docstring, for the applied ``tau``;
+    ``in_domain`` (N,): every state the agent can reach within the step lies in D."""
+    k = lf.shape[0]
     out = np.empty(k, dtype=np.bool_)
     for m in range(k):
         a, b = agent_a[m], agent_b[m]

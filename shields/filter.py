@@ -19,7 +19,7 @@ from shields.certificate import certificate
 from shields.clf import clf_rows
 from shields.config import ShieldConfig
 from shields.fallback import braking_action
-from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
+from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration, reach_level
 from shields.margins import row_margins
 from shields.qp import QPStructure, Rows, Weights, assemble, unpack
 from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
@@ -112,9 +112,12 @@ class SafetyFilter:
         spec, lay = m.scenario.safety, m.layout
         terms = barrier_terms(x_hat, spec, lay, m.vessel, m.gamma, self.gain, c.sigma)
         h_hat, radius = upper_bound_and_radius(x_hat, m.eps, spec, lay)
+        level = reach_level(x_hat, m.eps, m.dt, m.vessel, self.domain)
+        agent_cell = self.bounds.speed_cell(level)
+        cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
         cbf_rhs, h_bar_hat, certified_margin, s, qp_margin = row_margins(
             terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,
-            self.bounds.tables, self.bounds.bin_width, m.eps, m.dt, c.margin == "full",
+            cell, self.bounds.tables, self.bounds.bin_width, m.eps, m.dt, c.margin == "full",
             c.sampled_data)
         clf = clf_terms(x_hat, spec, m.vessel, m.gamma)
         g1, g2 = c.fxt_exponents
@@ -123,7 +126,7 @@ class SafetyFilter:
         rows = Rows(clf_lg=clf.lg_v, clf_rhs=clf_rhs, v_hat=v_hat, cbf_lg=terms.lg_h_bar,
                     cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat)
         extra = {"certified_margin": certified_margin, "s": s, "qp_margin": qp_margin,
-                 "h_hat": h_hat}
+                 "h_hat": h_hat, "in_domain": level <= 1.0}
         return rows, terms, clf, extra
 
     def _solve(self, rows: Rows, proposal: np.ndarray, structure: QPStructure
@@ -163,9 +166,8 @@ class SafetyFilter:
                 dk = np.full(lay.n_barriers, c.cbf_gain)
             certified = certificate(
                 terms.lf_h_bar, terms.lg_h_bar, terms.push_h_bar, extra["certified_margin"],
-                extra["s"], extra["h_hat"], dk, applied * m.action_scale, x_hat, lay.agent_a,
-                lay.agent_b, lay.has_b, m.eps, m.dt, self.domain.u_max, self.domain.v_max,
-                self.domain.r_max)
+                extra["s"], extra["h_hat"], dk, applied * m.action_scale, extra["in_domain"],
+                lay.agent_a, lay.agent_b, lay.has_b, m.dt)
         else:
             stage = "brake"
             applied = braking_action(x_hat)

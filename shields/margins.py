@@ -9,12 +9,15 @@ from numba import njit
 
 
 @njit(cache=True)
-def row_margins(h_bar, lf, push, grad_norm, kind, radius, tables, bin_width, eps, dt, full,
-             sampled_data):
+def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, bin_width, eps, dt, full,
+                sampled_data):
     """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
     certified margin ``l_row eps + 1/2 M dt``, ``s = h_bar + l_h_bar eps`` and the QP's margin.
 
-    ``tables`` (3, kinds, B+1): ``l_h_bar``, ``l_row``, ``M`` by kind and radius bin (last bin inf).
+    ``tables`` (3, kinds, cells+1, B+1): ``l_h_bar``, ``l_row``, ``M`` by kind, speed cell and
+    radius bin (``shields.lipschitz``; the last cell and bin inf). ``cell`` is each barrier's
+    speed cell over the step (the larger of its agents'), so the sampled-data margin
+    ``1/2 M dt`` is local: it bounds the row's rate at the speeds this state can reach.
     Outside the calibrated domain the constants are inf: nothing is certified there, and the QP
     keeps the paper's rows. In ``paper`` mode the estimation shift is the local gradient norm of
     ``h_bar`` times eps (the paper's ``l eps`` with ``l`` taken at ``x_hat``).
@@ -22,10 +25,12 @@ def row_margins(h_bar, lf, push, grad_norm, kind, radius, tables, bin_width, eps
     k = kind.shape[0]
     rhs, h_bar_hat, certified, s, margin = (np.empty(k), np.empty(k), np.empty(k), np.empty(k),
                                             np.empty(k))
-    last = tables.shape[2] - 1
+    last = tables.shape[3] - 1
     for m in range(k):
         b = min(int(radius[m] / bin_width), last)
-        l_h_bar, l_row, rate = tables[0, kind[m], b], tables[1, kind[m], b], tables[2, kind[m], b]
+        c = cell[m]
+        l_h_bar, l_row = tables[0, kind[m], c, b], tables[1, kind[m], c, b]
+        rate = tables[2, kind[m], c, b]
         if eps == 0.0:
             l_h_bar, l_row = 0.0, 0.0
         sampled = 0.5 * rate * dt

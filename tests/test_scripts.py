@@ -27,10 +27,12 @@ def test_dt_sweep_and_adversarial_smoke(tmp_path):
     sweep = dt_sweep.main(["--out", str(tmp_path / "dt"), "--dts", "0.1", "--max-time", "2"])
     assert len(sweep["results"]) == 4  # margin on/off x two settings
     assert (tmp_path / "dt" / "dt_sweep.md").read_text().startswith("| dt (s)")
-    result = adversarial.main(["--out", str(tmp_path / "adv"), "--episodes", "2", "--eps", "0",
-                               "--max-time", "3"])
-    assert result["unflagged_violations"] == 0 and result["episodes"] == 2
+    cells = adversarial.main(["--out", str(tmp_path / "adv"), "--episodes", "2", "--eps", "0",
+                              "0.1", "--max-time", "3", "--no-progress"])
+    assert [c["eps"] for c in cells] == [0.0, 0.1]
+    assert all(c["unflagged_violations"] == 0 and c["episodes"] == 2 for c in cells)
     assert (tmp_path / "adv" / "adversarial.json").exists()
+    assert (tmp_path / "adv" / "adversarial.csv").read_text().startswith("policy,clf,")
 
 
 def test_benchmarks_quick(tmp_path):

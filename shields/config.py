@@ -32,6 +32,9 @@ class ShieldConfig:
       (the paper's ``delta_2, delta_3``); ``False`` uses the fixed class-K gain ``cbf_gain``.
     - ``nonnegative_gains``: bound the slack gains ``delta_k >= 0`` (``False``: free in sign, as
       in the paper; then a row whose ``h_bar_hat > 0`` lets ``h_bar`` grow).
+    - ``gain_max_dt``: ``delta_k <= gain_max_dt / dt`` (the sampled-data bound under which the
+      decay ``(1 - delta dt)`` stays non-negative; ``shields.qp``); ``recovery_gain``: the least
+      ``delta_k`` where ``h_bar_hat > 0`` (pull back into the set; 0 turns it off).
     - ``mu``: FxT exponent, ``gamma_1 = 1 + 1/mu``, ``gamma_2 = 1 - 1/mu``,
       ``alpha_1 = alpha_2 = mu pi / (2 T_bar)``.
     - Cost ``1/2 w_a |a - a_prop|^2 + 1/2 w_1 delta_1^2 + q delta_1 + 1/2 w_k delta_k^2`` on the
@@ -60,6 +63,8 @@ class ShieldConfig:
     clf: bool = True
     slack_gain: bool = True
     nonnegative_gains: bool = True
+    gain_max_dt: float = 1.0
+    recovery_gain: float = 1.0
     cbf_gain: float = 1.0
     mu: float = 2.0
     action_weight: float = 1.0
@@ -85,9 +90,11 @@ class ShieldConfig:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
-                     "sigma", "residual_tol", "elastic_weight", "elastic_linear"):
+                     "sigma", "residual_tol", "elastic_weight", "elastic_linear",
+                     "gain_max_dt"):
             _positive(name, getattr(self, name))
         _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
+        _positive("recovery_gain", self.recovery_gain, allow_zero=True)
         _positive("mu", self.mu)
         if self.mu <= 1:
             raise ValueError(f"ShieldConfig.mu={self.mu!r}: expected mu > 1 (paper Lemma 2)")

@@ -23,10 +23,6 @@ def braking_action(x_hat: np.ndarray, speed_scale: float = 0.2) -> np.ndarray:
     return np.clip(-np.nan_to_num(x_hat[:, [3, 5]]) / speed_scale, -1.0, 1.0)
 
 
-#: Elastic amounts below this are numerical noise, not a relaxed row.
+#: Elastic amounts below this are numerical noise, not a relaxed row (reported as 0).
 RELAXED_TOL = 1e-7
 
-
-def relaxed_rows(elastic: np.ndarray) -> np.ndarray:
-    """Indices of the rows an elastic solve relaxed (amount above :data:`RELAXED_TOL`)."""
-    return np.flatnonzero(elastic > RELAXED_TOL)

@@ -18,7 +18,7 @@ from marine_env.vessel import VesselParams
 from shields.certificate import certificate
 from shields.clf import clf_rows
 from shields.config import ShieldConfig
-from shields.fallback import braking_action
+from shields.fallback import RELAXED_TOL, braking_action
 from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration, reach_level
 from shields.margins import row_margins
 from shields.qp import QPStructure, Rows, Weights, assemble, unpack
@@ -67,7 +67,8 @@ class SafetyFilter:
         self.elastic_structure = QPStructure(model.layout, c.clf, c.slack_gain, elastic=True)
         self.weights = Weights(c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
                                c.cbf_slack_weight, c.cbf_gain, c.nonnegative_gains,
-                               c.elastic_weight, c.elastic_linear)
+                               c.elastic_weight, c.elastic_linear, c.gain_max_dt / model.dt,
+                               c.recovery_gain)
         self._calibrate()
         self.reset()
 
@@ -161,6 +162,7 @@ class SafetyFilter:
         elastic = np.zeros(s.n_rows)
         if result.ok:
             applied, d1, dk, elastic = unpack(result.z, s)
+            elastic = np.where(elastic > RELAXED_TOL, elastic, 0.0)  # solver noise is not a row
             applied = np.clip(applied, -1.0, 1.0)
             if not c.slack_gain:
                 dk = np.full(lay.n_barriers, c.cbf_gain)

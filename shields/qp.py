@@ -19,7 +19,12 @@ rows ``G z <= h``:
     L_f h_bar + L_g h_bar tau + gamma |dh_bar/dp| + margin <= -delta_k h_bar_hat
 
   (with ``slack_gain=False``: ``delta_k`` is the fixed gain ``cbf_gain``).
-- the input box ``-1 <= a <= 1`` and ``delta_k >= 0`` as variable bounds. Inside the set a
+- the input box ``-1 <= a <= 1`` and ``0 <= delta_k <= gain_max`` as variable bounds, and
+  ``delta_k >= recovery_gain`` where ``h_bar_hat > 0`` (outside the set, ``delta_k = 0`` would
+  only hold ``h_bar`` where it is, never bring it back). ``gain_max = 1/dt``: inside the set a
+  larger gain loosens the row, and with the control held over ``dt`` the discrete decay
+  ``h_bar_{k+1} <= (1 - delta dt) h_bar_k`` leaves the set once ``delta dt > 1`` (measured:
+  gains of 14-22 at dt = 0.05 let a pair cross into ``h_bar > 0``). Inside the set a
   negative gain only tightens the row; outside (``h_bar_hat > 0``) it would relax it, so it is
   excluded. This departs from the paper, whose free slacks make the QP always feasible (Theorem
   1(i)) but let a row with ``h_bar_hat > 0`` allow ``h_bar`` to grow: measured on the paper's
@@ -175,6 +180,8 @@ class Weights:
     nonnegative_gains: bool = True
     elastic: float = 1e3  # quadratic weight of an elastic variable
     elastic_linear: float = 1e4  # linear (exact-penalty) weight of an elastic variable
+    gain_max: float = np.inf  # delta_k <= gain_max (sampled data: 1/dt, shields.config)
+    recovery_gain: float = 0.0  # delta_k >= recovery_gain where h_bar_hat > 0
 
 
 def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
@@ -185,6 +192,10 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
     p_diag, q, lb, ub = _cost_and_bounds(s, w)
     q = q.copy()
     q[:s.n_actions] = -w.action * proposal.reshape(-1)
+    if s.slack_gain and w.recovery_gain > 0.0 and np.any(rows.h_bar_hat > 0.0):
+        lb = lb.copy()  # outside {h_bar <= 0} the row must pull h_bar back at a least rate
+        outside = rows.h_bar_hat > 0.0
+        lb[s.cbf_slice] = np.where(outside, w.recovery_gain, lb[s.cbf_slice])
     g_values, h = _row_values(rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs,
                               rows.h_bar_hat, tau_max, s.layout.has_b, s.clf, s.slack_gain,
                               w.cbf_gain, s.elastic)
@@ -206,6 +217,7 @@ def _cost_and_bounds(s: QPStructure, w: Weights):
     lb[s.elastic_slice] = 0.0
     if w.nonnegative_gains:  # a class-K gain: delta_k < 0 would relax the row outside the set
         lb[s.cbf_slice] = 0.0
+    ub[s.cbf_slice] = w.gain_max
     for array in (p_diag, q, lb, ub):
         array.setflags(write=False)
     return p_diag, q, lb, ub

@@ -1,0 +1,109 @@
+"""The certificate and the row margins on hand-built inputs, and the reach of one step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import marine_env
+from marine_env.vessel import DEFAULT_VESSEL, derivative
+from shields.certificate import certificate
+from shields.lipschitz import SPEED_EDGES, SafetyDomain, reach_level
+from shields.margins import row_margins
+
+ONE = np.array([0])
+
+
+def certify(lf=-1.0, lg=(0.1, 0.0, 0.0, 0.0), push=0.2, margin=0.3, s=-0.5, h_hat=-1.0, dk=1.0,
+            tau=(2.0, 0.0), in_domain=True, dt=0.05):
+    """One single-agent barrier: row = lf + push + margin + lg . tau <= -dk s."""
+    return certificate(np.array([lf]), np.array([lg], float), np.array([push]),
+                       np.array([margin]), np.array([s]), np.array([h_hat]), np.array([dk]),
+                       np.array([tau], float), np.array([in_domain]), ONE, ONE,
+                       np.array([False]), dt)[0]
+
+
+def test_certificate_accepts_a_step_that_meets_every_condition():
+    # row = -1 + 0.2 + 0.3 + 0.2 = -0.3 <= -dk s = 0.5
+    assert certify()
+
+
+@pytest.mark.parametrize("change", [
+    {"tau": (20.0, 0.0)},  # row = 1.5 > 0.5: the applied action breaks the row
+    {"margin": 1.2},  # the same with the margin: row = 0.6 > 0.5
+    {"h_hat": 1e-3},  # the eps-ball leaves {h <= 0}
+    {"s": 1e-3},  # h_bar + l eps > 0
+    {"dk": -0.1},  # a negative gain
+    {"dk": 21.0},  # dk dt > 1
+    {"in_domain": False},  # the step can leave the declared domain
+])
+def test_certificate_rejects_each_broken_condition(change):
+    assert not certify(**change)
+
+
+def test_certificate_row_is_an_inequality_not_an_equality():
+    # row exactly at the bound (within tolerance) passes, 1e-3 beyond it fails
+    assert certify(margin=1.1)  # row = 0.5 = -dk s
+    assert not certify(margin=1.101)
+
+
+def margins(eps=0.1, dt=0.05, full=False, sampled=True, cell=0, radius=3.0, grad_norm=2.0):
+    tables = np.zeros((3, 4, 2, 3))
+    tables[0], tables[1], tables[2] = 5.0, 7.0, 40.0  # l_h_bar, l_row, M
+    tables[:, :, -1, :] = np.inf
+    return row_margins(np.array([-1.0]), np.array([0.5]), np.array([0.25]),
+                       np.array([grad_norm]), np.array([0]), np.array([radius]),
+                       np.array([cell]), tables, 2.0, eps, dt, full, sampled)
+
+
+def test_paper_margin_shifts_h_bar_by_the_local_gradient_and_adds_half_m_dt():
+    rhs, h_bar_hat, certified, s, margin = margins()
+    assert h_bar_hat[0] == pytest.approx(-1.0 + 0.1 * 2.0)
+    assert margin[0] == pytest.approx(0.5 * 40.0 * 0.05)
+    assert rhs[0] == pytest.approx(-0.5 - 0.25 - 1.0)
+    assert certified[0] == pytest.approx(7.0 * 0.1 + 1.0) and s[0] == pytest.approx(-0.5)
+
+
+def test_full_margin_uses_the_lipschitz_constants():
+    rhs, h_bar_hat, _, _, margin = margins(full=True)
+    assert h_bar_hat[0] == pytest.approx(-1.0 + 5.0 * 0.1)
+    assert margin[0] == pytest.approx(7.0 * 0.1 + 1.0)
+    _, _, _, _, margin = margins(full=True, sampled=False)
+    assert margin[0] == pytest.approx(0.7)
+
+
+def test_outside_the_calibrated_cells_nothing_is_certified():
+    _, _, certified, s, margin = margins(cell=1)  # the inf cell past the last edge
+    assert np.isinf(certified[0]) and margin[0] == 0.0 and np.isinf(s[0])
+
+
+def test_reach_level_bounds_the_speeds_of_one_step_at_the_corners():
+    """From states at the corners of the speed box, under corner inputs and any current, the
+    speed level after one step never exceeds the predicted reach level."""
+    domain = SafetyDomain.for_vessel(DEFAULT_VESSEL)
+    rng = np.random.default_rng(5)
+    n, dt, eps = 4000, 0.05, 0.1
+    states = np.zeros((n, 6))
+    states[:, 2] = rng.uniform(-np.pi, np.pi, n)
+    speeds = rng.choice([-1.0, -0.5, 0.0, 0.5, 1.0], size=(n, 3)) * domain.speed_bounds * 0.8
+    states[:, 3:6] = speeds
+    tau = DEFAULT_VESSEL.tau_max * rng.choice([-1.0, 1.0], size=(n, 2))
+    current = 0.5 * rng.standard_normal((n, 2))
+    predicted = reach_level(states, eps, dt, DEFAULT_VESSEL, domain)
+    x = states.copy()
+    for _ in range(10):  # explicit Euler on 10 sub-steps (the env uses RK4; both fine here)
+        x = x + dt / 10 * derivative(x, tau, current, DEFAULT_VESSEL)
+    reached = ((np.abs(x[:, 3:6]) + eps) / domain.speed_bounds).max(axis=1)
+    assert np.all(reached <= predicted)
+
+
+def test_a_slow_vessel_gets_a_much_smaller_sampled_data_margin():
+    from shields import Shield
+
+    env = Shield(marine_env.parallel_env(scenario="random", gamma=0.5))
+    env.reset(seed=0)
+    rate = env.bounds.row_rate  # (kinds, cells, bins)
+    assert rate.shape[1] == len(SPEED_EDGES)
+    finite = np.isfinite(rate[:, 0]) & np.isfinite(rate[:, -1])
+    assert np.all(rate[:, 0][finite] <= rate[:, -1][finite])
+    assert np.median(rate[:, -1][finite] / rate[:, 0][finite]) > 5.0

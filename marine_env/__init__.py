@@ -7,10 +7,11 @@ registered with PettingZoo as ``marine_shield/MarineVehicles-v0``.
 from __future__ import annotations
 
 import pettingzoo
-from pettingzoo.utils import parallel_to_aec, wrappers
+from pettingzoo.utils import wrappers
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from marine_env.config import EnvConfig, RewardConfig
-from marine_env.env import MarineVehiclesEnv
+from marine_env.env import MarineVehiclesEnv, NonFiniteStateError
 from marine_env.scenarios import Scenario
 from marine_env.vessel import DEFAULT_VESSEL, PAPER_AS_PRINTED, VesselParams
 
@@ -22,9 +23,26 @@ def parallel_env(**kwargs) -> MarineVehiclesEnv:
     return MarineVehiclesEnv(**kwargs)
 
 
-def raw_env(**kwargs):
+class MarineAECEnv(parallel_to_aec_wrapper):
+    """PettingZoo's AEC view of the parallel env, checking each agent's action at that agent's
+    own turn, before it is buffered: a rejected action (``ValueError``/``TypeError`` naming the
+    agent, as :meth:`MarineVehiclesEnv.validate_action`) changes nothing, and the turn can be
+    retried with a good action."""
+
+    def step(self, action) -> None:
+        agent = self.agent_selection
+        if self.terminations[agent] or self.truncations[agent]:
+            if action is not None:
+                raise ValueError(f"{agent} is done (terminated or truncated): its action must "
+                                 f"be None, got {action!r}")
+        else:
+            action = self.env.validate_action(agent, action)
+        super().step(action)
+
+
+def raw_env(**kwargs) -> MarineAECEnv:
     """AEC form of :func:`parallel_env` without wrappers."""
-    return parallel_to_aec(parallel_env(**kwargs))
+    return MarineAECEnv(parallel_env(**kwargs))
 
 
 def env(**kwargs):
@@ -36,5 +54,6 @@ if ENV_ID not in pettingzoo.parallel_registry:
     pettingzoo.register("parallel", ENV_ID, entry_point="marine_env:parallel_env")
     pettingzoo.register("aec", ENV_ID, entry_point="marine_env:env")
 
-__all__ = ["ENV_ID", "DEFAULT_VESSEL", "EnvConfig", "MarineVehiclesEnv", "PAPER_AS_PRINTED",
-           "RewardConfig", "Scenario", "VesselParams", "env", "parallel_env", "raw_env"]
+__all__ = ["ENV_ID", "DEFAULT_VESSEL", "EnvConfig", "MarineAECEnv", "MarineVehiclesEnv",
+           "NonFiniteStateError", "PAPER_AS_PRINTED", "RewardConfig", "Scenario", "VesselParams",
+           "env", "parallel_env", "raw_env"]

@@ -8,26 +8,34 @@ import numpy as np
 
 from marine_env.disturbances import CURRENTS, EPS_WEIGHTS, NOISES
 from marine_env.scenarios import SCENARIOS
-from marine_env.validation import is_real
+from marine_env.validation import real_number
 from marine_env.vessel import VESSELS, VesselParams
 
 RENDER_MODES = ("human", "rgb_array")
 
 
-def _check_number(name: str, value, low: float, high: float = np.inf, *, low_open=False,
-                  integer=False) -> None:
+def _number(obj, name: str, low: float, high: float = np.inf, *, low_open=False,
+            integer=False, prefix: str = "") -> None:
+    """Check field ``name`` of the frozen ``obj`` is a number in the range (numpy scalars
+    accepted, bools rejected) and store it as a Python int/float."""
+    value = getattr(obj, name)
+    bounds = f"{'(' if low_open else '['}{low}, {high}]"
     kind = "an integer" if integer else "a number"
-    if integer and not isinstance(value, (int, np.integer)) or isinstance(value, bool):
-        raise ValueError(f"{name}={value!r}: expected {kind} in "
-                         f"{'(' if low_open else '['}{low}, {high}]")
-    if not is_real(value) or value < low or (low_open and value == low) or value > high:
-        raise ValueError(f"{name}={value!r}: expected {kind} in "
-                         f"{'(' if low_open else '['}{low}, {high}]")
+    try:
+        number = real_number(f"{prefix}{name}", value, integer=integer)
+    except ValueError:
+        raise ValueError(f"{prefix}{name}={value!r}: expected {kind} in {bounds}") from None
+    if number < low or (low_open and number == low) or number > high:
+        raise ValueError(f"{prefix}{name}={value!r}: expected {kind} in {bounds}")
+    object.__setattr__(obj, name, number)
 
 
-def _check_choice(name: str, value, choices) -> None:
-    if value not in choices:
+def _choice(obj, name: str, choices) -> None:
+    """Check field ``name`` of the frozen ``obj`` is one of the strings ``choices``."""
+    value = getattr(obj, name)
+    if not isinstance(value, str) or value not in choices:
         raise ValueError(f"{name}={value!r}: expected one of {list(choices)}")
+    object.__setattr__(obj, name, str(value))
 
 
 @dataclass(frozen=True)
@@ -42,12 +50,17 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         for name in ("progress", "arrival", "violation", "effort"):
-            _check_number(f"reward.{name}", getattr(self, name), 0.0)
+            _number(self, name, 0.0, prefix="reward.")
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Arguments of :func:`marine_env.parallel_env`; see the env's docstring for their meaning."""
+    """Arguments of :func:`marine_env.parallel_env`; see the env's docstring for their meaning.
+
+    Numbers may be Python or numpy scalars (stored as Python ``int``/``float``); bools are not
+    numbers here. The episode length is ``max_time`` (s) or ``max_cycles`` (env steps, the name
+    PettingZoo's tests use), not both; neither means ``t_bar + 10 s``.
+    """
 
     n_agents: int = 4
     scenario: str = "paper"
@@ -59,6 +72,7 @@ class EnvConfig:
     substeps: int = 2
     t_bar: float | None = None
     max_time: float | None = None
+    max_cycles: int | None = None
     vessel: str | VesselParams = "default"
     render_mode: str | None = None
     n_neighbors: int = 3
@@ -67,25 +81,30 @@ class EnvConfig:
     eps_weights: tuple = EPS_WEIGHTS  # per-component scale of noise="weighted"
 
     def __post_init__(self) -> None:
-        _check_number("n_agents", self.n_agents, 1, 1024, integer=True)
-        _check_choice("scenario", self.scenario, SCENARIOS)
-        _check_choice("current", self.current, CURRENTS)
-        _check_choice("noise", self.noise, NOISES)
-        _check_number("gamma", self.gamma, 0.0, 10.0)
-        _check_number("eps", self.eps, 0.0, 10.0)
-        _check_number("dt", self.dt, 0.0, 1.0, low_open=True)
-        _check_number("substeps", self.substeps, 1, 1000, integer=True)
+        _number(self, "n_agents", 1, 1024, integer=True)
+        _choice(self, "scenario", SCENARIOS)
+        _choice(self, "current", CURRENTS)
+        _choice(self, "noise", NOISES)
+        _number(self, "gamma", 0.0, 10.0)
+        _number(self, "eps", 0.0, 10.0)
+        _number(self, "dt", 0.0, 1.0, low_open=True)
+        _number(self, "substeps", 1, 1000, integer=True)
         if self.t_bar is not None:
-            _check_number("t_bar", self.t_bar, 0.0, 1e5, low_open=True)
+            _number(self, "t_bar", 0.0, 1e5, low_open=True)
         if self.max_time is not None:
-            _check_number("max_time", self.max_time, 0.0, 1e6, low_open=True)
+            _number(self, "max_time", 0.0, 1e6, low_open=True)
+        if self.max_cycles is not None:
+            _number(self, "max_cycles", 1, 10**8, integer=True)
+            if self.max_time is not None:
+                raise ValueError(f"max_time={self.max_time!r} and max_cycles={self.max_cycles!r}:"
+                                 " give one episode length, not both")
         if self.h_bar_gain is not None:
-            _check_number("h_bar_gain", self.h_bar_gain, 0.0, 1e3, low_open=True)
-        _check_number("n_neighbors", self.n_neighbors, 0, 64, integer=True)
+            _number(self, "h_bar_gain", 0.0, 1e3, low_open=True)
+        _number(self, "n_neighbors", 0, 64, integer=True)
         if not isinstance(self.vessel, VesselParams):
-            _check_choice("vessel", self.vessel, VESSELS)
+            _choice(self, "vessel", VESSELS)
         if self.render_mode is not None:
-            _check_choice("render_mode", self.render_mode, RENDER_MODES)
+            _choice(self, "render_mode", RENDER_MODES)
         if not isinstance(self.reward, RewardConfig):
             raise ValueError(f"reward={self.reward!r}: expected a RewardConfig")
         weights = tuple(self.eps_weights) if isinstance(self.eps_weights, (tuple, list,

@@ -16,7 +16,19 @@ from marine_env.physics import integrate_step, pack_vessel
 from marine_env.rewards import TERMS, reward_terms
 from marine_env.safety import BarrierLayout, clf_geometry, step_summary
 from marine_env.scenarios import Scenario, make_scenario
-from marine_env.vessel import CONTROL_DIM, VesselParams, drift, input_matrix
+from marine_env.validation import action_array, real_number
+from marine_env.vessel import CONTROL_DIM, STATE_DIM, VesselParams, drift, input_matrix
+
+_FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+class NonFiniteStateError(FloatingPointError):
+    """The integration left the finite numbers (an unstable parameter set, dt or input bound);
+    ``agents`` names the vessels whose state or barriers became NaN/inf."""
+
+    def __init__(self, message: str, agents: list[str]) -> None:
+        super().__init__(message)
+        self.agents = agents
 
 
 class MarineVehiclesEnv(ParallelEnv):
@@ -30,9 +42,12 @@ class MarineVehiclesEnv(ParallelEnv):
     control is held for ``dt`` and integrated by RK4 on ``substeps`` equal sub-steps.
 
     ## Action space
-    ``Box(-1, 1, (2,), float32)`` per agent: ``(tau_u / tau_u_max, tau_r / tau_r_max)``. Finite
-    values outside the box are clipped (counted in ``info["action_clipped"]``); a wrong shape,
-    NaN/inf, a missing or unknown agent raise ``ValueError`` and leave the env unchanged.
+    ``Box(-1, 1, (2,), float32)`` per agent: ``(tau_u / tau_u_max, tau_r / tau_r_max)``. Any
+    float/int/uint array, sequence or torch tensor is read as float64; finite values outside the
+    box are clipped (counted in ``info["action_clipped"]``). Non-numbers (bool, string, bytes,
+    complex, datetime, objects) raise ``TypeError``; a wrong shape, NaN/inf, an integer beyond
+    float64, a missing or unknown agent raise ``ValueError``; each names the agent and leaves
+    the env unchanged (``marine_env.validation.action_array``).
 
     ## Observation space
     ``Box(-inf, inf, (10 + 4 K,), float32)``, computed from ``x_hat`` only; layout in
@@ -43,11 +58,17 @@ class MarineVehiclesEnv(ParallelEnv):
     penalty on any true-state violation during the step, a control-effort term
     (``marine_env.config.RewardConfig``). The terms are in ``info[agent]["reward_terms"]``.
 
+    ## State
+    ``state()``: the true joint state, ``state_space``: ``Box(-inf, inf, (6 N,), float64)``.
+
     ## Start state and episode end
     The scenario's initial states (at rest, strictly inside every safe set). Agents are never
     terminated: after reaching its goal an agent keeps being simulated and must hold the goal set
     (the paper's guarantee is reaching within T_bar and staying). All agents are truncated at
-    ``max_time`` (default ``t_bar + 10 s``).
+    ``max_time`` (default ``t_bar + 10 s``), i.e. after ``max_cycles`` steps (either may be
+    given). If the integration leaves the finite numbers (an unstable ``VesselParams``, say),
+    ``step`` raises :class:`NonFiniteStateError` naming the agents and the parameters, and the
+    env keeps its state from before the step.
 
     ## Info (true state, evaluated at every sub-step; maxima over the step)
     ``h_ij`` (array over neighbours, in agent order without self), ``h_ij_max``, ``h_R``,
@@ -57,7 +78,8 @@ class MarineVehiclesEnv(ParallelEnv):
 
     ## Arguments
     See :class:`marine_env.config.EnvConfig` (``n_agents, scenario, current, gamma, noise, eps,
-    dt, substeps, t_bar, max_time, vessel, render_mode, n_neighbors, h_bar_gain, reward``).
+    dt, substeps, t_bar, max_time, max_cycles, vessel, render_mode, n_neighbors, h_bar_gain,
+    reward``).
 
     ## For a shield (read-only)
     ``scenario`` (geometry, T_bar, arena), ``vessel`` (parameters, input bounds), ``gamma``,
@@ -72,6 +94,11 @@ class MarineVehiclesEnv(ParallelEnv):
                 "is_parallelizable": True, "render_fps": 20}
 
     def __init__(self, config: EnvConfig | None = None, **kwargs) -> None:
+        if config is not None and not isinstance(config, EnvConfig):
+            raise TypeError(f"config={config!r}: expected an EnvConfig or None")
+        if config is not None and kwargs:
+            raise TypeError(f"pass either config or keyword arguments, not both (got config and "
+                            f"{sorted(kwargs)})")
         self.config = config if config is not None else EnvConfig(**kwargs)
         cfg = self.config
         self.render_mode = cfg.render_mode
@@ -90,6 +117,8 @@ class MarineVehiclesEnv(ParallelEnv):
         size = observation_size(cfg.n_neighbors)
         self._observation_spaces = {a: spaces.Box(-np.inf, np.inf, (size,), np.float32)
                                     for a in self.possible_agents}
+        self._state_space = spaces.Box(-np.inf, np.inf, (cfg.n_agents * STATE_DIM,), np.float64)
+        self._max_cycles: int | None = cfg.max_cycles
         self._states: np.ndarray | None = None
         self._x_hat: np.ndarray | None = None
         self._renderer = None
@@ -100,6 +129,11 @@ class MarineVehiclesEnv(ParallelEnv):
 
     def action_space(self, agent: str) -> spaces.Box:
         return self._action_spaces[agent]
+
+    @property
+    def state_space(self) -> spaces.Box:
+        """The space of :meth:`state` (the same object every call)."""
+        return self._state_space
 
     # -- model access for shields -----------------------------------------------------------
     def drift(self, states: np.ndarray) -> np.ndarray:
@@ -123,7 +157,25 @@ class MarineVehiclesEnv(ParallelEnv):
 
     @property
     def max_time(self) -> float:
+        if self._max_cycles is not None:
+            return self._max_cycles * self.dt
         return self.config.max_time if self.config.max_time is not None else self.t_bar + 10.0
+
+    @property
+    def max_cycles(self) -> int:
+        """Steps per episode (all agents are truncated after it): ``max_time / dt``. Settable
+        (as PettingZoo's tests do); it then applies from the current step on."""
+        if self._max_cycles is not None:
+            return self._max_cycles
+        return int(round(self.max_time / self.dt))
+
+    @max_cycles.setter
+    def max_cycles(self, value: int) -> None:
+        count = real_number("max_cycles", value, integer=True)
+        if count < 1:
+            raise ValueError(f"max_cycles={value!r}: expected an integer >= 1")
+        self._max_cycles = count
+        self._steps_total = count
 
     @property
     def time(self) -> float:
@@ -146,7 +198,13 @@ class MarineVehiclesEnv(ParallelEnv):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
-            self._np_random, self._np_random_seed = seeding.np_random(seed)
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+                raise TypeError(f"reset(seed={seed!r}): expected None or an int >= 0")
+            if seed < 0:
+                raise ValueError(f"reset(seed={seed!r}): expected None or an int >= 0")
+            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset(options={options!r}): expected None or a dict")
         if self.config.scenario in ("random", "circle") or self._states is None:
             self.scenario = self._build_scenario()
         spec = self.scenario.safety
@@ -160,8 +218,8 @@ class MarineVehiclesEnv(ParallelEnv):
         self._states = self.scenario.initial_states.copy()
         self._step_count = 0
         if self._renderer is not None:
-            self._renderer.reset(self.scenario)
-        self._steps_total = int(round(self.max_time / self.dt))
+            self._renderer.reset(self.scenario, self._current)
+        self._steps_total = self.max_cycles
         self._goal_time = np.full(self.config.n_agents, np.nan)
         self._dist = self._goal_distance(self._states)
         self._observe()
@@ -192,12 +250,10 @@ class MarineVehiclesEnv(ParallelEnv):
     def validate_actions(self, actions: dict) -> tuple[np.ndarray, np.ndarray]:
         """Check a joint action; returns the clipped (N, 2) array and the per-agent clip count.
 
-        Raises ``ValueError`` naming the agent and the problem; never changes the env.
+        Raises ``ValueError``/``TypeError`` naming the agent and the problem
+        (:meth:`validate_action`); never changes the env.
         """
-        if self._states is None:
-            raise RuntimeError("step() called before reset(); call reset() first")
-        if not self.agents:
-            raise RuntimeError("step() called after the episode ended; call reset() first")
+        self._check_running()
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict agent -> array, got {type(actions).__name__}")
         unknown = set(actions) - set(self.agents)
@@ -207,28 +263,47 @@ class MarineVehiclesEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing action for agent(s) {missing}")
-        try:
-            joint = np.array([actions[a] for a in self.agents], dtype=np.float64)
-            fast = joint.shape == (len(self.agents), CONTROL_DIM) and np.isfinite(joint).all()
-        except (TypeError, ValueError):
-            fast = False
-        if not fast:
-            joint = np.stack([self._check_one(a, actions[a]) for a in self.agents])
+        values = [actions[a] for a in self.agents]
+        joint = None
+        if all(type(v) is np.ndarray and v.dtype in _FAST_DTYPES and v.shape == (CONTROL_DIM,)
+               for v in values):  # the common case, checked at once
+            joint = np.array(values, dtype=np.float64)
+            if not np.isfinite(joint).all():
+                joint = None
+        if joint is None:
+            joint = np.stack([action_array(a, v, CONTROL_DIM) for a, v in zip(self.agents, values)])
         clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
         return clipped, (clipped != joint).sum(axis=1)
 
-    @staticmethod
-    def _check_one(agent: str, action) -> np.ndarray:
-        try:
-            value = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"action of {agent}: {action!r} cannot be cast to float "
-                             f"({err})") from None
-        if value.shape != (CONTROL_DIM,):
-            raise ValueError(f"action of {agent}: shape {value.shape}, expected ({CONTROL_DIM},)")
-        if not np.all(np.isfinite(value)):
-            raise ValueError(f"action of {agent}: {value.tolist()} contains NaN or inf")
-        return value
+    def validate_action(self, agent: str, action) -> np.ndarray:
+        """One live agent's action as a finite float64 ``(2,)`` array (not clipped); raises
+        ``ValueError``/``TypeError`` naming the agent and the problem. The AEC form checks each
+        agent's action with it at that agent's own turn."""
+        self._check_running()
+        if agent not in self.agents:
+            raise ValueError(f"unknown agent {agent!r}; expected one of {self.agents}")
+        return action_array(agent, action, CONTROL_DIM)
+
+    def _check_running(self) -> None:
+        if self._states is None:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        if not self.agents:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+
+    def _check_finite(self, states: np.ndarray, worst: np.ndarray) -> None:
+        """Raise :class:`NonFiniteStateError` if the step left the finite numbers (the env's
+        state is not yet touched)."""
+        if np.isfinite(states).all() and np.isfinite(worst).all():
+            return
+        bad = ~(np.isfinite(states).all(axis=1)
+                & np.isfinite(worst[self.layout.own_barriers]).all(axis=1))
+        agents = [a for a, b in zip(self.agents, bad) if b]
+        raise NonFiniteStateError(
+            f"the integration of the step from t={self.time:g} s left the finite numbers for "
+            f"{agents} (state or true barriers NaN/inf) with dt={self.dt:g}, "
+            f"substeps={self.config.substeps} and {self.vessel!r}: the parameter set is "
+            "numerically unstable at this step size (reduce dt, raise substeps or change the "
+            "parameters); the env keeps its state from before the step", agents)
 
     def step(self, actions: dict):
         joint, n_clipped = self.validate_actions(actions)
@@ -239,6 +314,7 @@ class MarineVehiclesEnv(ParallelEnv):
                                 current.gamma, current.direction, current.phase,
                                 current.geometry, layout.pairs, self.time, self.dt,
                                 self.config.substeps, worst)
+        self._check_finite(states, worst)
         pair_max, view_max, nearest = step_summary(worst, layout.own_barriers, layout.pairs,
                                                    spec.safety_distance)
         self._states = states
@@ -288,9 +364,9 @@ class MarineVehiclesEnv(ParallelEnv):
             raise RuntimeError("render() called before reset(); call reset() first")
         if self._renderer is None:
             from marine_env.render import Renderer
-            self._renderer = Renderer(self.scenario, self.vessel, human=self.render_mode == "human")
-        frame = self._renderer.draw(self._states, self.time, self._current(self.time, self._states),
-                                    self._current, self.scenario)
+            self._renderer = Renderer(self.scenario, self._current,
+                                      human=self.render_mode == "human")
+        frame = self._renderer.draw(self._states, self.time)
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:

@@ -1,11 +1,112 @@
-"""The one check that every validated dataclass of the project builds on."""
+"""The checks that every validated input of the project builds on: real numbers (config) and
+actions (the env's ``step``, its AEC form, the shield)."""
 
 from __future__ import annotations
 
+import reprlib
+import sys
+
 import numpy as np
+
+#: dtype kinds of arrays that are not numbers an action can be made of, and what to call them
+_NOT_NUMBERS = {"b": "bool", "U": "string", "S": "bytes", "c": "complex", "M": "datetime64",
+                "m": "timedelta64", "V": "structured (void)"}
+
+
+class ActionTypeError(TypeError, ValueError):
+    """An action that is not numbers. A ``TypeError``, and a ``ValueError`` too, for callers
+    written against the env's bad-action ``ValueError`` (as numpy's ``AxisError`` is both a
+    ``ValueError`` and an ``IndexError``)."""
 
 
 def is_real(value) -> bool:
     """A finite real number (int or float, numpy included; bool excluded)."""
     return (isinstance(value, (int, float, np.integer, np.floating))
             and not isinstance(value, bool) and bool(np.isfinite(value)))
+
+
+def real_number(name: str, value, *, integer: bool = False) -> int | float:
+    """``value`` as a Python ``int`` (``integer``) or ``float``, numpy scalars included; raises
+    ``ValueError`` naming ``name`` for a bool, a non-number, NaN/inf or a non-integer."""
+    kind = "an integer" if integer else "a finite number"
+    if integer:
+        if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            return int(value)
+    elif is_real(value):
+        return float(value)
+    raise ValueError(f"{name}={value!r} ({type(value).__name__}): expected {kind}")
+
+
+def _not_numbers(agent: str, what: str) -> ActionTypeError:
+    return ActionTypeError(f"action of {agent}: {what}; expected numbers (float or int)")
+
+
+def _torch_to_numpy(agent: str, action):
+    """A torch tensor as a numpy array (detached, on the CPU); torch is never imported here."""
+    torch = sys.modules.get("torch")
+    if torch is None or not isinstance(action, torch.Tensor):
+        return action
+    try:
+        return action.detach().cpu().numpy()
+    except (TypeError, RuntimeError) as err:  # e.g. bfloat16 has no numpy dtype
+        raise _not_numbers(agent, f"torch tensor of dtype {action.dtype} ({err})") from None
+
+
+def _from_objects(agent: str, value: np.ndarray) -> np.ndarray:
+    """An object array holding Python ints only (too large for int64) as float64."""
+    flat = value.reshape(-1).tolist()
+    bad = [x for x in flat if not isinstance(x, int) or isinstance(x, bool)]
+    if bad:
+        raise _not_numbers(agent, f"object array holding {type(bad[0]).__name__} "
+                                  f"{reprlib.repr(bad[0])}")
+    try:
+        return np.array([float(x) for x in flat]).reshape(value.shape)
+    except OverflowError:
+        digits = len(str(abs(max(flat, key=abs))))
+        raise ValueError(f"action of {agent}: an integer of {digits} digits is too large for "
+                         "float64; expected a value in [-1, 1]") from None
+
+
+def _has_bool(action) -> bool:
+    """A Python sequence (nested) with a bool in it (numpy would silently make it 0/1)."""
+    if isinstance(action, (list, tuple)):
+        return any(_has_bool(x) for x in action)
+    return isinstance(action, (bool, np.bool_))
+
+
+def action_array(agent: str, action, dim: int) -> np.ndarray:
+    """One agent's action as a finite float64 array of shape ``(dim,)``, not yet clipped.
+
+    Accepts numpy arrays, sequences and array-likes of float/int/uint dtype and torch tensors
+    (detached, moved to the CPU). Raises :class:`ActionTypeError` (a ``TypeError``) for what is
+    not numbers (bool, string, bytes, complex, datetime, objects, None) and ``ValueError`` for a
+    wrong shape, NaN/inf and integers beyond float64; each message names ``agent`` and the
+    problem.
+    """
+    action = _torch_to_numpy(agent, action)
+    if action is None:
+        raise _not_numbers(agent, "None")
+    if isinstance(action, (str, bytes)):
+        raise _not_numbers(agent, f"{reprlib.repr(action)} is a {type(action).__name__} "
+                                  "(string/bytes)")
+    try:
+        value = np.asarray(action)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise _not_numbers(agent, f"{reprlib.repr(action)} cannot be read as an array "
+                                  f"({err})") from None
+    kind = value.dtype.kind
+    if kind in _NOT_NUMBERS:
+        raise _not_numbers(agent, f"dtype {value.dtype} ({_NOT_NUMBERS[kind]})")
+    if kind == "O":
+        value = _from_objects(agent, value)
+    elif kind not in "fiu":
+        raise _not_numbers(agent, f"dtype {value.dtype}")
+    elif _has_bool(action):
+        raise _not_numbers(agent, f"{reprlib.repr(action)} holds a bool")
+    if value.shape != (dim,):
+        raise ValueError(f"action of {agent}: shape {value.shape}, expected ({dim},)")
+    out = value.astype(np.float64)
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"action of {agent}: {reprlib.repr(out.tolist())} contains NaN or inf "
+                         "(as float64); expected finite values")
+    return out

@@ -154,10 +154,15 @@ def target(name: str, value: float | None, bound: float, kind: str, unit: str = 
             "pass": ok}
 
 
-def all_pass(targets: dict) -> bool | None:
-    """True or False when every target was judged, else None."""
-    verdicts = [t["pass"] for t in targets.values()]
-    return None if None in verdicts else all(verdicts)
+def all_pass(targets: dict) -> bool:
+    """False when any target FAILs, else True; a target that could not be judged (n/a, e.g.
+    its reference was not run) neither passes nor fails and is listed by :func:`not_judged`."""
+    return not any(t["pass"] is False for t in targets.values())
+
+
+def not_judged(targets: dict) -> list[str]:
+    """Labels of the targets that could not be judged (value n/a)."""
+    return [t["label"] for t in targets.values() if t["pass"] is None]
 
 
 def print_targets(targets: dict) -> None:
@@ -165,7 +170,9 @@ def print_targets(targets: dict) -> None:
         unit = t["unit"] if t["unit"] == "x" else f" {t['unit']}"
         value = "n/a" if t["value"] is None else f"{t['value']:.2f}{unit}"
         print(f"  [{VERDICT[t['pass']]}] {t['label']}: {value}")
-    print(f"  all targets: {VERDICT[all_pass(targets)]}")
+    na = not_judged(targets)
+    print(f"  all judged targets: {VERDICT[all_pass(targets)]}"
+          + (f" ({len(na)} n/a, not judged)" if na else ""))
 
 
 def fmt(x: float | None, spec: str = ".0f") -> str:
@@ -238,7 +245,8 @@ def parser(name: str, doc: str, defaults: dict) -> argparse.ArgumentParser:
     p.add_argument("--rounds", type=int, help=f"interleaved timing rounds {both('rounds')}")
     p.add_argument("--seed", type=int, default=0, help="seed of scenarios, actions, order")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
-    p.add_argument("--strict", action="store_true", help="exit with status 1 if a target fails")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 1 if a target FAILs (n/a targets are not judged)")
     return p
 
 
@@ -317,7 +325,8 @@ def finish(args, result: dict, plot) -> int:
     import matplotlib.pyplot as plt
 
     print_targets(result["targets"])
-    result.update(all_pass=all_pass(result["targets"]), machine=machine())
+    result.update(all_pass=all_pass(result["targets"]), not_judged=not_judged(result["targets"]),
+                  machine=machine())
     m = result["machine"]
     print(f"timed in {result['method']['total_wall_s']:.1f} s on {m['platform']} "
           f"({m['cpu_count']} CPUs), python {m['python']}, numpy {np.__version__}")
@@ -332,4 +341,4 @@ def finish(args, result: dict, plot) -> int:
     print("wrote:")
     for path in (json_path, png_path):
         print(f"  {path}")
-    return 1 if args.strict and result["all_pass"] is False else 0
+    return 1 if args.strict and not result["all_pass"] else 0

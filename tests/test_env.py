@@ -94,10 +94,22 @@ def _bad_cases():
         "shape3": ({**base, "vessel_1": np.zeros(3)}, ["vessel_1", "shape"]),
         "shape12": ({**base, "vessel_1": np.zeros((1, 2))}, ["vessel_1", "shape"]),
         "scalar": ({**base, "vessel_2": 0.5}, ["vessel_2", "shape"]),
-        "string": ({**base, "vessel_2": "abc"}, ["vessel_2", "cast"]),
-        "object": ({**base, "vessel_3": object()}, ["vessel_3", "cast"]),
+        "string": ({**base, "vessel_2": "abc"}, ["vessel_2", "string"]),
+        "string_list": ({**base, "vessel_2": ["0.5", "0.1"]}, ["vessel_2", "string"]),
+        "bytes_list": ({**base, "vessel_1": [b"1", b"0"]}, ["vessel_1", "bytes"]),
+        "bool_array": ({**base, "vessel_0": np.array([True, False])}, ["vessel_0", "bool"]),
+        "bool_in_list": ({**base, "vessel_3": [True, 0.5]}, ["vessel_3", "bool"]),
+        "complex": ({**base, "vessel_1": np.array([0.5 + 1j, 0.0])}, ["vessel_1", "complex"]),
+        "complex_list": ({**base, "vessel_1": [0.5 + 1j, 0.0]}, ["vessel_1", "complex"]),
+        "datetime": ({**base, "vessel_2": np.array([1, 2], dtype="datetime64[s]")},
+                     ["vessel_2", "datetime64"]),
+        "timedelta": ({**base, "vessel_2": np.array([10**12, 0], dtype="timedelta64[s]")},
+                      ["vessel_2", "timedelta64"]),
+        "huge_int": ({**base, "vessel_0": [10**400, 0]}, ["vessel_0", "too large"]),
+        "none": ({**base, "vessel_3": None}, ["vessel_3", "None"]),
+        "object": ({**base, "vessel_3": object()}, ["vessel_3", "object"]),
         "object_array": ({**base, "vessel_0": np.array([object(), object()])},
-                         ["vessel_0", "cast"]),
+                         ["vessel_0", "object"]),
         "nan": ({**base, "vessel_3": np.array([np.nan, 0.0])}, ["vessel_3", "NaN"]),
         "inf": ({**base, "vessel_0": np.array([0.0, -np.inf])}, ["vessel_0", "inf"]),
         "missing": ({k: v for k, v in base.items() if k != "vessel_2"},
@@ -118,7 +130,7 @@ def test_bad_actions_rejected_env_unchanged(case):
     ref.step(_zero_actions(ref))
     state, x_hat, agents = env.state(), env.x_hat, list(env.agents)
     for _ in range(2):  # rejected twice in a row
-        with pytest.raises(ValueError) as err:
+        with pytest.raises((ValueError, TypeError)) as err:
             env.step(actions)
         for word in words:
             assert word in str(err.value), (word, str(err.value))

@@ -46,9 +46,13 @@ def _torch_to_numpy(agent: str, action):
     torch = sys.modules.get("torch")
     if torch is None or not isinstance(action, torch.Tensor):
         return action
+    tensor = action.detach().cpu()
+    if tensor.is_floating_point() and tensor.dtype not in (torch.float16, torch.float32,
+                                                           torch.float64):
+        tensor = tensor.double()  # bfloat16, float8: floats numpy has no dtype for
     try:
-        return action.detach().cpu().numpy()
-    except (TypeError, RuntimeError) as err:  # e.g. bfloat16 has no numpy dtype
+        return tensor.numpy()
+    except (TypeError, RuntimeError) as err:
         raise _not_numbers(agent, f"torch tensor of dtype {action.dtype} ({err})") from None
 
 
@@ -105,7 +109,8 @@ def action_array(agent: str, action, dim: int) -> np.ndarray:
         raise _not_numbers(agent, f"{reprlib.repr(action)} holds a bool")
     if value.shape != (dim,):
         raise ValueError(f"action of {agent}: shape {value.shape}, expected ({dim},)")
-    out = value.astype(np.float64)
+    with np.errstate(over="ignore"):  # an overflow to inf is reported just below
+        out = value.astype(np.float64)
     if not np.all(np.isfinite(out)):
         raise ValueError(f"action of {agent}: {reprlib.repr(out.tolist())} contains NaN or inf "
                          "(as float64); expected finite values")

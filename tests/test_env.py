@@ -198,6 +198,99 @@ def test_reward_config_rejects_negative(name):
         RewardConfig(**{name: -1.0})
 
 
+@pytest.mark.parametrize("name,value", [
+    ("dt", True), ("gamma", np.True_), ("n_agents", True), ("n_agents", np.float64(4.0)),
+    ("substeps", np.bool_(True)), ("scenario", ["paper"]), ("current", None),
+    ("vessel", ["default"]), ("max_cycles", 1.0), ("eps", 1 + 0j),
+])
+def test_env_config_rejects_bools_and_non_numbers(name, value):
+    with pytest.raises(ValueError, match=name):
+        EnvConfig(**{name: value})
+
+
+def test_env_config_accepts_numpy_scalars_as_python_numbers():
+    cfg = EnvConfig(n_agents=np.int64(4), dt=np.float32(0.05), substeps=np.int32(2),
+                    gamma=np.float64(0.3), eps=np.float16(0.0), max_time=np.int64(2),
+                    n_neighbors=np.uint8(3), scenario=np.str_("paper"),
+                    reward=RewardConfig(arrival=np.float32(5.0), effort=np.int64(0)))
+    assert type(cfg.n_agents) is int and type(cfg.substeps) is int and type(cfg.dt) is float
+    assert type(cfg.max_time) is float and type(cfg.reward.arrival) is float
+    assert type(cfg.scenario) is str
+    assert cfg.dt == float(np.float32(0.05))
+    env = marine_env.parallel_env(config=cfg)
+    env.reset(seed=np.int64(4))
+    ref = marine_env.parallel_env(config=cfg)
+    ref.reset(seed=4)
+    assert np.array_equal(env.state(), ref.state()) and np.array_equal(env.x_hat, ref.x_hat)
+    env.step(_zero_actions(env))
+
+
+def test_constructor_and_reset_arguments_checked():
+    with pytest.raises(TypeError, match="config"):
+        marine_env.parallel_env(config="x")
+    with pytest.raises(TypeError, match="either config or keyword"):
+        marine_env.parallel_env(config=EnvConfig(), dt=0.1)
+    env = marine_env.parallel_env(max_time=1.0)
+    for seed, error in (("a", TypeError), (1.5, TypeError), (True, TypeError), (-1, ValueError)):
+        with pytest.raises(error, match="seed"):
+            env.reset(seed=seed)
+    with pytest.raises(TypeError, match="options"):
+        env.reset(seed=0, options=[1])
+
+
+# -- numerical trouble ------------------------------------------------------------------------
+@pytest.mark.parametrize("params", [dict(tau_u_max=1e12), dict(m11=1e-12)])
+def test_integration_leaving_finite_numbers_is_an_error_state_untouched(params):
+    """An unstable parameter set gives NaN/inf after one step; the env must say so, naming the
+    agents and the parameters, and keep its state: a later stable step is the one a fresh env
+    takes."""
+    vessel = marine_env.VesselParams(**params)
+    env, ref = (marine_env.parallel_env(vessel=vessel, max_time=1.0) for _ in range(2))
+    env.reset(seed=2)
+    ref.reset(seed=2)
+    state, x_hat = env.state(), env.x_hat
+    push = {a: np.array([1.0, 0.0]) for a in env.agents}
+    for _ in range(2):
+        with pytest.raises(FloatingPointError) as err:
+            env.step(push)
+        assert isinstance(err.value, marine_env.NonFiniteStateError)
+        message = str(err.value)
+        assert "vessel_0" in message and "VesselParams(" in message
+        assert err.value.agents == env.agents
+        for name, value in params.items():
+            assert f"{name}={value!r}" in message
+        assert np.array_equal(env.state(), state) and np.array_equal(env.x_hat, x_hat)
+        assert env.time == 0.0
+    _assert_identical(env.step(_zero_actions(env)), ref.step(_zero_actions(ref)))
+
+
+def test_torch_tensors_are_read_as_numbers():
+    torch = pytest.importorskip("torch")  # the rl extra
+    env, ref = marine_env.parallel_env(max_time=1.0), marine_env.parallel_env(max_time=1.0)
+    env.reset(seed=1)
+    ref.reset(seed=1)
+    values = np.array([[0.3, -0.2], [1.5, 0.1], [-0.7, 0.0], [0.25, 0.5]])
+    tensors = {a: torch.tensor(v, requires_grad=True) for a, v in zip(env.agents, values)}
+    tensors["vessel_2"] = torch.tensor([-7, 0])  # int tensor: clipped like the int array
+    arrays = {a: v for a, v in zip(ref.agents, values)}
+    arrays["vessel_2"] = np.array([-7, 0])
+    _assert_identical(env.step(tensors), ref.step(arrays))
+    with pytest.raises(TypeError, match="vessel_1.*complex"):
+        env.step({**tensors, "vessel_1": torch.tensor([0.5 + 1j, 0.0])})
+
+
+def test_torch_is_not_imported_by_the_env():
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np, marine_env\n"
+            "env = marine_env.parallel_env(max_time=0.2); env.reset(seed=0)\n"
+            "env.step({a: [0.1, 0.2] for a in env.agents})\n"
+            "try:\n    env.step({a: 'x' for a in env.agents})\nexcept TypeError:\n    pass\n"
+            "assert 'torch' not in sys.modules, 'torch imported'\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
 # -- info, observations, state ----------------------------------------------------------------
 def _substep_states(states, tau, dt, substeps):
     """Independent numpy RK4 (vessel.rk4_step) of a step without current, every sub-step."""
@@ -460,3 +553,72 @@ def test_render_after_reset_forgets_previous_episode():
     differing = int(np.any(frame != reference, axis=2).sum())
     assert differing == 0, (f"BUG: first frame after reset differs from a fresh env's in "
                             f"{differing} pixels (previous episode's trails still drawn)")
+
+
+def test_record_episode_needs_rgb_array_and_names_the_video_extra(tmp_path, monkeypatch):
+    import sys
+
+    from marine_env.render import record_episode, save_video
+
+    def policy(obs, env):
+        return _zero_actions(env)
+
+    for mode in (None, "human"):
+        env = marine_env.parallel_env(max_time=0.5)
+        env.render_mode = mode  # (a human window is never opened: the check comes first)
+        with pytest.raises(ValueError, match="render_mode='rgb_array'"):
+            record_episode(env, policy, tmp_path / "episode.gif")
+    env = marine_env.parallel_env(render_mode="rgb_array", max_time=0.5)
+    with pytest.raises(ValueError, match="suffix"):
+        record_episode(env, policy, tmp_path / "episode.avi")
+    with pytest.raises(ValueError, match="no frames"):
+        save_video([], tmp_path / "empty.gif")
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if the extra were missing
+    with pytest.raises(ImportError, match=r"marine-shield\[video\]"):
+        record_episode(env, policy, tmp_path / "episode.mp4")
+    assert not (tmp_path / "episode.mp4").exists()
+
+
+def test_record_mp4_with_the_video_extra_or_a_clear_error(tmp_path):
+    """With imageio-ffmpeg (the video extra) the MP4 is written and read back frame by frame;
+    without it the error names the extra."""
+    import importlib.util
+
+    from marine_env.render import record_episode
+
+    env = marine_env.parallel_env(render_mode="rgb_array", max_time=1.0)
+    path = tmp_path / "episode.mp4"
+    if importlib.util.find_spec("imageio_ffmpeg") is None:
+        with pytest.raises(ImportError, match="video"):
+            record_episode(env, lambda obs, e: _zero_actions(e), path)
+        return
+    import imageio.v2 as imageio
+
+    record_episode(env, lambda obs, e: {a: np.array([1.0, 0.3]) for a in e.agents}, path,
+                   seed=0, every=4, fps=10)
+    with imageio.get_reader(path) as reader:
+        frames = [frame for frame in reader]  # (list() asks the stream's length: inf)
+        assert reader.get_meta_data()["fps"] == 10
+    assert len(frames) == 1 + round(1.0 / env.dt) // 4
+    assert frames[0].shape == (600, 600, 3)
+    assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).max() > 50  # they moved
+
+
+def test_frames_follow_the_vessels():
+    """Blitting redraws the moving artists each frame: frames differ where vessels move, the
+    static layer (goal discs) stays, and the same state gives the same frame."""
+    env = marine_env.parallel_env(render_mode="rgb_array", max_time=2.0)
+    env.reset(seed=0)
+    first = env.render()
+    assert np.array_equal(first, env.render())
+    for _ in range(10):
+        env.step({a: np.array([1.0, 0.0]) for a in env.agents})
+    moved = env.render()
+    assert np.any(moved != first, axis=2).sum() > 200
+    ax, height = env._renderer.ax, moved.shape[0]
+    for goal in env.scenario.goals:
+        col, row = ax.transData.transform(goal)
+        pixel = (int(height - row), int(col))
+        assert np.array_equal(moved[pixel], first[pixel])
+        assert not np.array_equal(moved[pixel], [255, 255, 255])  # the disc is drawn there
+    env.close()

@@ -192,14 +192,15 @@ def main(argv: list[str] | None = None) -> dict:
                         help="episode length in s (default: T_bar + 10)")
     parser.add_argument("--free-slacks", action="store_true",
                         help="the paper's slack gains free in sign (default: delta_k >= 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     args = parser.parse_args(argv)
     options = {"nonnegative_gains": not args.free_slacks}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {}
-    for name in tqdm(args.cases, desc="cases"):
+    for name in tqdm(args.cases, desc="cases", disable=args.no_progress):
         runs[name] = run_case(CASES[name], seed=args.seed, max_time=args.max_time,
-                              shield_options=options)
+                              shield_options=options, progress=not args.no_progress)
     summary = {name: summarize(run) for name, run in runs.items()}
     summary_path = out / "summary.json"
     summary_path.write_text(json.dumps(summary, indent=2))

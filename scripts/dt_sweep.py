@@ -50,10 +50,16 @@ def worst_barriers(scenario: str, policy, dt: float, sampled_data: bool, seed: i
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/dt_sweep")
-    parser.add_argument("--dts", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.4])
-    parser.add_argument("--max-time", type=float, default=None)
+    parser = argparse.ArgumentParser(prog="python -m scripts.dt_sweep",
+                                     description=__doc__.split("\n\n")[0].replace("\n", " "))
+    parser.add_argument("--out", default="results/dt_sweep",
+                        help="output folder for dt_sweep.json and dt_sweep.md "
+                             "(default: results/dt_sweep)")
+    parser.add_argument("--dts", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.4],
+                        help="control periods dt in s; sub-steps of at most 25 ms each "
+                             "(default: 0.02 0.05 0.1 0.2 0.4)")
+    parser.add_argument("--max-time", type=float, default=None,
+                        help="episode length in s (default: T_bar + 10)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -50,7 +50,7 @@ class Renderer:
         """Create every artist once; the moving ones are marked animated (left out of the
         background) and updated in place by ``draw``."""
         from matplotlib import colormaps
-        from matplotlib.patches import Circle, Polygon, Wedge
+        from matplotlib.patches import Circle, Polygon
 
         ax, n = self.ax, scenario.n_agents
         ax.clear()
@@ -73,9 +73,12 @@ class Renderer:
             self.field = ax.quiver(gx.ravel(), gy.ravel(), np.zeros(gx.size), np.zeros(gx.size),
                                    color="0.75", scale=8, width=0.003, animated=True)
         self.trails = [ax.plot([], [], color=c, lw=1, animated=True)[0] for c in colors]
-        self._trail_xy: list[list[tuple[float, float]]] = [[] for _ in range(n)]
-        self.sectors = [ax.add_patch(Wedge((0, 0), scenario.fov_radius, 0, 1, color=c,
-                                           alpha=0.05, animated=True)) for c in colors]
+        self._trail_xy, self._trail_len = np.empty((n, 256, 2)), 0
+        angles = np.linspace(-scenario.fov_half_angle, scenario.fov_half_angle, 33)
+        self._sector = np.vstack([[0.0, 0.0], scenario.fov_radius
+                                  * np.column_stack([np.cos(angles), np.sin(angles)])])
+        self.sectors = [ax.add_patch(Polygon(self._sector, color=c, alpha=0.05, animated=True))
+                        for c in colors]
         self.circles = [ax.add_patch(Circle((0, 0), scenario.safety_distance / 2, fill=False,
                                             ec=c, ls="--", animated=True)) for c in colors]
         self.hulls = [ax.add_patch(Polygon(_HULL, color=c, animated=True)) for c in colors]
@@ -96,20 +99,21 @@ class Renderer:
     # -- one frame ----------------------------------------------------------------------------
     def draw(self, states: np.ndarray, t: float) -> np.ndarray:
         """The frame of the true ``states`` (N, 6) at time ``t``."""
-        deg, half_angle = np.degrees, self.scenario.fov_half_angle
         if self.field is not None:
             w = self.current(t, self._grid)
             self.field.set_UVC(w[:, 0], w[:, 1])
+        if self._trail_len == self._trail_xy.shape[1]:  # grow the trail buffer
+            self._trail_xy = np.concatenate([self._trail_xy, np.empty_like(self._trail_xy)], 1)
+        self._trail_xy[:, self._trail_len] = states[:, :2]
+        self._trail_len += 1
+        trail = self._trail_xy[:, :self._trail_len]
         for i, (x, y, psi) in enumerate(states[:, :3].tolist()):
-            self._trail_xy[i].append((x, y))
-            self.trails[i].set_data(*zip(*self._trail_xy[i]))
-            sector = self.sectors[i]
-            sector.set_center((x, y))
-            sector.set_theta1(deg(psi - half_angle))
-            sector.set_theta2(deg(psi + half_angle))
-            self.circles[i].set_center((x, y))
+            self.trails[i].set_data(trail[i, :, 0], trail[i, :, 1])
             c, s = np.cos(psi), np.sin(psi)
-            self.hulls[i].set_xy(_HULL @ np.array([[c, s], [-s, c]]) + (x, y))
+            rotation = np.array([[c, s], [-s, c]])  # body -> world, for row vectors
+            self.sectors[i].set_xy(self._sector @ rotation + (x, y))
+            self.circles[i].set_center((x, y))
+            self.hulls[i].set_xy(_HULL @ rotation + (x, y))
         w_here = self.current(t, states)
         self.here.set_offsets(states[:, :2])
         self.here.set_UVC(w_here[:, 0], w_here[:, 1])
@@ -119,7 +123,7 @@ class Renderer:
         self.canvas.restore_region(self._background)
         for artist in self._moving:
             self.ax.draw_artist(artist)
-        frame = np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
+        frame = _rgb(np.asarray(self.canvas.buffer_rgba()))
         if self.human:
             self.canvas.blit(self.fig.bbox)
             self.canvas.flush_events()
@@ -128,6 +132,15 @@ class Renderer:
     def close(self) -> None:
         if self.human:
             self._plt.close(self.fig)
+
+
+def _rgb(rgba: np.ndarray) -> np.ndarray:
+    """The RGB channels as a new contiguous array (channel by channel: 4x faster than
+    ``rgba[..., :3].copy()``, whose innermost run is 3 bytes)."""
+    out = np.empty(rgba.shape[:2] + (3,), dtype=np.uint8)
+    for channel in range(3):
+        out[..., channel] = rgba[..., channel]
+    return out
 
 
 def _video_target(path: str | Path, fps) -> Path:

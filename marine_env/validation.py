@@ -95,7 +95,7 @@ def action_array(agent: str, action, dim: int) -> np.ndarray:
                                   "(string/bytes)")
     try:
         value = np.asarray(action)
-    except (TypeError, ValueError, OverflowError) as err:
+    except (TypeError, ValueError, OverflowError, RuntimeError) as err:  # (torch: RuntimeError)
         raise _not_numbers(agent, f"{reprlib.repr(action)} cannot be read as an array "
                                   f"({err})") from None
     kind = value.dtype.kind

@@ -8,7 +8,7 @@ import numpy as np
 
 from marine_env.disturbances import CURRENTS, EPS_WEIGHTS, NOISES
 from marine_env.scenarios import SCENARIOS
-from marine_env.validation import real_number
+from marine_env.validation import is_real, real_number
 from marine_env.vessel import VESSELS, VesselParams
 
 RENDER_MODES = ("human", "rgb_array")

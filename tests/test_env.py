@@ -1,5 +1,6 @@
 """The ParallelEnv: determinism, input validation, clipping, episode bookkeeping, config
-validation, info against independent computations, observations, collisions, rendering."""
+validation, numerical trouble, info against independent computations, observations, collisions
+(rendering: tests/test_render.py)."""
 
 from __future__ import annotations
 
@@ -94,10 +95,22 @@ def _bad_cases():
         "shape3": ({**base, "vessel_1": np.zeros(3)}, ["vessel_1", "shape"]),
         "shape12": ({**base, "vessel_1": np.zeros((1, 2))}, ["vessel_1", "shape"]),
         "scalar": ({**base, "vessel_2": 0.5}, ["vessel_2", "shape"]),
-        "string": ({**base, "vessel_2": "abc"}, ["vessel_2", "cast"]),
-        "object": ({**base, "vessel_3": object()}, ["vessel_3", "cast"]),
+        "string": ({**base, "vessel_2": "abc"}, ["vessel_2", "string"]),
+        "string_list": ({**base, "vessel_2": ["0.5", "0.1"]}, ["vessel_2", "string"]),
+        "bytes_list": ({**base, "vessel_1": [b"1", b"0"]}, ["vessel_1", "bytes"]),
+        "bool_array": ({**base, "vessel_0": np.array([True, False])}, ["vessel_0", "bool"]),
+        "bool_in_list": ({**base, "vessel_3": [True, 0.5]}, ["vessel_3", "bool"]),
+        "complex": ({**base, "vessel_1": np.array([0.5 + 1j, 0.0])}, ["vessel_1", "complex"]),
+        "complex_list": ({**base, "vessel_1": [0.5 + 1j, 0.0]}, ["vessel_1", "complex"]),
+        "datetime": ({**base, "vessel_2": np.array([1, 2], dtype="datetime64[s]")},
+                     ["vessel_2", "datetime64"]),
+        "timedelta": ({**base, "vessel_2": np.array([10**12, 0], dtype="timedelta64[s]")},
+                      ["vessel_2", "timedelta64"]),
+        "huge_int": ({**base, "vessel_0": [10**400, 0]}, ["vessel_0", "too large"]),
+        "none": ({**base, "vessel_3": None}, ["vessel_3", "None"]),
+        "object": ({**base, "vessel_3": object()}, ["vessel_3", "object"]),
         "object_array": ({**base, "vessel_0": np.array([object(), object()])},
-                         ["vessel_0", "cast"]),
+                         ["vessel_0", "object"]),
         "nan": ({**base, "vessel_3": np.array([np.nan, 0.0])}, ["vessel_3", "NaN"]),
         "inf": ({**base, "vessel_0": np.array([0.0, -np.inf])}, ["vessel_0", "inf"]),
         "missing": ({k: v for k, v in base.items() if k != "vessel_2"},
@@ -118,7 +131,7 @@ def test_bad_actions_rejected_env_unchanged(case):
     ref.step(_zero_actions(ref))
     state, x_hat, agents = env.state(), env.x_hat, list(env.agents)
     for _ in range(2):  # rejected twice in a row
-        with pytest.raises(ValueError) as err:
+        with pytest.raises((ValueError, TypeError)) as err:
             env.step(actions)
         for word in words:
             assert word in str(err.value), (word, str(err.value))
@@ -184,6 +197,99 @@ def test_env_config_rejects_bad_values(name, value):
 def test_reward_config_rejects_negative(name):
     with pytest.raises(ValueError, match=f"reward.{name}"):
         RewardConfig(**{name: -1.0})
+
+
+@pytest.mark.parametrize("name,value", [
+    ("dt", True), ("gamma", np.True_), ("n_agents", True), ("n_agents", np.float64(4.0)),
+    ("substeps", np.bool_(True)), ("scenario", ["paper"]), ("current", None),
+    ("vessel", ["default"]), ("max_cycles", 1.0), ("eps", 1 + 0j),
+])
+def test_env_config_rejects_bools_and_non_numbers(name, value):
+    with pytest.raises(ValueError, match=name):
+        EnvConfig(**{name: value})
+
+
+def test_env_config_accepts_numpy_scalars_as_python_numbers():
+    cfg = EnvConfig(n_agents=np.int64(4), dt=np.float32(0.05), substeps=np.int32(2),
+                    gamma=np.float64(0.3), eps=np.float16(0.0), max_time=np.int64(2),
+                    n_neighbors=np.uint8(3), scenario=np.str_("paper"),
+                    reward=RewardConfig(arrival=np.float32(5.0), effort=np.int64(0)))
+    assert type(cfg.n_agents) is int and type(cfg.substeps) is int and type(cfg.dt) is float
+    assert type(cfg.max_time) is float and type(cfg.reward.arrival) is float
+    assert type(cfg.scenario) is str
+    assert cfg.dt == float(np.float32(0.05))
+    env = marine_env.parallel_env(config=cfg)
+    env.reset(seed=np.int64(4))
+    ref = marine_env.parallel_env(config=cfg)
+    ref.reset(seed=4)
+    assert np.array_equal(env.state(), ref.state()) and np.array_equal(env.x_hat, ref.x_hat)
+    env.step(_zero_actions(env))
+
+
+def test_constructor_and_reset_arguments_checked():
+    with pytest.raises(TypeError, match="config"):
+        marine_env.parallel_env(config="x")
+    with pytest.raises(TypeError, match="either config or keyword"):
+        marine_env.parallel_env(config=EnvConfig(), dt=0.1)
+    env = marine_env.parallel_env(max_time=1.0)
+    for seed, error in (("a", TypeError), (1.5, TypeError), (True, TypeError), (-1, ValueError)):
+        with pytest.raises(error, match="seed"):
+            env.reset(seed=seed)
+    with pytest.raises(TypeError, match="options"):
+        env.reset(seed=0, options=[1])
+
+
+# -- numerical trouble ------------------------------------------------------------------------
+@pytest.mark.parametrize("params", [dict(tau_u_max=1e12), dict(m11=1e-12)])
+def test_integration_leaving_finite_numbers_is_an_error_state_untouched(params):
+    """An unstable parameter set gives NaN/inf after one step; the env must say so, naming the
+    agents and the parameters, and keep its state: a later stable step is the one a fresh env
+    takes."""
+    vessel = marine_env.VesselParams(**params)
+    env, ref = (marine_env.parallel_env(vessel=vessel, max_time=1.0) for _ in range(2))
+    env.reset(seed=2)
+    ref.reset(seed=2)
+    state, x_hat = env.state(), env.x_hat
+    push = {a: np.array([1.0, 0.0]) for a in env.agents}
+    for _ in range(2):
+        with pytest.raises(FloatingPointError) as err:
+            env.step(push)
+        assert isinstance(err.value, marine_env.NonFiniteStateError)
+        message = str(err.value)
+        assert "vessel_0" in message and "VesselParams(" in message
+        assert err.value.agents == env.agents
+        for name, value in params.items():
+            assert f"{name}={value!r}" in message
+        assert np.array_equal(env.state(), state) and np.array_equal(env.x_hat, x_hat)
+        assert env.time == 0.0
+    _assert_identical(env.step(_zero_actions(env)), ref.step(_zero_actions(ref)))
+
+
+def test_torch_tensors_are_read_as_numbers():
+    torch = pytest.importorskip("torch")  # the rl extra
+    env, ref = marine_env.parallel_env(max_time=1.0), marine_env.parallel_env(max_time=1.0)
+    env.reset(seed=1)
+    ref.reset(seed=1)
+    values = np.array([[0.3, -0.2], [1.5, 0.1], [-0.7, 0.0], [0.25, 0.5]])
+    tensors = {a: torch.tensor(v, requires_grad=True) for a, v in zip(env.agents, values)}
+    tensors["vessel_2"] = torch.tensor([-7, 0])  # int tensor: clipped like the int array
+    arrays = {a: v for a, v in zip(ref.agents, values)}
+    arrays["vessel_2"] = np.array([-7, 0])
+    _assert_identical(env.step(tensors), ref.step(arrays))
+    with pytest.raises(TypeError, match="vessel_1.*complex"):
+        env.step({**tensors, "vessel_1": torch.tensor([0.5 + 1j, 0.0])})
+
+
+def test_torch_is_not_imported_by_the_env():
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np, marine_env\n"
+            "env = marine_env.parallel_env(max_time=0.2); env.reset(seed=0)\n"
+            "env.step({a: [0.1, 0.2] for a in env.agents})\n"
+            "try:\n    env.step({a: 'x' for a in env.agents})\nexcept TypeError:\n    pass\n"
+            "assert 'torch' not in sys.modules, 'torch imported'\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 # -- info, observations, state ----------------------------------------------------------------
@@ -390,61 +496,3 @@ def test_head_on_full_surge_collides():
             else:
                 assert info["reward_terms"]["violation"] == 0.0 or info["fov_violation"]
     assert collided
-
-
-# -- rendering --------------------------------------------------------------------------------
-def test_render_rgb_array_and_record_gif(tmp_path):
-    import imageio.v2 as imageio
-
-    from marine_env.render import record_episode
-
-    env = marine_env.parallel_env(render_mode="rgb_array", current="field", gamma=0.5,
-                                  max_time=1.0)
-    env.reset(seed=0)
-    frame = env.render()
-    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
-    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] > 10 and frame.shape[1] > 10
-    assert frame.min() < frame.max()  # something is drawn
-    path = record_episode(env, lambda obs, e: {a: np.array([1.0, 0.2]) for a in e.agents},
-                          tmp_path / "episode.gif", seed=0, every=5)
-    assert path.exists() and path.stat().st_size > 0
-    frames = imageio.mimread(path)
-    assert len(frames) == 1 + round(1.0 / env.dt) // 5
-    env.close()
-
-
-def test_render_without_mode_returns_none():
-    env = marine_env.parallel_env(max_time=1.0)
-    assert env.render_mode is None
-    env.reset(seed=0)
-    with pytest.warns(UserWarning):
-        assert env.render() is None
-
-
-# BUG (marine_env/env.py reset(), line 147; marine_env/render.py Renderer.trails, lines 22 and
-# 46): reset() keeps the Renderer, whose per-agent trails are only ever appended to, so every
-# frame of a new episode also draws the previous episode's trails (record_episode twice on one
-# env records the first episode's paths into the second GIF). Expected: the first frame after
-# reset(seed=s) is the same as on a fresh env (env.close() then reset() does give it).
-def test_render_after_reset_forgets_previous_episode():
-    def fresh_frame():
-        env = marine_env.parallel_env(render_mode="rgb_array", max_time=1.0)
-        env.reset(seed=0)
-        frame = env.render()
-        env.close()
-        return frame
-
-    reference = fresh_frame()
-    assert np.array_equal(reference, fresh_frame())  # rendering itself is deterministic
-    env = marine_env.parallel_env(render_mode="rgb_array", max_time=1.0)
-    env.reset(seed=0)
-    env.render()
-    for _ in range(5):
-        env.step({a: np.array([1.0, 0.5]) for a in env.agents})
-        env.render()
-    env.reset(seed=0)
-    frame = env.render()
-    env.close()
-    differing = int(np.any(frame != reference, axis=2).sum())
-    assert differing == 0, (f"BUG: first frame after reset differs from a fresh env's in "
-                            f"{differing} pixels (previous episode's trails still drawn)")

@@ -27,19 +27,19 @@ from agents.rollout import monte_carlo
 from shields import Shield
 
 ALL_POLICIES = {**POLICIES, "redteam": RedTeamPolicy}
-COLUMNS = ("policy", "clf", "current", "gamma", "noise", "eps", "episodes", "violating_episodes",
-           "first_violation_by_barrier", "unflagged_violations", "worst_true_h", "fallback_rate",
+COLUMNS = ("scenario", "policy", "clf", "current", "gamma", "noise", "eps", "episodes",
+           "violating_episodes", "first_violation_by_barrier", "unflagged_violations", "worst_true_h", "fallback_rate",
            "brake_steps", "certified_fraction", "reach_rate", "all_reached_episodes",
            "chatter_rate", "mean_intervention")
 
 
 def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, episodes: int,
              seed: int, shield_options: dict, n_agents: int = 4, max_time: float | None = None,
-             progress: bool = True) -> dict:
+             progress: bool = True, scenario: str = "random") -> dict:
     """One cell of the grid: its summary (``agents.rollout.summarize``) and episodes."""
     def make_env():
         return Shield(marine_env.parallel_env(
-            n_agents=n_agents, scenario="random", current=current if gamma > 0 else "none",
+            n_agents=n_agents, scenario=scenario, current=current if gamma > 0 else "none",
             gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time),
             **shield_options)
 
@@ -47,7 +47,8 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
     make_policy = (lambda s: cls(s)) if policy in ("random", "redteam") else (lambda s: cls())
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
                                 desc=f"{policy} g={gamma} e={eps}", progress=progress)
-    return {"policy": policy, "clf": shield_options.get("clf", True), "current": current,
+    return {"scenario": scenario, "policy": policy, "clf": shield_options.get("clf", True),
+            "current": current,
             "gamma": gamma, "noise": noise, "eps": eps, **summary,
             "per_episode": [r.as_dict() for r in rows]}
 
@@ -74,6 +75,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")
     parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
     parser.add_argument("--n-agents", type=int, default=4, help="agents per scenario")
+    parser.add_argument("--scenario", default="random",
+                        help="scenario (random: a new one per seed; paper: the case study)")
     parser.add_argument("--max-time", type=float, default=None, help="episode length (s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
@@ -81,7 +84,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback}
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,
-                      options, args.n_agents, args.max_time, not args.no_progress)
+                      options, args.n_agents, args.max_time, not args.no_progress,
+                      args.scenario)
              for policy, gamma, eps in itertools.product(args.policy, args.gamma, args.eps)]
     (out / "adversarial.json").write_text(json.dumps(cells, indent=1, default=float))
     with open(out / "adversarial.csv", "w", newline="") as handle:

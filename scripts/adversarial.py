@@ -28,7 +28,8 @@ from shields import Shield
 
 ALL_POLICIES = {**POLICIES, "redteam": RedTeamPolicy}
 COLUMNS = ("scenario", "policy", "clf", "current", "gamma", "noise", "eps", "episodes",
-           "violating_episodes", "first_violation_by_barrier", "unflagged_violations", "worst_true_h", "fallback_rate",
+           "violating_episodes", "first_violation_by_barrier", "unflagged_violations",
+           "worst_true_h", "fallback_rate",
            "brake_steps", "certified_fraction", "reach_rate", "all_reached_episodes",
            "chatter_rate", "mean_intervention")
 

@@ -52,7 +52,9 @@ class ShieldConfig:
       (checked on every solve).
     - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
       ``"elastic"`` solves it again with a penalized elastic variable on every row, so only the
-      rows that must give are relaxed (weights ``elastic_weight``, ``elastic_linear``);
+      rows that must give are relaxed (weights ``elastic_weight``, ``elastic_linear``, times
+      ``elastic_priority`` per barrier kind ``h_ij, h_R, h_phi, h_c``: by default a collision
+      or the keep-off gives last, the view first);
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
@@ -80,6 +82,7 @@ class ShieldConfig:
     fallback: str = "elastic"
     elastic_weight: float = 1e3
     elastic_linear: float = 1e4
+    elastic_priority: tuple = (100.0, 1.0, 1.0, 100.0)
     calibration_samples: int = 8000
     lipschitz_safety: float = 1.5
     seed: int = 0
@@ -95,6 +98,12 @@ class ShieldConfig:
             _positive(name, getattr(self, name))
         _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
         _positive("recovery_gain", self.recovery_gain, allow_zero=True)
+        priority = self.elastic_priority
+        if (not isinstance(priority, (tuple, list)) or len(priority) != 4
+                or not all(is_real(p) and p > 0 for p in priority)):
+            raise ValueError(f"ShieldConfig.elastic_priority={priority!r}: expected 4 numbers > 0 "
+                             "(h_ij, h_R, h_phi, h_c)")
+        object.__setattr__(self, "elastic_priority", tuple(float(p) for p in priority))
         _positive("mu", self.mu)
         if self.mu <= 1:
             raise ValueError(f"ShieldConfig.mu={self.mu!r}: expected mu > 1 (paper Lemma 2)")

@@ -67,8 +67,8 @@ class SafetyFilter:
         self.elastic_structure = QPStructure(model.layout, c.clf, c.slack_gain, elastic=True)
         self.weights = Weights(c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
                                c.cbf_slack_weight, c.cbf_gain, c.nonnegative_gains,
-                               c.elastic_weight, c.elastic_linear, c.gain_max_dt / model.dt,
-                               c.recovery_gain)
+                               c.elastic_weight, c.elastic_linear, c.elastic_priority,
+                               c.gain_max_dt / model.dt, c.recovery_gain)
         self._calibrate()
         self.reset()
 

@@ -54,7 +54,7 @@ def test_elastic_fallback_relaxes_only_the_rows_that_must_give():
     assert relaxed and all(name.endswith("[0]") for name in relaxed), relaxed
     assert report.fallback_agents(env.unwrapped.layout).tolist() == [True, False]
     # the feasible agent keeps the QP's answer (its rows and cost do not involve agent 0)
-    np.testing.assert_allclose(applied[1], feasible.applied[1], atol=1e-6)
+    np.testing.assert_allclose(applied[1], feasible.applied[1], atol=1e-5)  # solver tolerance
     assert not np.allclose(applied[0], feasible.applied[0], atol=1e-3)
 
 
@@ -72,6 +72,21 @@ def test_elastic_amount_is_the_least_relaxation():
     actions, _, _, elastic = unpack(result.z, structure)
     np.testing.assert_allclose(actions, [[-1.0, 0.2]], atol=1e-6)
     np.testing.assert_allclose(elastic, [1.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_elastic_priority_decides_which_row_gives():
+    """Two rows that cannot both hold (a_u <= -0.5 and a_u >= 0.5): the row of the kind with the
+    higher priority holds, the other gives by the whole gap."""
+    structure = QPStructure(BarrierLayout(1), clf=False, slack_gain=False, elastic=True)
+    rows = Rows(clf_lg=np.zeros((1, 2)), clf_rhs=np.zeros(1), v_hat=np.ones(1),
+                cbf_lg=np.array([[1 / 20, 0, 0, 0], [-1 / 20, 0, 0, 0], [0, 0, 0, 0]]),
+                cbf_rhs=np.array([-0.5, -0.5, 1.0]), h_bar_hat=np.zeros(3))  # h_R, h_phi, h_c
+    for priority, holds in (((1, 10, 1, 1), 0), ((1, 1, 10, 1), 1)):
+        weights = Weights(1.0, 1.0, 0.0, 1.0, 1.0, elastic_priority=priority)
+        _, _, _, elastic = unpack(solve(assemble(rows, np.zeros((1, 2)), np.array([20.0, 3.0]),
+                                                 structure, weights)).z, structure)
+        assert elastic[holds] == pytest.approx(0.0, abs=1e-6)
+        assert elastic[1 - holds] == pytest.approx(1.0, abs=1e-5)
 
 
 def test_gain_bounds_in_the_qp():
@@ -145,7 +160,7 @@ def test_timings_only_when_asked():
 @pytest.mark.parametrize("options, match", [
     ({"seed": "a"}, "seed"), ({"seed": -1}, "seed"), ({"calibration_samples": 5.5}, "calibration"),
     ({"fallback": "pray"}, "fallback"), ({"recovery_gain": -1.0}, "recovery_gain"),
-    ({"gain_max_dt": 0.0}, "gain_max_dt")])
+    ({"gain_max_dt": 0.0}, "gain_max_dt"), ({"elastic_priority": (1, 1)}, "elastic_priority")])
 def test_bad_shield_options_name_the_option(options, match):
     with pytest.raises(ValueError, match=match):
         ShieldConfig(**options)

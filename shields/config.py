@@ -11,6 +11,7 @@ from marine_env.validation import is_real
 
 MARGINS = ("paper", "full")
 FALLBACKS = ("elastic", "relaxed", "brake")
+CLF_ROWS = ("paper", "sampled")
 
 
 def _is_int(value) -> bool:
@@ -56,6 +57,11 @@ class ShieldConfig:
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
+    - ``clf_row`` (``shields.clf``): ``"sampled"`` (default) asks eq. C2's decrease of ``V`` over
+      ``clf_horizon`` seconds with the input held, to second order in every term with ``tau``
+      (``None``: the env's ``dt``, the held step itself); ``clf_grid`` tangent points per input
+      channel (plus the deadbeat one) carry its quadratic term into the QP. ``"paper"``: the
+      paper's continuous-time row, linear in ``tau``, which limit-cycles under a current.
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -84,6 +90,9 @@ class ShieldConfig:
     lipschitz_safety: float = 1.5
     seed: int = 0
     timings_in_info: bool = False
+    clf_row: str = "sampled"
+    clf_horizon: float | None = 0.5
+    clf_grid: int = 5
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info"):
@@ -102,6 +111,12 @@ class ShieldConfig:
             _positive("h_bar_gain", self.h_bar_gain)
         if self.margin not in MARGINS:
             raise ValueError(f"ShieldConfig.margin={self.margin!r}: expected one of {MARGINS}")
+        if self.clf_row not in CLF_ROWS:
+            raise ValueError(f"ShieldConfig.clf_row={self.clf_row!r}: expected one of {CLF_ROWS}")
+        if self.clf_horizon is not None:
+            _positive("clf_horizon", self.clf_horizon)
+        if not _is_int(self.clf_grid) or self.clf_grid < 2:
+            raise ValueError(f"ShieldConfig.clf_grid={self.clf_grid!r}: expected an integer >= 2")
         if self.fallback not in FALLBACKS:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")

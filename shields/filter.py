@@ -16,7 +16,7 @@ from marine_env.safety import BarrierLayout, upper_bound_and_radius
 from marine_env.scenarios import Scenario
 from marine_env.vessel import VesselParams
 from shields.certificate import certificate
-from shields.clf import clf_rows
+from shields.clf import fixed_time_clf_rows
 from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
 from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration, reach_level
@@ -63,8 +63,10 @@ class SafetyFilter:
         """Use ``model`` (e.g. a new random scenario after reset); re-calibrates if needed."""
         c = self.config
         self.model = model
-        self.structure = QPStructure(model.layout, c.clf, c.slack_gain)
-        self.elastic_structure = QPStructure(model.layout, c.clf, c.slack_gain, elastic=True)
+        cuts = c.clf_grid + 1 if c.clf_row == "sampled" else 0  # grid + deadbeat (shields.clf)
+        self.structure = QPStructure(model.layout, c.clf, c.slack_gain, clf_cuts=cuts)
+        self.elastic_structure = QPStructure(model.layout, c.clf, c.slack_gain, elastic=True,
+                                             clf_cuts=cuts)
         self.weights = Weights(c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
                                c.cbf_slack_weight, c.cbf_gain, c.nonnegative_gains,
                                c.elastic_weight, c.elastic_linear, c.gain_max_dt / model.dt,
@@ -122,10 +124,12 @@ class SafetyFilter:
             c.sampled_data)
         clf = clf_terms(x_hat, spec, m.vessel, m.gamma)
         g1, g2 = c.fxt_exponents
-        clf_rhs, v_hat = clf_rows(clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
-                                  g1, g2)
-        rows = Rows(clf_lg=clf.lg_v, clf_rhs=clf_rhs, v_hat=v_hat, cbf_lg=terms.lg_h_bar,
-                    cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat)
+        goal = fixed_time_clf_rows(clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar), g1,
+                                   g2, c.clf_row, c.clf_horizon or m.dt, m.action_scale,
+                                   m.vessel.input_gain, c.clf_grid)
+        rows = Rows(clf_lg=goal.lg, clf_rhs=goal.rhs, v_hat=goal.v_hat, cbf_lg=terms.lg_h_bar,
+                    cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat, clf_curvature=goal.curvature,
+                    clf_points=goal.points)
         extra = {"certified_margin": certified_margin, "s": s, "qp_margin": qp_margin,
                  "h_hat": h_hat, "in_domain": level <= 1.0}
         return rows, terms, clf, extra
@@ -159,7 +163,7 @@ class SafetyFilter:
             solver_time += second.solver_time
             stage, result = c.fallback, second
         t2 = clock()
-        elastic = np.zeros(s.n_rows)
+        elastic = np.zeros(s.n_clf_rows + lay.n_barriers)
         if result.ok:
             applied, d1, dk, elastic = unpack(result.z, s)
             elastic = np.where(elastic > RELAXED_TOL, elastic, 0.0)  # solver noise is not a row

@@ -52,6 +52,7 @@ class QPStructure:
     clf: bool
     slack_gain: bool
     elastic: bool = False  # one non-negative elastic variable per row (shields.fallback)
+    clf_cuts: int = 0  # tangent cuts per input channel of the sampled CLF row (shields.clf)
 
     @property
     def n_agents(self) -> int:
@@ -73,12 +74,25 @@ class QPStructure:
 
     @cached_property
     def elastic_slice(self) -> slice:
+        """One per CLF and CBF row (the cut rows of the sampled CLF row never bind alone)."""
         start = self.cbf_slice.stop
-        return slice(start, start + (self.n_rows if self.elastic else 0))
+        return slice(start, start + (self.n_clf_rows + self.layout.n_barriers
+                                     if self.elastic else 0))
+
+    @cached_property
+    def clf_aux_slice(self) -> slice:
+        """The sampled CLF row's epigraph variables ``t_c`` (2 per agent, last)."""
+        start = self.elastic_slice.stop
+        return slice(start, start + (self.n_actions if self.n_cut_rows else 0))
+
+    @cached_property
+    def n_cut_rows(self) -> int:
+        """Tangent-cut rows of the sampled CLF row, after the CBF rows."""
+        return self.n_actions * self.clf_cuts if self.clf else 0
 
     @cached_property
     def n_vars(self) -> int:
-        return self.elastic_slice.stop
+        return self.clf_aux_slice.stop
 
     @cached_property
     def n_clf_rows(self) -> int:
@@ -86,7 +100,7 @@ class QPStructure:
 
     @cached_property
     def n_rows(self) -> int:
-        return (self.n_agents if self.clf else 0) + self.layout.n_barriers
+        return (self.n_agents if self.clf else 0) + self.layout.n_barriers + self.n_cut_rows
 
     @cached_property
     def pattern(self) -> tuple[np.ndarray, np.ndarray]:
@@ -108,9 +122,15 @@ class QPStructure:
             rows.append(offset + k)
             cols.append(self.cbf_slice.start + k)
         if self.elastic:
-            every = np.arange(self.n_rows)
+            every = np.arange(self.n_clf_rows + lay.n_barriers)
             rows.append(every)
             cols.append(self.elastic_slice.start + every)
+        if self.n_cut_rows:  # t_c in the CLF row, then per (agent, channel, cut): a_c and t_c
+            channel = np.arange(self.n_actions)
+            cut = offset + lay.n_barriers + np.arange(self.n_cut_rows)
+            per = np.repeat(channel, self.clf_cuts)
+            rows += [channel // 2, cut, cut]
+            cols += [self.clf_aux_slice.start + channel, per, self.clf_aux_slice.start + per]
         return np.concatenate(rows), np.concatenate(cols)
 
     @cached_property
@@ -166,6 +186,8 @@ class Rows:
     cbf_lg: np.ndarray  # (K, 4) L_g h_bar
     cbf_rhs: np.ndarray  # (K,) -L_f h_bar - gamma|dh_bar/dp| - margin
     h_bar_hat: np.ndarray  # (K,)
+    clf_curvature: np.ndarray | None = None  # (N, 2) sampled CLF row (shields.clf)
+    clf_points: np.ndarray | None = None  # (N, 2, C) its tangent points
 
 
 @dataclass(frozen=True)
@@ -199,6 +221,12 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
     g_values, h = _row_values(rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs,
                               rows.h_bar_hat, tau_max, s.layout.has_b, s.clf, s.slack_gain,
                               w.cbf_gain, s.elastic)
+    if s.n_cut_rows:
+        if rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts:
+            raise ValueError(f"QPStructure.clf_cuts={s.clf_cuts}: the rows carry no sampled CLF "
+                             "row with as many tangent points (shields.clf)")
+        cut_values, cut_h = _cut_values(rows.clf_curvature, rows.clf_points)
+        g_values, h = np.concatenate([g_values, cut_values]), np.concatenate([h, cut_h])
     return QPProblem(p_diag=p_diag, q=q, g_values=g_values, h=h, lb=lb, ub=ub, structure=s)
 
 
@@ -212,6 +240,8 @@ def _cost_and_bounds(s: QPStructure, w: Weights):
     p_diag[s.cbf_slice] = w.cbf_slack
     p_diag[s.elastic_slice] = w.elastic
     q[s.elastic_slice] = w.elastic_linear
+    # epigraph variables: a tiny weight keeps the cost strictly convex and t_c on its cuts
+    p_diag[s.clf_aux_slice] = 1e-6
     lb, ub = np.full(s.n_vars, -np.inf), np.full(s.n_vars, np.inf)
     lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
     lb[s.elastic_slice] = 0.0
@@ -231,7 +261,7 @@ def _row_values(clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has
     n_pairs = 0
     for m in range(k):
         n_pairs += has_b[m]
-    n_rows = (n if clf else 0) + k
+    n_rows = (n if clf else 0) + k  # the cut rows of a sampled CLF row are added after
     size = ((3 * n if clf else 0) + 2 * k + 2 * n_pairs + (k if slack_gain else 0)
             + (n_rows if elastic else 0))
     values = np.empty(size)
@@ -264,6 +294,26 @@ def _row_values(clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has
     return values, h
 
 
+@njit(cache=True)
+def _cut_values(curvature, points):
+    """Non-zeros and right-hand sides of the sampled CLF row's epigraph (``shields.clf``): ``+1``
+    on ``t_c`` in the CLF row, and per tangent point ``p`` the cut ``q p a_c - t_c <= q p^2 / 2``
+    of ``t_c >= q a_c^2 / 2``."""
+    n, cuts = curvature.shape[0], points.shape[2]
+    values = np.empty(2 * n + 4 * n * cuts)
+    h = np.empty(2 * n * cuts)
+    values[:2 * n] = 1.0
+    for i in range(n):
+        for c in range(2):
+            for j in range(cuts):
+                at = (2 * i + c) * cuts + j
+                p = points[i, c, j]
+                values[2 * n + at] = curvature[i, c] * p
+                h[at] = 0.5 * curvature[i, c] * p * p
+    values[2 * n + 2 * n * cuts:] = -1.0
+    return values, h
+
+
 def unpack(z: np.ndarray, structure: QPStructure
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Split a solution into (actions (N, 2), delta_1 (N,), delta_k (K,), elastic (rows,));
@@ -272,7 +322,8 @@ def unpack(z: np.ndarray, structure: QPStructure
     actions = z[:structure.n_actions].reshape(n, 2)
     d1 = z[structure.clf_slice] if structure.clf else np.full(n, np.nan)
     dk = z[structure.cbf_slice] if structure.slack_gain else np.full(k, np.nan)
-    elastic = z[structure.elastic_slice] if structure.elastic else np.zeros(structure.n_rows)
+    elastic = (z[structure.elastic_slice] if structure.elastic
+               else np.zeros(structure.n_clf_rows + structure.layout.n_barriers))
     return actions, d1, dk, elastic
 
 

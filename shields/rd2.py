@@ -48,6 +48,7 @@ class ClfTerms:
     lg_v: np.ndarray  # (N, 2)
     push_v: np.ndarray  # (N,): gamma * |dV/dp|
     grad_norm: np.ndarray  # (N,): |dV/dX|
+    lg2_v: np.ndarray  # (N, 2): d/dtau of V's second time derivative at zero input (clf_terms)
 
 
 def _norms(vectors: np.ndarray) -> np.ndarray:
@@ -127,10 +128,21 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
 
 def clf_terms(states: np.ndarray, spec: SafetySpec, vessel: VesselParams,
               gamma: float) -> ClfTerms:
-    """``V``, ``L_f V``, ``L_g V`` and the current's worst case ``gamma |dV/dp|`` per agent."""
+    """``V``, ``L_f V``, ``L_g V``, the current's worst case ``gamma |dV/dp|`` and ``lg2_v``, the
+    part of ``V_ddot = d/dt (dV/dX F)`` linear in ``tau`` (no current)::
+
+        V_ddot = F' (d2V/dX2) F + dV/dX (df/dX) F,  F = f + g tau
+        lg2_v  = 2 f' (d2V/dX2) g + dV/dX (df/dX) g  (per input; g is constant)
+
+    used by the sampled CLF row (``shields.clf``). The columns ``(d2V/dX2) g`` are the
+    derivatives of ``dV/dX`` in ``u`` and ``r``, which enter ``V`` only through
+    ``u - c1 b_x`` and ``r - c2 s e`` (``marine_env.safety.clf_geometry``)."""
     v, grad = clf_geometry(states, spec)
-    return ClfTerms(v, grad, *_clf_lie(np.ascontiguousarray(states, dtype=np.float64), grad,
-                                       pack_vessel(vessel), float(gamma)))
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    return ClfTerms(v, grad, *_clf_lie(states, grad, pack_vessel(vessel), float(gamma)),
+                    _clf_second_order(states, grad, np.ascontiguousarray(spec.goals),
+                                      float(spec.c1), float(spec.c2),
+                                      float(spec.goal_blend_radius) ** 2, pack_vessel(vessel)))
 
 
 @njit(cache=True)
@@ -145,3 +157,35 @@ def _clf_lie(states, grad, vp, gamma):
         push[i] = gamma * np.sqrt(grad[i, 0] ** 2 + grad[i, 1] ** 2)
         norm[i] = np.sqrt(np.sum(grad[i] ** 2))
     return lf, lg, push, norm
+
+
+@njit(cache=True)
+def _clf_second_order(states, grad, goals, c1, c2, rho0_sq, vp):
+    """``lg2_v`` of :func:`clf_terms` (N, 2), per N of ``tau_u`` and per N m of ``tau_r``."""
+    m11, m22, m33, x_u, x_uu, n_r, n_rr = vp[0], vp[1], vp[2], vp[3], vp[4], vp[7], vp[8]
+    n = states.shape[0]
+    f = np.empty((n, 6))
+    derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)
+    out = np.empty((n, 2))
+    for i in range(n):
+        dx, dy = goals[i, 0] - states[i, 0], goals[i, 1] - states[i, 1]
+        psi, u, v, r = states[i, 2], states[i, 3], states[i, 4], states[i, 5]
+        cos, sin = np.cos(psi), np.sin(psi)
+        by = -dx * sin + dy * cos
+        e = np.pi - np.mod(np.pi - (np.arctan2(dy, dx) - psi), 2.0 * np.pi)
+        denom = dx * dx + dy * dy + rho0_sq
+        s = (dx * dx + dy * dy) / denom
+        k = rho0_sq / (denom * denom)
+        dse_x, dse_y = -2.0 * k * dx * e + dy / denom, -2.0 * k * dy * e - dx / denom
+        fi, gi = f[i], grad[i]
+        # u: d(dV/dX)/du = d(e_u)/dX = (c1 cos, c1 sin, -c1 b_y, 1, 0, 0); df/du
+        hess_f = c1 * (cos * fi[0] + sin * fi[1] - by * fi[2]) + fi[3]
+        grad_df = (gi[0] * cos + gi[1] * sin + gi[3] * (x_u + 2.0 * x_uu * abs(u)) / m11
+                   - gi[4] * m11 * r / m22 + gi[5] * (m11 - m22) * v / m33)
+        out[i, 0] = (2.0 * hess_f + grad_df) / m11
+        # r: d(dV/dX)/dr = d(e_r)/dX = (-c2 dse_x, -c2 dse_y, c2 s, 0, 0, 1); df/dr
+        hess_f = c2 * (-dse_x * fi[0] - dse_y * fi[1] + s * fi[2]) + fi[5]
+        grad_df = (gi[2] + gi[3] * m22 * v / m11 - gi[4] * m11 * u / m22
+                   + gi[5] * (n_r + 2.0 * n_rr * abs(r)) / m33)
+        out[i, 1] = (2.0 * hess_f + grad_df) / m33
+    return out

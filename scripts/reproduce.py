@@ -1,0 +1,213 @@
+"""The paper's case study as a study: its three cases over seeds, and a gamma x eps grid.
+
+    python -m scripts.reproduce --out results/reproduce            # cases + grid, both CLF rows
+    python -m scripts.reproduce --quick --out /tmp/smoke            # a smoke test (seconds)
+
+The pure-QP controller (``scripts.baseline.run_case``: scenario "paper", the shield with a zero
+proposal) for each CLF row (``ShieldConfig.clf_row``): the cases ``nominal``, ``see`` (eps = 0.5
+uniform) and ``see_ad`` (eps = gamma = 0.5, time-varying current) over ``--seeds`` seeds, and the
+grid of gamma x eps (uniform estimation error) for each current model. Per setting
+(``shields.metrics``): seeds with all four agents in the goal set by T_bar, agents in (mean +-
+std over seeds), entry time, time in the set after entry, worst true h, chatter, fallbacks; per
+current, eps and CLF row the frontier (largest gamma up to which >= 80 % of the seeds had all
+agents in). Writes ``study.json``, ``cases.csv``, ``grid.csv`` and one heat-map PNG per current
+model and metric (CLF rows side by side), and prints the files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from scripts.baseline import CASES, LABELS, run_case
+from shields import metrics
+from shields.config import CLF_ROWS
+
+GAMMAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+EPSS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+CURRENTS = ("time_varying", "constant")
+HEATMAPS = {"all_reached": "seeds with all agents in by $\\bar T$",
+            "fraction_reached": "agents in by $\\bar T$ (mean)",
+            "entry_time": "entry time (s, mean)", "time_in_set": "time in set after entry",
+            "worst_h": "worst true $h$", "chatter": "chatter (agent-steps)"}
+
+
+def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
+            max_time: float | None) -> dict:
+    """One episode's summary (``shields.metrics.episode_summary``)."""
+    run = run_case(env_kwargs, seed=seed, max_time=max_time, progress=False,
+                   shield_options={**shield_options, "clf_row": clf_row})
+    env = run["env"]
+    return metrics.episode_summary(run["V"], run["t"], run["tau"] / env.action_scale,
+                                   run["h_max"], env.scenario.goal_level, env.t_bar,
+                                   run["fallback"])
+
+
+def grid_setting(current: str, gamma: float, eps: float) -> dict:
+    return {"current": current if gamma > 0 else "none", "gamma": gamma, "eps": eps,
+            "noise": "uniform" if eps > 0 else "none"}
+
+
+def run_study(args) -> dict:
+    seeds = list(range(args.seed0, args.seed0 + args.seeds))
+    options = {"clf_horizon": args.horizon} if args.horizon is not None else {}
+    jobs = []  # (table, key, env_kwargs)
+    if not args.no_cases:
+        jobs += [("cases", (row, case), CASES[case]) for row in args.rows for case in args.cases]
+    if not args.no_grid:
+        jobs += [("grid", (row, cur, g, e), grid_setting(cur, g, e)) for row in args.rows
+                 for cur in args.currents for g in args.gammas for e in args.epss]
+    results = {"cases": {}, "grid": {}}
+    bar = tqdm(total=len(jobs) * len(seeds), desc="episodes", disable=args.no_progress)
+    for table, key, env_kwargs in jobs:
+        summaries = []
+        for seed in seeds:
+            summaries.append(episode(env_kwargs, seed, key[0], options, args.max_time))
+            bar.update()
+        results[table][key] = {"aggregate": metrics.aggregate(summaries),
+                               "episodes": summaries, "env": env_kwargs}
+    bar.close()
+    return results
+
+
+def frontiers(grid: dict, threshold: float = 0.8) -> list[dict]:
+    """Per (CLF row, current, eps): the largest gamma meeting ``threshold`` (``metrics``)."""
+    out = []
+    for row, cur, eps in sorted({(k[0], k[1], k[3]) for k in grid}):
+        cells = {k[2]: v["aggregate"] for k, v in grid.items() if (k[0], k[1], k[3]) ==
+                 (row, cur, eps)}
+        out.append({"clf_row": row, "current": cur, "eps": eps,
+                    "frontier_gamma": metrics.frontier(cells, threshold)})
+    return out
+
+
+def _flat(aggregate: dict) -> dict:
+    out = {}
+    for name, value in aggregate.items():
+        if isinstance(value, dict):
+            out.update({f"{name}_{k}": v for k, v in value.items()})
+        else:
+            out[name] = value
+    return out
+
+
+def write_csv(path: Path, rows: list[dict]) -> Path:
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def heatmaps(grid: dict, out: Path) -> list[Path]:
+    """One PNG per current model and metric: gamma x eps, one panel per CLF row."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    rows = sorted({k[0] for k in grid}, key=CLF_ROWS.index)
+    for cur in sorted({k[1] for k in grid}):
+        gammas = sorted({k[2] for k in grid if k[1] == cur})
+        epss = sorted({k[3] for k in grid if k[1] == cur})
+        for metric, title in HEATMAPS.items():
+            fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows) + 0.8, 3.6),
+                                     squeeze=False)
+            for ax, row in zip(axes[0], rows):
+                table = np.full((len(gammas), len(epss)), np.nan)
+                for i, g in enumerate(gammas):
+                    for j, e in enumerate(epss):
+                        value = grid.get((row, cur, g, e), {}).get("aggregate", {}).get(metric)
+                        value = value["mean"] if isinstance(value, dict) else value
+                        table[i, j] = np.nan if value is None else value
+                image = ax.imshow(table, origin="lower", aspect="auto", cmap="viridis")
+                for (i, j), value in np.ndenumerate(table):
+                    ax.text(j, i, "-" if np.isnan(value) else f"{value:.2g}", ha="center",
+                            va="center", color="w", fontsize=8)
+                ax.set_xticks(range(len(epss)), [f"{e:g}" for e in epss])
+                ax.set_yticks(range(len(gammas)), [f"{g:g}" for g in gammas])
+                ax.set_xlabel("$\\epsilon$ (estimation error)")
+                ax.set_ylabel("$\\gamma$ (current bound, m/s)")
+                ax.set_title(f"CLF row '{row}'", fontsize=10)
+                fig.colorbar(image, ax=ax, fraction=0.046)
+            fig.suptitle(f"{title} — current {cur}", fontsize=10)
+            fig.tight_layout()
+            path = out / f"grid_{cur}_{metric}.png"
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            files.append(path)
+    return files
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/reproduce", help="output folder")
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per setting")
+    parser.add_argument("--seed0", type=int, default=10000, help="first seed (held out)")
+    parser.add_argument("--rows", nargs="+", default=list(CLF_ROWS), choices=CLF_ROWS,
+                        help="CLF rows to compare (ShieldConfig.clf_row)")
+    parser.add_argument("--horizon", type=float, default=None,
+                        help="ShieldConfig.clf_horizon of the sampled row (default: its default)")
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--gammas", nargs="+", type=float, default=list(GAMMAS))
+    parser.add_argument("--epss", nargs="+", type=float, default=list(EPSS))
+    parser.add_argument("--currents", nargs="+", default=list(CURRENTS))
+    parser.add_argument("--max-time", type=float, default=None,
+                        help="episode length in s (default: T_bar + 10)")
+    parser.add_argument("--no-cases", action="store_true", help="skip the three cases")
+    parser.add_argument("--no-grid", action="store_true", help="skip the gamma x eps grid")
+    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke test: 2 seeds, 4 s episodes, a 2 x 2 grid, one current")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.seeds, args.max_time = 2, 4.0
+        args.gammas, args.epss, args.currents = [0.0, 0.5], [0.0, 0.5], ["time_varying"]
+    if args.seeds < 1:
+        parser.error(f"--seeds={args.seeds}: expected at least 1")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = run_study(args)
+    study = {
+        "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
+        "max_time": args.max_time, "horizon": args.horizon,
+        "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
+                  for k, v in results["cases"].items()],
+        "grid": [{"clf_row": k[0], "current": k[1], "gamma": k[2], "eps": k[3], **v}
+                 for k, v in results["grid"].items()],
+        "frontier": frontiers(results["grid"]) if results["grid"] else [],
+    }
+    files = [out / "study.json"]
+    files[0].write_text(json.dumps(study, indent=1))
+    if study["cases"]:
+        files.append(write_csv(out / "cases.csv", [
+            {"clf_row": c["clf_row"], "case": c["case"], **_flat(c["aggregate"])}
+            for c in study["cases"]]))
+        for c in study["cases"]:
+            a = c["aggregate"]
+            print(f"{c['clf_row']:8s} {c['case']:8s} all in by T_bar {a['all_reached']:.0%} of "
+                  f"{a['seeds']} seeds, agents in {a['fraction_reached']['mean']:.2f} +- "
+                  f"{a['fraction_reached']['std']:.2f}, chatter {a['chatter']['mean']:.3f}, "
+                  f"worst h {a['worst_h']:+.3f}")
+    if study["grid"]:
+        files.append(write_csv(out / "grid.csv", [
+            {"clf_row": g["clf_row"], "current": g["current"], "gamma": g["gamma"],
+             "eps": g["eps"], **_flat(g["aggregate"])} for g in study["grid"]]))
+        files += heatmaps(results["grid"], out)
+        for f in study["frontier"]:
+            print(f"frontier {f['clf_row']:8s} {f['current']:12s} eps={f['eps']:g}: "
+                  f"gamma <= {f['frontier_gamma']}")
+    print("wrote:")
+    for path in files:
+        print(f"  {path}")
+    return study
+
+
+if __name__ == "__main__":
+    main()

@@ -61,7 +61,8 @@ class StepCase(timing.Case):
         import shields
 
         env = timing.make_env(self.n, self.warmup + self.steps)
-        self.env = shields.Shield(env) if self.kind == "shield" else env
+        # the cvxpy mirror (CvxpyCase) writes the paper's linear CLF row
+        self.env = shields.Shield(env, clf_row="paper") if self.kind == "shield" else env
         self.obs, _ = self.env.reset(seed=self.seed)
         self.policy = (agents.RandomPolicy(self.seed) if self.policy_name == "random"
                        else agents.NominalPolicy())
@@ -129,8 +130,9 @@ class CvxpyCase(timing.Case):
 
         shield = self.shield_case.env
         c, s, lay = shield.config, shield.structure, shield.structure.layout
-        if not (s.clf and s.slack_gain):
-            raise ValueError("CvxpyCase writes the default QP (ShieldConfig clf, slack_gain)")
+        if not (s.clf and s.slack_gain) or s.clf_cuts:
+            raise ValueError("CvxpyCase writes the QP with ShieldConfig clf, slack_gain and "
+                             "clf_row='paper'")
         n, k = lay.n_agents, lay.n_barriers
         self.pairs = pairs = np.flatnonzero(lay.has_b)
         to_rows = sp.csr_matrix((np.ones(len(pairs)), (pairs, np.arange(len(pairs)))),
@@ -329,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         "method": {
             "timer": "time.perf_counter_ns around each env.step / each cvxpy update and solve",
             "env": timing.ENV_NOTE,
-            "shield": "shields.Shield(env), default ShieldConfig",
+            "shield": "shields.Shield(env, clf_row='paper'), otherwise default ShieldConfig",
             "shield_config": asdict(trios[0][0].env.config),
             "cvxpy": CvxpyCase.__doc__.strip(),
             "total_wall_s": wall},

@@ -53,21 +53,34 @@ def grid_setting(current: str, gamma: float, eps: float) -> dict:
             "noise": "uniform" if eps > 0 else "none"}
 
 
+def variants(rows: list[str], horizons: list[float] | None) -> dict[str, tuple[str, dict]]:
+    """Label -> (CLF row, shield options): each row, the sampled one at each horizon."""
+    out = {}
+    for row in rows:
+        if row == "sampled" and horizons:
+            out.update({f"sampled H={h:g}": (row, {"clf_horizon": h}) for h in horizons})
+        else:
+            out[row] = (row, {})
+    return out
+
+
 def run_study(args) -> dict:
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
-    options = {"clf_horizon": args.horizon} if args.horizon is not None else {}
+    labels = variants(args.rows, args.horizons)
     jobs = []  # (table, key, env_kwargs)
     if not args.no_cases:
-        jobs += [("cases", (row, case), CASES[case]) for row in args.rows for case in args.cases]
+        jobs += [("cases", (label, case), CASES[case]) for label in labels
+                 for case in args.cases]
     if not args.no_grid:
-        jobs += [("grid", (row, cur, g, e), grid_setting(cur, g, e)) for row in args.rows
+        jobs += [("grid", (label, cur, g, e), grid_setting(cur, g, e)) for label in labels
                  for cur in args.currents for g in args.gammas for e in args.epss]
     results = {"cases": {}, "grid": {}}
     bar = tqdm(total=len(jobs) * len(seeds), desc="episodes", disable=args.no_progress)
     for table, key, env_kwargs in jobs:
+        row, options = labels[key[0]]
         summaries = []
         for seed in seeds:
-            summaries.append(episode(env_kwargs, seed, key[0], options, args.max_time))
+            summaries.append(episode(env_kwargs, seed, row, options, args.max_time))
             bar.update()
         results[table][key] = {"aggregate": metrics.aggregate(summaries),
                                "episodes": summaries, "env": env_kwargs}
@@ -112,7 +125,7 @@ def heatmaps(grid: dict, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     files = []
-    rows = sorted({k[0] for k in grid}, key=CLF_ROWS.index)
+    rows = list(dict.fromkeys(k[0] for k in grid))
     for cur in sorted({k[1] for k in grid}):
         gammas = sorted({k[2] for k in grid if k[1] == cur})
         epss = sorted({k[3] for k in grid if k[1] == cur})
@@ -134,7 +147,7 @@ def heatmaps(grid: dict, out: Path) -> list[Path]:
                 ax.set_yticks(range(len(gammas)), [f"{g:g}" for g in gammas])
                 ax.set_xlabel("$\\epsilon$ (estimation error)")
                 ax.set_ylabel("$\\gamma$ (current bound, m/s)")
-                ax.set_title(f"CLF row '{row}'", fontsize=10)
+                ax.set_title(f"CLF row: {row}", fontsize=10)
                 fig.colorbar(image, ax=ax, fraction=0.046)
             fig.suptitle(f"{title} — current {cur}", fontsize=10)
             fig.tight_layout()
@@ -152,8 +165,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed0", type=int, default=10000, help="first seed (held out)")
     parser.add_argument("--rows", nargs="+", default=list(CLF_ROWS), choices=CLF_ROWS,
                         help="CLF rows to compare (ShieldConfig.clf_row)")
-    parser.add_argument("--horizon", type=float, default=None,
-                        help="ShieldConfig.clf_horizon of the sampled row (default: its default)")
+    parser.add_argument("--horizons", nargs="+", type=float, default=None,
+                        help="run the sampled row at each ShieldConfig.clf_horizon (s) "
+                             "(default: its default horizon only)")
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--gammas", nargs="+", type=float, default=list(GAMMAS))
     parser.add_argument("--epss", nargs="+", type=float, default=list(EPSS))
@@ -176,7 +190,7 @@ def main(argv: list[str] | None = None) -> dict:
     results = run_study(args)
     study = {
         "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
-        "max_time": args.max_time, "horizon": args.horizon,
+        "max_time": args.max_time, "horizons": args.horizons,
         "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
                   for k, v in results["cases"].items()],
         "grid": [{"clf_row": k[0], "current": k[1], "gamma": k[2], "eps": k[3], **v}
@@ -191,7 +205,7 @@ def main(argv: list[str] | None = None) -> dict:
             for c in study["cases"]]))
         for c in study["cases"]:
             a = c["aggregate"]
-            print(f"{c['clf_row']:8s} {c['case']:8s} all in by T_bar {a['all_reached']:.0%} of "
+            print(f"{c['clf_row']:14s} {c['case']:8s} all in by T_bar {a['all_reached']:.0%} of "
                   f"{a['seeds']} seeds, agents in {a['fraction_reached']['mean']:.2f} +- "
                   f"{a['fraction_reached']['std']:.2f}, chatter {a['chatter']['mean']:.3f}, "
                   f"worst h {a['worst_h']:+.3f}")
@@ -201,7 +215,7 @@ def main(argv: list[str] | None = None) -> dict:
              "eps": g["eps"], **_flat(g["aggregate"])} for g in study["grid"]]))
         files += heatmaps(results["grid"], out)
         for f in study["frontier"]:
-            print(f"frontier {f['clf_row']:8s} {f['current']:12s} eps={f['eps']:g}: "
+            print(f"frontier {f['clf_row']:14s} {f['current']:12s} eps={f['eps']:g}: "
                   f"gamma <= {f['frontier_gamma']}")
     print("wrote:")
     for path in files:

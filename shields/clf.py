@@ -16,22 +16,27 @@ that raises ``V`` while the row predicts a decrease (README, issue 7). The paper
 (FxTS, "under a continuous control input") does not cover that input.
 
 The sampled row (``clf_row="sampled"``) asks eq. C2's decrease of ``V`` over a horizon ``H``
-with ``tau`` held, ``V(t + H) - V(t) <= H (delta_1 V_hat - ...)``, to second order in ``H``
-in every term that depends on ``tau`` (``V_ddot``, ``shields.rd2.clf_terms``)::
+with ``tau`` held, ``V(t + H) - V(t) <= H (delta_1 V_hat - ...)``, in every term that depends on
+``tau``. The surge and yaw-rate errors ``e_c = dV/dnu_c`` (``c = u, r``; ``V`` is quadratic in
+them with unit Hessian) are propagated exactly under the locally linear drift ``f_c`` with
+damping ``lambda_c = -df_c/dnu_c``: ``dnu_c = phi_c (f_c + g_c tau_c)``,
+``phi_c = (1 - exp(-lambda_c H)) / lambda_c``, so ``1/2 e_c^2`` changes by
+``e_c dnu_c + 1/2 dnu_c^2``; every other ``tau`` term of ``V_ddot`` (the motion the thrust causes
+over ``H``: ``lg2_V`` of ``shields.rd2.clf_terms`` less its own-velocity part) enters to second
+order in ``H``::
 
-    L_f V + gamma |dV/dp| + (L_g V + H/2 lg2_V) tau + H/2 |g tau|^2
+    L_f V + gamma |dV/dp| + sum_c [(phi_c/H) e_c g_c + (phi_c^2/H) f_c g_c + H/2 rest_c] tau_c
+        + sum_c phi_c^2 / (2 H) (g_c tau_c)^2
         <= delta_1 V_hat - alpha_1 max(0, V_hat)^gamma_1 - alpha_2 max(0, V_hat)^gamma_2
 
-(``|g tau|^2 = (tau_u / m11)^2 + (tau_r / m33)^2``: the Hessian of ``V`` in ``(u, r)`` is the
-identity; the ``tau``-free part of ``V_ddot`` is left out: it shifts the row's level, not its
-dependence on ``tau``). Its best response is the one-horizon deadbeat of the velocity errors
-(``u -> u_d`` over ``H``), never an overshoot, and continuous in the state; ``lg2_V`` holds what
-one more unit of thrust buys through the motion it causes over ``H`` (``-rho`` along the goal
-bearing, against ``u_d`` falling as the vessel closes in), which moves the balance point of a
-vessel held off its goal by a current ``w`` from ``c1 rho = w`` to ``(c1 + H/2) rho ~ w``.
-``H = dt`` is the sampled-data condition of the held step; a longer horizon also keeps the
-estimation error's jitter of ``dV/dnu`` (up to ``eps``) from being amplified by
-``m / (H tau_max)``.
+(the ``tau``-free part of the change is left as in eq. C2: it shifts the row's level, not its
+dependence on ``tau``; for ``lambda_c H -> 0`` this is the second-order Taylor expansion
+``(L_g V + H/2 lg2_V) tau + H/2 |g tau|^2``). Its best response is the one-horizon deadbeat of
+the velocity errors (``u -> u_d`` over ``H``), never an overshoot, and continuous in the state;
+the ``rest`` terms hold what thrust buys through the motion it causes (``-rho`` along the goal
+bearing, against ``u_d`` falling as the vessel closes in). ``H = dt`` is the held step itself;
+a longer horizon keeps the estimation error's jitter of ``e_c`` (up to ``eps``) from being
+amplified by ``H / (phi_c^2 g_c tau_max_c)``, the deadbeat gain.
 
 In the QP each ``H/2 (tau_c / m_c)^2`` is the epigraph variable ``t_c`` of tangent cuts at fixed
 points of the normalized input and at the deadbeat point; the row adds the largest gap between
@@ -84,7 +89,8 @@ def fixed_time_clf_rows(terms: ClfTerms, goal_level: float, eps: float, alpha: f
         return ClfRows(terms.lg_v, rhs, v_hat)
     if kind != "sampled":
         raise ValueError(f"clf_row={kind!r}: expected one of {CLF_ROWS}")
-    lg, rhs, q, points = _sampled(terms.lg_v, terms.lg2_v, rhs, float(horizon),
+    lg, rhs, q, points = _sampled(terms.lg_v, terms.lg2_v, terms.drift_nu, terms.damping_nu,
+                                  rhs, float(horizon),
                                   np.asarray(tau_max, dtype=np.float64),
                                   np.asarray(input_gain, dtype=np.float64),
                                   np.linspace(-1.0, 1.0, n_grid))
@@ -103,16 +109,21 @@ def _clf_rows(v, lf, push, grad_norm, goal_level, eps, alpha, g1, g2):
 
 
 @njit(cache=True)
-def _sampled(lg_v, lg2_v, rhs, horizon, tau_max, gain, grid):
-    """Coefficients of the sampled row: linear ``L_g V + H/2 lg2_V``, right-hand side less the
-    cuts' gap, curvature ``q`` (normalized input) and sorted tangent points (grid + deadbeat)."""
+def _sampled(lg_v, lg2_v, drift_nu, damping, rhs, horizon, tau_max, gain, grid):
+    """Coefficients of the sampled row (module docstring): linear (physical units), right-hand
+    side less the cuts' gap, curvature ``q_c = phi_c^2 / H (g_c tau_max_c)^2`` of the normalized
+    input and the sorted tangent points (grid + deadbeat)."""
     n, m = lg_v.shape[0], grid.shape[0]
     lg, out = np.empty((n, 2)), rhs.copy()
     q, points = np.empty((n, 2)), np.empty((n, 2, m + 1))
     for i in range(n):
         for c in range(2):
-            lg[i, c] = lg_v[i, c] + 0.5 * horizon * lg2_v[i, c]
-            q[i, c] = horizon * (tau_max[c] * gain[c]) ** 2
+            lam, f, g = max(damping[i, c], 0.0), drift_nu[i, c], gain[c]
+            phi = horizon if lam * horizon < 1e-9 else -np.expm1(-lam * horizon) / lam
+            own = (2.0 * f - (lg_v[i, c] / g) * lam) * g  # the own-velocity part of lg2_V
+            lg[i, c] = (phi / horizon * lg_v[i, c] + phi * phi / horizon * f * g
+                        + 0.5 * horizon * (lg2_v[i, c] - own))
+            q[i, c] = phi * phi / horizon * (tau_max[c] * g) ** 2
             deadbeat = -lg[i, c] * tau_max[c] / q[i, c]
             pts = np.sort(np.append(grid, min(max(deadbeat, -1.0), 1.0)))
             points[i, c] = pts
@@ -123,10 +134,12 @@ def _sampled(lg_v, lg2_v, rhs, horizon, tau_max, gain, grid):
     return lg, out, q, points
 
 
-def predicted_rate(terms: ClfTerms, tau: np.ndarray, horizon: float,
-                   input_gain: np.ndarray) -> np.ndarray:
-    """The sampled row's ``(V(t + H) - V(t)) / H`` for ``tau`` (N, 2), without the current and the
-    ``tau``-free part of ``V_ddot`` (diagonostics, tests)."""
-    lg = terms.lg_v + 0.5 * horizon * terms.lg2_v
-    return terms.lf_v + np.sum(lg * tau, axis=1) + 0.5 * horizon * np.sum((tau * input_gain) ** 2,
-                                                                           axis=1)
+def row_value(rows: ClfRows, terms: ClfTerms, action: np.ndarray,
+              tau_max: np.ndarray) -> np.ndarray:
+    """Left-hand side of each agent's CLF row for the normalized ``action`` (N, 2), without the
+    slack and with the current's worst case: ``L_f V + gamma |dV/dp| + lg tau`` plus, for the
+    sampled row, the exact ``1/2 sum_c q_c a_c^2`` (not its cuts). Diagnostics and tests."""
+    value = terms.lf_v + terms.push_v + np.sum(rows.lg * action * tau_max, axis=1)
+    if rows.curvature is not None:
+        value = value + 0.5 * np.sum(rows.curvature * action**2, axis=1)
+    return value

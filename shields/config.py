@@ -91,7 +91,7 @@ class ShieldConfig:
     seed: int = 0
     timings_in_info: bool = False
     clf_row: str = "sampled"
-    clf_horizon: float | None = 0.5
+    clf_horizon: float | None = 4.0
     clf_grid: int = 5
 
     def __post_init__(self) -> None:

@@ -49,6 +49,8 @@ class ClfTerms:
     push_v: np.ndarray  # (N,): gamma * |dV/dp|
     grad_norm: np.ndarray  # (N,): |dV/dX|
     lg2_v: np.ndarray  # (N, 2): d/dtau of V's second time derivative at zero input (clf_terms)
+    drift_nu: np.ndarray  # (N, 2): the drift's (u_dot, r_dot) at zero input
+    damping_nu: np.ndarray  # (N, 2): -d u_dot/du, -d r_dot/dr (the drag's local rates, 1/s)
 
 
 def _norms(vectors: np.ndarray) -> np.ndarray:
@@ -140,9 +142,9 @@ def clf_terms(states: np.ndarray, spec: SafetySpec, vessel: VesselParams,
     v, grad = clf_geometry(states, spec)
     states = np.ascontiguousarray(states, dtype=np.float64)
     return ClfTerms(v, grad, *_clf_lie(states, grad, pack_vessel(vessel), float(gamma)),
-                    _clf_second_order(states, grad, np.ascontiguousarray(spec.goals),
-                                      float(spec.c1), float(spec.c2),
-                                      float(spec.goal_blend_radius) ** 2, pack_vessel(vessel)))
+                    *_clf_second_order(states, grad, np.ascontiguousarray(spec.goals),
+                                       float(spec.c1), float(spec.c2),
+                                       float(spec.goal_blend_radius) ** 2, pack_vessel(vessel)))
 
 
 @njit(cache=True)
@@ -161,12 +163,13 @@ def _clf_lie(states, grad, vp, gamma):
 
 @njit(cache=True)
 def _clf_second_order(states, grad, goals, c1, c2, rho0_sq, vp):
-    """``lg2_v`` of :func:`clf_terms` (N, 2), per N of ``tau_u`` and per N m of ``tau_r``."""
+    """``lg2_v`` of :func:`clf_terms` (N, 2), per N of ``tau_u`` and per N m of ``tau_r``, and
+    the drift's ``(u_dot, r_dot)`` and their damping rates ``-(du_dot/du, dr_dot/dr)``."""
     m11, m22, m33, x_u, x_uu, n_r, n_rr = vp[0], vp[1], vp[2], vp[3], vp[4], vp[7], vp[8]
     n = states.shape[0]
     f = np.empty((n, 6))
     derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)
-    out = np.empty((n, 2))
+    out, nu, damping = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
     for i in range(n):
         dx, dy = goals[i, 0] - states[i, 0], goals[i, 1] - states[i, 1]
         psi, u, v, r = states[i, 2], states[i, 3], states[i, 4], states[i, 5]
@@ -183,9 +186,12 @@ def _clf_second_order(states, grad, goals, c1, c2, rho0_sq, vp):
         grad_df = (gi[0] * cos + gi[1] * sin + gi[3] * (x_u + 2.0 * x_uu * abs(u)) / m11
                    - gi[4] * m11 * r / m22 + gi[5] * (m11 - m22) * v / m33)
         out[i, 0] = (2.0 * hess_f + grad_df) / m11
+        damping[i, 0] = -(x_u + 2.0 * x_uu * abs(u)) / m11
         # r: d(dV/dX)/dr = d(e_r)/dX = (-c2 dse_x, -c2 dse_y, c2 s, 0, 0, 1); df/dr
         hess_f = c2 * (-dse_x * fi[0] - dse_y * fi[1] + s * fi[2]) + fi[5]
         grad_df = (gi[2] + gi[3] * m22 * v / m11 - gi[4] * m11 * u / m22
                    + gi[5] * (n_r + 2.0 * n_rr * abs(r)) / m33)
         out[i, 1] = (2.0 * hess_f + grad_df) / m33
-    return out
+        damping[i, 1] = -(n_r + 2.0 * n_rr * abs(r)) / m33
+        nu[i, 0], nu[i, 1] = fi[3], fi[5]
+    return out, nu, damping

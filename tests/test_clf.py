@@ -1,0 +1,122 @@
+"""shields.clf and the CLF parts of shields.rd2: the sampled-data FxT-CLF row (issue 7)."""
+
+import numpy as np
+import pytest
+
+import marine_env
+from agents import ZeroPolicy
+from marine_env.safety import clf_geometry
+from marine_env.scenarios import paper
+from marine_env.vessel import DEFAULT_VESSEL as VESSEL
+from marine_env.vessel import drift, input_matrix
+from shields import Shield, metrics
+from shields.clf import clf_rows, fixed_time_clf_rows, row_value
+from shields.config import ShieldConfig
+from shields.rd2 import clf_terms
+
+SPEC = paper().safety
+
+
+def _states(seed):
+    rng = np.random.default_rng(seed)
+    x = paper().initial_states.copy()
+    x[:, :2] += rng.uniform(-6.0, 6.0, (4, 2))
+    x[:, 2] += rng.uniform(-1.0, 1.0, 4)
+    x[:, 3:] = rng.uniform(-0.8, 0.8, (4, 3))
+    return x
+
+
+def _v_dot(x, tau):
+    _, grad = clf_geometry(x, SPEC)
+    return np.sum(grad * (drift(x, VESSEL) + np.einsum("nij,nj->ni", input_matrix(x, VESSEL),
+                                                        tau)), axis=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_second_order_terms_match_finite_differences(seed):
+    """lg2_V (the tau-linear part of V_ddot) and the drift's own-velocity terms, against central
+    differences of V_dot along the flow and of the drift."""
+    x, h = _states(seed), 1e-6
+    terms = clf_terms(x, SPEC, VESSEL, 0.0)
+
+    def v_ddot(tau):
+        flow = drift(x, VESSEL) + np.einsum("nij,nj->ni", input_matrix(x, VESSEL), tau)
+        return (_v_dot(x + h * flow, tau) - _v_dot(x - h * flow, tau)) / (2 * h)
+
+    for c, (col, mass) in enumerate(((3, VESSEL.m11), (5, VESSEL.m33))):
+        unit = np.zeros((4, 2))
+        unit[:, c] = 1.0
+        np.testing.assert_allclose(terms.lg2_v[:, c], (v_ddot(unit) - v_ddot(-unit)) / 2,
+                                   rtol=1e-5, atol=1e-7)
+        quadratic = (v_ddot(unit) + v_ddot(-unit)) / 2 - v_ddot(0 * unit)
+        np.testing.assert_allclose(quadratic, 1.0 / mass**2, rtol=1e-4)  # unit Hessian in u, r
+        np.testing.assert_allclose(terms.drift_nu[:, c], drift(x, VESSEL)[:, col])
+        step = np.zeros_like(x)
+        step[:, col] = 1e-6
+        rate = (drift(x + step, VESSEL)[:, col] - drift(x - step, VESSEL)[:, col]) / 2e-6
+        np.testing.assert_allclose(terms.damping_nu[:, c], -rate, rtol=1e-6, atol=1e-8)
+
+
+def test_sampled_row_tends_to_the_paper_row_as_the_horizon_vanishes():
+    terms = clf_terms(_states(3), SPEC, VESSEL, 0.3)
+    args = (SPEC.goal_level, 0.1, 0.1, 1.5, 0.5)
+    paper_row = fixed_time_clf_rows(terms, *args)
+    sampled = fixed_time_clf_rows(terms, *args, "sampled", 1e-7, VESSEL.tau_max,
+                                  VESSEL.input_gain)
+    np.testing.assert_allclose(sampled.lg, paper_row.lg, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(sampled.rhs, paper_row.rhs, atol=1e-6)
+    assert np.all(sampled.curvature < 1e-5) and paper_row.curvature is None
+    np.testing.assert_array_equal(paper_row.rhs, clf_rows(terms, *args)[0])
+    with pytest.raises(ValueError, match="clf_row"):
+        fixed_time_clf_rows(terms, *args, "quadratic")
+
+
+def test_the_qp_answer_meets_the_exact_quadratic_row():
+    """The tangent cuts plus their gap margin imply the quadratic row: the applied action meets
+    it with the slack the QP chose, at every step where no fallback acted."""
+    env = Shield(marine_env.parallel_env(current="constant", gamma=0.3, max_time=6.0))
+    observations, _ = env.reset(seed=1)
+    core, checked = env.core, 0
+    while env.agents:
+        x_hat = env.unwrapped.x_hat.copy()
+        _, _, clf, _ = env.rows(x_hat)
+        c, m = core.config, core.model
+        goal = fixed_time_clf_rows(clf, SPEC.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
+                                   *c.fxt_exponents, "sampled", c.clf_horizon,
+                                   m.action_scale, m.vessel.input_gain, c.clf_grid)
+        paper_rhs, _ = clf_rows(clf, SPEC.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
+                                *c.fxt_exponents)
+        observations, _, _, _, _ = env.step(ZeroPolicy().predict(observations))
+        report = env.last_report
+        if report.fallback != "none":
+            continue
+        lhs = row_value(goal, clf, report.applied, m.action_scale)
+        bound = report.delta_clf * goal.v_hat + paper_rhs + clf.lf_v + clf.push_v
+        assert np.all(lhs <= bound + 1e-5 * (1 + np.abs(bound)))
+        checked += 1
+    assert checked > 100
+
+
+def test_sampled_row_ends_the_limit_cycle_of_the_paper_row():
+    """gamma = 0.3, constant current, exact estimate: the paper's row flips the surge between the
+    bounds on a large share of the agent-steps; the sampled row does not (issue 7)."""
+    chatter = {}
+    for row in ("paper", "sampled"):
+        env = Shield(marine_env.parallel_env(current="constant", gamma=0.3, max_time=20.0),
+                     clf_row=row)
+        observations, _ = env.reset(seed=2)
+        applied = []
+        while env.agents:
+            observations, _, _, _, _ = env.step(ZeroPolicy().predict(observations))
+            applied.append(env.last_report.applied.copy())
+        chatter[row] = metrics.chatter_fraction(np.array(applied))
+    assert chatter["paper"] > 0.2
+    assert chatter["sampled"] < 0.05
+
+
+@pytest.mark.parametrize("options", [{"clf_row": "linear"}, {"clf_horizon": 0.0},
+                                     {"clf_horizon": np.nan}, {"clf_grid": 1},
+                                     {"clf_grid": 2.5}, {"clf_grid": True}])
+def test_bad_clf_options_raise(options):
+    with pytest.raises(ValueError, match=next(iter(options))):
+        ShieldConfig(**options)

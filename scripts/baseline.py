@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 import marine_env
 from agents import ZeroPolicy
-from shields import Shield
+from shields import Shield, metrics
 
 CASES = {
     "nominal": {},
@@ -108,6 +108,10 @@ def summarize(run: dict) -> dict:
         "solve_time_us": {"p50": float(np.percentile(solve, 50)),
                           "p99": float(np.percentile(solve, 99))},
         "steps": int(len(run["t"])),
+        # goal semantics and chatter (shields.metrics): first entry by T_bar, time in set after
+        **{key: value for key, value in metrics.episode_summary(
+            run["V"], run["t"], run["tau"] / tau_max, run["h_max"], env.scenario.goal_level,
+            env.t_bar).items() if key in ("entry_time", "reached", "time_in_set", "chatter")},
     }
 
 
@@ -123,21 +127,32 @@ def plot(runs: dict, out: Path) -> list[Path]:
     scenario, tau_max = first["env"].scenario, first["env"].action_scale
     colors = plt.cm.tab10(np.arange(scenario.n_agents))
 
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig, ax = plt.subplots(figsize=(10, 7.5))
     for name, run in runs.items():
         for i in range(scenario.n_agents):
             ax.plot(run["states"][:, i, 0], run["states"][:, i, 1], STYLES[name],
-                    color=colors[i], lw=1.4, label=f"{LABELS[name]}" if i == 0 else None)
+                    color=colors[i], lw=1.4)
+    radius = np.sqrt(2 * scenario.goal_level)
     for i in range(scenario.n_agents):
-        ax.add_patch(plt.Circle(scenario.goals[i], np.sqrt(2 * scenario.goal_level),
-                                color=colors[i], alpha=0.5))
-        ax.plot(*scenario.poi[i], "s", color=colors[i], ms=8)
-        ax.plot(*scenario.initial_states[i, :2], "o", color=colors[i], ms=5)
+        ax.add_patch(plt.Circle(scenario.goals[i], radius, color=colors[i], alpha=0.45))
+        ax.plot(*scenario.poi[i], "s", color=colors[i], ms=9, mec="k")
+        ax.annotate(f"POI {i}", scenario.poi[i], textcoords="offset points", xytext=(6, 6),
+                    fontsize=8)
+        ax.plot(*scenario.initial_states[i, :2], "o", color=colors[i], ms=6, mec="k")
+    handles = [plt.Line2D([], [], color=colors[i], lw=2, label=f"agent {i}")
+               for i in range(scenario.n_agents)]
+    handles += [plt.Line2D([], [], color="k", ls=STYLES[name], label=LABELS[name])
+                for name in runs]
+    handles += [plt.Line2D([], [], ls="", marker="o", color="grey", mec="k", label="start"),
+                plt.Line2D([], [], ls="", marker="o", color="grey", alpha=0.45, ms=12,
+                           label=f"goal set (V <= {scenario.goal_level:g} at rest)"),
+                plt.Line2D([], [], ls="", marker="s", color="grey", mec="k",
+                           label="point of interest")]
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title("Paths (goal discs, points of interest as squares)")
-    ax.legend()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("Paths")
+    ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     files.append(_save(fig, out / "paths.png"))
 
     for key, title, ylabel, log in (("V", "$V_M(t) = \\max_i V_i$", "V", True),
@@ -159,17 +174,24 @@ def plot(runs: dict, out: Path) -> list[Path]:
         ax.legend()
         files.append(_save(fig, out / ("V_M.png" if key == "V" else "h_M.png")))
 
-    for j, name in ((0, "tau_u"), (1, "tau_r")):
-        fig, axes = plt.subplots(len(runs), 1, figsize=(7, 2.5 * len(runs)), sharex=True)
-        for ax, (case, run) in zip(np.atleast_1d(axes), runs.items()):
+    for j, name, label in ((0, "tau_u", "$\\tau_u$ [N]"), (1, "tau_r", "$\\tau_r$ [N m]")):
+        fig, axes = plt.subplots(scenario.n_agents, len(runs), sharex=True, sharey=True,
+                                 figsize=(3.6 * len(runs) + 0.6, 1.6 * scenario.n_agents + 0.8),
+                                 squeeze=False)
+        for col, (case, run) in enumerate(runs.items()):
+            chatter = metrics.reversals(run["tau"] / tau_max).mean(axis=0)
             for i in range(scenario.n_agents):
-                ax.plot(run["t"], run["tau"][:, i, j], color=colors[i], lw=1, label=f"agent {i}")
-            ax.axhline(tau_max[j], color="k", ls="--", lw=0.8)
-            ax.axhline(-tau_max[j], color="k", ls="--", lw=0.8)
-            ax.set_ylabel(f"${name[:3]}_{name[4]}$ ({'N' if j == 0 else 'N m'})")
-            ax.set_title(LABELS[case])
-        np.atleast_1d(axes)[-1].set_xlabel("t (s)")
-        np.atleast_1d(axes)[0].legend(ncol=4, fontsize=7)
+                ax = axes[i, col]
+                ax.plot(run["t"], run["tau"][:, i, j], color=colors[i], lw=0.8)
+                for bound in (tau_max[j], -tau_max[j]):
+                    ax.axhline(bound, color="k", ls="--", lw=0.6)
+                ax.text(0.99, 0.04, f"chatter {chatter[i]:.0%}", transform=ax.transAxes,
+                        ha="right", fontsize=7)
+                if col == 0:
+                    ax.set_ylabel(f"agent {i}\n{label}", fontsize=8)
+            axes[0, col].set_title(LABELS[case], fontsize=9)
+            axes[-1, col].set_xlabel("t [s]")
+        fig.suptitle(f"{label} per agent (dashed: bounds)", fontsize=10)
         files.append(_save(fig, out / f"{name}.png"))
     return files
 
@@ -193,8 +215,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--free-slacks", action="store_true",
                         help="the paper's slack gains free in sign (default: delta_k >= 0)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
+    parser.add_argument("--clf-row", default="sampled", choices=("sampled", "paper"),
+                        help="ShieldConfig.clf_row (paper: the continuous-time FxT-CLF row)")
     args = parser.parse_args(argv)
-    options = {"nonnegative_gains": not args.free_slacks}
+    options = {"nonnegative_gains": not args.free_slacks, "clf_row": args.clf_row}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {}
@@ -208,7 +232,8 @@ def main(argv: list[str] | None = None) -> dict:
     for name, entry in summary.items():
         print(f"{name:8s} max true h = {entry['max_true_barrier']:+.3f}  QP failures = "
               f"{entry['qp_failures']}  fallbacks = {entry['fallbacks']}  all reached by T_bar = "
-              f"{entry['all_reached_by_t_bar']}  reach = {entry['goal_reach_time']}")
+              f"{entry['all_reached_by_t_bar']}  chatter = {entry['chatter']:.3f}  "
+              f"reach = {entry['goal_reach_time']}")
     print("wrote:")
     for path in files:
         print(f"  {path}")

@@ -39,8 +39,8 @@ def run_case(env_kwargs: dict, seed: int = 0, max_time: float | None = None,
     base = env.unwrapped
     policy = ZeroPolicy()
     record = {key: [] for key in ("t", "V", "h_max", "h_ij", "h_R", "h_phi", "nearest", "tau",
-                                  "delta_clf", "status", "fallback", "certified", "solve_time",
-                                  "solver_time")}
+                                  "delta_clf", "status", "fallback", "fallback_agents",
+                                  "certified", "solve_time", "solver_time")}
     states = [base.state().reshape(-1, 6)]
     reach: dict[str, float | None] = {a: None for a in base.possible_agents}
     steps = int(round(base.max_time / base.dt))
@@ -61,6 +61,7 @@ def run_case(env_kwargs: dict, seed: int = 0, max_time: float | None = None,
         shield = rows[0]["shield"]
         record["status"].append(shield["status"])
         record["fallback"].append(any(i["shield"]["fallback"] for i in rows))
+        record["fallback_agents"].append([i["shield"]["fallback"] for i in rows])
         record["solve_time"].append(env.last_report.solve_time)
         record["solver_time"].append(env.last_report.solver_time)
         for a, info in zip(base.possible_agents, rows):

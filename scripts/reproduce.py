@@ -34,7 +34,9 @@ CURRENTS = ("time_varying", "constant")
 HEATMAPS = {"all_reached": "seeds with all agents in by $\\bar T$",
             "fraction_reached": "agents in by $\\bar T$ (mean)",
             "entry_time": "entry time (s, mean)", "time_in_set": "time in set after entry",
-            "worst_h": "worst true $h$", "chatter": "chatter (agent-steps)"}
+            "worst_h": "worst true $h$", "chatter": "chatter (agent-steps)",
+            "chatter_without_fallback": "chatter away from fallback steps",
+            "fallback_fraction": "agent-steps with a fallback"}
 
 
 def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
@@ -45,7 +47,7 @@ def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
     env = run["env"]
     return metrics.episode_summary(run["V"], run["t"], run["tau"] / env.action_scale,
                                    run["h_max"], env.scenario.goal_level, env.t_bar,
-                                   run["fallback"])
+                                   run["fallback_agents"])
 
 
 def grid_setting(current: str, gamma: float, eps: float) -> dict:

@@ -88,8 +88,9 @@ def episode_summary(v, t, actions, h_max, goal_level: float, t_bar: float,
                     fallback=None) -> dict:
     """One episode's figures: goal entries (:func:`goal_entries`), whether all agents reached by
     ``t_bar``, the worst true barrier ``max h`` (``h_max`` (T, N), the env's sub-step maxima;
-    > 0 is a violation), chatter, and the fraction of agent-steps with a fallback (``fallback``
-    (T, N) bool, optional)."""
+    > 0 is a violation), chatter, and (``fallback`` (T, N) bool per agent-step, optional) the
+    fraction of agent-steps with a fallback and the chatter of the agent-steps where neither
+    that step nor the previous one had a fallback."""
     goal = goal_entries(v, t, goal_level, t_bar)
     h_max = np.asarray(h_max, dtype=np.float64)
     times = [x for x in goal["entry_time"] if x is not None]
@@ -105,7 +106,14 @@ def episode_summary(v, t, actions, h_max, goal_level: float, t_bar: float,
         "chatter": chatter_fraction(actions),
     }
     if fallback is not None:
-        out["fallback_fraction"] = float(np.mean(fallback))
+        fallback = np.asarray(fallback, dtype=bool)
+        if fallback.shape != h_max.shape:
+            raise ValueError(f"episode_summary: fallback shape {fallback.shape}, expected "
+                             f"{h_max.shape} (steps, agents)")
+        out["fallback_fraction"] = float(fallback.mean())
+        clean = ~(fallback[1:] | fallback[:-1])
+        flips = reversals(actions)[1:]
+        out["chatter_without_fallback"] = float(flips[clean].mean()) if clean.any() else None
     return out
 
 
@@ -136,8 +144,9 @@ def aggregate(summaries: list[dict]) -> dict:
         "worst_h": float(max(s["worst_h"] for s in summaries)),
         "violations": int(sum(s["violation"] for s in summaries)),
     }
-    if all("fallback_fraction" in s for s in summaries):
-        out["fallback_fraction"] = stats([s["fallback_fraction"] for s in summaries])
+    for key in ("fallback_fraction", "chatter_without_fallback"):
+        if all(key in s for s in summaries):
+            out[key] = stats([s[key] for s in summaries])
     return out
 
 

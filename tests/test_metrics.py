@@ -64,12 +64,19 @@ def test_episode_summary_aggregate_and_frontier():
     t = np.array([1.0, 2.0])
     reach = metrics.episode_summary(np.array([[0.05], [0.05]]), t, np.zeros((2, 1, 2)),
                                     np.array([[-1.0], [-0.5]]), 0.1, 30.0,
-                                    fallback=np.array([False, True]))
+                                    fallback=np.array([[False], [True]]))
     miss = metrics.episode_summary(np.array([[1.0], [1.0]]), t, _one_channel([1, -1]),
                                    np.array([[-1.0], [0.2]]), 0.1, 30.0)
     assert reach["all_reached"] and reach["mean_entry_time"] == 1.0
     assert reach["worst_h"] == -0.5 and not reach["violation"]
-    assert reach["fallback_fraction"] == 0.5
+    assert reach["fallback_fraction"] == 0.5 and reach["chatter_without_fallback"] is None
+    t3, flips = np.arange(1.0, 4.0), _one_channel([1.0, -1.0, 1.0])
+    split = metrics.episode_summary(np.ones((3, 1)), t3, flips, -np.ones((3, 1)), 0.1, 30.0,
+                                    fallback=np.array([[True], [False], [False]]))
+    assert split["chatter"] == 1.0 and split["chatter_without_fallback"] == 1.0
+    with pytest.raises(ValueError, match="fallback"):
+        metrics.episode_summary(np.ones((3, 1)), t3, flips, -np.ones((3, 1)), 0.1, 30.0,
+                                fallback=np.array([True, False, False]))
     assert not miss["all_reached"] and miss["violation"] and miss["chatter"] == 1.0
     both = metrics.aggregate([reach, miss])
     assert both["all_reached"] == 0.5 and both["violations"] == 1

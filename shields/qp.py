@@ -14,6 +14,10 @@ rows ``G z <= h``:
     L_f V + L_g V tau + gamma |dV/dp| <= delta_1 V_hat - alpha_1 max(0, V_hat)^gamma_1
                                           - alpha_2 max(0, V_hat)^gamma_2
 
+  With ``clf_row="sampled"`` (``shields.clf``) the row gains ``+ t_u + t_r`` and, per input
+  channel, epigraph variables ``t_c >= q_c a_c^2 / 2`` as tangent cuts ``q_c p a_c - t_c <=
+  q_c p^2 / 2`` (rows after the CBF rows, variables last; ``QPStructure.clf_cuts`` per channel).
+
 - robust CBF on ``h_bar``, per barrier (eq. C3/C4 on the relative-degree-2 barrier)::
 
     L_f h_bar + L_g h_bar tau + gamma |dh_bar/dp| + margin <= -delta_k h_bar_hat

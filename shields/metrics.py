@@ -87,7 +87,7 @@ def goal_entries(v, t, goal_level: float, t_bar: float) -> dict:
 def episode_summary(v, t, actions, h_max, goal_level: float, t_bar: float,
                     fallback=None) -> dict:
     """One episode's figures: goal entries (:func:`goal_entries`), whether all agents reached by
-    ``t_bar``, the worst true barrier ``max h`` (``h_max`` (T, N), the env's sub-step maxima;
+    ``t_bar``, each agent's least and final ``V``, the worst true barrier ``max h`` (``h_max`` (T, N), the env's sub-step maxima;
     > 0 is a violation), chatter, and (``fallback`` (T, N) bool per agent-step, optional) the
     fraction of agent-steps with a fallback and the chatter of the agent-steps where neither
     that step nor the previous one had a fallback."""
@@ -104,6 +104,8 @@ def episode_summary(v, t, actions, h_max, goal_level: float, t_bar: float,
         "worst_h": float(h_max.max()),
         "violation": bool(h_max.max() > 0.0),
         "chatter": chatter_fraction(actions),
+        "min_V": np.asarray(v, dtype=np.float64).min(axis=0).tolist(),
+        "final_V": np.asarray(v, dtype=np.float64)[-1].tolist(),
     }
     if fallback is not None:
         fallback = np.asarray(fallback, dtype=bool)

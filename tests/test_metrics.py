@@ -68,6 +68,7 @@ def test_episode_summary_aggregate_and_frontier():
     miss = metrics.episode_summary(np.array([[1.0], [1.0]]), t, _one_channel([1, -1]),
                                    np.array([[-1.0], [0.2]]), 0.1, 30.0)
     assert reach["all_reached"] and reach["mean_entry_time"] == 1.0
+    assert miss["min_V"] == [1.0] and reach["final_V"] == [0.05]
     assert reach["worst_h"] == -0.5 and not reach["violation"]
     assert reach["fallback_fraction"] == 0.5 and reach["chatter_without_fallback"] is None
     t3, flips = np.arange(1.0, 4.0), _one_channel([1.0, -1.0, 1.0])

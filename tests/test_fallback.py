@@ -54,7 +54,9 @@ def test_elastic_fallback_relaxes_only_the_rows_that_must_give():
     assert relaxed and all(name.endswith("[0]") for name in relaxed), relaxed
     assert report.fallback_agents(env.unwrapped.layout).tolist() == [True, False]
     # the feasible agent keeps the QP's answer (its rows and cost do not involve agent 0)
-    np.testing.assert_allclose(applied[1], feasible.applied[1], atol=1e-5)  # solver tolerance
+    # equal within the solver's accuracy (the sampled CLF row's epigraph variables carry a 1e-6
+    # weight, which limits it to ~1e-4); agent 0 changes by far more
+    np.testing.assert_allclose(applied[1], feasible.applied[1], atol=5e-4)
     assert not np.allclose(applied[0], feasible.applied[0], atol=1e-3)
 
 

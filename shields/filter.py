@@ -116,7 +116,7 @@ class SafetyFilter:
         terms = barrier_terms(x_hat, spec, lay, m.vessel, m.gamma, self.gain, c.sigma)
         h_hat, radius = upper_bound_and_radius(x_hat, m.eps, spec, lay)
         level = reach_level(x_hat, m.eps, m.dt, m.vessel, self.domain)
-        agent_cell = self.bounds.speed_cell(level)
+        agent_cell = self.bounds.speed_cell(level, clamp=True)  # certificate: level <= 1
         cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
         cbf_rhs, h_bar_hat, certified_margin, s, qp_margin = row_margins(
             terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,

@@ -48,7 +48,7 @@ from shields.rd2 import barrier_terms
 
 MAX_PAIR_DISTANCE = 30.0  # m; pairs farther apart are outside D
 #: Upper edges of the nested speed cells, as fractions of the domain's speed bounds.
-SPEED_EDGES = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+SPEED_EDGES = (0.2, 0.3, 0.4, 0.55, 0.75, 1.0)  # one step's reach alone is ~0.16
 #: Probability that a sampled speed component sits at a corner (+- its bound).
 CORNER_FRACTION = 1.0 / 3.0
 
@@ -110,10 +110,12 @@ class LipschitzBounds:
     row_rate: np.ndarray  # (kinds, cells, B): sup |d r / dt| along the motion (sampled data)
     xdot_max: float
 
-    def speed_cell(self, level: np.ndarray) -> np.ndarray:
-        """Index of the smallest speed cell holding ``level``; ``len(speed_edges)`` (all inf)
-        above the last edge."""
-        return np.searchsorted(np.asarray(self.speed_edges), level, side="left")
+    def speed_cell(self, level: np.ndarray, clamp: bool = False) -> np.ndarray:
+        """Index of the smallest speed cell holding ``level``; above the last edge
+        ``len(speed_edges)`` (all inf: outside D), or with ``clamp`` the last cell (the QP's
+        margins stay those of the fastest calibrated cell; nothing is certified there)."""
+        cell = np.searchsorted(np.asarray(self.speed_edges), level, side="left")
+        return np.minimum(cell, len(self.speed_edges) - 1) if clamp else cell
 
     def per_barrier(self, kind: np.ndarray, radius: np.ndarray, cell: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -8,7 +8,15 @@ import pytest
 import marine_env
 from marine_env.safety import BarrierLayout, barrier_upper_bound, barrier_values
 from marine_env.vessel import DEFAULT_VESSEL, derivative
-from shields.lipschitz import SafetyDomain, barrier_radius, calibrate, row_value, sample_domain
+from shields.lipschitz import (
+    SPEED_EDGES,
+    SafetyDomain,
+    barrier_radius,
+    calibrate,
+    reach_level,
+    row_value,
+    sample_domain,
+)
 from shields.rd2 import barrier_terms
 
 GAMMA, GAIN, SIGMA, EPS, DT = 0.5, 2.0, 1e-2, 0.1, 0.05
@@ -94,3 +102,34 @@ def test_outside_the_domain_nothing_is_bounded(setup):
     assert np.all(np.isinf(l_h_bar)) and np.all(np.isinf(l_row)) and np.all(np.isinf(rate))
     layout = BarrierLayout(2)
     assert layout.n_barriers == 7
+
+
+def test_local_rate_bounds_the_row_over_a_held_step_at_the_corners(setup):
+    """Fresh samples with half of the speed components at the corners of each speed cell (where
+    the rates peak), corner inputs, a random current: over a held step of DT the row moves by at
+    most ``M dt`` with ``M`` the table of the cell that ``reach_level`` picks (ratio <= 1)."""
+    spec, domain, bounds = setup
+    rng = np.random.default_rng(2024)  # not the calibration seed
+    worst = 0.0
+    for edge in SPEED_EDGES:
+        states, layout, sampled = sample_domain(spec, domain.scaled(edge), 1500, rng,
+                                                corner_fraction=0.5)
+        tau = DEFAULT_VESSEL.tau_max * rng.choice([-1.0, 1.0], size=(states.shape[0], 2))
+        angle = rng.uniform(-np.pi, np.pi, states.shape[0])
+        current = GAMMA * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        args = (sampled, layout, DEFAULT_VESSEL, GAMMA, GAIN, SIGMA)
+        r0 = row_value(states, tau, *args)
+        x = states.copy()
+        for _ in range(20):
+            x = x + DT / 20 * derivative(x, tau, current, DEFAULT_VESSEL)
+        level = reach_level(states, 0.0, DT, DEFAULT_VESSEL, domain)
+        cell = bounds.speed_cell(level)
+        cell = np.maximum(cell[layout.agent_a], cell[layout.agent_b])
+        _, _, rate = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout), cell)
+        finite = np.isfinite(rate)  # the top cell's corners reach past D: nothing claimed there
+        assert finite.sum() > (300 if edge == SPEED_EDGES[-1] else 1500)
+        change = np.abs(row_value(x, tau, *args) - r0)
+        ratio = change[finite] / (rate[finite] * DT)
+        worst = max(worst, float(ratio.max()))
+    print(f"worst ratio of the row change over a held step to M dt: {worst:.3f}")
+    assert worst <= 1.0, worst

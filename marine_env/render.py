@@ -18,7 +18,8 @@ _GRID_POINTS = 7  # current arrows per side of the arena
 
 
 class Renderer:
-    """Vehicles with headings, view sectors, goals, points of interest, safety circles, current.
+    """Vehicles with headings, view sectors, goals, points of interest with their keep-off discs,
+    safety circles, current.
 
     ``draw(states, t)`` returns the frame (H, W, 3) uint8; ``reset(scenario, current)`` starts a
     new episode (new geometry, no trails). ``human`` shows the frames in a pyplot window.
@@ -64,6 +65,9 @@ class Renderer:
         for i in range(n):
             ax.add_patch(Circle(scenario.goals[i], goal_radius, color=colors[i], alpha=0.4))
             ax.plot(*scenario.poi[i], "s", color=colors[i], ms=6)
+            if scenario.keep_off > 0:  # the keep-off disc h_c <= 0 around the point of interest
+                ax.add_patch(Circle(scenario.poi[i], scenario.keep_off, fill=False, ls=":",
+                                    color=colors[i], lw=1.0))
         grid = np.linspace(-half * 0.9, half * 0.9, _GRID_POINTS)
         gx, gy = np.meshgrid(grid, grid)
         self._grid = np.zeros((gx.size, 6))

@@ -54,8 +54,8 @@ class ShieldConfig:
     - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
       ``"elastic"`` solves it again with a penalized elastic variable on every row, so only the
       rows that must give are relaxed (weights ``elastic_weight``, ``elastic_linear``, times
-      ``elastic_priority`` per barrier kind ``h_ij, h_R, h_phi, h_c``: by default a collision
-      or the keep-off gives last, the view first);
+      ``elastic_priority`` per barrier kind ``h_ij, h_R, h_phi, h_c`` and
+      ``elastic_clf_priority`` for the goal rows, which give first by default);
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
@@ -88,7 +88,8 @@ class ShieldConfig:
     fallback: str = "elastic"
     elastic_weight: float = 1e3
     elastic_linear: float = 1e4
-    elastic_priority: tuple = (100.0, 1.0, 1.0, 100.0)
+    elastic_priority: tuple = (1.0, 1.0, 1.0, 1.0)
+    elastic_clf_priority: float = 0.01
     calibration_samples: int = 8000
     lipschitz_safety: float = 1.5
     seed: int = 0
@@ -103,7 +104,7 @@ class ShieldConfig:
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
                      "sigma", "residual_tol", "elastic_weight", "elastic_linear",
-                     "gain_max_dt"):
+                     "gain_max_dt", "elastic_clf_priority"):
             _positive(name, getattr(self, name))
         _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
         _positive("recovery_gain", self.recovery_gain, allow_zero=True)

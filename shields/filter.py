@@ -70,7 +70,8 @@ class SafetyFilter:
         self.weights = Weights(c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
                                c.cbf_slack_weight, c.cbf_gain, c.nonnegative_gains,
                                c.elastic_weight, c.elastic_linear, c.elastic_priority,
-                               c.gain_max_dt / model.dt, c.recovery_gain)
+                               c.elastic_clf_priority, c.gain_max_dt / model.dt,
+                               c.recovery_gain)
         self._calibrate()
         self.reset()
 

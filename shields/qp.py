@@ -207,6 +207,7 @@ class Weights:
     elastic: float = 1e3  # quadratic weight of an elastic variable
     elastic_linear: float = 1e4  # linear (exact-penalty) weight of an elastic variable
     elastic_priority: tuple = (1.0, 1.0, 1.0, 1.0)  # per barrier kind (marine_env.safety)
+    elastic_clf_priority: float = 1.0  # of the CLF rows
     gain_max: float = np.inf  # delta_k <= gain_max (sampled data: 1/dt, shields.config)
     recovery_gain: float = 0.0  # delta_k >= recovery_gain where h_bar_hat > 0
 
@@ -243,8 +244,8 @@ def _cost_and_bounds(s: QPStructure, w: Weights):
     p_diag[s.clf_slice] = w.clf_slack
     q[s.clf_slice] = w.clf_slack_linear
     p_diag[s.cbf_slice] = w.cbf_slack
-    if s.elastic:  # CLF rows at weight 1, each CBF row at its kind's priority
-        priority = np.concatenate([np.ones(s.n_clf_rows),
+    if s.elastic:  # the CLF rows at their priority, each CBF row at its kind's
+        priority = np.concatenate([np.full(s.n_clf_rows, w.elastic_clf_priority),
                                    np.asarray(w.elastic_priority)[s.layout.kind]])
         p_diag[s.elastic_slice] = w.elastic * priority
         q[s.elastic_slice] = w.elastic_linear * priority

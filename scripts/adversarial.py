@@ -25,9 +25,10 @@ from agents import POLICIES
 from agents.redteam import RedTeamPolicy
 from agents.rollout import monte_carlo
 from shields import Shield
+from shields.config import CLF_ROWS
 
 ALL_POLICIES = {**POLICIES, "redteam": RedTeamPolicy}
-COLUMNS = ("scenario", "policy", "clf", "current", "gamma", "noise", "eps", "episodes",
+COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
            "violating_episodes", "first_violation_by_barrier", "unflagged_violations",
            "worst_true_h", "fallback_rate",
            "brake_steps", "certified_fraction", "reach_rate", "all_reached_episodes",
@@ -49,6 +50,7 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
                                 desc=f"{policy} g={gamma} e={eps}", progress=progress)
     return {"scenario": scenario, "policy": policy, "clf": shield_options.get("clf", True),
+            "clf_row": shield_options.get("clf_row", "default"),
             "current": current,
             "gamma": gamma, "noise": noise, "eps": eps, **summary,
             "per_episode": [r.as_dict() for r in rows]}
@@ -73,6 +75,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         help="QP margins (full: the certified Lipschitz margins)")
     parser.add_argument("--fallback", default="elastic", choices=["elastic", "relaxed", "brake"],
                         help="what an infeasible QP does")
+    parser.add_argument("--clf-row", default=None, choices=list(CLF_ROWS),
+                        help="form of the CLF row (default: ShieldConfig's)")
     parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")
     parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
     parser.add_argument("--n-agents", type=int, default=4, help="agents per scenario")
@@ -84,6 +88,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback}
+    if args.clf_row is not None:
+        options["clf_row"] = args.clf_row
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,
                       options, args.n_agents, args.max_time, not args.no_progress,
                       args.scenario)

@@ -87,10 +87,10 @@ def goal_entries(v, t, goal_level: float, t_bar: float) -> dict:
 def episode_summary(v, t, actions, h_max, goal_level: float, t_bar: float,
                     fallback=None) -> dict:
     """One episode's figures: goal entries (:func:`goal_entries`), whether all agents reached by
-    ``t_bar``, each agent's least and final ``V``, the worst true barrier ``max h`` (``h_max`` (T, N), the env's sub-step maxima;
-    > 0 is a violation), chatter, and (``fallback`` (T, N) bool per agent-step, optional) the
-    fraction of agent-steps with a fallback and the chatter of the agent-steps where neither
-    that step nor the previous one had a fallback."""
+    ``t_bar``, each agent's least and final ``V``, the worst true barrier ``max h`` (``h_max``
+    (T, N), the env's sub-step maxima; > 0 is a violation), chatter, and (``fallback`` (T, N)
+    bool per agent-step, optional) the fraction of agent-steps with a fallback and the chatter
+    of the agent-steps where neither that step nor the previous one had a fallback."""
     goal = goal_entries(v, t, goal_level, t_bar)
     h_max = np.asarray(h_max, dtype=np.float64)
     times = [x for x in goal["entry_time"] if x is not None]

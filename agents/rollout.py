@@ -14,17 +14,10 @@ import numpy as np
 from tqdm import tqdm
 
 from marine_env.safety import VIEW_KINDS
+from shields.metrics import reversal_flags
 
 #: Barrier families reported separately (``info`` keys; ``h_ij`` is the largest pair barrier).
 FAMILIES = ("h_ij_max", *VIEW_KINDS)
-
-
-def reversals(previous: np.ndarray, applied: np.ndarray) -> np.ndarray:
-    """(N,) True where an input channel moved by more than half its range (> 1 in normalized
-    units, the range being [-1, 1]) and changed sign since the previous step: chatter."""
-    jump = np.abs(applied - previous) > 1.0
-    flip = np.sign(applied) * np.sign(previous) < 0
-    return np.any(jump & flip, axis=1)
 
 
 @dataclass
@@ -104,7 +97,7 @@ def run_episode(env, policy, seed: int, max_steps: int | None = None) -> Episode
         if applied:
             applied = np.asarray(applied)
             if previous is not None:
-                stats.chatter_agent_steps += int(reversals(previous, applied).sum())
+                stats.chatter_agent_steps += int(reversal_flags(previous, applied).sum())
             previous = applied
             stats.brake_steps += env.last_report.fallback == "brake"
     times = [t for t in entered.values() if t is not None and t <= t_bar + 1e-9]

@@ -15,7 +15,7 @@ from marine_env.safety import BarrierLayout
 #: Flat scalar keys added to ``info[agent]``.
 FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
              "shield_h_hat_max", "shield_h_bar_hat_max", "shield_V_hat", "shield_fallback",
-             "shield_relaxed_max", "shield_certified")
+             "shield_relaxed_max", "shield_certified", "shield_reversal")
 #: Added to the flat keys with ``timings_in_info``.
 TIMING_KEYS = ("shield_solve_time",)
 
@@ -41,6 +41,7 @@ class StepReport:
     elastic: np.ndarray  # (rows,) elastic amount per QP row: CLF rows first, then CBF rows
     n_clf_rows: int
     certified_barrier: np.ndarray  # (K,) bool
+    reversal: np.ndarray | None = None  # (N,) bool: the applied input reversed (shields.metrics)
     timings: dict = field(default_factory=dict)  # s: rows, solve, certify, solver, filter, info
 
     @property
@@ -87,6 +88,8 @@ class StepReport:
         clf_relaxed = (self.elastic[:self.n_clf_rows].tolist() if self.n_clf_rows
                        else [0.0] * len(agents))
         proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
+        reversal = ([False] * len(agents) if self.reversal is None
+                    else self.reversal.tolist())
         d1, v, v_hat = self.delta_clf.tolist(), self.v.tolist(), self.v_hat.tolist()
         out = {}
         for i, agent in enumerate(agents):
@@ -103,7 +106,7 @@ class StepReport:
                 "h_hat": dict(zip(own, own_h)), "h_bar_hat": dict(zip(own, own_h_bar)),
                 "V": v[i], "V_hat": v_hat[i], "status": self.status, "message": self.message,
                 "fallback": fallback[i], "fallback_stage": self.fallback,
-                "relaxed": own_relaxed, "certified": certified[i],
+                "relaxed": own_relaxed, "certified": certified[i], "reversal": reversal[i],
                 "uncertified": [names[k] for k in idx if not ok[k]],
             }
             out[agent] = {
@@ -117,6 +120,7 @@ class StepReport:
                 "shield_fallback": float(fallback[i]),
                 "shield_relaxed_max": max(own_relaxed.values(), default=0.0),
                 "shield_certified": float(certified[i]),
+                "shield_reversal": float(reversal[i]),
             }
             if timings:
                 shield["solve_time"] = self.solve_time

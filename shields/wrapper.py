@@ -8,12 +8,14 @@ guarantee behind ``certified`` is stated in ``shields.certificate``.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
 from shields.config import ShieldConfig
 from shields.filter import FilterModel, SafetyFilter
+from shields.metrics import reversal_flags
 from shields.report import StepReport
 
 #: What the wrapped env must expose (``marine_env.MarineVehiclesEnv``).
@@ -41,6 +43,7 @@ class Shield(BaseParallelWrapper):
         self._base = base
         self.core = SafetyFilter(FilterModel.from_env(base), self.config)
         self.last_report: StepReport | None = None
+        self._previous_applied: np.ndarray | None = None
 
     @property
     def structure(self):
@@ -58,6 +61,7 @@ class Shield(BaseParallelWrapper):
         result = self.env.reset(seed=seed, options=options)
         self.core.set_model(FilterModel.from_env(self._base))  # the scenario may be new
         self.last_report = None
+        self._previous_applied = None
         return result
 
     def rows(self, x_hat: np.ndarray):
@@ -75,6 +79,10 @@ class Shield(BaseParallelWrapper):
         proposal, _ = self._base.validate_actions(actions)  # clear errors, env untouched
         agents = list(self._base.agents)
         applied, report = self.filter(proposal)
+        if self._previous_applied is not None:  # chatter, per agent-step
+            report = replace(report, reversal=reversal_flags(self._previous_applied, applied))
+            self.last_report = report
+        self._previous_applied = applied
         observations, rewards, terminations, truncations, infos = self.env.step(
             {a: applied[i] for i, a in enumerate(agents)})
         start = time.perf_counter()

@@ -173,3 +173,22 @@ def test_numpy_integers_are_accepted_and_a_wrong_config_type_is_rejected():
     assert config.seed == 3 and isinstance(config.calibration_samples, int)
     with pytest.raises(TypeError, match="ShieldConfig"):
         Shield(marine_env.parallel_env(), config="x")
+
+
+def test_info_flags_each_reversal_of_the_applied_input():
+    """A proposal that flips between full ahead and full astern (far from any barrier, pure
+    filter) passes unchanged, so every step after the first is a reversal; a constant one
+    never is."""
+    env = Shield(marine_env.parallel_env(max_time=3.0), clf=False)
+    env.reset(seed=0)
+    flags = []
+    for k in range(12):
+        sign = 1.0 if k % 2 == 0 else -1.0
+        _, _, _, _, infos = env.step({a: np.array([0.6 * sign, 0.0]) for a in env.agents})
+        flags.append(infos["vessel_0"]["shield"]["reversal"])
+        assert infos["vessel_0"]["shield_reversal"] == float(flags[-1])
+    assert flags == [False] + [True] * 11
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, _, _, infos = env.step({a: np.array([0.6, 0.0]) for a in env.agents})
+        assert not infos["vessel_0"]["shield"]["reversal"]

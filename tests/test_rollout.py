@@ -7,17 +7,8 @@ import numpy as np
 import marine_env
 from agents import NominalPolicy, RandomPolicy
 from agents.redteam import RedTeamPolicy
-from agents.rollout import monte_carlo, reversals, run_episode
+from agents.rollout import monte_carlo, run_episode
 from shields import Shield
-
-
-def test_reversals_on_constructed_sequences():
-    previous = np.array([[1.0, 0.0], [0.6, 0.0], [0.2, 0.2], [-0.9, 0.5]])
-    applied = np.array([[-1.0, 0.0], [-0.3, 0.0], [-0.9, 0.2], [-0.9, -0.6]])
-    # a full flip; a sign change by 0.9 (not over half the range); a flip by 1.1; a flip of
-    # the yaw channel by 1.1
-    np.testing.assert_array_equal(reversals(previous, applied), [True, False, True, True])
-    assert not reversals(np.array([[0.9, 0.9]]), np.array([[-0.05, 0.9]])).any()  # jump < 1
 
 
 def test_run_episode_counts_violations_on_the_true_state():

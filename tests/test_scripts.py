@@ -32,7 +32,8 @@ def test_dt_sweep_and_adversarial_smoke(tmp_path):
     assert [c["eps"] for c in cells] == [0.0, 0.1]
     assert all(c["unflagged_violations"] == 0 and c["episodes"] == 2 for c in cells)
     assert (tmp_path / "adv" / "adversarial.json").exists()
-    assert (tmp_path / "adv" / "adversarial.csv").read_text().startswith("scenario,policy,clf,clf_row,")
+    header = (tmp_path / "adv" / "adversarial.csv").read_text().splitlines()[0]
+    assert header.startswith("scenario,policy,clf,clf_row,")
 
 
 def test_benchmarks_quick(tmp_path):

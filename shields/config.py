@@ -59,11 +59,16 @@ class ShieldConfig:
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
-    - ``clf_row`` (``shields.clf``): ``"sampled"`` (default) asks eq. C2's decrease of ``V`` over
+    - ``clf_row`` (``shields.clf``): ``"paper"`` (default): the paper's continuous-time row,
+      linear in ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq.
+      C2's decrease of ``V`` over
       ``clf_horizon`` seconds with the input held, to second order in every term with ``tau``
       (``None``: the env's ``dt``, the held step itself); ``clf_grid`` tangent points per input
-      channel (plus the deadbeat one) carry its quadratic term into the QP. ``"paper"``: the
-      paper's continuous-time row, linear in ``tau``, which limit-cycles under a current.
+      channel (plus the deadbeat one) carry its quadratic term into the QP. It ends the cycle,
+      but its deadbeat turns spin vessels up to yaw rates the view rows cannot stop within the
+      cone (input bounds), so under estimation error it loses the view far more often
+      (adversarial Monte-Carlo, gamma = eps = 0.5: 28/50 violating episodes against 3/50):
+      opt-in until the view barrier accounts for the yaw authority.
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -94,7 +99,7 @@ class ShieldConfig:
     lipschitz_safety: float = 1.5
     seed: int = 0
     timings_in_info: bool = False
-    clf_row: str = "sampled"
+    clf_row: str = "paper"
     clf_horizon: float | None = 4.0
     clf_grid: int = 5
 

@@ -35,7 +35,9 @@ from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
 import numpy as np
+from numba import njit
 
+from marine_env.physics import derivative_kernel, pack_vessel
 from marine_env.safety import (
     KIND_NAMES,
     N_KINDS,
@@ -43,7 +45,7 @@ from marine_env.safety import (
     SafetySpec,
     upper_bound_and_radius,
 )
-from marine_env.vessel import VesselParams, derivative, drift
+from marine_env.vessel import VesselParams, derivative
 from shields.rd2 import barrier_terms
 
 MAX_PAIR_DISTANCE = 30.0  # m; pairs farther apart are outside D
@@ -88,12 +90,27 @@ def reach_level(states: np.ndarray, eps: float, dt: float, vessel: VesselParams,
     """Per agent, the largest speed level (fraction of D's speed bounds) that the true state can
     reach within the step: ``max_c (|nu_c| + eps + dt a_c) / nu_c,max``, with ``a_c`` the drift's
     ``|nu_c_dot|`` at ``states`` plus the input's reach, times ``safety`` (N,)."""
-    f = drift(states, vessel)
-    accel = np.abs(f[:, 3:6])
-    accel[:, 0] += vessel.tau_max[0] / vessel.m11
-    accel[:, 2] += vessel.tau_max[1] / vessel.m33
-    reach = np.abs(states[:, 3:6]) + eps + safety * dt * accel
-    return (reach / domain.speed_bounds).max(axis=1)
+    return _reach_kernel(np.ascontiguousarray(states, dtype=np.float64), float(eps), float(dt),
+                         pack_vessel(vessel), vessel.tau_max, domain.speed_bounds, float(safety))
+
+
+@njit(cache=True)
+def _reach_kernel(states, eps, dt, vp, tau_max, bounds, safety):
+    n = states.shape[0]
+    f = np.empty((n, 6))
+    derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)  # drift f(X)
+    out = np.empty(n)
+    for i in range(n):
+        level = 0.0
+        for c in range(3):
+            accel = abs(f[i, 3 + c])
+            if c == 0:
+                accel += tau_max[0] / vp[0]  # tau_u / m11
+            elif c == 2:
+                accel += tau_max[1] / vp[2]  # tau_r / m33
+            level = max(level, (abs(states[i, 3 + c]) + eps + safety * dt * accel) / bounds[c])
+        out[i] = level
+    return out
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,8 @@ class ShieldConfig:
     - ``sampled_data``: add the margin for holding the control over ``dt``.
     - ``h_bar_gain``: ``k`` in ``h_bar = L_f h + ... + k h`` (default: the scenario's).
     - ``sigma``: smoothing of ``|dh/dp|`` in ``h_bar``.
-    - ``solver``: an installed qpsolvers solver name (``piqp`` by default; checked at
+    - ``solver``: ``"auto"`` (default: daqp on small QPs, piqp on large ones,
+      ``shields.solver.resolve_solver``) or an installed qpsolvers solver name (checked at
       construction); ``residual_tol`` bounds the accepted constraint residual of its answer
       (checked on every solve).
     - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
@@ -88,7 +89,7 @@ class ShieldConfig:
     sampled_data: bool = True
     h_bar_gain: float | None = None
     sigma: float = 1e-2
-    solver: str = "piqp"
+    solver: str = "auto"
     residual_tol: float = 1e-6
     fallback: str = "elastic"
     elastic_weight: float = 1e3
@@ -135,9 +136,10 @@ class ShieldConfig:
         if self.fallback not in FALLBACKS:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")
-        if not isinstance(self.solver, str) or self.solver not in qpsolvers.available_solvers:
-            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected one of the "
-                             f"installed solvers {sorted(qpsolvers.available_solvers)}")
+        if not isinstance(self.solver, str) or (
+                self.solver != "auto" and self.solver not in qpsolvers.available_solvers):
+            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected 'auto' or one of "
+                             f"the installed solvers {sorted(qpsolvers.available_solvers)}")
         for name, low in (("calibration_samples", 100), ("seed", 0)):
             value = getattr(self, name)
             if not _is_int(value) or value < low:

@@ -24,7 +24,7 @@ from shields.margins import row_margins
 from shields.qp import QPStructure, Rows, Weights, assemble, unpack
 from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
 from shields.report import StepReport
-from shields.solver import PiqpSession, SolveResult, solve
+from shields.solver import PiqpSession, SolveResult, resolve_solver, solve
 
 
 @dataclass(frozen=True)
@@ -141,7 +141,8 @@ class SafetyFilter:
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
-        return solve(problem, self.config.solver, self.config.residual_tol,
+        solver = resolve_solver(self.config.solver, structure.n_vars)
+        return solve(problem, solver, self.config.residual_tol,
                      self._sessions[structure]), assembly
 
     def filter(self, x_hat: np.ndarray, proposal: np.ndarray) -> tuple[np.ndarray, StepReport]:

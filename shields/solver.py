@@ -79,16 +79,55 @@ class PiqpSession:
         self._solver = None
 
 
+#: ``solver="auto"`` takes daqp (dense, dual active set) up to this many QP variables and piqp
+#: (sparse interior point) above: measured by ``scripts.bench_shield`` (daqp wins on the small
+#: joint QPs of a few agents, and loses by orders of magnitude on large ones).
+#: Filter medians at N = 2/4/6/8 agents: daqp 114/136/206/355 us, piqp 149/194/277/352 us.
+DAQP_MAX_VARS = 60
+
+
+def resolve_solver(name: str, n_vars: int) -> str:
+    """The solver ``name`` stands for on a QP of ``n_vars`` variables (``auto``: by size)."""
+    if name != "auto":
+        return name
+    return "daqp" if n_vars <= DAQP_MAX_VARS and "daqp" in qpsolvers.available_solvers \
+        else "piqp"
+
+
+def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:
+    """daqp through its own API on the dense QP: the variable bounds as its simple bounds, the
+    rows below them."""
+    import daqp
+
+    n = problem.structure.n_vars
+    g = problem.g_dense()
+    upper = np.concatenate([problem.ub, problem.h])
+    lower = np.concatenate([problem.lb, np.full(len(problem.h), -np.inf)])
+    upper, lower = np.minimum(upper, 1e30), np.maximum(lower, -1e30)  # daqp: finite bounds
+    x, _, exitflag, info = daqp.solve(np.diag(problem.p_diag), problem.q, g, upper, lower,
+                                      np.zeros(n + len(problem.h), dtype=np.int32))
+    found = exitflag == 1
+    return (np.asarray(x, dtype=float).copy() if found else None), float(
+        info.get("solve_time", np.nan) if isinstance(info, dict) else np.nan)
+
+
 def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
           session: PiqpSession | None = None) -> SolveResult:
     """Solve ``problem``; never raises for numerical trouble, reports it in ``status``.
 
-    ``solver="piqp"`` with a ``session`` calls piqp's own API; every other name (or no
-    session) goes through qpsolvers."""
+    ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own; every
+    other name (or piqp without a session) goes through qpsolvers."""
     start = time.perf_counter()
     if not _all_finite(problem.p_diag, problem.q, problem.g_values, problem.h):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
+    if solver == "daqp":
+        try:
+            x, solver_time = daqp_direct(problem)
+        except Exception as err:  # noqa: BLE001
+            return SolveResult("solver_error", None, np.inf, time.perf_counter() - start,
+                               np.nan, f"{type(err).__name__}: {err}")
+        return _checked(problem, x, solver_time, start, residual_tol)
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
     if solver == "piqp" and session is not None:
         try:

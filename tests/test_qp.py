@@ -122,7 +122,7 @@ def test_residual_check_rejects_a_loose_solver_answer(monkeypatch):
         return x + 0.5, run_time  # off by 0.5, like OSQP at default tolerance here
 
     monkeypatch.setattr(PiqpSession, "__call__", sloppy)
-    env = Shield(marine_env.parallel_env(), fallback="brake")
+    env = Shield(marine_env.parallel_env(), fallback="brake", solver="piqp")
     env.reset(seed=0)
     _, report = env.filter(np.ones((4, 2)))
     assert report.status == "residual" and report.fallback == "brake"
@@ -135,11 +135,33 @@ def test_solver_exception_is_reported(monkeypatch):
         raise RuntimeError("solver crashed")
 
     monkeypatch.setattr(PiqpSession, "__call__", broken)
-    env = Shield(marine_env.parallel_env(), fallback="brake")
+    env = Shield(marine_env.parallel_env(), fallback="brake", solver="piqp")
     env.reset(seed=0)
     _, report = env.filter(np.zeros((4, 2)))
     assert report.status == "solver_error" and report.fallback == "brake"
     assert "solver crashed" in report.message
+
+
+def test_auto_solver_takes_daqp_on_small_qps_and_piqp_on_large_ones():
+    from shields.solver import resolve_solver
+
+    small = Shield(marine_env.parallel_env(n_agents=4))
+    large = Shield(marine_env.parallel_env(scenario="random", n_agents=16))
+    assert resolve_solver(small.config.solver, small.structure.n_vars) == "daqp"
+    assert resolve_solver(large.config.solver, large.structure.n_vars) == "piqp"
+    assert resolve_solver("osqp", 10) == "osqp"
+
+
+def test_direct_daqp_matches_piqp():
+    proposal = np.random.default_rng(4).uniform(-1, 1, (4, 2))
+    applied = {}
+    for name in ("daqp", "piqp"):
+        env = Shield(marine_env.parallel_env(eps=0.2, noise="uniform", gamma=0.2,
+                                             current="constant"), solver=name)
+        env.reset(seed=0)
+        applied[name], report = env.filter(proposal)
+        assert report.status == "solved", report.message
+    np.testing.assert_allclose(applied["daqp"], applied["piqp"], atol=1e-4)
 
 
 def test_unknown_solver_is_rejected_at_construction_with_the_installed_ones():

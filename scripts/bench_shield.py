@@ -8,7 +8,7 @@ warm-up):
 - ``shield``: ``Shield(parallel_env(...))`` stepped with the policy's proposals; per step the
   wall time of ``env.step``, the filter's ``report.solve_time`` and its split
   ``report.timings`` (rows, assembly, solve = piqp session call + residual check, certify,
-  solver = piqp's own run time, info = the info dicts).
+  solver = the QP solver's own run time (daqp at small N under solver='auto', piqp above), info = the info dicts).
 - ``plain``: ``parallel_env(...)`` stepped with the same kind of proposals.
 - ``cvxpy``: the same QP as one ``cvxpy.Problem`` with ``Parameter``s (:class:`CvxpyCase`),
   solved by ``cp.PIQP`` with the shield's piqp settings, on QPs the shield met (rows recomputed
@@ -16,7 +16,7 @@ warm-up):
   compared with the shield's.
 
 Targets (medians): at N = 4, filter <= 200 us, shielded step <= 3x the unshielded step, cvxpy /
-filter >= 20, filter / piqp's own time <= 3; at N = 64, shielded step <= 25 ms.
+filter >= 20, filter / the solver's own time <= 3; at N = 64, shielded step <= 25 ms.
 
 Usage::
 
@@ -113,7 +113,7 @@ class CvxpyCase(timing.Case):
         min 1/2 w_a |a - a_prop|^2 + sum (1/2 w_1 d1^2 + q d1) + sum 1/2 w_k dk^2
         s.t. sum_c clf_lg[i, c] a[i, c] - V_hat[i] d1[i] <= clf_rhs[i]          (per agent)
              cbf_lg[k] . (a[agent_a[k]], a[agent_b[k]]) + h_bar_hat[k] dk[k] <= cbf_rhs[k]
-             -1 <= a <= 1, dk >= 0 (if ShieldConfig.nonnegative_gains)
+             -1 <= a <= 1, dk_lb <= dk <= 1/dt (dk_lb: shields.qp's bounds)
     """
 
     def __init__(self, shield_case: StepCase, steps: int, warmup: int) -> None:
@@ -141,7 +141,7 @@ class CvxpyCase(timing.Case):
         self.par = p = {name: cp.Parameter(shape, name=name) for name, shape in (
             ("a_prop", (n, 2)), ("clf_lg", (n, 2)), ("v_hat", n), ("clf_rhs", n),
             ("cbf_lg_a", (k, 2)), ("cbf_lg_b", (len(pairs), 2)), ("h_bar_hat", k),
-            ("cbf_rhs", k))}
+            ("cbf_rhs", k), ("dk_lb", k))}
         cost = (0.5 * c.action_weight * cp.sum_squares(a - p["a_prop"])
                 + 0.5 * c.clf_slack_weight * cp.sum_squares(d1) + c.clf_slack_linear * cp.sum(d1)
                 + 0.5 * c.cbf_slack_weight * cp.sum_squares(dk))
@@ -149,7 +149,8 @@ class CvxpyCase(timing.Case):
         cbf = (cp.sum(cp.multiply(p["cbf_lg_a"], a[lay.agent_a]), axis=1)
                + to_rows @ cp.sum(cp.multiply(p["cbf_lg_b"], a[lay.agent_b[pairs]]), axis=1)
                + cp.multiply(p["h_bar_hat"], dk))
-        bounds = [a <= 1.0, a >= -1.0] + ([dk >= 0.0] if c.nonnegative_gains else [])
+        gain_max = shield.core.weights.gain_max  # 0 <= dk <= 1/dt; dk >= recovery outside
+        bounds = [a <= 1.0, a >= -1.0, dk <= gain_max, dk >= p["dk_lb"]]
         self.problem = cp.Problem(cp.Minimize(cost),
                                   [clf <= p["clf_rhs"], cbf <= p["cbf_rhs"], *bounds])
         if not self.problem.is_dpp():
@@ -172,6 +173,7 @@ class CvxpyCase(timing.Case):
             values = {"a_prop": proposal, "clf_lg": rows.clf_lg * tau_max, "v_hat": rows.v_hat,
                       "clf_rhs": rows.clf_rhs, "cbf_lg_a": cbf_lg[:, :2],
                       "cbf_lg_b": cbf_lg[self.pairs, 2:], "h_bar_hat": rows.h_bar_hat,
+                      "dk_lb": self.gain_lower_bound(rows.h_bar_hat),
                       "cbf_rhs": rows.cbf_rhs}
             t0 = clock()
             for name, value in values.items():
@@ -191,6 +193,12 @@ class CvxpyCase(timing.Case):
         if timed:
             for name, values in rec.items():
                 self.add(name, values)
+
+    def gain_lower_bound(self, h_bar_hat: np.ndarray) -> np.ndarray:
+        """``delta_k``'s lower bound as ``shields.qp.assemble`` sets it."""
+        c, w = self.shield_case.env.config, self.shield_case.env.core.weights
+        base = 0.0 if c.nonnegative_gains else -1e9
+        return np.where(h_bar_hat > 0.0, max(w.recovery_gain, base), base)
 
     def compare(self, problem, z: np.ndarray, z_shield: np.ndarray) -> None:
         na = 2 * self.n  # the shield clips its actions into the box, so compare clipped
@@ -221,7 +229,7 @@ def table(results: dict) -> str:
             ("plain", "plain", "step_us"), ("p99", "plain", "step_us"),
             ("filter", "shield", "filter_us"), ("p99", "shield", "filter_us"),
             *((name, "shield", f"{k}_us") for name, k in zip(
-                ("rows", "assem", "solve", "cert", "piqp", "info"), SPLIT_KEYS)),
+                ("rows", "assem", "solve", "cert", "solver", "info"), SPLIT_KEYS)),
             ("cvxpy", "cvxpy", "total_us"), ("p99", "cvxpy", "total_us"))
     head = (f"{'N':>3} {'steps':>5} " + " ".join(f"{c[0]:>7}" for c in cols)
             + f" {'(n)':>4} {'|da|':>6} {'sh/pl':>5} {'cv/fi':>5} {'fi/sv':>5}")
@@ -291,7 +299,7 @@ def targets(results: dict) -> dict:
                                               ratios.get("shield_over_plain_step"), 3.0, "max"),
         "n4_cvxpy_over_shield_filter": t("N=4 cvxpy (update+solve) / shield filter",
                                          ratios.get("cvxpy_over_filter"), 20.0, "min"),
-        "n4_shield_filter_over_solver": t("N=4 shield filter / piqp's own time",
+        "n4_shield_filter_over_solver": t("N=4 shield filter / the solver's own time",
                                           ratios.get("filter_over_piqp"), 3.0, "max"),
         "n64_shielded_step_median_ms": t("N=64 shielded step median", timing.ratio(
             med(r64.get("shield"), "step_us"), 1e3), 25.0, "max", "ms")}

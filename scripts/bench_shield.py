@@ -7,8 +7,9 @@ warm-up):
 
 - ``shield``: ``Shield(parallel_env(...))`` stepped with the policy's proposals; per step the
   wall time of ``env.step``, the filter's ``report.solve_time`` and its split
-  ``report.timings`` (rows, assembly, solve = piqp session call + residual check, certify,
-  solver = the QP solver's own run time (daqp at small N under solver='auto', piqp above), info = the info dicts).
+  ``report.timings`` (rows, assembly, solve = solver call + residual check, certify, solver =
+  the QP solver's own run time (daqp at small N under solver='auto', piqp above), info = the
+  info dicts).
 - ``plain``: ``parallel_env(...)`` stepped with the same kind of proposals.
 - ``cvxpy``: the same QP as one ``cvxpy.Problem`` with ``Parameter``s (:class:`CvxpyCase`),
   solved by ``cp.PIQP`` with the shield's piqp settings, on QPs the shield met (rows recomputed

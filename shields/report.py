@@ -60,15 +60,11 @@ class StepReport:
         return self.elastic[self.n_clf_rows:]
 
     def fallback_agents(self, layout: BarrierLayout) -> np.ndarray:
-        """(N,) True for agents that braked or one of whose rows was relaxed."""
-        if self.fallback == "brake":
+        """(N,) True for agents that braked or one of whose safety (CBF) rows was relaxed; a
+        relaxed goal (CLF) row is reported under ``relaxed["clf"]`` but is no safety fallback."""
+        if self.fallback in ("brake", "relaxed"):  # braking, or every row without its margins
             return np.ones(layout.n_agents, dtype=bool)
-        if self.fallback == "relaxed":  # every row lost its margins
-            return np.ones(layout.n_agents, dtype=bool)
-        hit = self.relaxed_cbf[layout.own_barriers].max(axis=1) > 0.0
-        if self.n_clf_rows:
-            hit |= self.elastic[:self.n_clf_rows] > 0.0
-        return hit
+        return self.relaxed_cbf[layout.own_barriers].max(axis=1) > 0.0
 
     def certified_agents(self, layout: BarrierLayout) -> np.ndarray:
         """Agents all of whose barriers are certified, (N,) bool."""

@@ -141,9 +141,14 @@ class SafetyFilter:
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
-        solver = resolve_solver(self.config.solver, structure.n_vars)
-        return solve(problem, solver, self.config.residual_tol,
-                     self._sessions[structure]), assembly
+        solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0)
+        result = solve(problem, solver, self.config.residual_tol, self._sessions[structure])
+        if not result.ok and result.status != "nan_input" and solver != "piqp" \
+                and self.config.solver == "auto":  # the size heuristic's pick failed: piqp
+            second = solve(problem, "piqp", self.config.residual_tol, self._sessions[structure])
+            result = replace(second, solver_time=second.solver_time + result.solver_time,
+                             message=f"{solver}: {result.status}; piqp: {second.message}")
+        return result, assembly
 
     def filter(self, x_hat: np.ndarray, proposal: np.ndarray) -> tuple[np.ndarray, StepReport]:
         """Applied normalized joint action (N, 2) for a proposed one, and the step's report."""

@@ -150,6 +150,19 @@ def test_auto_solver_takes_daqp_on_small_qps_and_piqp_on_large_ones():
     assert resolve_solver(small.config.solver, small.structure.n_vars) == "daqp"
     assert resolve_solver(large.config.solver, large.structure.n_vars) == "piqp"
     assert resolve_solver("osqp", 10) == "osqp"
+    assert resolve_solver("auto", 30, cuts=True) == "piqp"  # the sampled CLF row's epigraph
+
+
+def test_sampled_clf_row_paper_case_needs_no_fallback():
+    """The paper case, nominal, with the sampled CLF row under solver="auto": every step is
+    solved without fallback (daqp failed here on ill-conditioned epigraph QPs)."""
+    env = Shield(marine_env.parallel_env(max_time=28.0), clf_row="sampled")
+    observations, _ = env.reset(seed=0)
+    stages = set()
+    while env.agents:
+        observations, *_ = env.step({a: np.zeros(2) for a in env.agents})
+        stages.add(env.last_report.fallback)
+    assert stages <= {"none", "elastic"} and "brake" not in stages
 
 
 def test_direct_daqp_matches_piqp():

@@ -5,4 +5,14 @@ from agents.simple import NominalPolicy, RandomPolicy, ZeroPolicy
 
 POLICIES = {"zero": ZeroPolicy, "nominal": NominalPolicy, "random": RandomPolicy}
 
-__all__ = ["POLICIES", "NominalPolicy", "Policy", "RandomPolicy", "ZeroPolicy"]
+
+
+def load_policy(path, **kwargs):
+    """A trained policy saved by :mod:`agents.training` (``agents.sb3.load_policy``; needs the
+    ``rl`` extra), e.g. the shipped ``agents/pretrained/ppo_shielded.zip``."""
+    from agents.sb3 import load_policy as load
+
+    return load(path, **kwargs)
+
+
+__all__ = ["POLICIES", "NominalPolicy", "Policy", "RandomPolicy", "ZeroPolicy", "load_policy"]

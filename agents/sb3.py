@@ -1,12 +1,11 @@
 """Stable-Baselines3 glue: one shared policy over all agents of a marine_env parallel env.
 
-* :func:`make_vec_env` / :class:`MarineVecEnv` — an SB3 ``VecEnv`` view of one PettingZoo
+* :func:`make_vec_env` — the SB3 ``VecEnv`` view (:mod:`agents.vec_env`) of one PettingZoo
   parallel env (optionally wrapped in :class:`shields.Shield`): entry ``i`` of the vector env is
-  agent ``i`` (parameter sharing). All agents end together (marine_env truncates them all at
-  ``max_time``); the env is then reset at once, the last observation of each agent under
-  ``info["terminal_observation"]``, as SB3 expects of a VecEnv that auto-resets.
+  agent ``i`` (parameter sharing); the training route is :mod:`agents.training`.
 * :class:`SB3Policy` — ``predict(observations, env) -> {agent: action}`` of a trained model
-  (deterministic), for the benchmarks and the shield.
+  (deterministic), called every env step, acting as it was trained (decision interval,
+  normalization, residual).
 * :func:`save_model`, :func:`load_model`, :func:`load_policy` — a model zip plus a JSON sidecar
   with the algorithm and the training setup.
 
@@ -19,9 +18,7 @@ error that says how to install them::
 from __future__ import annotations
 
 import json
-from functools import cache
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -43,121 +40,11 @@ def _algorithms() -> dict:
     return {"PPO": sb3.PPO, "A2C": sb3.A2C, "SAC": sb3.SAC, "TD3": sb3.TD3, "DDPG": sb3.DDPG}
 
 
-# -- the VecEnv adapter ---------------------------------------------------------------------
-@cache
-def _vec_env_class():
-    require_sb3()
-    from stable_baselines3.common.vec_env import VecEnv
-
-    class _MarineVecEnv(VecEnv):
-        """SB3 ``VecEnv`` over the agents of one PettingZoo parallel env (parameter sharing).
-
-        ``num_envs`` is the number of agents; observations ``(N, obs)`` float32, rewards ``(N,)``
-        float32, dones ``(N,)`` bool, one info dict per agent (the env's, plus
-        ``terminal_observation`` and ``TimeLimit.truncated`` at episode end). ``seed(s)`` seeds
-        the next reset only; later resets go on drawing from the env's own seeded generator,
-        so a random scenario is a fresh draw every episode and the whole run is reproducible.
-        """
-
-        def __init__(self, env) -> None:
-            self.env = env
-            agents = list(env.possible_agents)
-            if not agents:
-                raise ValueError("MarineVecEnv: the env has no possible agents")
-            space, act = env.observation_space(agents[0]), env.action_space(agents[0])
-            for agent in agents[1:]:
-                if env.observation_space(agent) != space or env.action_space(agent) != act:
-                    raise ValueError("MarineVecEnv shares one policy over all agents: every "
-                                     f"agent needs the same spaces ({agent} differs)")
-            self.agents = agents
-            self._actions: np.ndarray | None = None
-            self._seed: int | None = None
-            self.render_mode = getattr(env, "render_mode", None)
-            super().__init__(len(agents), space, act)
-
-        # -- core API --------------------------------------------------------------------
-        def seed(self, seed: int | None = None):
-            self._seed = None if seed is None else int(seed)
-            return [self._seed] * self.num_envs
-
-        def reset(self) -> np.ndarray:
-            options = self._options[0] or None
-            observations, infos = self.env.reset(seed=self._seed, options=options)
-            self._seed = None
-            self._reset_seeds()
-            self._reset_options()
-            self.reset_infos = [dict(infos.get(a, {})) for a in self.agents]
-            return self._stack(observations)
-
-        def step_async(self, actions: np.ndarray) -> None:
-            self._actions = np.asarray(actions)
-
-        def step_wait(self):
-            actions = self._actions
-            if actions is None:
-                raise RuntimeError("step_wait() without step_async()")
-            self._actions = None
-            if actions.shape[0] != self.num_envs:
-                raise ValueError(f"MarineVecEnv: {actions.shape[0]} actions for "
-                                 f"{self.num_envs} agents")
-            joint = {a: actions[i] for i, a in enumerate(self.agents)}
-            observations, rewards, terminations, truncations, infos = self.env.step(joint)
-            obs = self._stack(observations)
-            reward = np.array([rewards[a] for a in self.agents], dtype=np.float32)
-            term = np.array([bool(terminations[a]) for a in self.agents])
-            trunc = np.array([bool(truncations[a]) for a in self.agents])
-            dones = term | trunc
-            info_list = [dict(infos.get(a, {})) for a in self.agents]
-            if dones.any():
-                if not dones.all():
-                    raise NotImplementedError(
-                        "MarineVecEnv: some agents ended and others did not; parameter sharing "
-                        "over a fixed set of agents needs them to end together")
-                for i, info in enumerate(info_list):
-                    info["terminal_observation"] = obs[i]
-                    info["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
-                obs = self.reset()
-            return obs, reward, dones, info_list
-
-        def _stack(self, observations: dict) -> np.ndarray:
-            return np.stack([np.asarray(observations[a], dtype=self.observation_space.dtype)
-                             for a in self.agents])
-
-        def close(self) -> None:
-            self.env.close()
-
-        # -- attribute access (one env behind every entry) -------------------------------
-        def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-            value = getattr(self.env, attr_name)
-            return [value for _ in self._get_indices(indices)]
-
-        def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-            setattr(self.env, attr_name, value)
-
-        def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
-            result = getattr(self.env, method_name)(*method_args, **method_kwargs)
-            return [result for _ in self._get_indices(indices)]
-
-        def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-            wrapped, env = False, self.env
-            while env is not None:
-                if isinstance(env, wrapper_class):
-                    wrapped = True
-                    break
-                env = getattr(env, "env", None)
-            return [wrapped for _ in self._get_indices(indices)]
-
-        def get_images(self):
-            frame = self.env.render() if self.render_mode == "rgb_array" else None
-            return [frame for _ in range(self.num_envs)]
-
-    _MarineVecEnv.__name__ = _MarineVecEnv.__qualname__ = "MarineVecEnv"
-    return _MarineVecEnv
-
-
 def __getattr__(name: str):
     if name == "MarineVecEnv":  # built on first use: SB3 is an optional dependency
-        return _vec_env_class()
+        from agents.vec_env import vec_env_class
+
+        return vec_env_class()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -176,37 +63,55 @@ def make_env(n_agents: int = 4, scenario: str = "random", shield: bool = False,
 
 
 def make_vec_env(env=None, *, seed: int | None = None, monitor: bool = True,
-                 info_keywords: tuple[str, ...] = (), **make_env_kwargs):
-    """The SB3 VecEnv of ``env`` (built by :func:`make_env` from ``make_env_kwargs`` if None),
-    seeded for its first reset, inside SB3's ``VecMonitor`` when ``monitor`` (episode returns
-    per agent, as ``info["episode"]``, for SB3's ``rollout/ep_rew_mean``)."""
+                 info_keywords: tuple[str, ...] = (), decision_interval: int = 1,
+                 residual_scale: float | None = None, features=(), **make_env_kwargs):
+    """The SB3 VecEnv (:class:`agents.vec_env.MarineVecEnv`) of ``env`` (built by
+    :func:`make_env` from ``make_env_kwargs`` if None), seeded for its first reset, inside SB3's
+    ``VecMonitor`` when ``monitor`` (episode returns per agent, as ``info["episode"]``, for
+    SB3's ``rollout/ep_rew_mean``). The training route is :mod:`agents.training`."""
     require_sb3()
     from stable_baselines3.common.vec_env import VecMonitor
+
+    from agents.vec_env import vec_env_class
 
     if env is None:
         env = make_env(**make_env_kwargs)
     elif make_env_kwargs:
         raise TypeError("make_vec_env: pass either env or make_env keyword arguments")
-    venv = _vec_env_class()(env)
+    venv = vec_env_class()(env, decision_interval, residual_scale, features)
     venv.seed(seed)
     return VecMonitor(venv, info_keywords=tuple(info_keywords)) if monitor else venv
 
 
 # -- the policy -----------------------------------------------------------------------------
 class SB3Policy:
-    """A trained SB3 model as ``predict(observations, env) -> {agent: action}``: one shared
-    network applied to every agent's observation, deterministic, actions clipped to the box.
+    """A trained SB3 model as ``predict(observations, env) -> {agent: action}``, called every
+    env step: one shared network applied to every agent's observation, deterministic.
 
-    ``obs_normalization`` (``{"mean", "var", "clip", "epsilon"}``, as :func:`save_model` stores
-    from a ``VecNormalize`` the model was trained under) is applied to the observations first,
-    exactly as ``VecNormalize`` does: ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``.
+    It acts as it was trained (:class:`agents.vec_env.MarineVecEnv`): ``features`` appended
+    (they need ``env``), ``obs_normalization`` (``{"mean", "var", "clip", "epsilon"}`` of the
+    ``VecNormalize`` it was trained under) applied as ``VecNormalize`` does,
+    ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``, a new decision every
+    ``decision_interval`` calls (held in between; the count restarts when ``env`` is at time 0),
+    and with ``residual_scale`` the proposal ``clip(nominal + scale * a, -1, 1)``.
     """
 
-    def __init__(self, model, deterministic: bool = True,
-                 obs_normalization: dict | None = None) -> None:
+    def __init__(self, model, deterministic: bool = True, obs_normalization: dict | None = None,
+                 decision_interval: int = 1, residual_scale: float | None = None,
+                 features=()) -> None:
+        from agents.simple import NominalPolicy
+        from agents.vec_env import _check_features
+
+        if isinstance(decision_interval, bool) or int(decision_interval) != decision_interval \
+                or decision_interval < 1:
+            raise ValueError(f"decision_interval={decision_interval!r}: expected an integer >= 1")
         self.model = model
         self.deterministic = deterministic
         self.obs_normalization = obs_normalization
+        self.decision_interval = int(decision_interval)
+        self.residual_scale = residual_scale
+        self.features = _check_features(features)
+        self.nominal = NominalPolicy()
         if obs_normalization is not None:
             self._mean = np.asarray(obs_normalization["mean"], dtype=np.float64)
             self._scale = np.sqrt(np.asarray(obs_normalization["var"], dtype=np.float64)
@@ -216,12 +121,20 @@ class SB3Policy:
         self.low = np.broadcast_to(space.low, space.shape).astype(np.float32)
         self.high = np.broadcast_to(space.high, space.shape).astype(np.float32)
         self.obs_shape = model.observation_space.shape
+        self.reset()
 
-    def predict(self, observations: dict, env=None) -> dict[str, np.ndarray]:
-        if not observations:
-            return {}
-        agents = list(observations)
-        obs = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
+    def reset(self) -> None:
+        """Forget the held decision (the next call decides anew)."""
+        self._calls, self._held = 0, None
+
+    def decide(self, obs: np.ndarray, env=None) -> np.ndarray:
+        """The network's actions (N, 2) for the env's stacked observations (N, obs)."""
+        from agents.vec_env import policy_features
+
+        if self.features and env is None:
+            raise ValueError(f"SB3Policy: features {list(self.features)} need the env; call "
+                             "predict(observations, env)")
+        obs = policy_features(obs, env, self.features)
         if obs.shape[1:] != self.obs_shape:
             raise ValueError(f"SB3Policy: observations of shape {obs.shape[1:]}, the model "
                              f"expects {self.obs_shape}")
@@ -229,7 +142,24 @@ class SB3Policy:
             obs = np.clip((obs - self._mean) / self._scale, -self._clip, self._clip)
             obs = obs.astype(np.float32)
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
-        actions = np.clip(np.asarray(actions, dtype=np.float32), self.low, self.high)
+        return np.clip(np.asarray(actions, dtype=np.float32), self.low, self.high)
+
+    def predict(self, observations: dict, env=None) -> dict[str, np.ndarray]:
+        from agents.vec_env import combine
+
+        if not observations:
+            return {}
+        agents = list(observations)
+        obs = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
+        if env is not None and env.unwrapped.time == 0.0:
+            self.reset()  # a new episode
+        if self._held is None or self._calls % self.decision_interval == 0 \
+                or self._held.shape[0] != obs.shape[0]:
+            self._held = self.decide(obs, env)
+            self._calls = 0
+        self._calls += 1
+        actions = combine(self._held, obs, self.residual_scale, self.nominal)
+        actions = actions.astype(np.float32)
         return {a: actions[i] for i, a in enumerate(agents)}
 
 
@@ -294,10 +224,14 @@ def load_model(path, algorithm: str | None = None, device: str = "cpu"):
 
 
 def load_policy(path, algorithm: str | None = None, deterministic: bool = True) -> SB3Policy:
-    """:class:`SB3Policy` of a saved model (with the observation normalization it was trained
-    under, from the sidecar)."""
+    """:class:`SB3Policy` of a saved model, acting as it was trained: the observation
+    normalization, decision interval, residual and features named in its sidecar."""
+    meta = load_metadata(path)
     return SB3Policy(load_model(path, algorithm), deterministic=deterministic,
-                     obs_normalization=load_metadata(path).get("obs_normalization"))
+                     obs_normalization=meta.get("obs_normalization"),
+                     decision_interval=meta.get("decision_interval", 1),
+                     residual_scale=meta.get("residual_scale"),
+                     features=meta.get("features", ()))
 
 
 __all__ = ["INSTALL_HINT", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822

@@ -70,7 +70,9 @@ def training_reward_class():
             cost = np.array([i["unsafe_steps"] for i in infos], dtype=np.float64)
             train = reward + shaping - penalty - self.cost_weight * cost
             self.last_terms = {"shaping": shaping, "intervention": -penalty, "cost": cost}
-            self._phi = self._start_potential() if dones.any() else phi_next
+            for i in np.flatnonzero(dones):  # auto-reset: the next decision starts anew
+                phi_next[i] = potential(infos[i]["next_V"])
+            self._phi = phi_next
             return obs, train.astype(np.float32), dones, infos
 
     TrainingReward.__qualname__ = "TrainingReward"

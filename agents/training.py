@@ -89,8 +89,11 @@ class TrainConfig:
     eval_every: int = 200_000  # simulated agent-steps between held-out evaluations (0: never)
     checkpoint_every: int = 0  # simulated agent-steps between checkpoints (0: never)
     threads: int = 1
+    n_envs: int = 1  # envs (scenarios) per rollout, their agents side by side
+    subproc: bool = False  # one worker process per env (else stepped in turn, in process)
 
     def __post_init__(self) -> None:
+        _positive("n_envs", self.n_envs, integer=True)
         _positive("decision_interval", self.decision_interval, integer=True)
         _positive("sim_steps", self.sim_steps, integer=True)
         _positive("threads", self.threads, integer=True)
@@ -140,21 +143,40 @@ class TrainConfig:
                       for k, v in data.items()})
 
 
-def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True):
-    """The VecEnv stack of the module docstring; ``episode_seeds`` fixes one seed per episode
-    (held-out evaluation), else the env's generator is seeded once with ``config.seed``."""
-    from agents.sb3 import make_env, require_sb3
-    from agents.shaping import training_reward_class
+def marine_vec_env(config: TrainConfig, index: int = 0, episode_seeds=None):
+    """One :class:`agents.vec_env.MarineVecEnv` of ``config``, its generator seeded with
+    ``config.seed + index`` (a picklable factory for worker processes with ``partial``)."""
+    from agents.sb3 import make_env
     from agents.vec_env import vec_env_class
-
-    require_sb3()
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     env = make_env(shield=config.shield, shield_options=dict(config.shield_options),
                    **config.env)
     venv = vec_env_class()(env, config.decision_interval, config.residual_scale,
                            config.features, episode_seeds=episode_seeds)
-    venv.seed(config.seed)
+    venv.seed(config.seed + index)
+    return venv
+
+
+def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True):
+    """The VecEnv stack of the module docstring over ``config.n_envs`` envs (one for
+    evaluation); ``episode_seeds`` fixes one seed per episode (held-out evaluation), else each
+    env's generator is seeded once (``config.seed + index``)."""
+    from functools import partial
+
+    from agents.parallel import concat_vec_env, subproc_vec_env
+    from agents.sb3 import require_sb3
+    from agents.shaping import training_reward_class
+
+    require_sb3()
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    n_envs = 1 if episode_seeds is not None else config.n_envs
+    if n_envs == 1:
+        venv = marine_vec_env(config, 0, episode_seeds)
+    elif config.subproc:
+        venv = subproc_vec_env([partial(marine_vec_env, config, j) for j in range(n_envs)])
+    else:
+        venv = concat_vec_env([marine_vec_env(config, j) for j in range(n_envs)])
     lam = config.lagrangian.lambda_init if config.lagrangian is not None else 0.0
     venv = training_reward_class()(VecMonitor(venv), config.ppo.gamma, config.shaping,
                                    config.intervention, lam)
@@ -214,8 +236,8 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
     safety = safety_cls()
     callbacks = [safety]
     if config.lagrangian is not None:
-        base = venv.unwrapped.env.unwrapped
-        per_episode = base.max_time / base.dt / config.decision_interval
+        max_time, dt = venv.get_attr("max_time")[0], venv.get_attr("dt")[0]
+        per_episode = max_time / dt / config.decision_interval
         callbacks.append(lagrangian_callback(venv.venv, config.lagrangian, per_episode))
     eval_env = None
     if config.eval_every and config.eval_seeds:

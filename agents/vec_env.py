@@ -209,6 +209,8 @@ def vec_env_class():
                     goal_time = info.get("goal_time")
                     info["is_success"] = goal_time is not None and goal_time <= t_bar + 1e-9
                 obs = self.reset()
+                for info, start in zip(info_list, self.reset_infos):
+                    info["next_V"] = start.get("V")  # the next episode's start (shaping)
             dones = np.full(self.num_envs, done)
             return obs, reward.astype(np.float32), dones, info_list
 

@@ -50,7 +50,8 @@ def config_of(args, variant: str):
         norm_reward=args.norm_reward, shaping=args.shaping, intervention=args.intervention,
         lagrangian=lagrangian, ppo=ppo, sim_steps=args.sim_steps, seed=args.seed,
         eval_seeds=tuple(range(HELD_OUT_SEED, HELD_OUT_SEED + args.eval_episodes)),
-        eval_every=args.eval_every, checkpoint_every=args.checkpoint_every)
+        eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+        n_envs=args.n_envs, subproc=args.subproc)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -83,6 +84,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--log-std-init", type=float, default=-1.0)
     p.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
+    p.add_argument("--n-envs", type=int, default=1, help="envs per rollout (their agents side "
+                   "by side, one shared policy)")
+    p.add_argument("--subproc", action="store_true", help="one worker process per env")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-agents", type=int, default=4)
     p.add_argument("--scenario", default="random")

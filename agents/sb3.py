@@ -22,6 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+#: The trained default policy shipped with the package (shielded PPO, ``agents.load_policy``).
+PRETRAINED = Path(__file__).resolve().parent / "pretrained" / "ppo_shielded.zip"
+
 INSTALL_HINT = ("stable-baselines3 is not installed; install the RL extra with "
                 "`pip install torch==2.13.0` then `pip install 'marine-shield[rl]'`")
 
@@ -234,6 +237,6 @@ def load_policy(path, algorithm: str | None = None, deterministic: bool = True) 
                      features=meta.get("features", ()))
 
 
-__all__ = ["INSTALL_HINT", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822
+__all__ = ["INSTALL_HINT", "PRETRAINED", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822
            "load_model", "load_policy", "make_env", "make_vec_env", "obs_normalization_of",
            "require_sb3", "save_model"]

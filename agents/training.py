@@ -80,6 +80,7 @@ class TrainConfig:
     norm_obs: bool = True
     norm_reward: bool = True
     shaping: float = 1.0
+    goal_shaping: float = 0.0
     intervention: float = 0.0
     lagrangian: LagrangianConfig | None = None
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -99,7 +100,7 @@ class TrainConfig:
         _positive("threads", self.threads, integer=True)
         if self.residual_scale is not None:
             _positive("residual_scale", self.residual_scale)
-        for name in ("shaping", "intervention"):
+        for name in ("shaping", "goal_shaping", "intervention"):
             value = getattr(self, name)
             if not is_real(value) or value < 0:
                 raise ValueError(f"{name}={value!r}: expected a number >= 0")
@@ -178,8 +179,9 @@ def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True
     else:
         venv = concat_vec_env([marine_vec_env(config, j) for j in range(n_envs)])
     lam = config.lagrangian.lambda_init if config.lagrangian is not None else 0.0
+    goal_level = venv.get_attr("scenario")[0].goal_level
     venv = training_reward_class()(VecMonitor(venv), config.ppo.gamma, config.shaping,
-                                   config.intervention, lam)
+                                   config.intervention, lam, config.goal_shaping, goal_level)
     return VecNormalize(venv, training=training, norm_obs=config.norm_obs,
                         norm_reward=config.norm_reward and training, gamma=config.ppo.gamma)
 
@@ -245,7 +247,7 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
         n_agents = eval_env.num_envs
         callbacks.append(eval_cls(
             eval_env, n_eval_episodes=len(config.eval_seeds) * n_agents,
-            eval_freq=max(1, _decisions(config, config.eval_every) // n_agents),
+            eval_freq=max(1, _decisions(config, config.eval_every) // venv.num_envs),
             log_path=str(out / "eval"), best_model_save_path=None, deterministic=True,
             verbose=0))
     if config.checkpoint_every:

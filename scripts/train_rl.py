@@ -33,7 +33,7 @@ VARIANTS = ("shielded", "unshielded", "lagrangian")
 def config_of(args, variant: str):
     """The :class:`agents.training.TrainConfig` of ``variant`` under the command line."""
     from agents.lagrangian import LagrangianConfig
-    from agents.training import HELD_OUT_SEED, PPOConfig, TrainConfig
+    from agents.training import PPOConfig, TrainConfig
 
     env = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
            "gamma": args.gamma, "noise": args.noise, "eps": args.eps}
@@ -47,9 +47,10 @@ def config_of(args, variant: str):
     return TrainConfig(
         env=env, shield=variant == "shielded", decision_interval=args.decision_interval,
         residual_scale=args.residual, features=tuple(args.features), norm_obs=args.norm_obs,
-        norm_reward=args.norm_reward, shaping=args.shaping, intervention=args.intervention,
+        norm_reward=args.norm_reward, shaping=args.shaping, goal_shaping=args.goal_shaping,
+        intervention=args.intervention,
         lagrangian=lagrangian, ppo=ppo, sim_steps=args.sim_steps, seed=args.seed,
-        eval_seeds=tuple(range(HELD_OUT_SEED, HELD_OUT_SEED + args.eval_episodes)),
+        eval_seeds=tuple(range(args.eval_first_seed, args.eval_first_seed + args.eval_episodes)),
         eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
         n_envs=args.n_envs, subproc=args.subproc)
 
@@ -69,6 +70,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="extra observation features (clf: sqrt(2 V(x_hat)))")
     p.add_argument("--shaping", type=float, default=1.0, help="weight of the potential "
                    "shaping gamma Phi' - Phi, Phi = -sqrt(2V) (0: none)")
+    p.add_argument("--goal-shaping", type=float, default=0.0, help="weight of the potential "
+                   "term -log(1 + V / V_goal), steep near the goal set")
     p.add_argument("--intervention", type=float, default=0.0,
                    help="penalty per unit of |a_applied - a_proposed| per env step")
     p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=True)
@@ -98,6 +101,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "(default: the env's, T_bar + 10 s)")
     p.add_argument("--eval-episodes", type=int, default=20,
                    help="held-out scenarios (seeds 10000, ...) per evaluation")
+    p.add_argument("--eval-first-seed", type=int, default=20_000, help="first held-out seed "
+                   "of the evaluations during training (kept apart from scripts.evaluate's "
+                   "10000 + k, on which the final figures are measured)")
     p.add_argument("--eval-every", type=int, default=500_000, help="simulated agent-steps "
                    "between held-out evaluations (0: none)")
     p.add_argument("--checkpoint-every", type=int, default=1_000_000,

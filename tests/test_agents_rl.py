@@ -174,32 +174,54 @@ def test_compare_quick_writes_files(tmp_path, trained):
 
 
 @pytestmark_sb3
-def test_train_rl_smoke(tmp_path):
-    from scripts import train_rl
+def test_train_rl_and_evaluate_smoke(tmp_path):
+    from scripts import evaluate, train_rl
 
-    result = train_rl.main(["--out", str(tmp_path), "--timesteps", "128", "--no-shield",
-                            "--n-agents", str(N), "--max-time", "1.0", "--n-steps", "32",
-                            "--batch-size", "32", "--n-epochs", "1", "--norm-obs",
-                            "--no-progress"])
-    stats = json.loads((tmp_path / "train_stats.json").read_text())
-    assert stats["variants"]["unshielded"]["n_episodes"] >= 1
-    episode = stats["variants"]["unshielded"]["episodes"][0]
-    assert episode["length"] == 20 and "return" in episode
-    assert (tmp_path / "learning_curve.png").stat().st_size > 0
-    assert (tmp_path / "ppo_unshielded.zip").exists()
-    assert len(result["files"]) == 4
-    meta = load_metadata(tmp_path / "ppo_unshielded.zip")
-    norm = meta["obs_normalization"]  # trained under VecNormalize(norm_obs=True)
-    assert norm is not None and len(norm["mean"]) == meta["observation_shape"][0]
-    policy = load_policy(tmp_path / "ppo_unshielded.zip")
-    assert policy.obs_normalization == norm
-    env = make_env(n_agents=N, max_time=1.0)
-    observations, _ = env.reset(seed=2)
-    obs = np.stack([observations[a] for a in env.agents])
-    scaled = np.clip((obs - np.array(norm["mean"])) / np.sqrt(np.array(norm["var"])
-                                                             + norm["epsilon"]),
-                     -norm["clip"], norm["clip"]).astype(np.float32)
-    expected, _ = policy.model.predict(scaled, deterministic=True)
-    actions = policy.predict(observations, env)
-    for i, agent in enumerate(env.agents):
-        np.testing.assert_allclose(actions[agent], np.clip(expected[i], -1, 1), atol=1e-6)
+    result = train_rl.main(["--out", str(tmp_path), "--sim-steps", "320", "--variants",
+                            "shielded", "lagrangian", "--n-agents", "2", "--scenario",
+                            "crossing", "--max-time", "1.0", "--n-steps", "16",
+                            "--batch-size", "32", "--n-epochs", "1", "--eval-every", "0",
+                            "--checkpoint-every", "0", "--no-progress"])
+    for name in ("learning_curves.png", "reach_vs_violations.png", "train_summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert set(result["runs"]) == {"shielded", "lagrangian"}
+    assert result["runs"]["shielded"]["cum_unsafe_agent_steps"] == 0
+    model = tmp_path / "shielded" / "model.zip"
+    out = tmp_path / "eval"
+    report = evaluate.main(["--models", str(model), "--nominal", "--episodes", "2",
+                            "--out", str(out), "--train-dirs", str(tmp_path), "--no-progress"])
+    for name in ("eval.json", "eval_reach.png", "learning_curves.png", "episode.gif"):
+        assert (out / name).stat().st_size > 0, name
+    rows = report["rows"]
+    assert [(r["policy"], r["mode"]) for r in rows] == [
+        (str(model), "shield"), (str(model), "none"), ("nominal", "shield"), ("nominal", "none")]
+    for row in rows:
+        assert [e["seed"] for e in row["episodes"]] == [10_000, 10_001]
+        assert row["env"]["scenario"] == "crossing"  # from the model's sidecar
+    shielded = [r for r in rows if r["mode"] == "shield"]
+    assert all(r["summary"]["unsafe_agent_steps"] == 0 for r in shielded)
+
+
+@pytestmark_sb3
+def test_shipped_policy_loads_and_acts():
+    import agents
+    from agents.sb3 import PRETRAINED
+
+    meta = load_metadata(PRETRAINED)
+    assert meta["shield"] is True and meta["shield_options"] == {"clf": False}
+    assert meta["env"]["scenario"] == "random" and meta["env"]["n_agents"] == 4
+    assert PRETRAINED.stat().st_size < 1_000_000
+    policy = agents.load_policy(PRETRAINED)
+    assert policy.decision_interval == meta["decision_interval"]
+    assert policy.obs_normalization is not None
+    env = make_env(shield=True, shield_options=meta["shield_options"], **meta["env"])
+    observations, _ = env.reset(seed=10_000)
+    start = {a: np.hypot(*observations[a][:2]) for a in env.agents}
+    for _ in range(60):  # 3 s
+        actions = policy.predict(observations, env)
+        for agent, action in actions.items():
+            assert env.action_space(agent).contains(action)
+        observations, _, _, _, infos = env.step(actions)
+        assert all(info["h_max"] <= 0.0 for info in infos.values())
+    # it drives: every agent is closer to its goal after 3 s
+    assert all(np.hypot(*observations[a][:2]) < start[a] for a in env.agents)

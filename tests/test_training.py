@@ -229,3 +229,54 @@ def test_parallel_envs_in_process_and_in_workers_agree():
     finally:
         inline.close()
         workers.close()
+
+
+def test_short_training_beats_random_on_fixed_seeds(tmp_path):
+    """A learning test that can fail: after 60 k simulated agent-steps of shielded PPO on the
+    fixed two-agent crossing, the env return (1 per metre of progress, 10 on arrival) behind the
+    shield beats the random policy's and a standing policy's (0) by 5 on the same three seeds.
+    The untrained network (mean action ~ 0) stands still and fails it."""
+    from agents import RandomPolicy
+    from agents.evaluation import evaluate
+
+    env = {"n_agents": 2, "scenario": "crossing", "max_time": 20.0}
+    config = TrainConfig(env=env, shield=True, sim_steps=60_000, eval_every=0,
+                         ppo=PPOConfig(n_steps=128, batch_size=128))
+    train(config, tmp_path, progress=False, formats=("csv",))
+    seeds = [10_000, 10_001, 10_002]
+
+    def score(policy):
+        return evaluate(policy, seeds, env, shield=True)["summary"]["env_return"]
+
+    learned, random = score(load_policy(tmp_path / "model.zip")), score(RandomPolicy(0))
+    assert learned > max(random, 0.0) + 5.0, (learned, random)
+
+
+def test_shaping_is_potential_based_and_env_reward_unchanged():
+    """With gamma = 1 the shaping terms of an episode telescope to Phi(end) - Phi(start); the
+    monitor below the shaping reports the env's own return."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from agents.shaping import potential, training_reward_class
+
+    inner = vec_env_class()(make_env(shield=True, **TINY), decision_interval=5)
+    inner.seed(2)
+    venv = training_reward_class()(VecMonitor(inner), gamma=1.0, shaping=1.0,
+                                   intervention=0.5, goal_shaping=2.0, goal_level=0.1)
+    venv.reset()
+    start = potential([i["V"] for i in inner.reset_infos], 1.0, 2.0, 0.1)
+    rng = np.random.default_rng(1)
+    shaped = env_total = penalty = 0.0
+    for _ in range(4):
+        _, reward, dones, infos = venv.step(rng.uniform(-1, 1, (2, 2)).astype(np.float32))
+        shaped += venv.last_terms["shaping"]
+        penalty += venv.last_terms["intervention"]
+        env_total += np.array([i["env_reward"] for i in infos])
+        np.testing.assert_allclose(reward, np.array([i["env_reward"] for i in infos])
+                                   + venv.last_terms["shaping"] + venv.last_terms["intervention"],
+                                   rtol=1e-5, atol=1e-5)
+    assert dones.all()
+    end = potential([i["V"] for i in infos], 1.0, 2.0, 0.1)
+    np.testing.assert_allclose(shaped, end - start, rtol=1e-9, atol=1e-9)
+    assert np.all(penalty <= 0) and np.any(penalty < 0)
+    np.testing.assert_allclose([i["episode"]["r"] for i in infos], env_total, rtol=1e-5)

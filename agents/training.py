@@ -48,7 +48,7 @@ class PPOConfig:
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
-    log_std_init: float = -1.0
+    log_std_init: float = -0.5
     net_arch: tuple[int, ...] = (64, 64)
 
     def __post_init__(self) -> None:
@@ -76,12 +76,12 @@ class TrainConfig:
     shield_options: dict = field(default_factory=lambda: {"clf": False})
     decision_interval: int = 5
     residual_scale: float | None = None
-    features: tuple[str, ...] = ()
+    features: tuple[str, ...] = ("clf",)
     norm_obs: bool = True
     norm_reward: bool = True
     shaping: float = 1.0
     goal_shaping: float = 0.0
-    intervention: float = 0.0
+    intervention: float = 0.1
     lagrangian: LagrangianConfig | None = None
     ppo: PPOConfig = field(default_factory=PPOConfig)
     sim_steps: int = 1_000_000

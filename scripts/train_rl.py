@@ -66,13 +66,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="act as clip(nominal + SCALE * a): a residual on NominalPolicy")
     p.add_argument("--decision-interval", type=int, default=5,
                    help="env steps a decision is held (the shield filters every env step)")
-    p.add_argument("--features", nargs="*", default=[], choices=["clf"],
+    p.add_argument("--features", nargs="*", default=["clf"], choices=["clf"],
                    help="extra observation features (clf: sqrt(2 V(x_hat)))")
     p.add_argument("--shaping", type=float, default=1.0, help="weight of the potential "
                    "shaping gamma Phi' - Phi, Phi = -sqrt(2V) (0: none)")
     p.add_argument("--goal-shaping", type=float, default=0.0, help="weight of the potential "
                    "term -log(1 + V / V_goal), steep near the goal set")
-    p.add_argument("--intervention", type=float, default=0.0,
+    p.add_argument("--intervention", type=float, default=0.1,
                    help="penalty per unit of |a_applied - a_proposed| per env step")
     p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--norm-reward", action=argparse.BooleanOptionalAction, default=True)
@@ -85,7 +85,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--discount", type=float, default=0.99, help="PPO gamma per decision")
     p.add_argument("--ent-coef", type=float, default=0.0)
-    p.add_argument("--log-std-init", type=float, default=-1.0)
+    p.add_argument("--log-std-init", type=float, default=-0.5)
     p.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
     p.add_argument("--n-envs", type=int, default=1, help="envs per rollout (their agents side "
                    "by side, one shared policy)")

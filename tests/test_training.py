@@ -279,4 +279,4 @@ def test_shaping_is_potential_based_and_env_reward_unchanged():
     end = potential([i["V"] for i in infos], 1.0, 2.0, 0.1)
     np.testing.assert_allclose(shaped, end - start, rtol=1e-9, atol=1e-9)
     assert np.all(penalty <= 0) and np.any(penalty < 0)
-    np.testing.assert_allclose([i["episode"]["r"] for i in infos], env_total, rtol=1e-5)
+    np.testing.assert_allclose([i["episode"]["r"] for i in infos], env_total, atol=1e-6)

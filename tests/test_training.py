@@ -125,7 +125,7 @@ def test_truncation_provides_terminal_observation_and_is_bootstrapped():
     callback.on_training_start(locals(), globals())
     model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=6)
     # replay the same actions on the same seeded env to get the raw rewards and terminal obs
-    replay = vec_env_class()(make_env(**TINY), decision_interval=5)
+    replay = vec_env_class()(make_env(**TINY), decision_interval=5, features=config.features)
     replay.seed(0)
     replay.reset()
     actions = np.clip(model.rollout_buffer.actions, -1, 1)

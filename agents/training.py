@@ -313,23 +313,22 @@ def with_overrides(config: TrainConfig, **changes) -> TrainConfig:
 
 
 def measure_throughput(config: TrainConfig, sim_steps: int) -> dict:
-    """Simulated agent-steps per CPU-second (this process plus finished worker processes) and
-    per wall-second of PPO learning ``sim_steps`` under ``config`` (no evaluation, no logs)."""
-    import resource
-
+    """Simulated agent-steps per CPU-second (this process's time) and per wall-second of PPO
+    learning ``sim_steps`` under ``config`` (no evaluation, no logs). With ``subproc`` the
+    workers are children of multiprocessing's forkserver, not of this process, so their CPU time
+    is not measurable here: ``per_cpu_s`` is None then."""
     import torch
 
     torch.set_num_threads(config.threads)
     venv = build_vec_env(config)
     model = build_model(config, venv)
-    children = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     model.learn(total_timesteps=_decisions(config, sim_steps))
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     venv.close()
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu += (after.ru_utime + after.ru_stime) - (children.ru_utime + children.ru_stime)
     steps = model.num_timesteps * config.decision_interval
+    cpu = None if config.subproc else cpu
     return {"variant": config.variant, "decision_interval": config.decision_interval,
             "n_envs": config.n_envs, "subproc": config.subproc, "sim_agent_steps": steps,
-            "cpu_s": cpu, "wall_s": wall, "per_cpu_s": steps / cpu, "per_wall_s": steps / wall}
+            "cpu_s": cpu, "wall_s": wall, "per_cpu_s": None if cpu is None else steps / cpu,
+            "per_wall_s": steps / wall}

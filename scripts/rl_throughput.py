@@ -50,8 +50,9 @@ def main(argv=None) -> dict:
                                             "versions": versions("stable_baselines3", "torch")}),
                                  indent=2))
     for row in rows:
+        per_cpu = "       — " if row["per_cpu_s"] is None else f"{row['per_cpu_s']:8.0f} "
         print(f"{row['variant']:<16} k={row['decision_interval']} envs={row['n_envs']}"
-              f"{' subproc' if row['subproc'] else ''}: {row['per_cpu_s']:8.0f} /CPU-s "
+              f"{' subproc' if row['subproc'] else ''}: {per_cpu}/CPU-s "
               f"{row['per_wall_s']:8.0f} /wall-s")
     print(f"wrote:\n  {table}\n  {report}")
     return {"rows": rows, "files": [str(table), str(report)]}

@@ -280,3 +280,16 @@ def test_shaping_is_potential_based_and_env_reward_unchanged():
     np.testing.assert_allclose(shaped, end - start, rtol=1e-9, atol=1e-9)
     assert np.all(penalty <= 0) and np.any(penalty < 0)
     np.testing.assert_allclose([i["episode"]["r"] for i in infos], env_total, atol=1e-6)
+
+
+def test_resume_continues_the_model_and_its_statistics(tmp_path):
+    config = tiny(shield=False)
+    first = train(config, tmp_path / "a", progress=False, formats=("csv",))
+    second = train(config, tmp_path / "b", resume=tmp_path / "a" / "model.zip", progress=False,
+                   formats=("csv",))
+    assert second["timesteps"] >= first["timesteps"] + 64
+    import pickle
+
+    a, b = (pickle.loads((tmp_path / d / "model_vecnormalize.pkl").read_bytes()).obs_rms
+            for d in "ab")
+    assert b.count > a.count + 60  # the statistics went on from the first run's

@@ -53,9 +53,7 @@ class EpisodeStats:
 
 def run_episode(env, policy, seed: int, max_steps: int | None = None) -> EpisodeStats:
     """Run ``policy`` on ``env`` (a ``marine_env`` parallel env, shielded or not) from
-    ``reset(seed)``; ``policy.reset(seed)`` is called first if the policy has it."""
-    if hasattr(policy, "reset"):
-        policy.reset(seed)
+    ``reset(seed)`` (a policy with per-episode state starts anew itself, or is built anew)."""
     observations, _ = env.reset(seed=seed)
     base = env.unwrapped
     agents = list(base.possible_agents)

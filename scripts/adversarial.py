@@ -45,8 +45,15 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
             gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time),
             **shield_options)
 
-    cls = ALL_POLICIES[policy]
-    make_policy = (lambda s: cls(s)) if policy in ("random", "redteam") else (lambda s: cls())
+    if policy == "ppo":  # the shipped policy (agents/pretrained), needs the rl extra
+        from agents import load_policy
+        from agents.sb3 import PRETRAINED
+
+        trained = load_policy(PRETRAINED)
+        make_policy = lambda s: trained  # noqa: E731 - resets its decision hold per episode
+    else:
+        cls = ALL_POLICIES[policy]
+        make_policy = (lambda s: cls(s)) if policy in ("random", "redteam") else (lambda s: cls())
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
                                 desc=f"{policy} g={gamma} e={eps}", progress=progress)
     return {"scenario": scenario, "policy": policy, "clf": shield_options.get("clf", True),
@@ -61,8 +68,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         description="Safety Monte-Carlo of the shield on held-out random scenarios (true "
                     "state, every sub-step).")
     parser.add_argument("--out", default="results/adversarial", help="output folder")
-    parser.add_argument("--policy", nargs="+", default=["random"], choices=sorted(ALL_POLICIES),
-                        help="proposal policies (redteam: into the most critical barrier)")
+    parser.add_argument("--policy", nargs="+", default=["random"],
+                        choices=sorted([*ALL_POLICIES, "ppo"]),
+                        help="proposal policies (redteam: into the most critical barrier; ppo: "
+                             "the shipped policy, agents/pretrained)")
     parser.add_argument("--gamma", nargs="+", type=float, default=[0.5],
                         help="current bounds |w| <= gamma (m/s)")
     parser.add_argument("--eps", nargs="+", type=float, default=[0.5],

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from scripts import adversarial, baseline, bench_env, bench_shield, dt_sweep
 
 
@@ -42,3 +44,12 @@ def test_benchmarks_quick(tmp_path):
     assert bench_shield.main(["--out", str(tmp_path / "shield"), "--quick", "--no-progress"]) == 0
     report = json.loads((tmp_path / "shield" / "bench_shield.json").read_text())
     assert report and (tmp_path / "shield" / "bench_shield.png").exists()
+
+
+def test_adversarial_runs_the_shipped_policy_behind_the_pure_filter(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    cells = adversarial.main(["--out", str(tmp_path), "--episodes", "1", "--eps", "0",
+                              "--gamma", "0", "--no-clf", "--policy", "ppo", "--max-time", "3",
+                              "--no-progress"])
+    assert cells[0]["policy"] == "ppo" and cells[0]["episodes"] == 1
+    assert cells[0]["mean_intervention"] >= 0.0

@@ -4,10 +4,11 @@ scenarios. The policy is called every env step (``predict(observations, env)``).
 
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from agents import rollout
 
 
 @dataclass
@@ -32,36 +33,18 @@ class EpisodeResult:
 
 
 def run_episode(env, policy, seed: int) -> EpisodeResult:
-    """One episode of ``env`` (a marine_env parallel env, maybe in ``Shield``) under ``policy``."""
+    """One episode of ``env`` (a marine_env parallel env, maybe in ``Shield``) under ``policy``,
+    run by :func:`agents.rollout.run_episode`."""
     if hasattr(policy, "reset"):
         policy.reset()
-    observations, _ = env.reset(seed=int(seed))
-    base = env.unwrapped
-    t_bar, n = base.t_bar, len(env.agents)
-    unsafe = fallback = steps = 0
-    worst, ret, intervention = -np.inf, 0.0, []
-    collision = fov = False
-    goal_time: dict = {}
-    cpu = time.process_time()
-    while env.agents:
-        observations, rewards, _, _, infos = env.step(policy.predict(observations, env))
-        steps += 1
-        ret += sum(rewards.values())
-        for agent, info in infos.items():
-            worst = max(worst, info["h_max"])
-            unsafe += info["h_max"] > 0.0
-            collision |= bool(info["collision"])
-            fov |= bool(info["fov_violation"])
-            goal_time[agent] = info["goal_time"]
-            if "shield" in info:
-                intervention.append(info["shield"]["intervention"])
-                fallback += bool(info["shield"]["fallback"])
-    reached = [t is not None and t <= t_bar + 1e-9 for t in goal_time.values()]
+    stats = rollout.run_episode(env, policy, int(seed))
     return EpisodeResult(
-        seed=int(seed), reached=reached, unsafe_agent_steps=int(unsafe), collision=collision,
-        fov_violation=fov, worst_h=float(worst), fallback_steps=int(fallback),
-        intervention_mean=float(np.mean(intervention)) if intervention else None,
-        env_return=ret / n, agent_steps=steps * n, cpu_s=time.process_time() - cpu)
+        seed=int(seed), reached=stats.reached, unsafe_agent_steps=stats.violating_agent_steps,
+        collision=stats.collision, fov_violation=stats.fov_violation,
+        worst_h=max(stats.worst.values()), fallback_steps=stats.fallback_agent_steps,
+        intervention_mean=(stats.intervention_sum / stats.agent_steps if stats.shielded
+                           else None),
+        env_return=stats.env_return, agent_steps=stats.agent_steps, cpu_s=stats.cpu_s)
 
 
 def summarize(episodes: list[EpisodeResult]) -> dict:

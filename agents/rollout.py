@@ -7,6 +7,7 @@ at any sub-step; it is *unflagged* when that agent's step was ``certified``.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 
@@ -37,8 +38,14 @@ class EpisodeStats:
     chatter_agent_steps: int = 0
     intervention_sum: float = 0.0
     n_agents: int = 0
+    reached: list = field(default_factory=list)  # per agent (possible_agents order): by T_bar
     reached_by_t_bar: int = 0
     reach_times: list = field(default_factory=list)
+    collision: bool = False
+    fov_violation: bool = False
+    env_return: float = 0.0  # the env's reward, mean per agent
+    cpu_s: float = 0.0  # process time of the episode
+    shielded: bool = False  # info carried the shield's report
     time_in_goal_after_entry: float = float("nan")  # fraction of steps after first entry
 
     @property
@@ -63,9 +70,11 @@ def run_episode(env, policy, seed: int, max_steps: int | None = None) -> Episode
     inside_after = dict.fromkeys(agents, 0)
     steps_after = dict.fromkeys(agents, 0)
     previous = None
+    cpu = time.process_time()
     while env.agents and (max_steps is None or stats.steps < max_steps):
-        observations, _, _, _, infos = env.step(policy.predict(observations, env))
+        observations, rewards, _, _, infos = env.step(policy.predict(observations, env))
         stats.steps += 1
+        stats.env_return += sum(rewards.values()) / len(agents)
         applied = []
         for agent in agents:
             info = infos[agent]
@@ -73,6 +82,8 @@ def run_episode(env, policy, seed: int, max_steps: int | None = None) -> Episode
             shield = info.get("shield")
             for key in FAMILIES:
                 stats.worst[key] = max(stats.worst[key], float(info[key]))
+            stats.collision |= bool(info["collision"])
+            stats.fov_violation |= bool(info["fov_violation"])
             if info["h_max"] > 0.0:
                 stats.violating_agent_steps += 1
                 if stats.first_violation is None:
@@ -83,6 +94,7 @@ def run_episode(env, policy, seed: int, max_steps: int | None = None) -> Episode
                 if shield and shield["certified"]:
                     stats.unflagged_violations += 1
             if shield:
+                stats.shielded = True
                 stats.fallback_agent_steps += bool(shield["fallback"])
                 stats.certified_agent_steps += bool(shield["certified"])
                 stats.intervention_sum += shield["intervention"]
@@ -98,6 +110,8 @@ def run_episode(env, policy, seed: int, max_steps: int | None = None) -> Episode
                 stats.chatter_agent_steps += int(reversal_flags(previous, applied).sum())
             previous = applied
             stats.brake_steps += env.last_report.fallback == "brake"
+    stats.cpu_s = time.process_time() - cpu
+    stats.reached = [entered[a] is not None and entered[a] <= t_bar + 1e-9 for a in agents]
     times = [t for t in entered.values() if t is not None and t <= t_bar + 1e-9]
     stats.reached_by_t_bar, stats.reach_times = len(times), sorted(times)
     total_after = sum(steps_after.values())

@@ -28,6 +28,17 @@ def _eval_curve(run_dir: Path, decision_interval: int):
     return data["timesteps"] * decision_interval, data["successes"].mean(axis=1)
 
 
+def _finish(plt, fig, axes, path) -> Path:
+    """Grid and legend on every axis, then write ``path`` and close the figure."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def learning_curves(runs: dict[str, dict], path, run_dirs: dict[str, Path] | None = None,
                     ) -> Path:
     """Per run: training reach per rollout, held-out reach (if evaluated), env return,
@@ -52,13 +63,7 @@ def learning_curves(runs: dict[str, dict], path, run_dirs: dict[str, Path] | Non
     axes[1].set(title="env return per agent (unshaped)", xlabel="simulated agent-steps")
     axes[2].set(title="shield intervention |a_applied - a_proposed|",
                 xlabel="simulated agent-steps")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _finish(plt, fig, axes, path)
 
 
 def reach_vs_violations(runs: dict[str, dict], path) -> Path:
@@ -74,12 +79,7 @@ def reach_vs_violations(runs: dict[str, dict], path) -> Path:
     ax.set(xlabel="cumulative training agent-steps with true h_max > 0",
            ylabel="training goal reach", title="reach against violations during training",
            ylim=(-0.02, 1.02))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _finish(plt, fig, [ax], path)
 
 
 def eval_reach_vs_violations(rows: list[dict], path) -> Path:
@@ -94,9 +94,4 @@ def eval_reach_vs_violations(rows: list[dict], path) -> Path:
     ax.set_xscale("symlog", linthresh=1.0)
     ax.set(xlabel="held-out agent-steps with true h_max > 0", ylabel="goal reach within T_bar",
            title=f"held-out ({rows[0]['summary']['episodes']} scenarios)", ylim=(-0.02, 1.02))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _finish(plt, fig, [ax], path)

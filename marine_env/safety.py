@@ -122,6 +122,9 @@ class SafetySpec:
     c2: float  # CLF yaw-rate gain
     goal_blend_radius: float  # rho_0: heading terms of V fade in within rho_0 of the goal
     keep_off: float = 0.0  # d_c: keep-off radius around each point of interest
+    #: > 0: the shield's braking first level for ``h_phi`` with this yaw deceleration (rad/s^2,
+    #: ``shields.rd2``); 0: the paper's ``h_bar = L_f h + ... + k h`` for every barrier
+    view_decel: float = 0.0
 
 
 def configurations(states: np.ndarray, layout: BarrierLayout) -> np.ndarray:

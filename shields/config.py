@@ -12,6 +12,7 @@ from marine_env.validation import is_real
 MARGINS = ("paper", "full")
 FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
+VIEW_BARRIERS = ("braking", "paper")
 
 
 def _is_int(value) -> bool:
@@ -70,6 +71,12 @@ class ShieldConfig:
       cone (input bounds), so under estimation error it loses the view far more often
       (adversarial Monte-Carlo, gamma = eps = 0.5: 28/50 violating episodes against 3/50):
       opt-in until the view barrier accounts for the yaw authority.
+    - ``view_barrier`` (``shields.rd2``): the first level of ``h_phi``. ``"braking"`` (default):
+      ``h_bar = e_stop^2 - alpha_eff^2``, the heading error at which the vessel would stop
+      turning under a yaw deceleration of ``view_decel`` times ``tau_r_max / m33``: it bounds the
+      yaw rate everywhere in the cone, so the set is viable under the input bound. ``"paper"``:
+      ``L_f h + ... + k h`` as for the other barriers, which lets a vessel spin through ``e = 0``
+      faster than its yaw moment can stop it before ``|e| = alpha`` (README, "The view barrier").
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -103,6 +110,8 @@ class ShieldConfig:
     clf_row: str = "paper"
     clf_horizon: float | None = 4.0
     clf_grid: int = 5
+    view_barrier: str = "braking"
+    view_decel: float = 0.9
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info"):
@@ -133,6 +142,12 @@ class ShieldConfig:
             _positive("clf_horizon", self.clf_horizon)
         if not _is_int(self.clf_grid) or self.clf_grid < 2:
             raise ValueError(f"ShieldConfig.clf_grid={self.clf_grid!r}: expected an integer >= 2")
+        if self.view_barrier not in VIEW_BARRIERS:
+            raise ValueError(f"ShieldConfig.view_barrier={self.view_barrier!r}: expected one of "
+                             f"{VIEW_BARRIERS}")
+        if not (is_real(self.view_decel) and 0 < self.view_decel <= 1):
+            raise ValueError(f"ShieldConfig.view_decel={self.view_decel!r}: expected a fraction "
+                             "in (0, 1] of the largest yaw acceleration tau_r_max / m33")
         if self.fallback not in FALLBACKS:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")

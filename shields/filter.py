@@ -63,6 +63,9 @@ class SafetyFilter:
         """Use ``model`` (e.g. a new random scenario after reset); re-calibrates if needed."""
         c = self.config
         self.model = model
+        decel = c.view_decel * model.vessel.tau_r_max / model.vessel.m33
+        self.spec = replace(model.scenario.safety,  # what the rows use (shields.rd2)
+                            view_decel=decel if c.view_barrier == "braking" else 0.0)
         cuts = c.clf_grid + 1 if c.clf_row == "sampled" else 0  # grid + deadbeat (shields.clf)
         self.structure = QPStructure(model.layout, c.clf, c.slack_gain, clf_cuts=cuts)
         self.elastic_structure = QPStructure(model.layout, c.clf, c.slack_gain, elastic=True,
@@ -88,12 +91,12 @@ class SafetyFilter:
         scenario = m.scenario
         radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
         key = (radius, scenario.fov_half_angle, scenario.safety_distance, scenario.keep_off,
-               self.gain, m.gamma, m.eps, m.dt, m.vessel)
+               self.spec.view_decel, self.gain, m.gamma, m.eps, m.dt, m.vessel)
         if key != self._calibrated_for:
             self.bounds = cached_calibration(
                 scenario.safety_distance, radius, scenario.fov_half_angle, scenario.keep_off,
-                m.vessel, m.gamma, self.gain, c.sigma, self.domain, c.calibration_samples,
-                c.seed, c.lipschitz_safety, m.eps, m.dt)
+                self.spec.view_decel, m.vessel, m.gamma, self.gain, c.sigma, self.domain,
+                c.calibration_samples, c.seed, c.lipschitz_safety, m.eps, m.dt)
             self._calibrated_for = key
 
     def reset(self) -> None:
@@ -113,7 +116,7 @@ class SafetyFilter:
     def rows(self, x_hat: np.ndarray) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
         """Terms of every QP row at ``x_hat`` and the margins used (``shields.margins``)."""
         m, c = self.model, self.config
-        spec, lay = m.scenario.safety, m.layout
+        spec, lay = self.spec, m.layout
         terms = barrier_terms(x_hat, spec, lay, m.vessel, m.gamma, self.gain, c.sigma)
         h_hat, radius = upper_bound_and_radius(x_hat, m.eps, spec, lay)
         level = reach_level(x_hat, m.eps, m.dt, m.vessel, self.domain)

@@ -192,7 +192,7 @@ def sample_domain(spec: SafetySpec, domain: SafetyDomain, n: int, rng: np.random
                          fov_half_angle=spec.fov_half_angle,
                          safety_distance=spec.safety_distance, goal_level=spec.goal_level,
                          c1=spec.c1, c2=spec.c2, goal_blend_radius=spec.goal_blend_radius,
-                         keep_off=spec.keep_off)
+                         keep_off=spec.keep_off, view_decel=spec.view_decel)
     layout = BarrierLayout(m, pair_list=tuple((2 * i, 2 * i + 1) for i in range(n)))
     return states, layout, sampled
 
@@ -287,11 +287,12 @@ def _cell_tables(spec, vessel, gamma, gain, sigma, domain, n, rng, bin_width, n_
 
 @lru_cache(maxsize=64)
 def cached_calibration(safety_distance: float, fov_radius: float, fov_half_angle: float,
-                       keep_off: float, vessel: VesselParams, gamma: float, gain: float,
-                       sigma: float, domain: SafetyDomain, n: int, seed: int, safety: float,
-                       eps: float, dt: float) -> LipschitzBounds:
+                       keep_off: float, view_decel: float, vessel: VesselParams, gamma: float,
+                       gain: float, sigma: float, domain: SafetyDomain, n: int, seed: int,
+                       safety: float, eps: float, dt: float) -> LipschitzBounds:
     """:func:`calibrate` memoized on everything the constants depend on."""
     spec = SafetySpec(goals=np.zeros((1, 2)), poi=np.zeros((1, 2)), fov_radius=fov_radius,
                       fov_half_angle=fov_half_angle, safety_distance=safety_distance,
-                      goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0, keep_off=keep_off)
+                      goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0, keep_off=keep_off,
+                      view_decel=view_decel)
     return calibrate(spec, vessel, gamma, gain, sigma, domain, n, seed, safety, eps, dt)

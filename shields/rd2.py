@@ -8,9 +8,27 @@ For a barrier ``h(q)`` of one or two agents' configurations (``marine_env.safety
 so ``h_bar <= 0`` gives ``h_dot <= -k h`` for every current ``|w| <= gamma`` (the smoothing
 ``sigma`` only enlarges the term and keeps ``h_bar`` C^1 where ``dh/dp`` vanishes). The second
 level is the robust CBF condition on ``h_bar`` (paper eq. C3/C4), whose disturbance term
-``gamma * sum_a |dh_bar/dp_a|`` is computed here. Everything is analytic (compiled with numba):
-gradients and Hessians of ``h`` in ``q`` come from ``marine_env.safety.barrier_one``; tests
-compare every derivative with finite differences.
+``gamma * sum_a |dh_bar/dp_a|`` is computed here.
+
+The view barrier ``h_phi`` has a second first level, used by the shield by default
+(``SafetySpec.view_decel = a > 0``): the braking form
+
+    h_bar = phi(e_stop) - phi(alpha_eff),  e_stop = e + b(e_dot),
+    b(z) = z sqrt(z^2 + c0^2) / (2 a),
+
+where ``e_dot = theta_dot - r`` (no current) and ``b`` is the turn still to come when braking the
+yaw at ``a`` (``c0`` = :data:`VIEW_LEAD` keeps ``b' > 0``, so ``tau_r`` acts at ``e_dot = 0``),
+and ``phi(z) = sqrt(z^2 + s^2)`` (``s`` = :data:`VIEW_SMOOTHING`) grows like ``|z|``, so the row's
+gradient and rate stay bounded far outside the set (they set the margins) where ``z^2`` would
+grow them with ``e_stop``. ``h_bar <= 0`` keeps ``e`` in the cone: where ``e`` peaks the true
+``e_dot`` is 0, so the model's ``e_dot`` is minus the current's part, at most ``gamma / rho``,
+and ``|e| <= |e_stop| + b(gamma / rho) <= alpha`` with ``alpha_eff = alpha - b(gamma / rho)``.
+Unlike ``L_f h + k h`` for ``h = e^2 - alpha^2`` (``2 e e_dot + k (e^2 - alpha^2)``: any yaw rate
+is allowed through ``e = 0``), it bounds the yaw rate everywhere in the cone by what the yaw
+moment can still stop (README, "The view barrier").
+
+Everything is analytic (compiled with numba): gradients and Hessians of ``h`` in ``q`` come from
+``marine_env.safety.barrier_one``; tests compare every derivative with finite differences.
 """
 
 from __future__ import annotations
@@ -21,8 +39,13 @@ import numpy as np
 from numba import njit
 
 from marine_env.physics import derivative_kernel, pack_vessel
-from marine_env.safety import PAIR, BarrierLayout, SafetySpec, barrier_one, clf_geometry
+from marine_env.safety import ANGLE, PAIR, BarrierLayout, SafetySpec, barrier_one, clf_geometry
 from marine_env.vessel import VesselParams
+
+#: ``c0`` of the braking view barrier (rad/s; module docstring).
+VIEW_LEAD = 0.5
+#: ``s`` in ``phi(z) = sqrt(z^2 + s^2)`` of the braking view barrier (rad).
+VIEW_SMOOTHING = 0.5
 
 
 @dataclass(frozen=True)
@@ -63,14 +86,14 @@ def barrier_terms(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout,
     out = _barrier_terms_kernel(
         np.ascontiguousarray(states, dtype=np.float64), layout.kind, layout.agent_a,
         layout.agent_b, np.ascontiguousarray(spec.poi), float(spec.safety_distance),
-        float(spec.fov_radius), float(spec.fov_half_angle), float(spec.keep_off), float(gamma),
-        float(gain), float(sigma), pack_vessel(vessel))
+        float(spec.fov_radius), float(spec.fov_half_angle), float(spec.keep_off),
+        float(spec.view_decel), float(gamma), float(gain), float(sigma), pack_vessel(vessel))
     return BarrierTerms(*out)
 
 
 @njit(cache=True)
-def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, gamma,
-                          gain, sigma, vp):
+def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel,
+                          gamma, gain, sigma, vp):
     n, k = states.shape[0], kind.shape[0]
     f = np.empty((n, 6))
     derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)  # drift f(X)
@@ -82,6 +105,12 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
         a, b = agent_a[m], agent_b[m]
         two = kind[m] == PAIR  # a second agent in slot b
         h[m] = barrier_one(kind[m], a, b, states, poi, d_s, radius, alpha, keep, grad, hess)
+        if kind[m] == ANGLE and decel > 0.0:
+            h_bar[m], lf[m], push[m], norm[m] = _braking_view(states[a], poi[a], alpha, gamma,
+                                                              decel, f[a], grad_bar[m])
+            lg[m, 0], lg[m, 1] = grad_bar[m, 3] / vp[0], grad_bar[m, 5] / vp[2]
+            lg[m, 2], lg[m, 3] = 0.0, 0.0
+            continue
         for slot, i in ((0, a), (3, b)):
             c, s = np.cos(states[i, 2]), np.sin(states[i, 2])
             u, v, r = states[i, 3], states[i, 4], states[i, 5]
@@ -126,6 +155,51 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
                            + np.sqrt(grad_bar[m, 6] ** 2 + grad_bar[m, 7] ** 2))
         norm[m] = np.sqrt(np.sum(grad_bar[m, :6] ** 2)) + np.sqrt(np.sum(grad_bar[m, 6:] ** 2))
     return h, h_bar, grad_bar, lf, lg, push, norm
+
+
+@njit(cache=True)
+def _brake(z, decel):
+    """``b(z)`` and ``b'(z)`` of the braking view barrier (module docstring)."""
+    root = np.sqrt(z * z + VIEW_LEAD * VIEW_LEAD)
+    return z * root / (2.0 * decel), (2.0 * z * z + VIEW_LEAD * VIEW_LEAD) / (2.0 * decel * root)
+
+
+@njit(cache=True)
+def _braking_view(x, poi, alpha, gamma, decel, f, out):
+    """Braking first level of ``h_phi`` at one agent's state ``x`` (module docstring): fills
+    ``d h_bar / d X`` into ``out[:6]`` and returns ``h_bar, L_f h_bar, gamma |dh_bar/dp|`` and
+    ``|dh_bar/dX|``."""
+    dx, dy = poi[0] - x[0], poi[1] - x[1]
+    psi, u, v, r = x[2], x[3], x[4], x[5]
+    rho2 = dx * dx + dy * dy
+    rho = np.sqrt(rho2)
+    c, s = np.cos(psi), np.sin(psi)
+    xd, yd = u * c - v * s, u * s + v * c
+    e = np.pi - np.mod(np.pi - (np.arctan2(dy, dx) - psi), 2.0 * np.pi)
+    th_dot = (dy * xd - dx * yd) / rho2  # bearing rate
+    e_dot = th_dot - r
+    b, db = _brake(e_dot, decel)
+    e_stop = e + b
+    bw, dbw = _brake(gamma / rho, decel)
+    alpha_eff = alpha - bw
+    # d e / dX and d e_dot / dX, X = (x, y, psi, u, v, r)
+    ge = (dy / rho2, -dx / rho2, -1.0, 0.0, 0.0, 0.0)
+    ged = ((yd + 2.0 * dx * th_dot) / rho2, (-xd + 2.0 * dy * th_dot) / rho2,
+           -(dx * xd + dy * yd) / rho2, (dy * c - dx * s) / rho2, (-dy * s - dx * c) / rho2, -1.0)
+    s2 = VIEW_SMOOTHING * VIEW_SMOOTHING
+    phi, phi_alpha = np.sqrt(e_stop * e_stop + s2), np.sqrt(alpha_eff * alpha_eff + s2)
+    out[:] = 0.0
+    for i in range(6):
+        out[i] = e_stop / phi * (ge[i] + db * ged[i])
+    # alpha_eff depends on rho: d (gamma / rho) / dp = gamma (dx, dy) / rho^3
+    out[0] += alpha_eff / phi_alpha * dbw * gamma * dx / (rho2 * rho)
+    out[1] += alpha_eff / phi_alpha * dbw * gamma * dy / (rho2 * rho)
+    lf = 0.0
+    for i in range(6):
+        lf += out[i] * f[i]
+    push = gamma * np.sqrt(out[0] ** 2 + out[1] ** 2)
+    norm = np.sqrt(np.sum(out[:6] ** 2))
+    return phi - phi_alpha, lf, push, norm
 
 
 def clf_terms(states: np.ndarray, spec: SafetySpec, vessel: VesselParams,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -106,11 +108,12 @@ def test_view_barrier_across_the_angle_wrap():
         np.testing.assert_allclose(fd[1, 0, :3], grad[1, :3], atol=1e-6)
 
 
+@pytest.mark.parametrize("decel", [0.0, 0.98])  # paper first level; braking view barrier
 @pytest.mark.parametrize("seed", range(40))
-def test_h_bar_gradient_and_lie_derivatives(seed):
+def test_h_bar_gradient_and_lie_derivatives(seed, decel):
     rng = np.random.default_rng(100 + seed)
     n = 3
-    spec = make_spec(n, rng)
+    spec = replace(make_spec(n, rng), view_decel=decel)
     layout = BarrierLayout(n)
     states = random_states(n, rng, spec)
     gamma, gain, sigma = rng.uniform(0, 0.6), rng.uniform(0.5, 3), 1e-2

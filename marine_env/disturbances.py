@@ -6,6 +6,7 @@ generator; the adversarial ones push each vehicle toward its most critical barri
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from marine_env.physics import CURRENT_IDS, current_velocity
 from marine_env.safety import BarrierLayout, SafetySpec, barrier_geometry
@@ -25,25 +26,47 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
 
 class CriticalDirection:
     """For each agent, the gradient in its own configuration of its largest barrier ``h``
-    (barriers with a vanishing position gradient skipped)."""
+    (barriers with a vanishing position gradient skipped; on ties the pair barrier first, then
+    ``h_R``, ``h_phi``, ``h_c``). The largest pair barrier ``d_s^2 - D^2`` of an agent is the one
+    of its nearest other agent, found by scipy's cKDTree: O(N log N), not O(N^2)."""
 
     def __init__(self, spec: SafetySpec, layout: BarrierLayout) -> None:
-        self.spec, self.layout = spec, layout
-        n = layout.n_agents
-        self.index = np.stack(layout.of_agent)  # (N, N+2): N-1 pairs + h_R, h_phi, h_c
-        # column offset of the agent's own slot in q for each (agent, barrier)
-        own_b = layout.agent_b[self.index] == np.arange(n)[:, None]
-        self.offset = np.where(own_b & layout.has_b[self.index], 3, 0)
+        self.spec, self.n = spec, layout.n_agents
+        self.view_layout = BarrierLayout(self.n, pair_list=())  # h_R, h_phi, h_c of each agent
+
+    def _nearest_pair(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per agent the pair barrier with its nearest other agent at a distance > 5e-10 (a
+        smaller one has no position gradient) and its gradient in ``p_i``; -inf if none."""
+        n = self.n
+        h, grad = np.full(n, -np.inf), np.zeros((n, 2))
+        if n < 2:
+            return h, grad
+        dist, idx = cKDTree(pos).query(pos, k=2)
+        near = np.where(idx[:, 0] == np.arange(n), idx[:, 1], idx[:, 0])
+        for i in np.flatnonzero(dist[:, 1] <= 5e-10):  # coincident agents: skip them
+            d2 = ((pos - pos[i]) ** 2).sum(axis=1)
+            d2[d2 <= 2.5e-19] = np.inf
+            near[i] = np.argmin(d2)
+        diff = pos - pos[near]
+        d2 = diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]
+        ok = d2 > 1e-18
+        h[ok] = self.spec.safety_distance**2 - d2[ok]
+        grad[ok] = -2.0 * diff[ok]
+        return h, grad
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
         """(N, 3) gradient of the critical barrier in (x_i, y_i, psi_i)."""
-        h, grad, _ = barrier_geometry(states, self.spec, self.layout, hessian=False)
-        rows = np.arange(self.layout.n_agents)[:, None]
-        cols = self.offset[:, :, None] + np.arange(3)
-        own = grad[self.index[:, :, None], cols]  # (N, N+1, 3)
-        values = np.where(np.linalg.norm(own[..., :2], axis=-1) > 1e-9, h[self.index], -np.inf)
+        n = self.n
+        h_view, grad_view, _ = barrier_geometry(states, self.spec, self.view_layout,
+                                                hessian=False)
+        h_pair, grad_pair = self._nearest_pair(np.ascontiguousarray(states[:, :2]))
+        own = np.zeros((n, 4, 3))
+        own[:, 0, :2] = grad_pair
+        own[:, 1:] = grad_view[:, :3].reshape(3, n, 3).transpose(1, 0, 2)
+        values = np.concatenate([h_pair[:, None], h_view.reshape(3, n).T], axis=1)
+        values = np.where(np.linalg.norm(own[..., :2], axis=-1) > 1e-9, values, -np.inf)
         pick = np.argmax(values, axis=1)
-        return own[rows[:, 0], pick]
+        return own[np.arange(n), pick]
 
 
 class Current:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -12,14 +13,19 @@ from pettingzoo import ParallelEnv
 from marine_env.config import EnvConfig
 from marine_env.disturbances import CriticalDirection, Current, EstimationNoise
 from marine_env.observations import observation_size, observations
-from marine_env.physics import integrate_step, pack_vessel
+from marine_env.physics import integrate_step_near, pack_vessel
+from marine_env.reach import displacement_budget, full_pairs, pair_rows, report_pairs
 from marine_env.rewards import TERMS, reward_terms
 from marine_env.safety import BarrierLayout, clf_geometry, step_summary
-from marine_env.scenarios import Scenario, make_scenario
+from marine_env.scenarios import RANDOMIZED, Scenario, make_scenario
 from marine_env.validation import action_array, real_number
 from marine_env.vessel import CONTROL_DIM, STATE_DIM, VesselParams, drift, input_matrix
 
 _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+#: Above this N the true-state pair report is limited to the pairs that can matter within the
+#: step (``marine_env.reach``); at and below it every pair is evaluated (faster there, measured
+#: by ``scripts.bench_env --pair-paths``).
+FULL_PAIRS_MAX_N = 32
 
 
 class NonFiniteStateError(FloatingPointError):
@@ -76,6 +82,12 @@ class MarineVehiclesEnv(ParallelEnv):
     ``fov_violation`` (any of ``h_R``, ``h_phi``, ``h_c`` > 0), ``nearest_distance`` (min over
     the step), ``goal_reached``, ``goal_time``, ``action_clipped``, ``reward_terms``, ``t``.
 
+    With ``limit_pairs`` (default for N > ``FULL_PAIRS_MAX_N``) the pairs are evaluated at the
+    sub-steps only where the reach bound of ``marine_env.reach`` says they can become active or
+    be an agent's closest approach: every key above keeps its value, except the entries of
+    ``h_ij`` for the other pairs, which hold the bound ``d_s^2 - (d(0) - rho_i - rho_j)_+^2``
+    (an upper bound, < 0) instead of the exact maximum.
+
     ## Arguments
     See :class:`marine_env.config.EnvConfig` (``n_agents, scenario, current, gamma, noise, eps,
     dt, substeps, t_bar, max_time, max_cycles, vessel, render_mode, n_neighbors, h_bar_gain,
@@ -108,6 +120,9 @@ class MarineVehiclesEnv(ParallelEnv):
         self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.layout = BarrierLayout(cfg.n_agents)
+        self.limit_pairs = cfg.n_agents > FULL_PAIRS_MAX_N
+        self.pair_fallbacks = 0  # steps whose reach budget failed (recomputed on all pairs)
+        self._all_pairs = None
         self._np_random, self._np_random_seed = seeding.np_random(None)
         self.scenario = self._build_scenario()
         self.action_scale = self.vessel.tau_max
@@ -205,7 +220,7 @@ class MarineVehiclesEnv(ParallelEnv):
             self._np_random, self._np_random_seed = seeding.np_random(int(seed))
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"reset(options={options!r}): expected None or a dict")
-        if self.config.scenario in ("random", "circle") or self._states is None:
+        if self.config.scenario in RANDOMIZED or self._states is None:
             self.scenario = self._build_scenario()
         spec = self.scenario.safety
         critical = CriticalDirection(spec, self.layout)
@@ -290,13 +305,14 @@ class MarineVehiclesEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset() first")
 
-    def _check_finite(self, states: np.ndarray, worst: np.ndarray) -> None:
+    def _check_finite(self, states: np.ndarray, worst: np.ndarray, pairs: np.ndarray) -> None:
         """Raise :class:`NonFiniteStateError` if the step left the finite numbers (the env's
         state is not yet touched)."""
         if np.isfinite(states).all() and np.isfinite(worst).all():
             return
-        bad = ~(np.isfinite(states).all(axis=1)
-                & np.isfinite(worst[self.layout.own_barriers]).all(axis=1))
+        n, p = self.config.n_agents, len(pairs)
+        bad = ~np.isfinite(states).all(axis=1) | ~np.isfinite(worst[p:]).reshape(3, n).all(axis=0)
+        bad[pairs[~np.isfinite(worst[:p])].ravel()] = True
         agents = [a for a, b in zip(self.agents, bad) if b]
         raise NonFiniteStateError(
             f"the integration of the step from t={self.time:g} s left the finite numbers for "
@@ -305,18 +321,43 @@ class MarineVehiclesEnv(ParallelEnv):
             "numerically unstable at this step size (reduce dt, raise substeps or change the "
             "parameters); the env keeps its state from before the step", agents)
 
+    def _integrate(self, tau: np.ndarray):
+        """The step's end state, the worst true barrier values over its sub-steps, the pair list
+        they are stacked on and the reach budgets (None: every pair)."""
+        cur, n = self._current, self.config.n_agents
+        args = (self._states, tau, self._packed_vessel, cur.model_id, cur.gamma, cur.direction,
+                cur.phase, cur.geometry)
+        tail = (self.time, self.dt, self.config.substeps)
+        if self.limit_pairs:
+            budget = displacement_budget(self._states, self.vessel, self.gamma, self.dt)
+            lists = report_pairs(self._states[:, :2], budget, self._spec.safety_distance)
+            worst = np.full(len(lists.pairs) + 3 * n, -np.inf)
+            states, ok = integrate_step_near(*args, lists.pairs, lists.ptr, lists.idx, budget,
+                                             *tail, worst)
+            if ok or not np.isfinite(states).all():
+                return states, worst, lists.pairs, budget
+            self.pair_fallbacks += 1
+            warnings.warn(f"step from t={self.time:g} s: a vessel left its reach budget "
+                          "(marine_env.reach); the step is recomputed on every pair",
+                          RuntimeWarning, stacklevel=3)
+        if self._all_pairs is None:
+            self._all_pairs = full_pairs(n)
+        lists = self._all_pairs
+        worst = np.full(len(lists.pairs) + 3 * n, -np.inf)
+        states, _ = integrate_step_near(*args, lists.pairs, lists.ptr, lists.idx,
+                                        np.full(n, np.inf), *tail, worst)
+        return states, worst, lists.pairs, None
+
     def step(self, actions: dict):
         joint, n_clipped = self.validate_actions(actions)
         tau = joint * self.action_scale
-        spec, layout, current = self._spec, self.layout, self._current
-        worst = np.full(layout.n_barriers, -np.inf)
-        states = integrate_step(self._states, tau, self._packed_vessel, current.model_id,
-                                current.gamma, current.direction, current.phase,
-                                current.geometry, layout.pairs, self.time, self.dt,
-                                self.config.substeps, worst)
-        self._check_finite(states, worst)
-        pair_max, view_max, nearest = step_summary(worst, layout.own_barriers, layout.pairs,
-                                                   spec.safety_distance)
+        spec, n = self._spec, self.config.n_agents
+        origin = self._states[:, :2]
+        states, worst, pairs, budget = self._integrate(tau)
+        self._check_finite(states, worst, pairs)
+        pair_max, view_max, nearest = step_summary(worst, pairs, n, spec.safety_distance)
+        rows = pair_rows(worst, pairs, n, origin, np.zeros(n) if budget is None else budget,
+                         spec.safety_distance, budget is not None)
         self._states = states
         self._step_count += 1
         self._observe()
@@ -327,16 +368,15 @@ class MarineVehiclesEnv(ParallelEnv):
         terms = reward_terms(self.config.reward, self._dist, dist, arrived, unsafe, joint)
         self._dist = dist
         done = self._step_count >= self._steps_total
-        t, m = self.time, self.config.n_agents - 1
-        per_agent = worst[layout.own_barriers]  # (N, N+2): pairs, h_R, h_phi, h_c
+        t, p = self.time, len(pairs)
+        view = worst[p:].reshape(3, n).T  # h_R, h_phi, h_c
         cols = zip(pair_max.tolist(), view_max.tolist(), value.tolist(), nearest.tolist(),
-                   self._goal_time.tolist(), n_clipped.tolist(), terms.tolist(),
-                   per_agent[:, m:].tolist())
+                   self._goal_time.tolist(), n_clipped.tolist(), terms.tolist(), view.tolist())
         infos = {}
-        for agent, own, (p_max, v_max, v_i, near, goal_t, clip, term, (h_r, h_phi, h_c)) in zip(
-                self.agents, per_agent, cols):
+        for agent, h_ij, (p_max, v_max, v_i, near, goal_t, clip, term, (h_r, h_phi, h_c)) in zip(
+                self.agents, rows, cols):
             infos[agent] = {
-                "t": t, "h_ij": own[:m], "h_ij_max": p_max, "h_R": h_r, "h_phi": h_phi,
+                "t": t, "h_ij": h_ij, "h_ij_max": p_max, "h_R": h_r, "h_phi": h_phi,
                 "h_c": h_c,
                 "h_max": max(p_max, v_max), "V": v_i, "collision": p_max > 0.0,
                 "fov_violation": v_max > 0.0, "nearest_distance": near,

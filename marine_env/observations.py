@@ -16,6 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from scipy.spatial import cKDTree
+
+#: From this N on the K nearest neighbours come from scipy's cKDTree (O(N log N)) instead of a
+#: sort of all distances per agent (O(N^2 log N), faster for small N; measured crossover).
+TREE_MIN_N = 48
+_NONE = np.empty((0, 0), dtype=np.int64)
 
 
 def observation_size(n_neighbors: int) -> int:
@@ -25,12 +31,24 @@ def observation_size(n_neighbors: int) -> int:
 def observations(x_hat: np.ndarray, goals: np.ndarray, poi: np.ndarray, n_neighbors: int,
                  time_left: float) -> np.ndarray:
     """Stacked observations (N, size) as float32."""
-    return _observations(np.ascontiguousarray(x_hat, dtype=np.float64), goals, poi, n_neighbors,
-                         float(time_left))
+    x_hat = np.ascontiguousarray(x_hat, dtype=np.float64)
+    near = _NONE
+    if len(x_hat) >= max(TREE_MIN_N, n_neighbors + 1) and n_neighbors > 0:
+        near = nearest_neighbours(x_hat[:, :2], n_neighbors)
+    return _observations(x_hat, goals, poi, n_neighbors, float(time_left), near)
+
+
+def nearest_neighbours(positions: np.ndarray, k: int) -> np.ndarray:
+    """The ``k`` nearest other agents of each agent, nearest first (N, k), ``k < N``."""
+    n = len(positions)
+    _, idx = cKDTree(positions).query(positions, k=k + 1)
+    others = idx != np.arange(n)[:, None]  # self is usually first; coincident agents may swap
+    order = np.argsort(~others, axis=1, kind="stable")
+    return np.ascontiguousarray(np.take_along_axis(idx, order, axis=1)[:, :k])
 
 
 @njit(cache=True)
-def _observations(x_hat, goals, poi, n_neighbors, time_left):
+def _observations(x_hat, goals, poi, n_neighbors, time_left, near):
     n = x_hat.shape[0]
     out = np.zeros((n, 10 + 4 * n_neighbors), dtype=np.float32)
     k = min(n_neighbors, n - 1)
@@ -48,10 +66,13 @@ def _observations(x_hat, goals, poi, n_neighbors, time_left):
         out[i, 7] = np.sqrt(px * px + py * py)
         out[i, 8] = np.pi - np.mod(np.pi - (np.arctan2(py, px) - x_hat[i, 2]), 2.0 * np.pi)
         if k > 0:
-            for j in range(n):
-                dx, dy = x_hat[j, 0] - x_hat[i, 0], x_hat[j, 1] - x_hat[i, 1]
-                dist[j] = np.inf if j == i else dx * dx + dy * dy
-            order = np.argsort(dist, kind="mergesort")
+            if near.shape[0] > 0:
+                order = near[i]
+            else:
+                for j in range(n):
+                    dx, dy = x_hat[j, 0] - x_hat[i, 0], x_hat[j, 1] - x_hat[i, 1]
+                    dist[j] = np.inf if j == i else dx * dx + dy * dy
+                order = np.argsort(dist, kind="mergesort")
             for m in range(k):
                 j = order[m]
                 dx, dy = x_hat[j, 0] - x_hat[i, 0], x_hat[j, 1] - x_hat[i, 1]

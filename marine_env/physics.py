@@ -21,8 +21,31 @@ def _wrap(a):
     return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
+_ALL = np.empty(0, dtype=np.int64)  # neighbour lists meaning "every other agent"
+
+
 @njit(cache=True)
 def current_velocity(model, gamma, direction, phase, geo, t, s, out):
+    """The current ``w`` (N, 2) of every model at states ``s`` (pair barriers over all agents)."""
+    current_velocity_near(model, gamma, direction, phase, geo, t, s, out, _ALL, _ALL)
+
+
+@njit(cache=True)
+def _closer(i, j, s, d_s, best, gx, gy):
+    """The pair barrier of ``(i, j)`` if it beats ``best``, with its gradient in ``p_i``."""
+    dx, dy = s[i, 0] - s[j, 0], s[i, 1] - s[j, 1]
+    h = d_s * d_s - dx * dx - dy * dy
+    if h > best and dx * dx + dy * dy > 1e-18:
+        return h, -2.0 * dx, -2.0 * dy
+    return best, gx, gy
+
+
+@njit(cache=True)
+def current_velocity_near(model, gamma, direction, phase, geo, t, s, out, nbr_ptr, nbr_idx):
+    """:func:`current_velocity` with the adversarial model's pair barriers of agent ``i`` taken
+    over ``nbr_idx[nbr_ptr[i]:nbr_ptr[i + 1]]`` (ascending; empty ``nbr_ptr``: all agents). Equal
+    to the all-agents search when every agent's nearest neighbour is in its list
+    (``marine_env.reach``)."""
     n = s.shape[0]
     if model == 0 or gamma == 0.0:
         out[:] = 0.0
@@ -44,15 +67,16 @@ def current_velocity(model, gamma, direction, phase, geo, t, s, out):
     else:  # adversarial: up the position gradient of each agent's largest barrier
         d_s, radius, alpha, keep = geo[0], geo[1], geo[2], geo[3]
         poi = geo[4:].reshape(n, 2)
+        every = nbr_ptr.shape[0] == 0
         for i in range(n):
             best, gx, gy = -np.inf, 0.0, 0.0
-            for j in range(n):
-                if j == i:
-                    continue
-                dx, dy = s[i, 0] - s[j, 0], s[i, 1] - s[j, 1]
-                h = d_s * d_s - dx * dx - dy * dy
-                if h > best and dx * dx + dy * dy > 1e-18:
-                    best, gx, gy = h, -2.0 * dx, -2.0 * dy
+            if every:
+                for j in range(n):
+                    if j != i:
+                        best, gx, gy = _closer(i, j, s, d_s, best, gx, gy)
+            else:
+                for m in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                    best, gx, gy = _closer(i, nbr_idx[m], s, d_s, best, gx, gy)
             rx, ry = s[i, 0] - poi[i, 0], s[i, 1] - poi[i, 1]
             h = rx * rx + ry * ry - radius * radius
             if h > best and rx * rx + ry * ry > 1e-18:
@@ -110,26 +134,60 @@ def _barriers_max(s, pairs, geo, worst):
 def integrate_step(states, tau, vp, model, gamma, direction, phase, geo, pairs, t0, dt,
                    substeps, worst):
     """Advance ``states`` by ``dt`` (RK4 on ``substeps``), control held; ``worst`` collects the
-    largest true value of every barrier at the end of every sub-step. Returns the new states."""
+    largest true value of every barrier (``pairs``, then h_R, h_phi, h_c) at the end of every
+    sub-step. The adversarial current searches all agents. Returns the new states."""
+    return integrate_step_near(states, tau, vp, model, gamma, direction, phase, geo, pairs,
+                               _ALL, _ALL, np.full(states.shape[0], np.inf), t0, dt, substeps,
+                               worst)[0]
+
+
+@njit(cache=True)
+def _within(s, origin, budget):
+    """Every agent within ``budget`` (N,) of its ``origin`` position."""
+    for i in range(s.shape[0]):
+        dx, dy = s[i, 0] - origin[i, 0], s[i, 1] - origin[i, 1]
+        if dx * dx + dy * dy > budget[i] * budget[i]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def integrate_step_near(states, tau, vp, model, gamma, direction, phase, geo, pairs, nbr_ptr,
+                        nbr_idx, budget, t0, dt, substeps, worst):
+    """:func:`integrate_step` on a limited pair list: ``pairs`` (P, 2) fill ``worst[:P]``, the
+    adversarial current searches the neighbour lists ``nbr_ptr, nbr_idx``
+    (:func:`current_velocity_near`), and every state evaluated (RK4 stages and sub-step ends)
+    is checked to keep each agent within ``budget`` of its start. Returns ``(states, ok)``;
+    ``ok`` is False if an agent left its budget (the limited lists are then not proven
+    complete: recompute on the full ones)."""
     n = states.shape[0]
     h = dt / substeps
     s = states.copy()
+    origin = states[:, :2].copy()
     k1, k2, k3, k4 = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
     tmp = np.empty((n, 6))
     w = np.empty((n, 2))
+    ok = True
     for step in range(substeps):
         t = t0 + step * h
-        current_velocity(model, gamma, direction, phase, geo, t, s, w)
+        current_velocity_near(model, gamma, direction, phase, geo, t, s, w, nbr_ptr, nbr_idx)
         derivative_kernel(s, tau, w, vp, k1)
         tmp[:] = s + 0.5 * h * k1
-        current_velocity(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w)
+        ok &= _within(tmp, origin, budget)
+        current_velocity_near(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w,
+                              nbr_ptr, nbr_idx)
         derivative_kernel(tmp, tau, w, vp, k2)
         tmp[:] = s + 0.5 * h * k2
-        current_velocity(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w)
+        ok &= _within(tmp, origin, budget)
+        current_velocity_near(model, gamma, direction, phase, geo, t + 0.5 * h, tmp, w,
+                              nbr_ptr, nbr_idx)
         derivative_kernel(tmp, tau, w, vp, k3)
         tmp[:] = s + h * k3
-        current_velocity(model, gamma, direction, phase, geo, t + h, tmp, w)
+        ok &= _within(tmp, origin, budget)
+        current_velocity_near(model, gamma, direction, phase, geo, t + h, tmp, w, nbr_ptr,
+                              nbr_idx)
         derivative_kernel(tmp, tau, w, vp, k4)
         s += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        ok &= _within(s, origin, budget)
         _barriers_max(s, pairs, geo, worst)
-    return s
+    return s, ok

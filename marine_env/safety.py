@@ -316,18 +316,19 @@ def first_level_barrier(states: np.ndarray, gamma: float, gain: float, spec: Saf
 
 
 @njit(cache=True)
-def step_summary(worst, own, pairs, safety_distance):
-    """Per agent from the worst barrier values of a step: largest pair barrier, largest view
-    barrier (``h_R``, ``h_phi``, ``h_c``) and the closest approach to any other agent."""
-    n, m = own.shape[0], own.shape[1] - 3
+def step_summary(worst, pairs, n_agents, safety_distance):
+    """Per agent from the worst barrier values of a step, stacked as
+    ``BarrierLayout(n_agents, pair_list=pairs)`` (any pair list that holds every agent's closest
+    approach): largest pair barrier, largest view barrier (``h_R``, ``h_phi``, ``h_c``) and the
+    closest approach to any other agent."""
+    n, p = n_agents, pairs.shape[0]
     pair_max, view_max = np.full(n, -np.inf), np.empty(n)
     nearest = np.full(n, np.inf)
-    for i in range(n):
-        for j in range(m):
-            pair_max[i] = max(pair_max[i], worst[own[i, j]])
-        view_max[i] = max(worst[own[i, m]], worst[own[i, m + 1]], worst[own[i, m + 2]])
-    for k in range(pairs.shape[0]):
+    for k in range(p):
         gap = np.sqrt(max(safety_distance**2 - worst[k], 0.0))
         a, b = pairs[k, 0], pairs[k, 1]
+        pair_max[a], pair_max[b] = max(pair_max[a], worst[k]), max(pair_max[b], worst[k])
         nearest[a], nearest[b] = min(nearest[a], gap), min(nearest[b], gap)
+    for i in range(n):
+        view_max[i] = max(worst[p + i], worst[p + n + i], worst[p + 2 * n + i])
     return pair_max, view_max, nearest

@@ -11,7 +11,8 @@ from functools import cached_property
 
 import numpy as np
 
-from marine_env.safety import BarrierLayout, SafetySpec, barrier_values, first_level_barrier
+from marine_env.reach import start_margin
+from marine_env.safety import SafetySpec
 from marine_env.validation import is_real
 from marine_env.vessel import PSI, STATE_DIM, VesselParams
 
@@ -91,12 +92,9 @@ class Scenario:
                           keep_off=self.keep_off)
 
     def start_margin(self, gamma: float) -> float:
-        """Largest of ``h`` and ``h_bar`` at the start (negative: strictly inside every set)."""
-        layout = BarrierLayout(self.n_agents)
-        h = barrier_values(self.initial_states, self.safety, layout)
-        h_bar = first_level_barrier(self.initial_states, gamma, self.h_bar_gain, self.safety,
-                                    layout)
-        return float(max(h.max(), h_bar.max()))
+        """Largest of ``h`` and ``h_bar`` at the start (negative: strictly inside every set);
+        the pairs limited to those that can attain it (``marine_env.reach.start_margin``)."""
+        return start_margin(self.initial_states, self.safety, gamma, self.h_bar_gain)
 
 
 def _at_rest(positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
@@ -169,12 +167,40 @@ def circle(n_agents: int = 4, np_random: np.random.Generator | None = None, **_)
     return _linear_task("circle", starts, goals, t_bar=40.0, arena=radius + 6.0)
 
 
+def start_gap(gamma: float, h_bar_gain: float, safety_distance: float = 1.0) -> float:
+    """Distance at which two vessels at rest have ``h_ij < 0`` and ``h_bar_ij < 0`` under
+    ``gamma``, with a 10 % margin: at rest ``h_bar_ij = 4 gamma D + k (d_s^2 - D^2) < 0`` iff
+    ``D > 2 gamma / k + sqrt((2 gamma / k)^2 + d_s^2)``."""
+    ratio = 2.0 * gamma / h_bar_gain
+    return 1.1 * (ratio + np.sqrt(ratio**2 + safety_distance**2))
+
+
+def circle_swap(n_agents: int = 64, np_random: np.random.Generator | None = None,
+                vessel: VesselParams | None = None, gamma: float = 0.5, h_bar_gain: float = 1.0,
+                **_) -> Scenario:
+    """A dense swap for any N: the agents evenly on a circle, neighbours ``1.5 start_gap`` apart
+    (radius at least 8 m), each driving to its antipode (a seeded jitter of 0.2 m on the goals
+    breaks the symmetry) looking at a point 4 m beyond it; all paths cross the centre."""
+    rng = np_random if np_random is not None else np.random.default_rng(0)
+    spacing = 1.5 * start_gap(gamma, h_bar_gain)
+    radius = max(8.0, spacing / (2.0 * np.sin(np.pi / max(n_agents, 2))))
+    angles = 2 * np.pi * np.arange(n_agents) / n_agents
+    starts = radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    goals = -starts + rng.uniform(-0.2, 0.2, size=starts.shape)
+    speed = 0.5 * (vessel if vessel is not None else VesselParams()).terminal_speeds()[0]
+    return _linear_task("circle_swap", starts, goals, h_bar_gain=h_bar_gain,
+                        t_bar=float(np.ceil(2 * radius / speed + 10.0)), arena=radius + 6.0)
+
+
 def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
            vessel: VesselParams | None = None, gamma: float = 0.5, h_bar_gain: float = 1.0,
            max_tries: int = 200, **_) -> Scenario:
     """N agents with random starts and goals; every start strictly inside every safe set.
 
-    Agents are placed one by one in a square that grows with N: a start at least
+    Agents are placed one by one (random sequential placement) in a square of half-width
+    ``max(8 + 1.5 sqrt(N), 2.5 sqrt(N))`` (the second term, from N = 64 on, keeps about 25 m^2
+    per agent, where the placement is quick; with the first alone the goals' 3 d_s discs would
+    exceed the jamming density of random placement near N = 1000): a start at least
     ``start_gap`` from the others (the gap that puts ``h_ij`` and ``h_bar_ij`` at rest below zero
     under ``gamma``), a goal 6-12 m away (reachable in ``t_bar`` at half the vessel's top speed)
     and at least ``3 d_s`` from the other goals, the point of interest 4 m beyond the goal. The
@@ -182,10 +208,9 @@ def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
     """
     rng = np_random if np_random is not None else np.random.default_rng(0)
     vessel = vessel if vessel is not None else VesselParams()
-    half = 8.0 + 1.5 * np.sqrt(n_agents)
+    half = max(8.0 + 1.5 * np.sqrt(n_agents), 2.5 * np.sqrt(n_agents))
     d_s = 1.0
-    ratio = 2.0 * gamma / h_bar_gain  # h_bar_ij at rest < 0  <=>  D > ratio + sqrt(ratio^2 + d_s^2)
-    start_gap = 1.1 * (ratio + np.sqrt(ratio**2 + d_s**2))
+    gap = start_gap(gamma, h_bar_gain, d_s)
     speed = 0.5 * vessel.terminal_speeds()[0]
     for _ in range(max_tries):
         starts, goals = np.empty((n_agents, 2)), np.empty((n_agents, 2))
@@ -196,7 +221,7 @@ def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
             goal = start + rng.uniform(6.0, 12.0) * np.array([np.cos(heading), np.sin(heading)])
             if np.any(np.abs(goal) > half):
                 continue
-            if placed and (np.linalg.norm(starts[:placed] - start, axis=1).min() < start_gap
+            if placed and (np.linalg.norm(starts[:placed] - start, axis=1).min() < gap
                            or np.linalg.norm(goals[:placed] - goal, axis=1).min() < 3 * d_s):
                 continue
             starts[placed], goals[placed] = start, goal
@@ -216,7 +241,9 @@ def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
 
 
 SCENARIOS = {"paper": paper, "random": random, "head_on": head_on, "crossing": crossing,
-             "circle": circle}
+             "circle": circle, "circle_swap": circle_swap}
+#: Scenarios drawn from the env's generator (rebuilt at every reset).
+RANDOMIZED = ("random", "circle", "circle_swap")
 
 
 def make_scenario(name: str, n_agents: int, np_random: np.random.Generator,
@@ -225,9 +252,10 @@ def make_scenario(name: str, n_agents: int, np_random: np.random.Generator,
     """Build scenario ``name``; ``h_bar_gain`` overrides the scenario's default gain."""
     if name not in SCENARIOS:
         raise ValueError(f"scenario={name!r}: expected one of {sorted(SCENARIOS)}")
-    kwargs = {"h_bar_gain": h_bar_gain} if h_bar_gain is not None and name == "random" else {}
+    own_gain = name in ("random", "circle_swap")  # their geometry depends on the gain
+    kwargs = {"h_bar_gain": h_bar_gain} if h_bar_gain is not None and own_gain else {}
     scenario = SCENARIOS[name](n_agents=n_agents, np_random=np_random, vessel=vessel,
                                gamma=gamma, **kwargs)
-    if h_bar_gain is not None and name != "random":
+    if h_bar_gain is not None and not own_gain:
         scenario = replace(scenario, h_bar_gain=h_bar_gain)
     return scenario

@@ -13,7 +13,7 @@ import marine_env
 from marine_env.scenarios import SCENARIOS, Scenario
 from marine_env.vessel import DEFAULT_VESSEL
 
-DEFAULT_N = {"paper": 4, "random": 4, "head_on": 2, "crossing": 2, "circle": 4}
+DEFAULT_N = {"paper": 4, "random": 4, "head_on": 2, "crossing": 2, "circle": 4, "circle_swap": 8}
 
 
 def _build(name, n=None, seed=0, gamma=0.5):

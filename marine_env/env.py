@@ -25,7 +25,7 @@ _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 #: Above this N the true-state pair report is limited to the pairs that can matter within the
 #: step (``marine_env.reach``); at and below it every pair is evaluated (faster there, measured
 #: by ``scripts.bench_env --pair-paths``).
-FULL_PAIRS_MAX_N = 32
+FULL_PAIRS_MAX_N = 256
 
 
 class NonFiniteStateError(FloatingPointError):
@@ -85,8 +85,8 @@ class MarineVehiclesEnv(ParallelEnv):
     With ``limit_pairs`` (default for N > ``FULL_PAIRS_MAX_N``) the pairs are evaluated at the
     sub-steps only where the reach bound of ``marine_env.reach`` says they can become active or
     be an agent's closest approach: every key above keeps its value, except the entries of
-    ``h_ij`` for the other pairs, which hold the bound ``d_s^2 - (d(0) - rho_i - rho_j)_+^2``
-    (an upper bound, < 0) instead of the exact maximum.
+    ``h_ij`` for the other pairs, which are ``-inf`` (not evaluated; proven inactive, their
+    ``h_ij <= d_s^2 - (d(0) - rho_i - rho_j)^2 < 0``).
 
     ## Arguments
     See :class:`marine_env.config.EnvConfig` (``n_agents, scenario, current, gamma, noise, eps,
@@ -322,8 +322,8 @@ class MarineVehiclesEnv(ParallelEnv):
             "parameters); the env keeps its state from before the step", agents)
 
     def _integrate(self, tau: np.ndarray):
-        """The step's end state, the worst true barrier values over its sub-steps, the pair list
-        they are stacked on and the reach budgets (None: every pair)."""
+        """The step's end state, the worst true barrier values over its sub-steps and the pair
+        list they are stacked on (``marine_env.reach``; every pair unless ``limit_pairs``)."""
         cur, n = self._current, self.config.n_agents
         args = (self._states, tau, self._packed_vessel, cur.model_id, cur.gamma, cur.direction,
                 cur.phase, cur.geometry)
@@ -335,7 +335,7 @@ class MarineVehiclesEnv(ParallelEnv):
             states, ok = integrate_step_near(*args, lists.pairs, lists.ptr, lists.idx, budget,
                                              *tail, worst)
             if ok or not np.isfinite(states).all():
-                return states, worst, lists.pairs, budget
+                return states, worst, lists.pairs
             self.pair_fallbacks += 1
             warnings.warn(f"step from t={self.time:g} s: a vessel left its reach budget "
                           "(marine_env.reach); the step is recomputed on every pair",
@@ -346,18 +346,16 @@ class MarineVehiclesEnv(ParallelEnv):
         worst = np.full(len(lists.pairs) + 3 * n, -np.inf)
         states, _ = integrate_step_near(*args, lists.pairs, lists.ptr, lists.idx,
                                         np.full(n, np.inf), *tail, worst)
-        return states, worst, lists.pairs, None
+        return states, worst, lists.pairs
 
     def step(self, actions: dict):
         joint, n_clipped = self.validate_actions(actions)
         tau = joint * self.action_scale
         spec, n = self._spec, self.config.n_agents
-        origin = self._states[:, :2]
-        states, worst, pairs, budget = self._integrate(tau)
+        states, worst, pairs = self._integrate(tau)
         self._check_finite(states, worst, pairs)
         pair_max, view_max, nearest = step_summary(worst, pairs, n, spec.safety_distance)
-        rows = pair_rows(worst, pairs, n, origin, np.zeros(n) if budget is None else budget,
-                         spec.safety_distance, budget is not None)
+        rows = pair_rows(worst, pairs, n)
         self._states = states
         self._step_count += 1
         self._observe()

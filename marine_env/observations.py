@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 #: From this N on the K nearest neighbours come from scipy's cKDTree (O(N log N)) instead of a
 #: sort of all distances per agent (O(N^2 log N), faster for small N; measured crossover).
-TREE_MIN_N = 48
+TREE_MIN_N = 64
 _NONE = np.empty((0, 0), dtype=np.int64)
 
 

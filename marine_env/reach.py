@@ -20,7 +20,9 @@ Pair bound: at every state of the step ``|p_i - p_k| >= d_ik(0) - rho_i - rho_k`
 ``d_ik(0) <= d_i(0) + 2 rho_i + rho_j* + rho_k`` can be closer. :func:`report_pairs` keeps the
 pairs within ``r_i = max(d_i(0) + 2 rho_i + rho_j* + rho_max, d_s + rho_i + rho_max)`` of either
 agent: every pair that can become active, and each agent's closest approach (its largest ``h_ij``,
-``nearest_distance``, and the adversarial current's pair barrier at every stage).
+``nearest_distance``, and the adversarial current's pair barrier at every stage); ``d_i(0)`` is
+the distance to the nearest partner farther than :data:`COINCIDENT` (a larger radius only adds
+pairs).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ from marine_env.vessel import VesselParams
 #: Factor on the continuous-time reach that budgets the RK4 stage states (checked each step).
 REACH_SAFETY = 1.5
 _SLACK = 1e-9  # m: radii widened by this against rounding at the boundary
+#: m: partners closer than this are skipped for ``d_i(0)`` (the adversarial current skips a
+#: coincident vessel, whose pair barrier has no gradient, for the next one)
+COINCIDENT = 1e-9
 
 
 def speed_bound(states: np.ndarray, vessel: VesselParams, gamma: float, dt: float) -> np.ndarray:
@@ -111,9 +116,14 @@ def report_pairs(positions: np.ndarray, budget: np.ndarray, safety_distance: flo
         return PairLists(np.empty((0, 2), dtype=np.int64), np.zeros(n + 1, np.int64), empty)
     tree = cKDTree(positions)
     dist, idx = tree.query(positions, k=2)
-    nearest = np.where(idx[:, 0] == np.arange(n), idx[:, 1], idx[:, 0])  # (coincident: either)
+    near_d, nearest = dist[:, 1], idx[:, 1]
+    for i in np.flatnonzero(near_d <= COINCIDENT):  # skip coincident partners (see above)
+        gap = np.linalg.norm(positions - positions[i], axis=1)
+        gap[gap <= COINCIDENT] = np.inf
+        nearest[i] = np.argmin(gap)
+        near_d[i] = gap[nearest[i]] if np.isfinite(gap[nearest[i]]) else 0.0
     rho_max = budget.max()
-    radius = np.maximum(dist[:, 1] + 2.0 * budget + budget[nearest] + rho_max,
+    radius = np.maximum(near_d + 2.0 * budget + budget[nearest] + rho_max,
                         safety_distance + budget + rho_max) + _SLACK
     cap = min(float(radius.max()), 2.0 * float(np.median(radius)))
     found = [tree.query_pairs(cap, output_type="ndarray").astype(np.int64).reshape(-1, 2)]

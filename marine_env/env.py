@@ -13,8 +13,8 @@ from pettingzoo import ParallelEnv
 from marine_env.config import EnvConfig
 from marine_env.disturbances import CriticalDirection, Current, EstimationNoise
 from marine_env.observations import observation_size, observations
-from marine_env.physics import integrate_step_near, pack_vessel
-from marine_env.reach import displacement_budget, full_pairs, pair_rows, report_pairs
+from marine_env.physics import integrate_step, integrate_step_near, pack_vessel
+from marine_env.reach import displacement_budget, full_pairs, report_pairs
 from marine_env.rewards import TERMS, reward_terms
 from marine_env.safety import BarrierLayout, clf_geometry, step_summary
 from marine_env.scenarios import RANDOMIZED, Scenario, make_scenario
@@ -325,15 +325,14 @@ class MarineVehiclesEnv(ParallelEnv):
         """The step's end state, the worst true barrier values over its sub-steps and the pair
         list they are stacked on (``marine_env.reach``; every pair unless ``limit_pairs``)."""
         cur, n = self._current, self.config.n_agents
-        args = (self._states, tau, self._packed_vessel, cur.model_id, cur.gamma, cur.direction,
-                cur.phase, cur.geometry)
-        tail = (self.time, self.dt, self.config.substeps)
         if self.limit_pairs:
             budget = displacement_budget(self._states, self.vessel, self.gamma, self.dt)
             lists = report_pairs(self._states[:, :2], budget, self._spec.safety_distance)
             worst = np.full(len(lists.pairs) + 3 * n, -np.inf)
-            states, ok = integrate_step_near(*args, lists.pairs, lists.ptr, lists.idx, budget,
-                                             *tail, worst)
+            states, ok = integrate_step_near(
+                self._states, tau, self._packed_vessel, cur.model_id, cur.gamma, cur.direction,
+                cur.phase, cur.geometry, lists.pairs, lists.ptr, lists.idx, budget, self.time,
+                self.dt, self.config.substeps, worst)
             if ok or not np.isfinite(states).all():
                 return states, worst, lists.pairs
             self.pair_fallbacks += 1
@@ -341,12 +340,13 @@ class MarineVehiclesEnv(ParallelEnv):
                           "(marine_env.reach); the step is recomputed on every pair",
                           RuntimeWarning, stacklevel=3)
         if self._all_pairs is None:
-            self._all_pairs = full_pairs(n)
-        lists = self._all_pairs
-        worst = np.full(len(lists.pairs) + 3 * n, -np.inf)
-        states, _ = integrate_step_near(*args, lists.pairs, lists.ptr, lists.idx,
-                                        np.full(n, np.inf), *tail, worst)
-        return states, worst, lists.pairs
+            self._all_pairs = full_pairs(n).pairs
+        pairs = self._all_pairs
+        worst = np.full(pairs.shape[0] + 3 * n, -np.inf)
+        states = integrate_step(self._states, tau, self._packed_vessel, cur.model_id, cur.gamma,
+                                cur.direction, cur.phase, cur.geometry, pairs, self.time,
+                                self.dt, self.config.substeps, worst)
+        return states, worst, pairs
 
     def step(self, actions: dict):
         joint, n_clipped = self.validate_actions(actions)
@@ -354,8 +354,7 @@ class MarineVehiclesEnv(ParallelEnv):
         spec, n = self._spec, self.config.n_agents
         states, worst, pairs = self._integrate(tau)
         self._check_finite(states, worst, pairs)
-        pair_max, view_max, nearest = step_summary(worst, pairs, n, spec.safety_distance)
-        rows = pair_rows(worst, pairs, n)
+        pair_max, view_max, nearest, rows = step_summary(worst, pairs, n, spec.safety_distance)
         self._states = states
         self._step_count += 1
         self._observe()

@@ -143,20 +143,6 @@ def full_pairs(n_agents: int) -> PairLists:
     return PairLists(np.stack([i, j], axis=1).astype(np.int64), empty, empty)
 
 
-@njit(cache=True)
-def pair_rows(worst, pairs, n):
-    """Per agent, the largest ``h_ij`` of the step over the other agents in agent order (N, N-1):
-    ``worst[k]`` for the listed ``pairs``, ``-inf`` for the pairs not listed (not evaluated:
-    :func:`report_pairs` proves them inactive, ``h_ij <= d_s^2 - (d_ij(0) - rho_i - rho_j)^2
-    < 0``)."""
-    out = np.full((n, max(n - 1, 0)), -np.inf)
-    for k in range(pairs.shape[0]):
-        a, b = pairs[k, 0], pairs[k, 1]
-        out[a, b - 1] = worst[k]
-        out[b, a] = worst[k]
-    return out
-
-
 def start_margin(states: np.ndarray, spec: SafetySpec, gamma: float, gain: float) -> float:
     """Largest of ``h`` and ``h_bar`` (SPEC section 3) over every barrier at ``states``, with the
     pairs limited to those that can attain it (``candidate_pairs`` in a radius ``R``).

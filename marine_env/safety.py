@@ -319,16 +319,19 @@ def first_level_barrier(states: np.ndarray, gamma: float, gain: float, spec: Saf
 def step_summary(worst, pairs, n_agents, safety_distance):
     """Per agent from the worst barrier values of a step, stacked as
     ``BarrierLayout(n_agents, pair_list=pairs)`` (any pair list that holds every agent's closest
-    approach): largest pair barrier, largest view barrier (``h_R``, ``h_phi``, ``h_c``) and the
-    closest approach to any other agent."""
+    approach): largest pair barrier, largest view barrier (``h_R``, ``h_phi``, ``h_c``), the
+    closest approach to any other agent, and the pair barriers over the other agents in agent
+    order (N, N-1), ``-inf`` for the pairs not listed (not evaluated)."""
     n, p = n_agents, pairs.shape[0]
     pair_max, view_max = np.full(n, -np.inf), np.empty(n)
     nearest = np.full(n, np.inf)
+    rows = np.full((n, max(n - 1, 0)), -np.inf)
     for k in range(p):
         gap = np.sqrt(max(safety_distance**2 - worst[k], 0.0))
         a, b = pairs[k, 0], pairs[k, 1]
         pair_max[a], pair_max[b] = max(pair_max[a], worst[k]), max(pair_max[b], worst[k])
         nearest[a], nearest[b] = min(nearest[a], gap), min(nearest[b], gap)
+        rows[a, b - 1], rows[b, a] = worst[k], worst[k]
     for i in range(n):
         view_max[i] = max(worst[p + i], worst[p + n + i], worst[p + 2 * n + i])
-    return pair_max, view_max, nearest
+    return pair_max, view_max, nearest, rows

@@ -108,8 +108,9 @@ def table(rows: list[dict]) -> str:
 
 def time_resets(ns: list[int], seeds: int, progress: bool) -> list[dict]:
     """``env.reset(seed)`` of each large scenario at each N over ``seeds`` seeds from 20000."""
-    import marine_env
     from tqdm import tqdm
+
+    import marine_env
 
     rows = []
     cells = [(sc, n) for sc in LARGE for n in ns if n > 4]

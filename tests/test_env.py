@@ -11,6 +11,7 @@ import marine_env
 from marine_env import EnvConfig, RewardConfig
 from marine_env.disturbances import CURRENTS, NOISES
 
+
 def _assert_identical(a, b, path="") -> None:
     """Bit-identical nested comparison (dicts, arrays, floats, bools, None)."""
     assert type(a) is type(b), f"{path}: {type(a)} vs {type(b)}"

@@ -15,8 +15,13 @@ import marine_env
 from marine_env import observations as obs_module
 from marine_env import reach
 from marine_env.disturbances import CURRENTS, CriticalDirection
-from marine_env.physics import CURRENT_IDS, current_velocity, current_velocity_near, pack_vessel
-from marine_env.physics import integrate_step_near
+from marine_env.physics import (
+    CURRENT_IDS,
+    current_velocity,
+    current_velocity_near,
+    integrate_step_near,
+    pack_vessel,
+)
 from marine_env.safety import BarrierLayout, barrier_geometry, barrier_values, first_level_barrier
 from marine_env.scenarios import SCENARIOS
 from marine_env.vessel import DEFAULT_VESSEL

@@ -12,6 +12,7 @@ from marine_env.validation import is_real
 MARGINS = ("paper", "full")
 FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
+MODES = ("centralized", "decentralized")  # shields.strategy
 
 
 def _is_int(value) -> bool:
@@ -70,6 +71,10 @@ class ShieldConfig:
       cone (input bounds), so under estimation error it loses the view far more often
       (adversarial Monte-Carlo, gamma = eps = 0.5: 28/50 violating episodes against 3/50):
       opt-in until the view barrier accounts for the yaw authority.
+    - ``mode`` (``shields.strategy``): ``"centralized"`` (default) solves one joint QP over
+      every barrier; ``"decentralized"`` one small QP per agent on the pairs whose ``h_bar`` can
+      reach 0 within the step, each pair row split between its two agents
+      (``shields.decentralized``).
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -103,6 +108,7 @@ class ShieldConfig:
     clf_row: str = "paper"
     clf_horizon: float | None = 4.0
     clf_grid: int = 5
+    mode: str = "centralized"
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info"):
@@ -133,6 +139,8 @@ class ShieldConfig:
             _positive("clf_horizon", self.clf_horizon)
         if not _is_int(self.clf_grid) or self.clf_grid < 2:
             raise ValueError(f"ShieldConfig.clf_grid={self.clf_grid!r}: expected an integer >= 2")
+        if self.mode not in MODES:
+            raise ValueError(f"ShieldConfig.mode={self.mode!r}: expected one of {MODES}")
         if self.fallback not in FALLBACKS:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")

@@ -21,10 +21,11 @@ from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
 from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration, reach_level
 from shields.margins import row_margins
-from shields.qp import QPStructure, Rows, Weights, assemble, unpack
+from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
 from shields.report import StepReport
 from shields.solver import PiqpSession, SolveResult, resolve_solver, solve
+from shields.strategy import make_strategy
 
 
 @dataclass(frozen=True)
@@ -63,10 +64,10 @@ class SafetyFilter:
         """Use ``model`` (e.g. a new random scenario after reset); re-calibrates if needed."""
         c = self.config
         self.model = model
-        cuts = c.clf_grid + 1 if c.clf_row == "sampled" else 0  # grid + deadbeat (shields.clf)
-        self.structure = QPStructure(model.layout, c.clf, c.slack_gain, clf_cuts=cuts)
-        self.elastic_structure = QPStructure(model.layout, c.clf, c.slack_gain, elastic=True,
-                                             clf_cuts=cuts)
+        self.strategy = make_strategy(model, c, self.gain)  # shields.strategy: by config.mode
+        self.layout = model.layout  # the barriers of the last step (decentralized: its pairs)
+        self.structure, self.elastic_structure = self.strategy.structures(
+            self.strategy.layout(model.scenario.initial_states))
         self.weights = Weights(c.action_weight, c.clf_slack_weight, c.clf_slack_linear,
                                c.cbf_slack_weight, c.cbf_gain, c.nonnegative_gains,
                                c.elastic_weight, c.elastic_linear, c.elastic_priority,
@@ -98,7 +99,7 @@ class SafetyFilter:
 
     def reset(self) -> None:
         """Forget solver state (warm starts), so that a seed replays bit for bit."""
-        self._sessions = {self.structure: PiqpSession(), self.elastic_structure: PiqpSession()}
+        self._sessions = {False: PiqpSession(), True: PiqpSession()}  # by QPStructure.elastic
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -110,10 +111,13 @@ class SafetyFilter:
         self.reset()
 
     # -- the pipeline -------------------------------------------------------------------------
-    def rows(self, x_hat: np.ndarray) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
-        """Terms of every QP row at ``x_hat`` and the margins used (``shields.margins``)."""
+    def rows(self, x_hat: np.ndarray, layout: BarrierLayout | None = None
+             ) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
+        """Terms of every row of ``layout`` (default: the strategy's at ``x_hat``) at ``x_hat``
+        and the margins used (``shields.margins``)."""
         m, c = self.model, self.config
-        spec, lay = m.scenario.safety, m.layout
+        spec = m.scenario.safety
+        lay = self.strategy.layout(x_hat) if layout is None else layout
         terms = barrier_terms(x_hat, spec, lay, m.vessel, m.gamma, self.gain, c.sigma)
         h_hat, radius = upper_bound_and_radius(x_hat, m.eps, spec, lay)
         level = reach_level(x_hat, m.eps, m.dt, m.vessel, self.domain)
@@ -142,29 +146,33 @@ class SafetyFilter:
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
         solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0)
-        result = solve(problem, solver, self.config.residual_tol, self._sessions[structure])
+        session = self._sessions[structure.elastic]
+        result = solve(problem, solver, self.config.residual_tol, session)
         if not result.ok and result.status != "nan_input" and solver != "piqp" \
                 and self.config.solver == "auto":  # the size heuristic's pick failed: piqp
-            second = solve(problem, "piqp", self.config.residual_tol, self._sessions[structure])
+            second = solve(problem, "piqp", self.config.residual_tol, session)
             result = replace(second, solver_time=second.solver_time + result.solver_time,
                              message=f"{solver}: {result.status}; piqp: {second.message}")
         return result, assembly
 
     def filter(self, x_hat: np.ndarray, proposal: np.ndarray) -> tuple[np.ndarray, StepReport]:
         """Applied normalized joint action (N, 2) for a proposed one, and the step's report."""
-        m, c, lay, s = self.model, self.config, self.model.layout, self.structure
+        m, c, plan = self.model, self.config, self.strategy
         clock = time.perf_counter
         t0 = clock()
-        rows, terms, clf, extra = self.rows(x_hat)
+        self.layout = lay = plan.layout(x_hat)
+        self.structure, self.elastic_structure = plan.structures(lay)
+        s = self.structure
+        rows, terms, clf, extra = self.rows(x_hat, lay)
         t1 = clock()
-        result, assembly = self._solve(rows, proposal, s)
+        result, assembly = self._solve(plan.qp_rows(rows, lay), proposal, s)
         stage, message, solver_time = "none", result.message, result.solver_time
         if not result.ok and result.status != "nan_input" and c.fallback != "brake":
             if c.fallback == "elastic":
                 s, retry = self.elastic_structure, rows
             else:  # "relaxed": the rows without their margins
                 retry = replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"])
-            second, more = self._solve(retry, proposal, s)
+            second, more = self._solve(plan.qp_rows(retry, lay), proposal, s)
             assembly += more
             message = f"{result.message}; {c.fallback} QP: {second.status} {second.message}"
             solver_time += second.solver_time
@@ -172,7 +180,7 @@ class SafetyFilter:
         t2 = clock()
         elastic = np.zeros(s.n_clf_rows + lay.n_barriers)
         if result.ok:
-            applied, d1, dk, elastic = unpack(result.z, s)
+            applied, d1, dk, elastic = plan.unpack(result.z, s, lay)
             elastic = np.where(elastic > RELAXED_TOL, elastic, 0.0)  # solver noise is not a row
             applied = np.clip(applied, -1.0, 1.0)
             if not c.slack_gain:

@@ -64,11 +64,11 @@ class StepReport:
         relaxed goal (CLF) row is reported under ``relaxed["clf"]`` but is no safety fallback."""
         if self.fallback in ("brake", "relaxed"):  # braking, or every row without its margins
             return np.ones(layout.n_agents, dtype=bool)
-        return self.relaxed_cbf[layout.own_barriers].max(axis=1) > 0.0
+        return _count_per_agent(self.relaxed_cbf > 0.0, layout) > 0
 
     def certified_agents(self, layout: BarrierLayout) -> np.ndarray:
         """Agents all of whose barriers are certified, (N,) bool."""
-        return self.certified_barrier[layout.own_barriers].all(axis=1)
+        return _count_per_agent(~self.certified_barrier, layout) == 0
 
     def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False
                     ) -> dict[str, dict]:
@@ -123,3 +123,12 @@ class StepReport:
                 shield["solver_time"] = self.solver_time
                 out[agent]["shield_solve_time"] = self.solve_time
         return out
+
+
+def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:
+    """How many of each agent's barriers are flagged (N,); any layout, every agent owning its
+    own barriers and the pairs it belongs to."""
+    n = layout.n_agents
+    count = np.bincount(layout.agent_a, weights=flags, minlength=n)
+    pairs = layout.has_b
+    return count + np.bincount(layout.agent_b[pairs], weights=flags[pairs], minlength=n)

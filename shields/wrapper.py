@@ -86,7 +86,7 @@ class Shield(BaseParallelWrapper):
         observations, rewards, terminations, truncations, infos = self.env.step(
             {a: applied[i] for i, a in enumerate(agents)})
         start = time.perf_counter()
-        for agent, extra in report.agent_infos(agents, self._base.layout,
+        for agent, extra in report.agent_infos(agents, self.core.layout,
                                                self.config.timings_in_info).items():
             infos[agent].update(extra)
         report.timings["info"] = time.perf_counter() - start

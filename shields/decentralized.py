@@ -1,0 +1,163 @@
+"""The decentralized strategy (``ShieldConfig.mode="decentralized"``): one small QP per agent.
+
+Agent ``i``'s QP holds its two inputs, its CLF slack (and the sampled CLF row's epigraph), its
+own barriers ``h_R, h_phi, h_c`` and one *half* row per pair it belongs to, limited to the pairs
+whose ``h_bar`` can reach 0 within the step (``shields.neighbour_bound``). No variable is shared,
+so the agents' QPs are independent; they are solved in one call as the block-diagonal QP
+(``shields.qp`` on a :class:`HalfRowLayout`), which is the same as solving them one by one.
+
+Split rule. The joint pair row (eq. C3/C4 on ``h_bar``) reads, with ``b = -L_f h_bar -
+gamma |dh_bar/dp| - margin``::
+
+    L_g,i h_bar tau_i + L_g,j h_bar tau_j + delta h_bar_hat <= b
+
+Agent ``i`` takes the share ``w_i = A_i / (A_i + A_j)`` proportional to its control authority
+``A_i = sum_c |L_g,i,c h_bar| tau_max,c`` (the most it can lower the row within the box) and
+enforces ``L_g,i h_bar tau_i + delta_i w_i h_bar_hat <= w_i b`` with its own gain ``delta_i``.
+
+- Both comply: the two half rows add up to the joint row with ``delta = w_i delta_i + w_j
+  delta_j``, a convex combination, so within the same bounds ``[lb, 1/dt]`` as each: the joint
+  row holds, and ``certified`` (checked on the joint row at the applied actions) means what it
+  means in centralized mode. The reported ``delta`` of a pair is that ``delta``.
+- Feasibility: taken alone with the box, agent ``i``'s half row is feasible iff
+  ``-A_i <= w_i b``, i.e. iff ``-(A_i + A_j) <= b``: iff the joint row is. The split loses no
+  feasibility row by row; an agent with several binding rows can still be infeasible where the
+  joint QP is not (it would shift load between pairs), and then falls back.
+- One falls back (elastic, per row): its half row relaxed by ``e_i`` while the partner's holds,
+  the joint row holds only up to ``e_i`` - the partner's share alone is not enough, and nobody
+  makes up for it within the step. The pair's relaxation ``e_i + e_j`` is reported under
+  ``relaxed`` for both agents, which are both flagged ``fallback``, and the pair is not
+  certified. Braking (no solve at all) brakes every agent, as in centralized mode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+
+import numpy as np
+
+from marine_env.safety import BarrierLayout
+from shields.neighbour_bound import active_pairs
+from shields.qp import QPStructure, Rows, unpack
+
+
+@dataclass(frozen=True, eq=False)
+class NeighbourLayout(BarrierLayout):
+    """A :class:`BarrierLayout` on a given pair array (compared by identity)."""
+
+    pair_array: np.ndarray = field(default=None, repr=False)
+
+    def __eq__(self, other) -> bool:
+        return self is other
+
+    def __hash__(self) -> int:
+        return id(self)
+
+    @cached_property
+    def pairs(self) -> np.ndarray:
+        return np.asarray(self.pair_array, dtype=np.int64).reshape(-1, 2)
+
+    @cached_property
+    def of_agent(self) -> tuple[np.ndarray, ...]:
+        """Barrier indices of each agent, ascending (one sort, not one scan per agent)."""
+        pairs = np.flatnonzero(self.has_b)
+        owner = np.concatenate([self.agent_a, self.agent_b[pairs]])
+        index = np.concatenate([np.arange(self.n_barriers), pairs])
+        order = np.lexsort((index, owner))
+        counts = np.bincount(owner, minlength=self.n_agents)
+        return tuple(np.split(index[order], np.cumsum(counts)[:-1]))
+
+
+@dataclass(frozen=True, eq=False)
+class HalfRowLayout:
+    """The rows of the agents' QPs, each owned by one agent: the pairs' halves for their first
+    agents, then for their second agents, then the own barriers (what ``shields.qp`` reads of a
+    layout; compared by identity)."""
+
+    n_agents: int
+    kind: np.ndarray
+    agent_a: np.ndarray
+
+    @classmethod
+    def of(cls, layout: BarrierLayout) -> HalfRowLayout:
+        p = layout.n_pairs
+        kind = np.concatenate([layout.kind[:p], layout.kind])
+        owner = np.concatenate([layout.agent_a[:p], layout.agent_b[:p], layout.agent_a[p:]])
+        return cls(layout.n_agents, kind, owner)
+
+    @property
+    def n_barriers(self) -> int:
+        return len(self.kind)
+
+    @property
+    def agent_b(self) -> np.ndarray:
+        return self.agent_a
+
+    @cached_property
+    def has_b(self) -> np.ndarray:
+        return np.zeros(self.n_barriers, dtype=bool)
+
+
+def split_weights(cbf_lg: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    """Share ``w_i = A_i / (A_i + A_j)`` of each pair row taken by its first agent (P,), from the
+    pair rows' ``L_g h_bar`` (P, 4); ``1/2`` where neither agent has any authority."""
+    authority_a = np.abs(cbf_lg[:, :2]) @ tau_max
+    authority_b = np.abs(cbf_lg[:, 2:]) @ tau_max
+    tiny = 1e-12 * (1.0 + authority_a + authority_b)
+    return (authority_a + tiny) / (authority_a + authority_b + 2.0 * tiny)
+
+
+class Decentralized:
+    """The strategy of the module docstring (``shields.strategy`` for the interface)."""
+
+    name = "decentralized"
+
+    def __init__(self, model, config, gain: float) -> None:
+        self.model, self.config, self.gain = model, config, gain
+        self._cuts = config.clf_grid + 1 if config.clf_row == "sampled" else 0
+        self._last: tuple | None = None  # (pairs, layout, structures): reused while unchanged
+        self._share: np.ndarray | None = None  # the last qp_rows' split, for unpack
+
+    def layout(self, x_hat: np.ndarray) -> NeighbourLayout:
+        m = self.model
+        pairs = active_pairs(x_hat, m.eps, m.dt, m.vessel, m.gamma, self.gain,
+                             m.scenario.safety_distance, self.config.sigma)
+        if self._last is not None and np.array_equal(self._last[0], pairs):
+            return self._last[1]  # same pattern: the solver session is only updated
+        layout = NeighbourLayout(m.layout.n_agents, pair_array=pairs)
+        c, halves = self.config, HalfRowLayout.of(layout)
+        structures = tuple(QPStructure(halves, c.clf, c.slack_gain, elastic=elastic,
+                                       clf_cuts=self._cuts) for elastic in (False, True))
+        self._last = (pairs, layout, structures)
+        return layout
+
+    def structures(self, layout: NeighbourLayout) -> tuple[QPStructure, QPStructure]:
+        if self._last is None or self._last[1] is not layout:
+            raise ValueError("Decentralized.structures: expected the layout of the last "
+                             "layout(x_hat) call")
+        return self._last[2]
+
+    def qp_rows(self, rows: Rows, layout: NeighbourLayout) -> Rows:
+        """The half rows (module docstring), owner's coefficients in slot a."""
+        p, k = layout.n_pairs, layout.n_barriers
+        share = split_weights(rows.cbf_lg[:p], self.model.action_scale)
+        self._share = share
+        weight = np.concatenate([share, 1.0 - share, np.ones(k - p)])
+        source = np.concatenate([np.arange(p), np.arange(p), np.arange(p, k)])
+        lg = np.zeros((k + p, 4))
+        lg[:p, :2], lg[p:2 * p, :2] = rows.cbf_lg[:p, :2], rows.cbf_lg[:p, 2:]
+        lg[2 * p:, :2] = rows.cbf_lg[p:, :2]
+        return replace(rows, cbf_lg=lg, cbf_rhs=weight * rows.cbf_rhs[source],
+                       h_bar_hat=weight * rows.h_bar_hat[source])
+
+    def unpack(self, z: np.ndarray, structure: QPStructure, layout: NeighbourLayout):
+        """Actions, CLF slacks, each barrier's gain (a pair's: ``w_i delta_i + w_j delta_j``)
+        and elastic amounts (a pair's: ``e_i + e_j``, the joint row's relaxation)."""
+        actions, d1, gains, elastic = unpack(z, structure)
+        p, share, n_clf = layout.n_pairs, self._share, structure.n_clf_rows
+        gains = np.concatenate([share * gains[:p] + (1.0 - share) * gains[p:2 * p],
+                                gains[2 * p:]])
+        rows = elastic[n_clf:]
+        elastic = np.concatenate([elastic[:n_clf], rows[:p] + rows[p:2 * p], rows[2 * p:]])
+        return actions, d1, gains, elastic

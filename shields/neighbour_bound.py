@@ -1,0 +1,98 @@
+"""Which pair barriers can matter within one held step: a distance bound derived from ``h_bar``.
+
+For a pair ``h = d_s^2 - D^2`` (``D = |p_i - p_j|``) the robust first-level barrier
+(``shields.rd2``) is bounded by the distance and the two speeds ``s = |(u, v)|`` alone::
+
+    h_bar = L_f h + gamma sum_a sqrt(|dh/dp_a|^2 + sigma^2) + k h
+          <= 2 D (s_i + s_j) + 2 gamma (2 D + sigma) + k (d_s^2 - D^2)  =: g(D)
+
+(``|L_f h| = |2 (p_i - p_j) . (p_i_dot - p_j_dot)| <= 2 D (s_i + s_j)``, ``|dh/dp_a| = 2 D``).
+``g`` is concave in ``D`` and negative beyond its larger root
+
+    D* = [(S + 2 gamma) + sqrt((S + 2 gamma)^2 + k (k d_s^2 + 2 gamma sigma))] / k,
+    S = s_i+ + s_j+.
+
+Over one held step of ``dt``, for every true state within ``eps`` of ``x_hat``, every input in
+the box and every current ``|w| <= gamma``, the true distance stays above
+``D_hat - 2 eps - dt (S + 2 gamma)`` and the speeds below their bounds ``s+`` (:func:`speed_bounds`),
+so a pair with ``D_hat > D* + 2 eps + dt (S + 2 gamma)`` (:func:`pair_radius`) keeps
+``h_bar < 0`` (and ``h < 0``) over the whole step whatever the shield does: its row is dropped.
+``tests/test_decentralized.py`` checks it on randomized states simulated through the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from marine_env.neighbours import candidate_pairs
+from marine_env.vessel import VesselParams
+
+#: Fixed-point iterations of :func:`speed_bounds` (dt a / speed is ~0.1 at the default dt).
+SPEED_ITERATIONS = 12
+
+
+def speed_bounds(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams
+                 ) -> np.ndarray:
+    """Per agent, a bound ``s+`` on the true speed ``|(u, v)|`` over the held step (N,).
+
+    The body speeds' magnitudes grow at most at ``d|u|/dt <= (tau_u,max + m22 |v||r|) / m11``,
+    ``d|v|/dt <= m11 |u||r| / m22``, ``d|r|/dt <= (tau_r,max + |m11 - m22| |u||v|) / m33`` (the
+    drag only slows them), so bounds ``B >= |nu_hat| + eps + dt a(B)`` hold over the step; ``B``
+    is the least fixed point, reached by iteration from ``|nu_hat| + eps``. Raises
+    ``FloatingPointError`` when it does not converge (``dt`` far too large for the speeds)."""
+    bounds = _speed_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), float(eps), float(dt),
+                           vessel.m11, vessel.m22, vessel.m33, vessel.tau_u_max,
+                           vessel.tau_r_max, SPEED_ITERATIONS)
+    if not np.all(np.isfinite(bounds)):
+        bad = int(np.flatnonzero(~np.isfinite(bounds))[0])
+        raise FloatingPointError(f"speed_bounds: no bound over dt={dt} for agent {bad} at "
+                                 f"x_hat={x_hat[bad].tolist()} (non-finite or not converged)")
+    return bounds
+
+
+@njit(cache=True)
+def _speed_kernel(x_hat, eps, dt, m11, m22, m33, tau_u, tau_r, iterations):
+    n = x_hat.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        u0, v0, r0 = abs(x_hat[i, 3]) + eps, abs(x_hat[i, 4]) + eps, abs(x_hat[i, 5]) + eps
+        u, v, r = u0, v0, r0
+        for _ in range(iterations):
+            u, v, r = (u0 + dt * (tau_u + m22 * v * r) / m11, v0 + dt * m11 * u * r / m22,
+                       r0 + dt * (tau_r + abs(m11 - m22) * u * v) / m33)
+        need_u = u0 + dt * (tau_u + m22 * v * r) / m11
+        need_v = v0 + dt * m11 * u * r / m22
+        need_r = r0 + dt * (tau_r + abs(m11 - m22) * u * v) / m33
+        slack = 1e-9 * (1.0 + u + v + r)
+        ok = need_u <= u + slack and need_v <= v + slack and need_r <= r + slack
+        out[i] = np.sqrt(u * u + v * v) if ok else np.inf
+    return out
+
+
+def pair_radius(speed_sum, gamma: float, gain: float, safety_distance: float, sigma: float,
+                eps: float, dt: float):
+    """``D* + 2 eps + dt (S + 2 gamma)`` of the module docstring for ``S = speed_sum``
+    (scalar or array): pairs estimated farther apart keep ``h_bar < 0`` over the step."""
+    drive = np.asarray(speed_sum, dtype=np.float64) + 2.0 * gamma
+    root = (drive + np.sqrt(drive**2 + gain * (gain * safety_distance**2 + 2.0 * gamma * sigma))
+            ) / gain
+    return root + 2.0 * eps + dt * drive
+
+
+def active_pairs(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams, gamma: float,
+                 gain: float, safety_distance: float, sigma: float) -> np.ndarray:
+    """Pairs ``(i, j)``, ``i < j`` (lexicographic, (P, 2)) whose ``h_bar`` may reach 0 within
+    the step: a cKDTree query at the largest radius (``marine_env.neighbours``), then each
+    pair against the radius of its own two speed bounds."""
+    speeds = speed_bounds(x_hat, eps, dt, vessel)
+    top = pair_radius(2.0 * speeds.max(initial=0.0), gamma, gain, safety_distance, sigma, eps,
+                      dt)
+    pairs = candidate_pairs(x_hat[:, :2], float(top))
+    if not len(pairs):
+        return pairs
+    i, j = pairs[:, 0], pairs[:, 1]
+    gap = np.hypot(x_hat[i, 0] - x_hat[j, 0], x_hat[i, 1] - x_hat[j, 1])
+    keep = gap <= pair_radius(speeds[i] + speeds[j], gamma, gain, safety_distance, sigma, eps,
+                              dt)
+    return pairs[keep]

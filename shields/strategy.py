@@ -1,0 +1,58 @@
+"""How the filter core turns one step's rows into QPs and back (``ShieldConfig.mode``).
+
+A strategy answers four questions for :class:`shields.filter.SafetyFilter`:
+
+- ``layout(x_hat)``: the barriers of this step (``marine_env.safety.BarrierLayout``);
+- ``structures(layout)``: the QP structures (plain, elastic) the rows are assembled into;
+- ``qp_rows(rows, layout)``: the rows as the QP holds them;
+- ``unpack(z, structure, layout)``: actions, CLF slacks, per-barrier gains and elastic amounts
+  in the step's barrier order.
+
+``centralized`` (:class:`Centralized`) solves one joint QP over every barrier of the env's
+layout; ``decentralized`` (``shields.decentralized``) one small QP per agent, on the pairs that
+can matter within the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from marine_env.safety import BarrierLayout
+from shields.config import MODES
+from shields.qp import QPStructure, Rows, unpack
+
+
+class Centralized:
+    """The joint QP over all agents and all barriers of ``model.layout``."""
+
+    name = "centralized"
+
+    def __init__(self, model, config, gain: float) -> None:
+        self.model = model
+        cuts = config.clf_grid + 1 if config.clf_row == "sampled" else 0
+        self._structures = tuple(
+            QPStructure(model.layout, config.clf, config.slack_gain, elastic=elastic,
+                        clf_cuts=cuts) for elastic in (False, True))
+
+    def layout(self, x_hat: np.ndarray) -> BarrierLayout:
+        return self.model.layout
+
+    def structures(self, layout: BarrierLayout) -> tuple[QPStructure, QPStructure]:
+        return self._structures
+
+    def qp_rows(self, rows: Rows, layout: BarrierLayout) -> Rows:
+        return rows
+
+    def unpack(self, z: np.ndarray, structure: QPStructure, layout: BarrierLayout):
+        return unpack(z, structure)
+
+
+def make_strategy(model, config, gain: float):
+    """The strategy of ``config.mode``."""
+    if config.mode == "centralized":
+        return Centralized(model, config, gain)
+    if config.mode == "decentralized":
+        from shields.decentralized import Decentralized
+
+        return Decentralized(model, config, gain)
+    raise ValueError(f"ShieldConfig.mode={config.mode!r}: expected one of {MODES}")

@@ -3,6 +3,8 @@
     python -m scripts.adversarial --out results/adversarial
     python -m scripts.adversarial --no-clf --policy random nominal redteam --gamma 0 0.5 \\
         --eps 0 0.2 --noise uniform --episodes 40
+    python -m scripts.adversarial --mode centralized decentralized --gamma 0.5 --eps 0.2 \
+        --out results/adversarial_decentralized      # both strategies on the same seeds
 
 A grid over policy x gamma x eps (the current and noise models fixed per run), each cell over
 ``--episodes`` random scenarios on seeds from ``--seed`` on (held out: the tests use seeds
@@ -25,10 +27,10 @@ from agents import POLICIES
 from agents.redteam import RedTeamPolicy
 from agents.rollout import monte_carlo
 from shields import Shield
-from shields.config import CLF_ROWS
+from shields.config import CLF_ROWS, MODES
 
 ALL_POLICIES = {**POLICIES, "redteam": RedTeamPolicy}
-COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
+COLUMNS = ("scenario", "policy", "mode", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
            "violating_episodes", "first_violation_by_barrier", "unflagged_violations",
            "worst_true_h", "fallback_rate",
            "brake_steps", "certified_fraction", "reach_rate", "all_reached_episodes",
@@ -56,7 +58,9 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
         make_policy = (lambda s: cls(s)) if policy in ("random", "redteam") else (lambda s: cls())
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
                                 desc=f"{policy} g={gamma} e={eps}", progress=progress)
-    return {"scenario": scenario, "policy": policy, "clf": shield_options.get("clf", True),
+    return {"scenario": scenario, "policy": policy,
+            "mode": shield_options.get("mode", "centralized"),
+            "clf": shield_options.get("clf", True),
             "clf_row": shield_options.get("clf_row", "default"),
             "current": current,
             "gamma": gamma, "noise": noise, "eps": eps, **summary,
@@ -86,6 +90,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         help="what an infeasible QP does")
     parser.add_argument("--clf-row", default=None, choices=list(CLF_ROWS),
                         help="form of the CLF row (default: ShieldConfig's)")
+    parser.add_argument("--mode", nargs="+", default=["centralized"], choices=list(MODES),
+                        help="shield strategies, each on the same seeds (shields.strategy)")
     parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")
     parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
     parser.add_argument("--n-agents", type=int, default=4, help="agents per scenario")
@@ -100,21 +106,24 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.clf_row is not None:
         options["clf_row"] = args.clf_row
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,
-                      options, args.n_agents, args.max_time, not args.no_progress,
-                      args.scenario)
-             for policy, gamma, eps in itertools.product(args.policy, args.gamma, args.eps)]
+                      {**options, "mode": mode}, args.n_agents, args.max_time,
+                      not args.no_progress, args.scenario)
+             for mode, policy, gamma, eps in itertools.product(args.mode, args.policy,
+                                                               args.gamma, args.eps)]
     (out / "adversarial.json").write_text(json.dumps(cells, indent=1, default=float))
     with open(out / "adversarial.csv", "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(cells)
-    print(f"{'policy':8s} {'gamma':>5s} {'eps':>5s} {'viol.ep':>8s} {'worst h':>8s} "
-          f"{'fallback':>8s} {'cert.':>6s} {'reach':>6s} {'chatter':>7s}  first violations")
+    print(f"{'mode':13s} {'policy':8s} {'gamma':>5s} {'eps':>5s} {'viol.ep':>8s} {'worst h':>8s} "
+          f"{'fallback':>8s} {'cert.':>6s} {'reach':>6s} {'chatter':>7s} {'interv.':>7s}  "
+          "first violations")
     for c in cells:
-        print(f"{c['policy']:8s} {c['gamma']:5.2f} {c['eps']:5.2f} "
+        print(f"{c['mode']:13s} {c['policy']:8s} {c['gamma']:5.2f} {c['eps']:5.2f} "
               f"{c['violating_episodes']:4d}/{c['episodes']:<3d} {c['worst_true_h']:8.3f} "
               f"{c['fallback_rate']:8.2%} {c['certified_fraction']:6.1%} {c['reach_rate']:6.1%} "
-              f"{c['chatter_rate']:7.2%}  {c['first_violation_by_barrier']}")
+              f"{c['chatter_rate']:7.2%} {c['mean_intervention']:7.3f}  "
+              f"{c['first_violation_by_barrier']}")
     print(f"wrote:\n  {out / 'adversarial.json'}\n  {out / 'adversarial.csv'}")
     return cells
 

@@ -20,7 +20,8 @@ enforces ``L_g,i h_bar tau_i + delta_i w_i h_bar_hat <= w_i b`` with its own gai
   row holds, and ``certified`` (checked on the joint row at the applied actions) means what it
   means in centralized mode. The reported ``delta`` of a pair is that ``delta``.
 - Feasibility: taken alone with the box, agent ``i``'s half row is feasible iff
-  ``-A_i <= w_i b``, i.e. iff ``-(A_i + A_j) <= b``: iff the joint row is. The split loses no
+  ``-A_i <= w_i b``; for ``A_i > 0`` that is ``-(A_i + A_j) <= b``, so both half rows are
+  feasible iff the joint row is (an agent without authority takes no share). The split loses no
   feasibility row by row; an agent with several binding rows can still be infeasible where the
   joint QP is not (it would shift load between pairs), and then falls back.
 - One falls back (elastic, per row): its half row relaxed by ``e_i`` while the partner's holds,
@@ -104,8 +105,8 @@ def split_weights(cbf_lg: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
     pair rows' ``L_g h_bar`` (P, 4); ``1/2`` where neither agent has any authority."""
     authority_a = np.abs(cbf_lg[:, :2]) @ tau_max
     authority_b = np.abs(cbf_lg[:, 2:]) @ tau_max
-    tiny = 1e-12 * (1.0 + authority_a + authority_b)
-    return (authority_a + tiny) / (authority_a + authority_b + 2.0 * tiny)
+    total = authority_a + authority_b
+    return np.divide(authority_a, total, out=np.full(len(total), 0.5), where=total > 0.0)
 
 
 class Decentralized:

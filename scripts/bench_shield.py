@@ -23,6 +23,8 @@ Usage::
 
     python -m scripts.bench_shield --out results/bench_shield        # full run, ~1-2 min
     python -m scripts.bench_shield --out /tmp/bench --quick          # smoke run (N = 2, 4)
+    python -m scripts.bench_shield --mode centralized decentralized --n-agents 16 64 256 1024
+                                                  # time vs N per strategy (scripts.bench_modes)
 
 Writes ``<out>/bench_shield.json`` and ``<out>/bench_shield.png``; ``--strict`` exits with
 status 1 when a target fails.
@@ -50,8 +52,11 @@ CVXPY_WARMUP = 2
 class StepCase(timing.Case):
     """``env.step`` of the shielded (``kind="shield"``) or the unshielded (``"plain"``) env."""
 
-    def __init__(self, kind: str, n: int, steps: int, warmup: int, args, keep: int = 0) -> None:
-        super().__init__(f"{kind} N={n}", steps, warmup)
+    def __init__(self, kind: str, n: int, steps: int, warmup: int, args, keep: int = 0,
+                 mode: str = "centralized") -> None:
+        super().__init__(f"{kind} N={n}" + (f" {mode}" if kind == "shield" else ""), steps,
+                         warmup)
+        self.mode = mode
         self.kind, self.n, self.seed, self.policy_name = kind, n, args.seed, args.policy
         self.keep = keep  # how many solved QPs (x_hat, proposal, solution) to keep for cvxpy
         self.qps: list[tuple] = []
@@ -63,7 +68,8 @@ class StepCase(timing.Case):
 
         env = timing.make_env(self.n, self.warmup + self.steps)
         # the cvxpy mirror (CvxpyCase) writes the paper's linear CLF row
-        self.env = shields.Shield(env, clf_row="paper") if self.kind == "shield" else env
+        self.env = (shields.Shield(env, clf_row="paper", mode=self.mode)
+                    if self.kind == "shield" else env)
         self.obs, _ = self.env.reset(seed=self.seed)
         self.policy = (agents.RandomPolicy(self.seed) if self.policy_name == "random"
                        else agents.NominalPolicy())
@@ -319,7 +325,15 @@ def main(argv: list[str] | None = None) -> int:
     p = timing.parser("bench_shield", __doc__, DEFAULTS)
     p.add_argument("--policy", choices=("random", "nominal"), default="random",
                    help="proposals: agents.RandomPolicy(seed) (default) or agents.NominalPolicy()")
+    p.add_argument("--mode", nargs="+", choices=("centralized", "decentralized"),
+                   help="sweep N for these shield strategies instead (scripts.bench_modes)")
+    p.add_argument("--max-centralized", type=int, default=64,
+                   help="with --mode: largest N run centralized (default 64)")
     args = timing.parse(p, argv, min_n=2)
+    if args.mode:
+        from scripts import bench_modes
+
+        return bench_modes.main(args, argv)
     head = timing.header("bench_shield", "wall time of the shielded step (split), the "
                          "unshielded step and a cvxpy Parameter formulation of the same QP",
                          argv, args)

@@ -25,10 +25,14 @@ enforces ``L_g,i h_bar tau_i + delta_i w_i h_bar_hat <= w_i b`` with its own gai
   feasibility row by row; an agent with several binding rows can still be infeasible where the
   joint QP is not (it would shift load between pairs), and then falls back.
 - One falls back (elastic, per row): its half row relaxed by ``e_i`` while the partner's holds,
-  the joint row holds only up to ``e_i`` - the partner's share alone is not enough, and nobody
-  makes up for it within the step. The pair's relaxation ``e_i + e_j`` is reported under
-  ``relaxed`` for both agents, which are both flagged ``fallback``, and the pair is not
-  certified. Braking (no solve at all) brakes every agent, as in centralized mode.
+  the joint row holds only up to ``e_i`` - the partner's share alone is not enough. One round
+  of negotiation follows (:meth:`Decentralized.retry_rows`): the partner, whose half row was not
+  relaxed, solves again with its share lowered by ``e_i`` (``w_j b - e_i``), so where it can
+  absorb the shortfall the joint row holds again; what it cannot absorb (its own relaxation
+  ``e_j'``) is left. The pair's remaining relaxation (``e_i + e_j' - e_i`` transferred, i.e.
+  what the two halves together miss of the joint row) is reported under ``relaxed`` for both
+  agents, which are both flagged ``fallback``, and the pair is not certified. Braking (no solve
+  at all) brakes every agent, as in centralized mode.
 """
 
 from __future__ import annotations
@@ -119,6 +123,8 @@ class Decentralized:
         self._cuts = config.clf_grid + 1 if config.clf_row == "sampled" else 0
         self._last: tuple | None = None  # (pairs, layout, structures): reused while unchanged
         self._share: np.ndarray | None = None  # the last qp_rows' split, for unpack
+        self._moved: np.ndarray | None = None  # shortfalls moved to partners (half rows)
+        self._pending: np.ndarray | None = None
 
     def layout(self, x_hat: np.ndarray) -> NeighbourLayout:
         m = self.model
@@ -143,7 +149,7 @@ class Decentralized:
         """The half rows (module docstring), owner's coefficients in slot a."""
         p, k = layout.n_pairs, layout.n_barriers
         share = split_weights(rows.cbf_lg[:p], self.model.action_scale)
-        self._share = share
+        self._share, self._moved = share, None
         weight = np.concatenate([share, 1.0 - share, np.ones(k - p)])
         source = np.concatenate([np.arange(p), np.arange(p), np.arange(p, k)])
         lg = np.zeros((k + p, 4))
@@ -160,5 +166,29 @@ class Decentralized:
         gains = np.concatenate([share * gains[:p] + (1.0 - share) * gains[p:2 * p],
                                 gains[2 * p:]])
         rows = elastic[n_clf:]
-        elastic = np.concatenate([elastic[:n_clf], rows[:p] + rows[p:2 * p], rows[2 * p:]])
+        if self._moved is not None:  # the halves' joint shortfall: less what was moved
+            rows = np.concatenate([rows[:2 * p] - self._moved, rows[2 * p:]])
+        pair = np.maximum(rows[:p] + rows[p:2 * p], 0.0)
+        elastic = np.concatenate([elastic[:n_clf], pair, rows[2 * p:]])
         return actions, d1, gains, elastic
+
+    def retry_rows(self, rows: Rows, z: np.ndarray, structure: QPStructure,
+                   layout: NeighbourLayout) -> Rows | None:
+        """The half rows again, each pair's shortfall moved to the partner whose half held
+        (module docstring); None when no pair has exactly one half relaxed."""
+        p = layout.n_pairs
+        start = structure.elastic_slice.start + structure.n_clf_rows
+        relaxed = z[start:start + 2 * p]
+        relaxed = np.where(relaxed > 1e-7, relaxed, 0.0)  # shields.fallback.RELAXED_TOL
+        first, second = relaxed[:p], relaxed[p:]
+        moved = np.concatenate([np.where(first == 0.0, second, 0.0),
+                                np.where(second == 0.0, first, 0.0)])
+        if not np.any(moved > 0.0):
+            return None
+        self._pending = moved
+        k = len(rows.cbf_rhs)
+        return replace(rows, cbf_rhs=rows.cbf_rhs - np.concatenate([moved, np.zeros(k - 2 * p)]))
+
+    def accept_retry(self, ok: bool) -> None:
+        self._moved = self._pending if ok else None
+        self._pending = None

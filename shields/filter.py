@@ -172,11 +172,20 @@ class SafetyFilter:
                 s, retry = self.elastic_structure, rows
             else:  # "relaxed": the rows without their margins
                 retry = replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"])
-            second, more = self._solve(plan.qp_rows(retry, lay), proposal, s)
+            retry = plan.qp_rows(retry, lay)
+            second, more = self._solve(retry, proposal, s)
             assembly += more
             message = f"{result.message}; {c.fallback} QP: {second.status} {second.message}"
             solver_time += second.solver_time
             stage, result = c.fallback, second
+            again = plan.retry_rows(retry, result.z, s, lay) if result.ok else None
+            if again is not None:  # decentralized: partners take over relaxed shares
+                third, more = self._solve(again, proposal, s)
+                assembly += more
+                solver_time += third.solver_time
+                message += f"; shares moved: {third.status} {third.message}"
+                result = third if third.ok else result
+                plan.accept_retry(third.ok)
         t2 = clock()
         elastic = np.zeros(s.n_clf_rows + lay.n_barriers)
         if result.ok:

@@ -6,7 +6,9 @@ A strategy answers four questions for :class:`shields.filter.SafetyFilter`:
 - ``structures(layout)``: the QP structures (plain, elastic) the rows are assembled into;
 - ``qp_rows(rows, layout)``: the rows as the QP holds them;
 - ``unpack(z, structure, layout)``: actions, CLF slacks, per-barrier gains and elastic amounts
-  in the step's barrier order.
+  in the step's barrier order;
+- ``retry_rows(rows, z, structure, layout)``: rows for one more elastic solve after the elastic
+  fallback (decentralized: a partner takes over a relaxed share), or None.
 
 ``centralized`` (:class:`Centralized`) solves one joint QP over every barrier of the env's
 layout; ``decentralized`` (``shields.decentralized``) one small QP per agent, on the pairs that
@@ -45,6 +47,15 @@ class Centralized:
 
     def unpack(self, z: np.ndarray, structure: QPStructure, layout: BarrierLayout):
         return unpack(z, structure)
+
+    def retry_rows(self, rows: Rows, z: np.ndarray, structure: QPStructure,
+                   layout: BarrierLayout) -> Rows | None:
+        """Rows for one more elastic solve after the elastic one, or None (the joint QP's
+        elastic answer is final)."""
+        return None
+
+    def accept_retry(self, ok: bool) -> None:
+        """Told whether the retry's answer replaced the elastic one."""
 
 
 def make_strategy(model, config, gain: float):

@@ -194,7 +194,7 @@ def _close_pair_model(gap: float, speed: float):
 def test_filter_meets_the_joint_pair_row_when_both_comply():
     """Two vessels closing head on: both half rows hold, so the joint row holds at the applied
     actions with the reported gain."""
-    for gap, speed in ((4.0, 0.8), (3.0, 0.5), (2.5, 0.3)):
+    for gap, speed in ((4.0, 0.8), (3.0, 0.6), (2.0, 0.3)):
         model, x_hat = _close_pair_model(gap, speed)
         core = SafetyFilter(model, ShieldConfig(mode="decentralized", clf=False))
         applied, report = core.filter(x_hat, np.array([[1.0, 0.0], [1.0, 0.0]]))

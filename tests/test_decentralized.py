@@ -206,24 +206,30 @@ def test_filter_meets_the_joint_pair_row_when_both_comply():
         assert applied[0, 0] < 1.0 and applied[1, 0] < 1.0  # both brake their share
 
 
-def test_a_relaxed_half_row_is_reported_for_the_pair_and_both_agents():
-    """Head on at 1.2 m/s, 1.3 m apart: the rows cannot be met, the elastic fallback relaxes
-    them; the joint row holds only up to the reported relaxation, both agents are flagged and
-    the pair is not certified."""
-    model, x_hat = _close_pair_model(1.3, 1.2)
-    shield_model = model
-    core = SafetyFilter(shield_model, ShieldConfig(mode="decentralized", clf=False))
-    applied, report = core.filter(x_hat, np.array([[1.0, 0.0], [1.0, 0.0]]))
-    assert report.fallback == "elastic"
-    relaxed = report.relaxed_cbf[0]
-    assert relaxed > 0.0
-    rows, terms, _, _ = core.rows(x_hat, core.layout)
-    tau = applied * model.action_scale
-    joint = (terms.lg_h_bar[0, :2] @ tau[0] + terms.lg_h_bar[0, 2:] @ tau[1]
-             + report.delta_cbf[0] * rows.h_bar_hat[0] - rows.cbf_rhs[0])
-    assert joint <= relaxed + 1e-6
-    assert report.fallback_agents(core.layout).all()
-    assert not report.certified_barrier[0]
+def test_a_relaxed_half_row_moves_to_the_partner_and_the_rest_is_reported():
+    """One agent's half row relaxed by e: the retry lowers the partner's share by e (not its
+    own), and the pair reports what the two halves together still miss of the joint row."""
+    model, x_hat = _close_pair_model(2.0, 0.8)
+    core = SafetyFilter(model, ShieldConfig(mode="decentralized", clf=False))
+    plan = core.strategy
+    layout = plan.layout(x_hat)
+    _, elastic = plan.structures(layout)
+    rows = plan.qp_rows(core.rows(x_hat, layout)[0], layout)
+    assert layout.n_pairs == 1
+    z = np.zeros(elastic.n_vars)
+    e0 = elastic.elastic_slice.start + elastic.n_clf_rows
+    z[e0] = 0.4  # the first agent's half of the pair row relaxed
+    again = plan.retry_rows(rows, z, elastic, layout)
+    np.testing.assert_allclose(again.cbf_rhs - rows.cbf_rhs, [0.0, -0.4, 0.0, 0.0, 0.0, 0.0,
+                                                              0.0, 0.0])
+    plan.accept_retry(True)
+    z[e0], z[e0 + 1] = 0.4, 0.1  # the partner absorbed 0.3 of it
+    relaxed = plan.unpack(z, elastic, layout)[3]
+    np.testing.assert_allclose(relaxed[0], 0.1)
+    z[e0 + 1] = 0.0  # fully absorbed: the joint row holds
+    assert plan.unpack(z, elastic, layout)[3][0] == 0.0
+    z[e0], z[e0 + 1] = 0.0, 0.0  # nothing relaxed: no retry
+    assert plan.retry_rows(rows, z, elastic, layout) is None
 
 
 def test_neighbour_layout_matches_the_barrier_layout():

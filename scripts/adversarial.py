@@ -30,11 +30,11 @@ from shields import Shield
 from shields.config import CLF_ROWS, MODES
 
 ALL_POLICIES = {**POLICIES, "redteam": RedTeamPolicy}
-COLUMNS = ("scenario", "policy", "mode", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
+COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
            "violating_episodes", "first_violation_by_barrier", "unflagged_violations",
            "worst_true_h", "fallback_rate",
            "brake_steps", "certified_fraction", "reach_rate", "all_reached_episodes",
-           "chatter_rate", "mean_intervention")
+           "chatter_rate", "mean_intervention", "mode")
 
 
 def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, episodes: int,

@@ -13,6 +13,7 @@ MARGINS = ("paper", "full")
 FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
 VIEW_BARRIERS = ("braking", "paper")
+MODES = ("centralized", "decentralized")  # shields.strategy
 
 
 def _is_int(value) -> bool:
@@ -72,11 +73,16 @@ class ShieldConfig:
       (adversarial Monte-Carlo, gamma = eps = 0.5: 28/50 violating episodes against 3/50):
       opt-in until the view barrier accounts for the yaw authority.
     - ``view_barrier`` (``shields.rd2``): the first level of ``h_phi``. ``"braking"`` (default):
-      ``h_bar = e_stop^2 - alpha_eff^2``, the heading error at which the vessel would stop
-      turning under a yaw deceleration of ``view_decel`` times ``tau_r_max / m33``: it bounds the
+      ``h_bar = phi(e_stop) - phi(alpha_eff)`` on ``e_stop``, the heading error at which the
+      vessel would stop turning under a yaw deceleration of ``view_decel`` times
+      ``tau_r_max / m33``: it bounds the
       yaw rate everywhere in the cone, so the set is viable under the input bound. ``"paper"``:
       ``L_f h + ... + k h`` as for the other barriers, which lets a vessel spin through ``e = 0``
       faster than its yaw moment can stop it before ``|e| = alpha`` (README, "The view barrier").
+    - ``mode`` (``shields.strategy``): ``"centralized"`` (default) solves one joint QP over
+      every barrier; ``"decentralized"`` one small QP per agent on the pairs whose ``h_bar`` can
+      reach 0 within the step, each pair row split between its two agents
+      (``shields.decentralized``).
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -112,6 +118,7 @@ class ShieldConfig:
     clf_grid: int = 5
     view_barrier: str = "braking"
     view_decel: float = 0.9
+    mode: str = "centralized"
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info"):
@@ -148,6 +155,8 @@ class ShieldConfig:
         if not (is_real(self.view_decel) and 0 < self.view_decel <= 1):
             raise ValueError(f"ShieldConfig.view_decel={self.view_decel!r}: expected a fraction "
                              "in (0, 1] of the largest yaw acceleration tau_r_max / m33")
+        if self.mode not in MODES:
+            raise ValueError(f"ShieldConfig.mode={self.mode!r}: expected one of {MODES}")
         if self.fallback not in FALLBACKS:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")

@@ -159,7 +159,8 @@ def test_speed_bound_holds_over_the_step():
 
 def test_split_guarantee_on_two_agent_rows():
     """Random pair rows: whenever both halves hold, the joint row holds with the convex
-    combination of the gains; and both half rows are feasible within the box iff the joint row is."""
+    combination of the gains; and both half rows are feasible within the box iff the joint row
+    is."""
     rng = np.random.default_rng(11)
     tau_max, gain_max = VESSEL.tau_max, 20.0
     for _ in range(2000):

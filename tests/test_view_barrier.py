@@ -81,8 +81,8 @@ def test_paper_first_level_admits_a_spin_no_yaw_moment_can_stop():
 
 
 def test_states_the_braking_form_admits_can_be_stopped_inside_the_cone():
-    """Viability: from random states in the cone with ``h_bar <= 0`` (moving away from the point at up to
-    the yaw rates a vessel reaches), braking at the yaw bound keeps ``|e| <= alpha``."""
+    """Viability: from random states in the cone with ``h_bar <= 0`` (moving away from the point
+    at up to the yaw rates a vessel reaches), braking at the yaw bound keeps ``|e| <= alpha``."""
     rng = np.random.default_rng(7)
     checked = 0
     while checked < 200:

@@ -25,6 +25,8 @@ from agents.vec_env import _check_features
 from marine_env.validation import is_real
 
 HELD_OUT_SEED = 10_000  # evaluation seeds start here; training seeds stay below
+# the RL setting: a pure safety filter with the braking view barrier, named in every sidecar
+RL_SHIELD = {"clf": False, "view_barrier": "braking", "view_decel": 0.9}
 
 
 def _positive(name: str, value, integer: bool = False) -> None:
@@ -73,7 +75,7 @@ class TrainConfig:
 
     env: dict = field(default_factory=lambda: {"n_agents": 4, "scenario": "random"})
     shield: bool = True
-    shield_options: dict = field(default_factory=lambda: {"clf": False})
+    shield_options: dict = field(default_factory=lambda: dict(RL_SHIELD))
     decision_interval: int = 5
     residual_scale: float | None = None
     features: tuple[str, ...] = ("clf",)

@@ -33,7 +33,7 @@ VARIANTS = ("shielded", "unshielded", "lagrangian")
 def config_of(args, variant: str):
     """The :class:`agents.training.TrainConfig` of ``variant`` under the command line."""
     from agents.lagrangian import LagrangianConfig
-    from agents.training import PPOConfig, TrainConfig
+    from agents.training import RL_SHIELD, PPOConfig, TrainConfig
 
     env = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
            "gamma": args.gamma, "noise": args.noise, "eps": args.eps}
@@ -45,7 +45,9 @@ def config_of(args, variant: str):
     lagrangian = (LagrangianConfig(lr=args.lagrangian_lr, limit=args.cost_limit)
                   if variant == "lagrangian" else None)
     return TrainConfig(
-        env=env, shield=variant == "shielded", decision_interval=args.decision_interval,
+        env=env, shield=variant == "shielded",
+        shield_options={**RL_SHIELD, "view_barrier": args.view_barrier,
+                        "view_decel": args.view_decel}, decision_interval=args.decision_interval,
         residual_scale=args.residual, features=tuple(args.features), norm_obs=args.norm_obs,
         norm_reward=args.norm_reward, shaping=args.shaping, goal_shaping=args.goal_shaping,
         intervention=args.intervention,
@@ -87,6 +89,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--log-std-init", type=float, default=-0.5)
     p.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
+    p.add_argument("--view-barrier", choices=["braking", "paper"], default="braking",
+                   help="the shield's view barrier (shields.rd2)")
+    p.add_argument("--view-decel", type=float, default=0.9,
+                   help="the braking view barrier's share of the yaw authority")
     p.add_argument("--n-envs", type=int, default=1, help="envs per rollout (their agents side "
                    "by side, one shared policy)")
     p.add_argument("--subproc", action="store_true", help="one worker process per env")

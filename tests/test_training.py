@@ -21,7 +21,8 @@ if importlib.util.find_spec("stable_baselines3") is not None:
 
     from agents.lagrangian import LagrangianConfig, dual_step
     from agents.sb3 import load_metadata, load_policy, make_env
-    from agents.training import PPOConfig, TrainConfig, build_model, build_vec_env, train
+    from agents.training import (RL_SHIELD, PPOConfig, TrainConfig, build_model,
+                                 build_vec_env, train)
     from agents.vec_env import vec_env_class
 
     torch.set_num_threads(1)
@@ -57,9 +58,21 @@ def test_smoke_training_writes_model_logs_and_config(tmp_path, variant):
         assert key in header
     if variant == "shielded":
         assert result["cum_unsafe_agent_steps"] == 0
+        assert meta["shield_options"] == RL_SHIELD  # the sidecar names the view barrier
     if variant == "lagrangian":
         history = result["lagrangian"]
         assert history and all(h["lambda"] >= 0 for h in history)
+
+
+@pytest.mark.parametrize("form", ["braking", "paper"])
+def test_view_barrier_option_reaches_the_training_shield(form):
+    from scripts.train_rl import config_of, parse_args
+
+    config = config_of(parse_args(["--view-barrier", form, "--view-decel", "0.8"]), "shielded")
+    assert config.shield_options == {"clf": False, "view_barrier": form, "view_decel": 0.8}
+    env = make_env(shield=True, shield_options=config.shield_options, **TINY)
+    assert (env.config.view_barrier, env.config.view_decel, env.config.clf) == (form, 0.8, False)
+    env.close()
 
 
 def test_dual_step_rises_with_cost_and_is_projected():

@@ -1,5 +1,7 @@
 """shields.clf and the CLF parts of shields.rd2: the sampled-data FxT-CLF row (issue 7)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -120,3 +122,33 @@ def test_sampled_row_ends_the_limit_cycle_of_the_paper_row():
 def test_bad_clf_options_raise(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         ShieldConfig(**options)
+
+
+def _holding_station(rho, w):
+    """Vessels at rest over ground a distance ``rho`` from agent 0's goal, facing it, against a
+    current ``w`` straight away from the goal: water-relative surge ``w``, no sway or yaw."""
+    n = len(rho)
+    spec = replace(SPEC, goals=np.repeat(SPEC.goals[:1], n, axis=0),
+                   poi=np.repeat(SPEC.poi[:1], n, axis=0))
+    x = np.zeros((n, 6))
+    x[:, 0] = spec.goals[0, 0] - rho
+    x[:, 1] = spec.goals[0, 1]
+    x[:, 3] = w
+    return clf_geometry(x, spec)
+
+
+@pytest.mark.parametrize("w", [0.15, 0.3, 0.5])
+def test_the_reach_bounds_of_the_readme_hold_for_the_clf_of_the_code(w):
+    """The figures the README gives for the reach under a current, from the CLF as coded: the
+    least V over station-keeping states is w^2 / (2 (1 + c1^2)) at rho = c1 w / (1 + c1^2) (the
+    holding bound), and the CLF's own equilibrium (velocity errors zero, u = c1 rho = w) lies at
+    V = 1/2 (w / c1)^2 with dV/du = 0 there (no row linear in tau asks for more)."""
+    c1 = SPEC.c1
+    rho = np.linspace(0.6, 1.4, 4001) * c1 * w / (1 + c1**2)
+    v, _ = _holding_station(rho, w)
+    assert np.argmin(v) not in (0, len(v) - 1)
+    np.testing.assert_allclose(v.min(), w**2 / (2 * (1 + c1**2)), rtol=1e-6)
+    np.testing.assert_allclose(rho[np.argmin(v)], c1 * w / (1 + c1**2), rtol=1e-3)
+    v_eq, grad = _holding_station(np.array([w / c1]), w)
+    np.testing.assert_allclose(v_eq, 0.5 * (w / c1) ** 2, rtol=1e-9)
+    np.testing.assert_allclose(grad[:, 3:], 0.0, atol=1e-12)

@@ -189,6 +189,9 @@ def _close_pair_model(gap: float, speed: float):
     states[1, :2] = states[0, :2] + [gap, 0.0]
     states[0, 2], states[1, 2] = 0.0, np.pi
     states[:, 3] = speed
+    # each point of interest 8 m dead ahead, so the view rows start satisfied
+    poi = states[:, :2] + 8.0 * np.stack([np.cos(states[:, 2]), np.sin(states[:, 2])], axis=1)
+    model = replace(model, scenario=replace(model.scenario, poi=poi))
     return model, states
 
 

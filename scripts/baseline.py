@@ -169,7 +169,7 @@ def plot(runs: dict, out: Path) -> list[Path]:
             ax.axhline(0.0, color="r", lw=0.8)
         if log:
             ax.set_yscale("log")
-        ax.set_xlabel("t (s)")
+        ax.set_xlabel("t [s]")
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.legend()
@@ -186,8 +186,9 @@ def plot(runs: dict, out: Path) -> list[Path]:
                 ax.plot(run["t"], run["tau"][:, i, j], color=colors[i], lw=0.8)
                 for bound in (tau_max[j], -tau_max[j]):
                     ax.axhline(bound, color="k", ls="--", lw=0.6)
-                ax.text(0.99, 0.04, f"chatter {chatter[i]:.0%}", transform=ax.transAxes,
-                        ha="right", fontsize=7)
+                ax.text(0.99, 0.96, f"chatter {chatter[i]:.0%}", transform=ax.transAxes,
+                        ha="right", va="top", fontsize=7,
+                        bbox={"fc": "w", "ec": "none", "alpha": 0.8, "pad": 1})
                 if col == 0:
                     ax.set_ylabel(f"agent {i}\n{label}", fontsize=8)
             axes[0, col].set_title(LABELS[case], fontsize=9)

@@ -119,8 +119,20 @@ def write_csv(path: Path, rows: list[dict]) -> Path:
     return path
 
 
+def _table(grid: dict, row: str, cur: str, gammas: list, epss: list, metric: str) -> np.ndarray:
+    """gamma x eps table of ``metric`` (its mean over seeds) for one CLF row and current."""
+    table = np.full((len(gammas), len(epss)), np.nan)
+    for i, g in enumerate(gammas):
+        for j, e in enumerate(epss):
+            value = grid.get((row, cur, g, e), {}).get("aggregate", {}).get(metric)
+            value = value["mean"] if isinstance(value, dict) else value
+            table[i, j] = np.nan if value is None else value
+    return table
+
+
 def heatmaps(grid: dict, out: Path) -> list[Path]:
-    """One PNG per current model and metric: gamma x eps, one panel per CLF row."""
+    """One PNG per current model and metric: gamma x eps, one panel per CLF row, one colour
+    scale."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -134,17 +146,15 @@ def heatmaps(grid: dict, out: Path) -> list[Path]:
         for metric, title in HEATMAPS.items():
             fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows) + 0.8, 3.6),
                                      squeeze=False)
-            for ax, row in zip(axes[0], rows):
-                table = np.full((len(gammas), len(epss)), np.nan)
-                for i, g in enumerate(gammas):
-                    for j, e in enumerate(epss):
-                        value = grid.get((row, cur, g, e), {}).get("aggregate", {}).get(metric)
-                        value = value["mean"] if isinstance(value, dict) else value
-                        table[i, j] = np.nan if value is None else value
-                image = ax.imshow(table, origin="lower", aspect="auto", cmap="viridis")
+            tables = [_table(grid, row, cur, gammas, epss, metric) for row in rows]
+            finite = np.concatenate([t[np.isfinite(t)] for t in tables] + [np.zeros(0)])
+            scale = ({"vmin": finite.min(), "vmax": finite.max()} if finite.size else {})
+            for ax, row, table in zip(axes[0], rows, tables):  # one colour scale for all rows
+                image = ax.imshow(table, origin="lower", aspect="auto", cmap="viridis", **scale)
                 for (i, j), value in np.ndenumerate(table):
+                    light = np.isfinite(value) and image.norm(value) > 0.6
                     ax.text(j, i, "-" if np.isnan(value) else f"{value:.2g}", ha="center",
-                            va="center", color="w", fontsize=8)
+                            va="center", color="k" if light else "w", fontsize=8)
                 ax.set_xticks(range(len(epss)), [f"{e:g}" for e in epss])
                 ax.set_yticks(range(len(gammas)), [f"{g:g}" for g in gammas])
                 ax.set_xlabel("$\\epsilon$ (estimation error)")

@@ -1,0 +1,385 @@
+"""Benchmark sweeps: a grid of cells (policy x shield x strategy x current x noise x N x seeds),
+each cell a few episodes of :func:`agents.rollout.monte_carlo` (true state, every sub-step), run
+as Ray tasks (embedded local Ray or an existing cluster), on a process pool, or in turn.
+
+A sweep is resumable: every finished cell is one JSON file under ``<out>/cells/`` named by the
+cell's parameters (and a hash of them), written atomically, and a later run of the same grid
+skips the cells whose file is there. The table, summary and plots are :mod:`agents.sweep_report`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from functools import cache
+from multiprocessing import get_context
+from pathlib import Path
+
+from tqdm import tqdm
+
+import marine_env
+from agents import POLICIES
+from agents.redteam import RedTeamPolicy
+from agents.rollout import EpisodeStats, monte_carlo, run_episode
+from shields import Shield
+from shields.config import ShieldConfig
+
+#: ``none``: the bare env; ``filter``: ``Shield(env, clf=False)``; ``full``: ``Shield(env)``.
+SHIELDS = ("none", "filter", "full")
+#: Strategies of the shield (``Shield(env, mode=...)``); ``none`` cells have no strategy (``-``).
+MODES = ("centralized", "decentralized")
+NO_MODE = "-"
+#: Policies built per episode from its seed (``random``, ``redteam``) or without one.
+POLICY_CLASSES = {**POLICIES, "redteam": RedTeamPolicy}
+SEEDED_POLICIES = ("random", "redteam")
+POLICY_NAMES = (*sorted(POLICY_CLASSES), "ppo")  # ppo: agents/pretrained (the rl extra)
+EXECUTORS = ("ray", "pool", "serial")
+RAY_HINT = "Ray is not installed; install the ray extra with `pip install -e '.[ray]'`"
+
+log = logging.getLogger(__name__)
+
+
+def require_ray():
+    """The ``ray`` module, or an ImportError that names the extra to install."""
+    try:
+        import ray
+    except ImportError as err:
+        raise ImportError(f"{RAY_HINT} ({err})") from err
+    return ray
+
+
+def mode_options(mode: str) -> dict:
+    """Shield options of strategy ``mode``, checked against the installed ``ShieldConfig``: one
+    without a ``mode`` field has only its centralized QP (then ``{}``)."""
+    if mode not in MODES:
+        raise ValueError(f"SweepGrid.modes: {mode!r}: expected one of {MODES}")
+    if "mode" not in {f.name for f in dataclasses.fields(ShieldConfig)}:
+        if mode == "centralized":
+            return {}
+        raise ValueError(f"SweepGrid.modes: {mode!r} needs Shield(env, mode=...), which the "
+                         "installed shields.ShieldConfig does not have (it has no `mode` field: "
+                         "only its centralized QP)")
+    try:
+        ShieldConfig(mode=mode)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"SweepGrid.modes: {mode!r} rejected by ShieldConfig ({err})") from err
+    return {"mode": mode}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One unit of work: ``seeds`` episodes of one configuration."""
+
+    policy: str
+    shield: str
+    mode: str
+    scenario: str
+    current: str
+    gamma: float
+    noise: str
+    eps: float
+    n_agents: int
+    max_time: float | None
+    seeds: tuple
+
+    def params(self) -> dict:
+        """The configuration (everything but the seeds), the table's leading columns."""
+        out = dataclasses.asdict(self)
+        del out["seeds"]
+        return out
+
+    @property
+    def key(self) -> str:
+        """File name of the cell's result: readable parameters and a hash of all of them."""
+        digest = hashlib.sha1(json.dumps(dataclasses.asdict(self), sort_keys=True).encode())
+        return (f"{self.policy}_{self.shield}_{self.mode}_{self.scenario}_{self.current}"
+                f"{self.gamma:g}_{self.noise}{self.eps:g}_n{self.n_agents}"
+                f"_s{self.seeds[0]}-{self.seeds[-1]}_{digest.hexdigest()[:10]}")
+
+    def make_env(self):
+        """The env of this cell, behind its shield (``none``: the bare env)."""
+        env = marine_env.parallel_env(
+            n_agents=self.n_agents, scenario=self.scenario, current=self.current,
+            gamma=self.gamma, noise=self.noise, eps=self.eps, max_time=self.max_time)
+        if self.shield == "none":
+            return env
+        options = {} if self.mode == NO_MODE else mode_options(self.mode)
+        return Shield(env, clf=self.shield == "full", **options)
+
+
+def _tuple(name: str, values, kind) -> tuple:
+    values = (values,) if isinstance(values, str | int | float) else values
+    if not isinstance(values, Iterable) or isinstance(values, dict):
+        raise ValueError(f"SweepGrid.{name}={values!r}: expected a sequence")
+    values = tuple(values)
+    if not values or not all(isinstance(v, kind) and not isinstance(v, bool) for v in values):
+        raise ValueError(f"SweepGrid.{name}={values!r}: expected a non-empty sequence of "
+                         f"{getattr(kind, '__name__', kind)}")
+    return tuple(dict.fromkeys(values))  # order kept, repeats dropped
+
+
+def _choices(name: str, values: tuple, allowed) -> None:
+    bad = [v for v in values if v not in allowed]
+    if bad:
+        raise ValueError(f"SweepGrid.{name}: {bad[0]!r}: expected one of {list(allowed)}")
+
+
+@dataclass(frozen=True)
+class SweepGrid:
+    """The grid: every combination of the axes, each over ``episodes`` seeds from ``seed`` on
+    (``seeds_per_cell`` episodes per cell). A zero ``gamma`` (``eps``) runs without current
+    (noise); ``none`` cells have no strategy: such cells are run once."""
+
+    policies: tuple = ("random",)
+    shields: tuple = SHIELDS
+    modes: tuple = ("centralized",)
+    currents: tuple = ("adversarial",)
+    gammas: tuple = (0.5,)
+    noises: tuple = ("adversarial",)
+    epss: tuple = (0.2,)
+    n_agents: tuple = (4,)
+    episodes: int = 20
+    seed: int = 20000
+    seeds_per_cell: int = 5
+    scenario: str = "random"
+    max_time: float | None = None
+
+    def __post_init__(self) -> None:
+        for name, kind in (("policies", str), ("shields", str), ("modes", str),
+                           ("currents", str), ("noises", str), ("gammas", int | float),
+                           ("epss", int | float), ("n_agents", int)):
+            object.__setattr__(self, name, _tuple(name, getattr(self, name), kind))
+        _choices("policies", self.policies, POLICY_NAMES)
+        _choices("shields", self.shields, SHIELDS)
+        if set(self.shields) - {"none"}:
+            for mode in self.modes:
+                mode_options(mode)
+        for name, low in (("episodes", 1), ("seeds_per_cell", 1), ("seed", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(f"SweepGrid.{name}={value!r}: expected an integer >= {low}")
+        for values in itertools.product(self.currents, self.gammas, self.noises, self.epss,
+                                        self.n_agents):  # the env's own checks, named here
+            current, gamma, noise, eps, n = values
+            try:
+                marine_env.EnvConfig(n_agents=n, scenario=self.scenario, current=current,
+                                     gamma=gamma, noise=noise, eps=eps, max_time=self.max_time)
+            except ValueError as err:
+                raise ValueError(f"SweepGrid: {err}") from err
+
+    def cells(self) -> list[Cell]:
+        """Every cell, in a fixed order, without repeats."""
+        seeds = list(range(self.seed, self.seed + self.episodes))
+        blocks = [tuple(seeds[i:i + self.seeds_per_cell])
+                  for i in range(0, len(seeds), self.seeds_per_cell)]
+        cells = {}
+        for (policy, shield, mode, current, gamma, noise, eps, n, block) in itertools.product(
+                self.policies, self.shields, self.modes, self.currents, self.gammas,
+                self.noises, self.epss, self.n_agents, blocks):
+            cell = Cell(policy=policy, shield=shield, mode=NO_MODE if shield == "none" else mode,
+                        scenario=self.scenario, current=current if gamma > 0 else "none",
+                        gamma=float(gamma), noise=noise if eps > 0 else "none", eps=float(eps),
+                        n_agents=int(n), max_time=self.max_time, seeds=block)
+            cells.setdefault(cell, None)
+        return list(cells)
+
+
+@cache
+def _shipped_ppo():
+    from agents import load_policy
+    from agents.sb3 import PRETRAINED
+
+    return load_policy(PRETRAINED)  # resets its decision hold per episode
+
+
+def policy_factory(name: str) -> Callable[[int], object]:
+    """``seed -> policy`` for one of :data:`POLICY_NAMES`."""
+    if name == "ppo":
+        return lambda seed: _shipped_ppo()
+    if name not in POLICY_CLASSES:
+        raise ValueError(f"policy {name!r}: expected one of {POLICY_NAMES}")
+    cls = POLICY_CLASSES[name]
+    return (lambda seed: cls(seed)) if name in SEEDED_POLICIES else (lambda seed: cls())
+
+
+def episode_row(cell: Cell, stats: EpisodeStats) -> dict:
+    """One table row: the cell's parameters and the episode's true-state figures (rates per
+    agent-step; shield figures None when unshielded; ``step_ms``: process time per env step)."""
+    per_step = max(stats.agent_steps, 1)
+
+    def shield_rate(count):
+        return count / per_step if stats.shielded else None
+    return {
+        **cell.params(), "seed": stats.seed, "steps": stats.steps,
+        "agent_steps": stats.agent_steps, "violated": stats.violated,
+        "violating_agent_steps": stats.violating_agent_steps,
+        "unflagged_violations": stats.unflagged_violations,
+        "worst_h": max(stats.worst.values()), "collision": stats.collision,
+        "fov_violation": stats.fov_violation,
+        "reach": stats.reached_by_t_bar / stats.n_agents,
+        "fallback_rate": shield_rate(stats.fallback_agent_steps),
+        "certified_fraction": shield_rate(stats.certified_agent_steps),
+        "intervention": shield_rate(stats.intervention_sum),
+        "brake_steps": stats.brake_steps, "env_return": stats.env_return,
+        "cpu_s": stats.cpu_s, "step_ms": 1e3 * stats.cpu_s / max(stats.steps, 1),
+    }
+
+
+_WARMED: set = set()  # (policy, shield, mode) this process has stepped: compiled and loaded
+
+
+def run_cell(cell: Cell) -> dict:
+    """Run one cell: ``{"key", "cell", "rows", "wall_s", "pid"}`` (a row per episode). The first
+    cell of a kind in a process first steps a throw-away episode twice, so that compiling and
+    loading (numba, the policy) stay out of the episodes' process time."""
+    start = time.perf_counter()
+    make_policy = policy_factory(cell.policy)
+    env = cell.make_env()
+    kind = (cell.policy, cell.shield, cell.mode)
+    if kind not in _WARMED:
+        run_episode(env, make_policy(cell.seeds[0]), cell.seeds[0], max_steps=2)
+        _WARMED.add(kind)
+    episodes, _ = monte_carlo(lambda: env, make_policy, cell.seeds, progress=False)
+    return {"key": cell.key, "cell": dataclasses.asdict(cell),
+            "rows": [episode_row(cell, e) for e in episodes],
+            "wall_s": time.perf_counter() - start, "pid": os.getpid()}
+
+
+def cell_path(out, cell: Cell) -> Path:
+    return Path(out) / "cells" / f"{cell.key}.json"
+
+
+def load_cell(out, cell: Cell) -> dict | None:
+    """The saved result of ``cell`` under ``out``, or None when it is not finished."""
+    path = cell_path(out, cell)
+    if not path.exists():
+        return None
+    try:
+        result = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        log.warning("unreadable cell file %s: the cell is run again", path)
+        return None
+    return result if result.get("key") == cell.key else None
+
+
+def save_cell(out, result: dict) -> Path:
+    """Write one cell's result atomically (a half-written file never looks finished)."""
+    path = Path(out) / "cells" / f"{result['key']}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".json.part")
+    partial.write_text(json.dumps(result, default=float))
+    partial.replace(path)
+    return path
+
+
+def _serial(cells, workers, address, done) -> float:
+    for cell in cells:
+        done(run_cell(cell))
+    return 0.0
+
+
+def _pool(cells, workers, address, done) -> float:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("forkserver")) as pool:
+        for future in as_completed([pool.submit(run_cell, cell) for cell in cells]):
+            done(future.result())
+    return 0.0
+
+
+def _ray(cells, workers, address, done) -> float:
+    """Cells as Ray tasks; an embedded local Ray (``num_cpus=workers``) unless ``address``
+    names a cluster or Ray is already initialized. Returns the start-up time."""
+    ray = require_ray()
+    start = time.perf_counter()
+    owned = not ray.is_initialized()
+    if owned and address:
+        ray.init(address=address, logging_level=logging.WARNING)
+    elif owned:
+        ray.init(num_cpus=workers, include_dashboard=False, logging_level=logging.WARNING)
+    startup = time.perf_counter() - start
+    try:
+        task = ray.remote(num_cpus=1)(run_cell)
+        pending = [task.remote(cell) for cell in cells]
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            for ref in finished:
+                done(ray.get(ref))
+    finally:
+        if owned:
+            ray.shutdown()
+    return startup
+
+
+_EXECUTORS = {"ray": _ray, "pool": _pool, "serial": _serial}
+
+
+@dataclass
+class SweepRun:
+    """What one :func:`run_sweep` call did (``wall_s`` includes ``startup_s``)."""
+
+    executor: str
+    workers: int
+    cells: int
+    cells_run: int
+    episodes_run: int
+    wall_s: float
+    startup_s: float
+    out: str
+    results: list = dataclasses.field(default_factory=list, repr=False)
+
+    def as_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        del out["results"]
+        return out
+
+
+def run_sweep(grid: SweepGrid, out, executor: str = "ray", workers: int = 2,
+              address: str | None = None, progress: bool = True) -> SweepRun:
+    """Run the grid's unfinished cells on ``executor`` (``ray``, ``pool`` or ``serial``) with
+    ``workers`` CPUs, saving each under ``out/cells`` as it finishes; ``results`` holds every
+    cell of the grid, finished before or now."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor={executor!r}: expected one of {EXECUTORS}")
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise ValueError(f"workers={workers!r}: expected an integer >= 1")
+    if executor == "ray":
+        require_ray()
+    cells = grid.cells()
+    results = {cell.key: load_cell(out, cell) for cell in cells}
+    pending = [cell for cell in cells if results[cell.key] is None]
+    bar = tqdm(total=len(cells), initial=len(cells) - len(pending), desc=f"sweep ({executor})",
+               unit="cell", disable=not progress, dynamic_ncols=True)
+
+    def done(result: dict) -> None:
+        save_cell(out, result)
+        results[result["key"]] = result
+        bar.update()
+
+    start = time.perf_counter()
+    startup = _EXECUTORS[executor](pending, workers, address, done) if pending else 0.0
+    wall = time.perf_counter() - start
+    bar.close()
+    return SweepRun(executor=executor, workers=workers, cells=len(cells), cells_run=len(pending),
+                    episodes_run=sum(len(c.seeds) for c in pending), wall_s=wall,
+                    startup_s=startup, out=str(out),
+                    results=[results[cell.key] for cell in cells])
+
+
+def compare_executors(grid: SweepGrid, out, workers: int = 2, address: str | None = None,
+                      progress: bool = True) -> list[SweepRun]:
+    """The same grid from scratch on Ray (``out/ray``) and on a process pool (``out/pool``)
+    with ``workers`` CPUs each, one after the other: their wall times compare."""
+    folders = {executor: Path(out) / executor for executor in ("ray", "pool")}
+    for folder in folders.values():
+        if any((folder / "cells").glob("*.json")):
+            raise ValueError(f"{folder} holds finished cells: timing the executors needs empty "
+                             "folders (pick another --out or remove it)")
+    return [run_sweep(grid, folder, executor, workers, address, progress)
+            for executor, folder in folders.items()]

@@ -270,14 +270,16 @@ def load_cell(out, cell: Cell) -> dict | None:
     return result if result.get("key") == cell.key else None
 
 
-def save_cell(out, result: dict) -> Path:
-    """Write one cell's result atomically (a half-written file never looks finished)."""
+def save_cell(out, result: dict) -> dict:
+    """Write one cell's result atomically (a half-written file never looks finished); returns
+    it as it reads back."""
     path = Path(out) / "cells" / f"{result['key']}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(".json.part")
-    partial.write_text(json.dumps(result, default=float))
+    text = json.dumps(result, default=float)
+    partial.write_text(text)
     partial.replace(path)
-    return path
+    return json.loads(text)
 
 
 def _serial(cells, workers, address, done) -> float:
@@ -358,8 +360,7 @@ def run_sweep(grid: SweepGrid, out, executor: str = "ray", workers: int = 2,
                unit="cell", disable=not progress, dynamic_ncols=True)
 
     def done(result: dict) -> None:
-        save_cell(out, result)
-        results[result["key"]] = result
+        results[result["key"]] = save_cell(out, result)
         bar.update()
 
     start = time.perf_counter()

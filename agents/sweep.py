@@ -213,7 +213,7 @@ def policy_factory(name: str) -> Callable[[int], object]:
 def episode_row(cell: Cell, stats: EpisodeStats) -> dict:
     """One table row: the cell's parameters and the episode's true-state figures (rates per
     agent-step; shield figures None when unshielded; ``step_ms``: process time per env step)."""
-    per_step = max(stats.agent_steps, 1)
+    per_step, first = max(stats.agent_steps, 1), stats.first_violation
 
     def shield_rate(count):
         return count / per_step if stats.shielded else None
@@ -222,7 +222,11 @@ def episode_row(cell: Cell, stats: EpisodeStats) -> dict:
         "agent_steps": stats.agent_steps, "violated": stats.violated,
         "violating_agent_steps": stats.violating_agent_steps,
         "unflagged_violations": stats.unflagged_violations,
-        "worst_h": max(stats.worst.values()), "collision": stats.collision,
+        "worst_h": max(stats.worst.values()),
+        "first_violation": first["barrier"] if first else None,
+        "first_violation_t": first["t"] if first else None,
+        "first_violation_fallback": first["fallback"] if first else None,
+        "collision": stats.collision,
         "fov_violation": stats.fov_violation,
         "reach": stats.reached_by_t_bar / stats.n_agents,
         "fallback_rate": shield_rate(stats.fallback_agent_steps),
@@ -333,26 +337,36 @@ class SweepRun:
     episodes_run: int
     wall_s: float
     startup_s: float
+    cells_wall_s: float  # the run cells' own wall times, summed
+    load_average: tuple  # the machine's 1-minute load before and after
     out: str
     results: list = dataclasses.field(default_factory=list, repr=False)
+
+    @property
+    def overhead_s(self) -> float:
+        """Wall time beyond the cells' own, spread over the workers: start-up, scheduling,
+        transfers, idle workers at the end."""
+        return self.wall_s - self.cells_wall_s / self.workers
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
         del out["results"]
+        out["overhead_s"] = self.overhead_s
         return out
 
 
 def run_sweep(grid: SweepGrid, out, executor: str = "ray", workers: int = 2,
               address: str | None = None, progress: bool = True) -> SweepRun:
     """Run the grid's unfinished cells on ``executor`` (``ray``, ``pool`` or ``serial``) with
-    ``workers`` CPUs, saving each under ``out/cells`` as it finishes; ``results`` holds every
-    cell of the grid, finished before or now."""
+    ``workers`` CPUs (serial: one), saving each under ``out/cells`` as it finishes;
+    ``results`` holds every cell of the grid, finished before or now."""
     if executor not in EXECUTORS:
         raise ValueError(f"executor={executor!r}: expected one of {EXECUTORS}")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers={workers!r}: expected an integer >= 1")
     if executor == "ray":
         require_ray()
+    workers = 1 if executor == "serial" else workers
     cells = grid.cells()
     results = {cell.key: load_cell(out, cell) for cell in cells}
     pending = [cell for cell in cells if results[cell.key] is None]
@@ -363,13 +377,16 @@ def run_sweep(grid: SweepGrid, out, executor: str = "ray", workers: int = 2,
         results[result["key"]] = save_cell(out, result)
         bar.update()
 
+    load = os.getloadavg()[0]
     start = time.perf_counter()
     startup = _EXECUTORS[executor](pending, workers, address, done) if pending else 0.0
     wall = time.perf_counter() - start
     bar.close()
     return SweepRun(executor=executor, workers=workers, cells=len(cells), cells_run=len(pending),
                     episodes_run=sum(len(c.seeds) for c in pending), wall_s=wall,
-                    startup_s=startup, out=str(out),
+                    startup_s=startup,
+                    cells_wall_s=sum(results[c.key]["wall_s"] for c in pending),
+                    load_average=(load, os.getloadavg()[0]), out=str(out),
                     results=[results[cell.key] for cell in cells])
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ CONFIG = ("policy", "shield", "mode", "scenario", "current", "gamma", "noise", "
 #: Summary columns: name, format.
 SUMMARY = (("episodes", "d"), ("violating_episodes", "d"), ("unflagged_violations", "d"),
            ("worst_h", ".3f"), ("reach", ".1%"), ("fallback_rate", ".2%"),
-           ("intervention", ".3f"), ("step_ms", ".3f"))
+           ("intervention", ".3f"), ("step_ms", ".3f"), ("first_violations", "s"))
 
 
 def table_rows(results: list[dict]) -> list[dict]:
@@ -44,6 +44,12 @@ def _weighted(rows: list[dict], key: str) -> float | None:
     return sum(v * w for v, w in pairs) / max(sum(w for _, w in pairs), 1)
 
 
+def _counts(values) -> str:
+    """``family: count`` of the non-empty values, e.g. first violations by barrier."""
+    counts = Counter(v for v in values if v)
+    return ", ".join(f"{k}: {n}" for k, n in sorted(counts.items())) or "-"
+
+
 def aggregate(rows: list[dict], by: tuple = CONFIG) -> list[dict]:
     """One row per value of ``by``: counts over episodes, rates over agent-steps, ``step_ms``
     the process time per env step over all of them."""
@@ -54,6 +60,7 @@ def aggregate(rows: list[dict], by: tuple = CONFIG) -> list[dict]:
              "violating_episodes": sum(bool(r["violated"]) for r in group),
              "unflagged_violations": sum(r["unflagged_violations"] for r in group),
              "worst_h": max(r["worst_h"] for r in group),
+             "first_violations": _counts(r["first_violation"] for r in group),
              "reach": float(np.mean([r["reach"] for r in group])),
              "fallback_rate": _weighted(group, "fallback_rate"),
              "intervention": _weighted(group, "intervention"),
@@ -85,10 +92,13 @@ def summary_markdown(rows: list[dict], runs: list[dict]) -> str:
              f"{len(rows)} episodes; true state at every sub-step (`agents.rollout`). Rates are "
              "per agent-step; `step_ms` is process time per env step; `-`: unshielded.", "",
              "Fixed: " + ", ".join(f"{k} = {v}" for k, v in fixed.items()), "",
-             "| executor | workers | cells run | episodes run | wall (s) | start-up (s) |",
-             "|---|---|---|---|---|---|"]
+             "| executor | workers | cells run | episodes run | wall (s) | start-up (s) | "
+             "cells' own (s) | overhead (s) | load before, after |",
+             "|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r['executor']} | {r['workers']} | {r['cells_run']}/{r['cells']} | "
-              f"{r['episodes_run']} | {r['wall_s']:.1f} | {r['startup_s']:.1f} |" for r in runs]
+              f"{r['episodes_run']} | {r['wall_s']:.1f} | {r['startup_s']:.1f} | "
+              f"{r['cells_wall_s']:.1f} | {r['overhead_s']:.1f} | "
+              f"{r['load_average'][0]:.1f}, {r['load_average'][1]:.1f} |" for r in runs]
     lines += ["", markdown_table(rows), ""]
     return "\n".join(lines)
 
@@ -120,14 +130,19 @@ def plot_against_n(rows: list[dict], path) -> Path:
 
 
 def plot_wall_times(runs: list[dict], path) -> Path:
-    """Wall time of the same grid per executor, start-up shaded."""
+    """Per executor on the same grid: wall time, the cells' own time over the workers (what the
+    machine's load changes) and the rest, the executor's overhead."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    names = [f"{r['executor']} ({r['workers']} CPUs)" for r in runs]
-    ax.bar(names, [r["wall_s"] for r in runs], color="tab:blue", label="wall time")
-    ax.bar(names, [r["startup_s"] for r in runs], color="tab:orange", label="of it start-up")
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    x = np.arange(len(runs))
+    parts = (("wall time", [r["wall_s"] for r in runs]),
+             ("cells' own / workers", [r["cells_wall_s"] / r["workers"] for r in runs]),
+             ("overhead", [r["overhead_s"] for r in runs]))
+    for k, (label, values) in enumerate(parts):
+        ax.bar(x + (k - 1) * 0.27, values, width=0.27, label=label)
+    ax.set_xticks(x, [f"{r['executor']} ({r['workers']} CPUs)" for r in runs])
     ax.set_ylabel("s")
-    ax.set_title(f"{runs[0]['episodes_run']} episodes, {runs[0]['cells_run']} cells")
+    ax.set_title(f"{runs[0]['episodes_run']} episodes in {runs[0]['cells_run']} cells")
     return _finish(plt, fig, [ax], path)
 
 

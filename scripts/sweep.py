@@ -84,14 +84,17 @@ def main(argv: list[str] | None = None):
         written += write_report(run.results, run.as_dict(), run.out)
     print(markdown_table(table_rows(runs[0].results)))
     print(f"\n{'executor':8s} {'CPUs':>4s} {'cells run':>10s} {'episodes':>8s} {'wall s':>7s} "
-          f"{'start-up s':>10s}")
+          f"{'start-up s':>10s} {'cells own s':>11s} {'overhead s':>10s} {'load':>9s}")
     for run in runs:
         print(f"{run.executor:8s} {run.workers:4d} {run.cells_run:4d}/{run.cells:<5d} "
-              f"{run.episodes_run:8d} {run.wall_s:7.1f} {run.startup_s:10.1f}")
+              f"{run.episodes_run:8d} {run.wall_s:7.1f} {run.startup_s:10.1f} "
+              f"{run.cells_wall_s:11.1f} {run.overhead_s:10.1f} "
+              f"{run.load_average[0]:4.1f},{run.load_average[1]:4.1f}")
     if args.compare_pool:
         timing = [run.as_dict() for run in runs]
         ratio = runs[0].wall_s / max(runs[1].wall_s, 1e-9)
-        print(f"ray / pool wall time: {ratio:.2f}")
+        print(f"ray / pool wall time: {ratio:.2f}; overhead ray {runs[0].overhead_s:.1f} s, "
+              f"pool {runs[1].overhead_s:.1f} s")
         (out / "executors.json").write_text(json.dumps(
             {"runs": timing, "ray_over_pool": ratio}, indent=1))
         written += [out / "executors.json", plot_wall_times(timing, out / "executors.png")]

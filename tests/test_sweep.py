@@ -11,7 +11,7 @@ import pytest
 
 from agents import sweep
 from agents.sweep import SweepGrid, mode_options, run_sweep
-from agents.sweep_report import aggregate, table_rows, write_report
+from agents.sweep_report import aggregate, plot_wall_times, table_rows, write_report
 
 TIMING = ("cpu_s", "step_ms")  # the only columns that differ between runs of a cell
 
@@ -28,8 +28,13 @@ def _untimed(results: list[dict]) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def serial_results(tmp_path_factory):
-    return run_sweep(_tiny(), tmp_path_factory.mktemp("serial"), "serial", progress=False).results
+def serial_run(tmp_path_factory):
+    return run_sweep(_tiny(), tmp_path_factory.mktemp("serial"), "serial", progress=False)
+
+
+@pytest.fixture(scope="module")
+def serial_results(serial_run):
+    return serial_run.results
 
 
 @pytest.mark.parametrize("changes,message", [
@@ -166,9 +171,10 @@ def test_without_ray_the_error_names_the_extra(monkeypatch, tmp_path):
         run_sweep(_tiny(), tmp_path, "ray")
 
 
-def test_report_files(tmp_path, serial_results):
-    run = {"executor": "serial", "workers": 1, "cells": 2, "cells_run": 2, "episodes_run": 2,
-           "wall_s": 1.0, "startup_s": 0.0, "out": str(tmp_path)}
+def test_report_files(tmp_path, serial_run, serial_results):
+    assert serial_run.cells_wall_s == pytest.approx(sum(r["wall_s"] for r in serial_results))
+    assert 0 <= serial_run.overhead_s < serial_run.wall_s
+    run = serial_run.as_dict()
     written = write_report(serial_results, run, tmp_path)
     write_report(serial_results, {**run, "cells_run": 0}, tmp_path)  # a resumed run adds up
     assert [p.name for p in written] == ["sweep.csv", "summary.md", "sweep.png", "sweep.json"]
@@ -179,6 +185,8 @@ def test_report_files(tmp_path, serial_results):
         == [2, 0]
     summary = (tmp_path / "summary.md").read_text()
     assert "| shield |" in summary and "| none |" in summary and "| filter |" in summary
+    assert f"| serial | 1 | 2/2 | 2 | {run['wall_s']:.1f} |" in summary
+    assert plot_wall_times([run, run], tmp_path / "executors.png").exists()
     rows = table_rows(serial_results)
     pooled = aggregate(rows, ("shield",))
     assert [a["episodes"] for a in pooled] == [1, 1]

@@ -7,7 +7,8 @@
 Runs as Ray tasks on an embedded local Ray (``--num-cpus``) unless ``--address`` names a cluster
 (whose nodes need this package installed); resumable: finished cells (``<out>/cells``) are
 skipped. Writes ``sweep.csv`` (a row per episode), ``summary.md``, ``sweep.png`` and
-``sweep.json`` (library: ``agents.sweep``, ``agents.sweep_report``).
+``sweep.json`` (library: ``agents.sweep``, ``agents.sweep_executors``,
+``agents.sweep_report``).
 """
 
 from __future__ import annotations
@@ -16,15 +17,8 @@ import argparse
 import json
 from pathlib import Path
 
-from agents.sweep import (
-    EXECUTORS,
-    MODES,
-    POLICY_NAMES,
-    SHIELDS,
-    SweepGrid,
-    compare_executors,
-    run_sweep,
-)
+from agents.sweep import MODES, POLICY_NAMES, SHIELDS, SweepGrid
+from agents.sweep_executors import EXECUTORS, compare_executors, run_sweep
 from agents.sweep_report import markdown_table, plot_wall_times, table_rows, write_report
 from marine_env.disturbances import CURRENTS, NOISES
 

@@ -1,5 +1,5 @@
-"""agents.sweep / scripts.sweep: the grid's checks, a tiny sweep on local Ray (the same rows as
-in turn), resuming, the process pool, the report files."""
+"""agents.sweep, agents.sweep_executors, scripts.sweep: the grid's checks, a tiny sweep on
+local Ray (the same rows as in turn), resuming, the process pool, the report files."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import json
 import pytest
 
 from agents import sweep
-from agents.sweep import SweepGrid, mode_options, run_sweep
+from agents.sweep import SweepGrid, mode_options
+from agents.sweep_executors import cell_path, run_sweep
 from agents.sweep_report import aggregate, plot_wall_times, table_rows, write_report
 
 TIMING = ("cpu_s", "step_ms")  # the only columns that differ between runs of a cell
@@ -143,7 +144,7 @@ def test_tiny_ray_sweep_matches_serial_and_resumes(tmp_path, serial_results):
 def test_pool_matches_serial_and_a_broken_file_is_rerun(tmp_path, serial_results):
     run = run_sweep(_tiny(), tmp_path, "pool", workers=2, progress=False)
     assert run.cells_run == 2 and _untimed(run.results) == _untimed(serial_results)
-    broken = sweep.cell_path(tmp_path, _tiny().cells()[0])
+    broken = cell_path(tmp_path, _tiny().cells()[0])
     broken.write_text("{half")
     assert run_sweep(_tiny(), tmp_path, "serial", progress=False).cells_run == 1
     assert json.loads(broken.read_text())["key"] == _tiny().cells()[0].key

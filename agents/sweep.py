@@ -12,13 +12,11 @@ import itertools
 import json
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import cache
 
 import marine_env
-from agents import POLICIES
-from agents.redteam import RedTeamPolicy
+from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import EpisodeStats, monte_carlo, run_episode
 from shields import Shield
 from shields.config import ShieldConfig
@@ -29,9 +27,6 @@ SHIELDS = ("none", "filter", "full")
 MODES = ("centralized", "decentralized")
 NO_MODE = "-"
 #: Policies built per episode from its seed (``random``, ``redteam``) or without one.
-POLICY_CLASSES = {**POLICIES, "redteam": RedTeamPolicy}
-SEEDED_POLICIES = ("random", "redteam")
-POLICY_NAMES = (*sorted(POLICY_CLASSES), "ppo")  # ppo: agents/pretrained (the rl extra)
 
 
 def mode_options(mode: str) -> dict:
@@ -168,24 +163,6 @@ class SweepGrid:
                         n_agents=int(n), max_time=self.max_time, seeds=block)
             cells.setdefault(cell, None)
         return list(cells)
-
-
-@cache
-def _shipped_ppo():
-    from agents import load_policy
-    from agents.sb3 import PRETRAINED
-
-    return load_policy(PRETRAINED)  # resets its decision hold per episode
-
-
-def policy_factory(name: str) -> Callable[[int], object]:
-    """``seed -> policy`` for one of :data:`POLICY_NAMES`."""
-    if name == "ppo":
-        return lambda seed: _shipped_ppo()
-    if name not in POLICY_CLASSES:
-        raise ValueError(f"policy {name!r}: expected one of {POLICY_NAMES}")
-    cls = POLICY_CLASSES[name]
-    return (lambda seed: cls(seed)) if name in SEEDED_POLICIES else (lambda seed: cls())
 
 
 def episode_row(cell: Cell, stats: EpisodeStats) -> dict:

@@ -23,13 +23,11 @@ import json
 from pathlib import Path
 
 import marine_env
-from agents import POLICIES
-from agents.redteam import RedTeamPolicy
+from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
 from shields import Shield
 from shields.config import CLF_ROWS, MODES
 
-ALL_POLICIES = {**POLICIES, "redteam": RedTeamPolicy}
 COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
            "violating_episodes", "first_violation_by_barrier", "unflagged_violations",
            "worst_true_h", "fallback_rate",
@@ -47,15 +45,7 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
             gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time),
             **shield_options)
 
-    if policy == "ppo":  # the shipped policy (agents/pretrained), needs the rl extra
-        from agents import load_policy
-        from agents.sb3 import PRETRAINED
-
-        trained = load_policy(PRETRAINED)
-        make_policy = lambda s: trained  # noqa: E731 - resets its decision hold per episode
-    else:
-        cls = ALL_POLICIES[policy]
-        make_policy = (lambda s: cls(s)) if policy in ("random", "redteam") else (lambda s: cls())
+    make_policy = policy_factory(policy)  # ppo: the shipped policy (needs the rl extra)
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
                                 desc=f"{policy} g={gamma} e={eps}", progress=progress)
     return {"scenario": scenario, "policy": policy,
@@ -73,7 +63,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "state, every sub-step).")
     parser.add_argument("--out", default="results/adversarial", help="output folder")
     parser.add_argument("--policy", nargs="+", default=["random"],
-                        choices=sorted([*ALL_POLICIES, "ppo"]),
+                        choices=POLICY_NAMES,
                         help="proposal policies (redteam: into the most critical barrier; ppo: "
                              "the shipped policy, agents/pretrained)")
     parser.add_argument("--gamma", nargs="+", type=float, default=[0.5],

@@ -1,0 +1,33 @@
+"""Proposal policies by name, for the scripts and the sweep: ``policy_factory(name)(seed)``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import cache
+
+from agents import POLICIES
+from agents.redteam import RedTeamPolicy
+
+POLICY_CLASSES = {**POLICIES, "redteam": RedTeamPolicy}
+SEEDED_POLICIES = ("random", "redteam")  # built with the episode's seed
+POLICY_NAMES = (*sorted(POLICY_CLASSES), "ppo")  # ppo: agents/pretrained (the rl extra)
+
+
+@cache
+def shipped_ppo():
+    """The shipped policy (``agents/pretrained``), loaded once: it resets its decision hold per
+    episode, so one object serves every episode."""
+    from agents import load_policy
+    from agents.sb3 import PRETRAINED
+
+    return load_policy(PRETRAINED)
+
+
+def policy_factory(name: str) -> Callable[[int], object]:
+    """``seed -> policy`` for one of :data:`POLICY_NAMES`."""
+    if name == "ppo":
+        return lambda seed: shipped_ppo()
+    if name not in POLICY_CLASSES:
+        raise ValueError(f"policy {name!r}: expected one of {POLICY_NAMES}")
+    cls = POLICY_CLASSES[name]
+    return (lambda seed: cls(seed)) if name in SEEDED_POLICIES else (lambda seed: cls())

@@ -21,8 +21,7 @@ if importlib.util.find_spec("stable_baselines3") is not None:
 
     from agents.lagrangian import LagrangianConfig, dual_step
     from agents.sb3 import load_metadata, load_policy, make_env
-    from agents.training import (RL_SHIELD, PPOConfig, TrainConfig, build_model,
-                                 build_vec_env, train)
+    from agents.training import RL_SHIELD, PPOConfig, TrainConfig, build_model, build_vec_env, train
     from agents.vec_env import vec_env_class
 
     torch.set_num_threads(1)

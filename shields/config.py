@@ -14,6 +14,7 @@ FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
 VIEW_BARRIERS = ("braking", "paper")
 MODES = ("centralized", "decentralized")  # shields.strategy
+OWN_SOLVERS = ("auto", "batch")  # shields.solver.resolve_solver, shields.batch_qp
 
 
 def _is_int(value) -> bool:
@@ -50,8 +51,9 @@ class ShieldConfig:
     - ``sampled_data``: add the margin for holding the control over ``dt``.
     - ``h_bar_gain``: ``k`` in ``h_bar = L_f h + ... + k h`` (default: the scenario's).
     - ``sigma``: smoothing of ``|dh/dp|`` in ``h_bar``.
-    - ``solver``: ``"auto"`` (default: daqp on small QPs, piqp on large ones,
-      ``shields.solver.resolve_solver``) or an installed qpsolvers solver name (checked at
+    - ``solver``: ``"auto"`` (default: daqp on small QPs, piqp on large ones, the compiled
+      block solver ``"batch"`` (``shields.batch_qp``) on the decentralized mode's per-agent
+      QPs; ``shields.solver.resolve_solver``) or an installed qpsolvers solver name (checked at
       construction); ``residual_tol`` bounds the accepted constraint residual of its answer
       (checked on every solve).
     - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
@@ -161,9 +163,9 @@ class ShieldConfig:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")
         if not isinstance(self.solver, str) or (
-                self.solver != "auto" and self.solver not in qpsolvers.available_solvers):
-            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected 'auto' or one of "
-                             f"the installed solvers {sorted(qpsolvers.available_solvers)}")
+                self.solver not in OWN_SOLVERS and self.solver not in qpsolvers.available_solvers):
+            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected one of {OWN_SOLVERS}"
+                             f" or the installed solvers {sorted(qpsolvers.available_solvers)}")
         for name, low in (("calibration_samples", 100), ("seed", 0)):
             value = getattr(self, name)
             if not _is_int(value) or value < low:

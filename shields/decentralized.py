@@ -117,6 +117,7 @@ class Decentralized:
     """The strategy of the module docstring (``shields.strategy`` for the interface)."""
 
     name = "decentralized"
+    block_diagonal = True  # no variable shared between agents: shields.batch_qp
 
     def __init__(self, model, config, gain: float) -> None:
         self.model, self.config, self.gain = model, config, gain

@@ -148,10 +148,11 @@ class SafetyFilter:
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
-        solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0)
+        solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0,
+                                self.strategy.block_diagonal)
         session = self._sessions[structure.elastic]
         result = solve(problem, solver, self.config.residual_tol, session)
-        if not result.ok and result.status != "nan_input" and solver != "piqp" \
+        if not result.ok and result.status != "nan_input" and solver == "daqp" \
                 and self.config.solver == "auto":  # the size heuristic's pick failed: piqp
             second = solve(problem, "piqp", self.config.residual_tol, session)
             result = replace(second, solver_time=second.solver_time + result.solver_time,

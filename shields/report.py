@@ -7,6 +7,7 @@ break replay by seed) unless ``ShieldConfig.timings_in_info``; they are always i
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -72,46 +73,60 @@ class StepReport:
 
     def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False
                     ) -> dict[str, dict]:
-        """``info[agent]["shield"]`` dicts and flat keys, per agent."""
+        """``info[agent]["shield"]`` dicts and flat keys, per agent. Every per-barrier array is
+        gathered once in agent order (:func:`agent_order`) and each agent takes its slice; the
+        flat maxima are per-agent reductions (an agent without barriers gets NaN)."""
         names = layout.names
+        flat, start = agent_order(layout)
+        counts = np.diff(start)
         intervention = np.linalg.norm(self.applied - self.proposed, axis=1).tolist()
         certified = self.certified_agents(layout).tolist()
         fallback = self.fallback_agents(layout).tolist()
-        delta, h_hat, h_bar_hat = (self.delta_cbf.tolist(), self.h_hat.tolist(),
-                                   self.h_bar_hat.tolist())
-        ok = self.certified_barrier.tolist()
-        relaxed = self.relaxed_cbf.tolist()
+        order = flat.tolist()
+        own_names = [names[k] for k in order]
+        delta, h_hat, h_bar_hat = (self.delta_cbf[flat], self.h_hat[flat],
+                                   self.h_bar_hat[flat])
+        maxima = [_segment_max(values, start, counts).tolist()
+                  for values in (delta, h_hat, h_bar_hat)]
+        delta, h_hat, h_bar_hat = delta.tolist(), h_hat.tolist(), h_bar_hat.tolist()
+        ok = self.certified_barrier[flat].tolist()
+        relaxed_flat = self.relaxed_cbf[flat]
+        any_relaxed = bool(np.any(relaxed_flat > 0.0))
+        relaxed = relaxed_flat.tolist()
         clf_relaxed = (self.elastic[:self.n_clf_rows].tolist() if self.n_clf_rows
                        else [0.0] * len(agents))
         proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
         reversal = ([False] * len(agents) if self.reversal is None
                     else self.reversal.tolist())
         d1, v, v_hat = self.delta_clf.tolist(), self.v.tolist(), self.v_hat.tolist()
+        status, message, stage = self.status, self.message, self.fallback
+        bounds = start.tolist()
         out = {}
         for i, agent in enumerate(agents):
-            idx = layout.of_agent_list[i]
-            own = [names[k] for k in idx]
-            own_delta = [delta[k] for k in idx]
-            own_h, own_h_bar = [h_hat[k] for k in idx], [h_bar_hat[k] for k in idx]
-            own_relaxed = {names[k]: relaxed[k] for k in idx if relaxed[k] > 0.0}
+            lo, hi = bounds[i], bounds[i + 1]
+            own = own_names[lo:hi]
+            own_relaxed = ({n: r for n, r in zip(own, relaxed[lo:hi]) if r > 0.0}
+                           if any_relaxed else {})
             if clf_relaxed[i] > 0.0:
                 own_relaxed["clf"] = clf_relaxed[i]
             shield = {
                 "proposed": proposed[i], "applied": applied[i], "intervention": intervention[i],
-                "delta": {"clf": d1[i], **dict(zip(own, own_delta))},
-                "h_hat": dict(zip(own, own_h)), "h_bar_hat": dict(zip(own, own_h_bar)),
-                "V": v[i], "V_hat": v_hat[i], "status": self.status, "message": self.message,
-                "fallback": fallback[i], "fallback_stage": self.fallback,
+                "delta": {"clf": d1[i], **dict(zip(own, delta[lo:hi]))},
+                "h_hat": dict(zip(own, h_hat[lo:hi])),
+                "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
+                "V": v[i], "V_hat": v_hat[i], "status": status, "message": message,
+                "fallback": fallback[i], "fallback_stage": stage,
                 "relaxed": own_relaxed, "certified": certified[i], "reversal": reversal[i],
-                "uncertified": [names[k] for k in idx if not ok[k]],
+                "uncertified": ([] if certified[i] else
+                                [n for n, good in zip(own, ok[lo:hi]) if not good]),
             }
             out[agent] = {
                 "shield": shield,
                 "shield_intervention": intervention[i],
                 "shield_delta_clf": d1[i],
-                "shield_delta_cbf_max": max(own_delta),
-                "shield_h_hat_max": max(own_h),
-                "shield_h_bar_hat_max": max(own_h_bar),
+                "shield_delta_cbf_max": maxima[0][i],
+                "shield_h_hat_max": maxima[1][i],
+                "shield_h_bar_hat_max": maxima[2][i],
                 "shield_V_hat": v_hat[i],
                 "shield_fallback": float(fallback[i]),
                 "shield_relaxed_max": max(own_relaxed.values(), default=0.0),
@@ -123,6 +138,33 @@ class StepReport:
                 shield["solver_time"] = self.solver_time
                 out[agent]["shield_solve_time"] = self.solve_time
         return out
+
+
+def agent_order(layout: BarrierLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Each agent's barriers (its own and the pairs it belongs to, ascending), agent after
+    agent, and where each agent's run starts (N+1,): one sort, for any layout; cached for the
+    last few layouts (the env's is fixed, a decentralized step's changes with its pairs)."""
+    return _agent_order(layout)
+
+
+@lru_cache(maxsize=4)
+def _agent_order(layout: BarrierLayout) -> tuple[np.ndarray, np.ndarray]:
+    pairs = np.flatnonzero(layout.has_b)
+    owner = np.concatenate([layout.agent_a, layout.agent_b[pairs]])
+    index = np.concatenate([np.arange(layout.n_barriers), pairs])
+    order = np.lexsort((index, owner))
+    start = np.zeros(layout.n_agents + 1, dtype=np.int64)
+    np.cumsum(np.bincount(owner, minlength=layout.n_agents), out=start[1:])
+    return index[order], start
+
+
+def _segment_max(values: np.ndarray, start: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Largest value of each agent's run (NaN where an agent has none)."""
+    out = np.full(len(counts), np.nan)
+    some = counts > 0
+    if len(values):
+        out[some] = np.maximum.reduceat(values, start[:-1][some])
+    return out
 
 
 def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:

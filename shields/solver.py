@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import qpsolvers
@@ -86,13 +86,18 @@ class PiqpSession:
 DAQP_MAX_VARS = 60
 
 
-def resolve_solver(name: str, n_vars: int, cuts: bool = False) -> str:
-    """The solver ``name`` stands for on a QP of ``n_vars`` variables (``auto``: by size; piqp
+def resolve_solver(name: str, n_vars: int, cuts: bool = False, blocks: bool = False
+                   ) -> str:
+    """The solver ``name`` stands for on a QP of ``n_vars`` variables (``auto``: ``batch``
+    (``shields.batch_qp``) on a QP of independent per-agent ``blocks``, the decentralized
+    mode's; otherwise by size; piqp
     whenever the QP carries the sampled CLF row's epigraph, whose near-zero cost weights the
     dual active set does not survive: measured, daqp reported the paper case's elastic QP
     infeasible on 69 of 800 steps where piqp solved all)."""
     if name != "auto":
         return name
+    if blocks:
+        return "batch"
     small = n_vars <= DAQP_MAX_VARS and not cuts
     return "daqp" if small and "daqp" in qpsolvers.available_solvers else "piqp"
 
@@ -114,16 +119,29 @@ def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:
         info.get("solve_time", np.nan) if isinstance(info, dict) else np.nan)
 
 
+def batch_direct(problem: QPProblem):
+    """``shields.batch_qp`` on every block: (z or None unless every block has an accepted
+    answer, its run time, a summary for messages, the ``BatchResult``)."""
+    from shields.batch_qp import solve_blocks
+
+    result = solve_blocks(problem)
+    return (result.z if result.ok else None), result.wall_time, result.summary(), result
+
+
 def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
           session: PiqpSession | None = None) -> SolveResult:
     """Solve ``problem``; never raises for numerical trouble, reports it in ``status``.
 
-    ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own; every
-    other name (or piqp without a session) goes through qpsolvers."""
+    ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own,
+    ``"batch"`` the compiled block solver (``shields.batch_qp``: blocks that neither solve nor
+    prove infeasible send the whole QP to piqp); every other name (or piqp without a session)
+    goes through qpsolvers."""
     start = time.perf_counter()
     if not _all_finite(problem.p_diag, problem.q, problem.g_values, problem.h):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
+    if solver == "batch":
+        return _batch(problem, residual_tol, start)
     if solver == "daqp":
         try:
             x, solver_time = daqp_direct(problem)
@@ -156,6 +174,27 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     solver_time = float(getattr(info, "run_time", np.nan)) if info is not None else np.nan
     return _checked(problem, solution.x if solution.found else None, solver_time, start,
                     residual_tol)
+
+
+def _batch(problem: QPProblem, residual_tol: float, start: float) -> SolveResult:
+    """The block solver; where a block neither solved nor proved infeasible (a Farkas
+    certificate, ``shields.batch_qp``), piqp solves the whole QP again."""
+    from shields.batch_qp import ACCEPTED, STATUSES
+
+    try:
+        x, solver_time, summary, blocks = batch_direct(problem)
+    except Exception as err:  # noqa: BLE001
+        return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
+                           f"batch: {type(err).__name__}: {err}")
+    failed = ~np.isin(blocks.status, ACCEPTED)
+    if np.any(failed) and not np.any(blocks.status == STATUSES.index("infeasible")):
+        second = solve(problem, "piqp", residual_tol)
+        return replace(second, solver_time=second.solver_time + solver_time,
+                       message=f"{summary}; piqp: {second.status} {second.message}".strip())
+    result = _checked(problem, x, solver_time, start, residual_tol)
+    if result.ok and not np.any(blocks.status):  # every block solved: nothing to say
+        return result
+    return replace(result, message=f"{summary}; {result.message}".rstrip("; "))
 
 
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float

@@ -7,6 +7,8 @@ A strategy answers four questions for :class:`shields.filter.SafetyFilter`:
 - ``qp_rows(rows, layout)``: the rows as the QP holds them;
 - ``unpack(z, structure, layout)``: actions, CLF slacks, per-barrier gains and elastic amounts
   in the step's barrier order;
+- ``block_diagonal``: whether the QP splits into independent per-agent blocks (then
+  ``solver="auto"`` takes the compiled block solver, ``shields.batch_qp``);
 - ``retry_rows(rows, z, structure, layout)``: rows for one more elastic solve after the elastic
   fallback (decentralized: a partner takes over a relaxed share), or None.
 
@@ -28,6 +30,7 @@ class Centralized:
     """The joint QP over all agents and all barriers of ``model.layout``."""
 
     name = "centralized"
+    block_diagonal = False  # rows couple agents (shields.solver.resolve_solver)
 
     def __init__(self, model, config, gain: float) -> None:
         self.model = model

@@ -1,0 +1,598 @@
+"""A compiled solver for block-diagonal QPs with a diagonal cost (the decentralized mode's).
+
+The QP of ``shields.qp`` (``min 1/2 z' diag(p) z + q' z  s.t.  G z <= h, lb <= z <= ub``) splits
+into independent blocks wherever no row couples two groups of variables: in decentralized mode
+(``shields.decentralized``) one block per agent, its two inputs, CLF slack, gains and elastic
+variables and its own rows. :func:`blocks_of` finds the blocks from the structure's pattern
+(union-find over the rows, once per structure); :func:`solve_blocks` solves every block in one
+compiled call, each with a dense primal-dual interior point method (Mehrotra predictor-corrector,
+infeasible start, the bounds as their own slack pairs):
+
+    P dz + G' dl - dl_lb + dl_ub = -r_d,  G dz + ds = -r_p,  (S Lambda) complementarity, ...
+
+reduced to the normal equations ``(diag(p) + G' S^-1 Lambda G + D_lb + D_ub) dz = rhs`` of the
+block's few variables (dense Cholesky; each row adds the outer product of its few non-zeros).
+
+Per block the answer is one of :data:`STATUSES`: ``solved`` (residuals and gap within ``tol``),
+``inaccurate`` (stalled or out of iterations within ``ACCEPT`` of them: accepted, counted by
+the caller), ``infeasible`` (a Farkas certificate ``y >= 0, A' y ~ 0, b' y < 0`` of the rows
+and bounds), ``max_iter``, ``numerical`` (a non-positive pivot or a non-finite iterate). The
+caller (``shields.solver``) checks the assembled residual of every answer, as for any solver.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+
+#: Per-block outcomes, by code.
+STATUSES = ("solved", "inaccurate", "infeasible", "max_iter", "numerical")
+ACCEPTED = (0, 1)  # codes whose answers are returned
+#: Relative tolerance on the primal and dual residuals and on the duality gap.
+TOL = 1e-9
+#: A block that stalls or runs out of iterations is accepted within this (then ``inaccurate``).
+ACCEPT = 1e-7
+MAX_ITER = 60
+#: The complementarity ``mu`` at which a block counts as solved (with the relative gap): a
+#: degenerate variable (at a bound with a zero multiplier) ends ~sqrt(mu) inside the bound.
+MU_TOL = 1e-12
+#: Relative size of ``A' y`` and ``b' y`` in an infeasibility certificate (loose on purpose:
+#: a block wrongly called infeasible only sends the QP to the elastic fallback, whose rows
+#: that can hold keep no relaxation).
+FARKAS = 1e-3
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """The blocks of one QP structure: variables and rows ordered by block (``*_ptr`` the
+    start of each block in ``var_index`` / ``row_index``), and per ordered row its non-zeros
+    (``nz_ptr``): their index in the structure's pattern and their column within the block."""
+
+    var_ptr: np.ndarray
+    var_index: np.ndarray
+    row_ptr: np.ndarray
+    row_index: np.ndarray
+    nz_ptr: np.ndarray
+    nz_index: np.ndarray
+    nz_col: np.ndarray
+    shared: np.ndarray  # per ordered variable: its index among its block's shared ones, or -1
+    private_row: np.ndarray  # per ordered variable in exactly one row: that row in its block
+
+    @property
+    def n_blocks(self) -> int:
+        return len(self.var_ptr) - 1
+
+    @property
+    def sizes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Variables and rows per block."""
+        return np.diff(self.var_ptr), np.diff(self.row_ptr)
+
+
+@lru_cache(maxsize=8)
+def blocks_of(structure) -> Blocks:
+    """The independent blocks of a ``shields.qp.QPStructure`` (cached per structure)."""
+    rows, cols = structure.pattern
+    return Blocks(*_blocks(structure.n_vars, structure.n_rows, rows.astype(np.int64),
+                           cols.astype(np.int64)))
+
+
+@njit(cache=True)
+def _find(parent, v):
+    while parent[v] != v:
+        parent[v] = parent[parent[v]]
+        v = parent[v]
+    return v
+
+
+@njit(cache=True)
+def _blocks(n_vars, n_rows, rows, cols):
+    """Union-find over the rows' columns, then a counting sort of variables, rows and
+    non-zeros by block (blocks numbered by their first variable)."""
+    parent = np.arange(n_vars)
+    first = np.full(n_rows, -1)
+    for m in range(rows.shape[0]):
+        r, c = rows[m], cols[m]
+        if first[r] < 0:
+            first[r] = c
+        else:
+            a, b = _find(parent, first[r]), _find(parent, c)
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+    label = np.full(n_vars, -1)
+    block_of_root = np.full(n_vars, -1)
+    count = 0
+    for v in range(n_vars):
+        root = _find(parent, v)
+        if block_of_root[root] < 0:
+            block_of_root[root] = count
+            count += 1
+        label[v] = block_of_root[root]
+    row_label = np.zeros(n_rows, dtype=np.int64)  # a row without non-zeros joins block 0
+    for r in range(n_rows):
+        if first[r] >= 0:
+            row_label[r] = label[first[r]]
+    var_ptr = np.zeros(count + 1, dtype=np.int64)
+    row_ptr = np.zeros(count + 1, dtype=np.int64)
+    for v in range(n_vars):
+        var_ptr[label[v] + 1] += 1
+    for r in range(n_rows):
+        row_ptr[row_label[r] + 1] += 1
+    var_ptr = np.cumsum(var_ptr)
+    row_ptr = np.cumsum(row_ptr)
+    var_index = np.empty(n_vars, dtype=np.int64)
+    local = np.empty(n_vars, dtype=np.int64)
+    fill = var_ptr[:-1].copy()
+    for v in range(n_vars):
+        b = label[v]
+        var_index[fill[b]] = v
+        local[v] = fill[b] - var_ptr[b]
+        fill[b] += 1
+    row_index = np.empty(n_rows, dtype=np.int64)
+    position = np.empty(n_rows, dtype=np.int64)
+    fill = row_ptr[:-1].copy()
+    for r in range(n_rows):
+        b = row_label[r]
+        row_index[fill[b]] = r
+        position[r] = fill[b]
+        fill[b] += 1
+    nz_ptr = np.zeros(n_rows + 1, dtype=np.int64)
+    for m in range(rows.shape[0]):
+        nz_ptr[position[rows[m]] + 1] += 1
+    nz_ptr = np.cumsum(nz_ptr)
+    nz_index = np.empty(rows.shape[0], dtype=np.int64)
+    nz_col = np.empty(rows.shape[0], dtype=np.int64)
+    fill = nz_ptr[:-1].copy()
+    for m in range(rows.shape[0]):
+        at = fill[position[rows[m]]]
+        nz_index[at] = m
+        nz_col[at] = local[cols[m]]
+        fill[position[rows[m]]] += 1
+    # a variable in exactly one row is private to it (eliminated row by row in _direction)
+    uses = np.zeros(n_vars, dtype=np.int64)
+    for m in range(rows.shape[0]):
+        uses[cols[m]] += 1
+    shared = np.full(n_vars, -1, dtype=np.int64)
+    private_row = np.full(n_vars, -1, dtype=np.int64)
+    for b in range(count):
+        k = 0
+        for at in range(var_ptr[b], var_ptr[b + 1]):
+            if uses[var_index[at]] > 1:
+                shared[at] = k
+                k += 1
+    for r in range(n_rows):
+        b = row_label[r]
+        for at in range(nz_ptr[position[r]], nz_ptr[position[r] + 1]):
+            v = var_ptr[b] + nz_col[at]
+            if uses[var_index[v]] == 1:
+                private_row[v] = position[r] - row_ptr[b]
+    return (var_ptr, var_index, row_ptr, row_index, nz_ptr, nz_index, nz_col, shared,
+            private_row)
+
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """``z`` (every block's answer; meaningful where the block's status is accepted), the
+    status code and iteration count of each block (:data:`STATUSES`), and the compiled call's
+    wall time."""
+
+    z: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    wall_time: float
+
+    @property
+    def ok(self) -> bool:
+        return bool(np.all(np.isin(self.status, ACCEPTED)))
+
+    def summary(self) -> str:
+        """Counts of the blocks not ``solved`` and the first of them, for messages."""
+        parts = []
+        for code in range(1, len(STATUSES)):
+            which = np.flatnonzero(self.status == code)
+            if len(which):
+                more = " ..." if len(which) > 5 else ""
+                parts.append(f"{len(which)} {STATUSES[code]} (blocks {which[:5].tolist()}{more})")
+        return (f"batch IPM: {len(self.status)} blocks, at most "
+                f"{self.iterations.max(initial=0)} iterations"
+                + (f"; {', '.join(parts)}" if parts else ""))
+
+
+def solve_blocks(problem, tol: float = TOL, max_iter: int = MAX_ITER) -> BatchResult:
+    """Solve a ``shields.qp.QPProblem`` block by block (module docstring)."""
+    b = blocks_of(problem.structure)
+    start = time.perf_counter()
+    z, status, iterations = _solve_all(
+        problem.p_diag, problem.q, problem.lb, problem.ub, problem.h, problem.g_values,
+        b.var_ptr, b.var_index, b.row_ptr, b.row_index, b.nz_ptr, b.nz_index, b.nz_col,
+        b.shared, b.private_row, tol, ACCEPT, max_iter)
+    return BatchResult(z, status, iterations, time.perf_counter() - start)
+
+
+# per-variable buffers (rows of ``v``) and per-row buffers (rows of ``w``) of _ipm
+P, C, LB, UB, Z, SL, ML, SU, MU, RD, RL, RU, DZ, DSL, DML, DSU, DMU, RCL, RCU, DIAG, IDIAG, \
+    R, ISL, ISU, BEST = range(25)
+N_VAR_BUFFERS = 25
+H, S, LAM, RP, DS, DLAM, RC, IS, WR, IDEN, U = range(11)
+N_ROW_BUFFERS = 11
+
+
+@njit(cache=True)
+def _solve_all(p, q, lb, ub, h, values, var_ptr, var_index, row_ptr, row_index, nz_ptr,
+               nz_index, nz_col, shared, private_row, tol, accept, max_iter):
+    n_blocks = var_ptr.shape[0] - 1
+    n_max, m_max, nz_max, s_max = 1, 1, 1, 1
+    for b in range(n_blocks):
+        n_max = max(n_max, var_ptr[b + 1] - var_ptr[b])
+        m_max = max(m_max, row_ptr[b + 1] - row_ptr[b])
+        nz_max = max(nz_max, nz_ptr[row_ptr[b + 1]] - nz_ptr[row_ptr[b]])
+        count = 0
+        for at in range(var_ptr[b], var_ptr[b + 1]):
+            count += shared[at] >= 0
+        s_max = max(s_max, count)
+    z = np.zeros(p.shape[0])
+    status = np.zeros(n_blocks, dtype=np.int64)
+    iterations = np.zeros(n_blocks, dtype=np.int64)
+    v = np.zeros((N_VAR_BUFFERS, n_max))
+    w = np.zeros((N_ROW_BUFFERS, m_max))
+    kkt = np.zeros((s_max, s_max))
+    rhs = np.zeros(s_max)
+    shared_vars = np.zeros(s_max, dtype=np.int64)
+    has_l = np.zeros(n_max, dtype=np.bool_)
+    has_u = np.zeros(n_max, dtype=np.bool_)
+    g_val = np.zeros(nz_max)
+    g_col = np.zeros(nz_max, dtype=np.int64)
+    g_ptr = np.zeros(m_max + 1, dtype=np.int64)
+    for b in range(n_blocks):
+        v0, n = var_ptr[b], var_ptr[b + 1] - var_ptr[b]
+        r0, m = row_ptr[b], row_ptr[b + 1] - row_ptr[b]
+        base = nz_ptr[r0]
+        ns = 0
+        for j in range(n):
+            k = var_index[v0 + j]
+            v[P, j], v[C, j], v[LB, j], v[UB, j] = p[k], q[k], lb[k], ub[k]
+            if shared[v0 + j] >= 0:
+                shared_vars[ns] = j
+                ns += 1
+        for i in range(m):
+            w[H, i] = h[row_index[r0 + i]]
+            g_ptr[i + 1] = nz_ptr[r0 + i + 1] - base
+        for k in range(nz_ptr[r0 + m] - base):
+            g_val[k] = values[nz_index[base + k]]
+            g_col[k] = nz_col[base + k]
+        status[b], iterations[b] = _ipm(
+            n, m, ns, v, w, kkt, rhs, shared[v0:v0 + n], private_row[v0:v0 + n],
+            shared_vars, has_l, has_u, g_val, g_col, g_ptr, tol, accept, max_iter)
+        for j in range(n):
+            z[var_index[v0 + j]] = v[Z, j]
+    return z, status, iterations
+
+
+@njit(cache=True, inline="always")
+def _cholesky(n, a) -> bool:
+    """In place, lower triangle; False on a non-positive pivot."""
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= a[j, k] * a[j, k]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        a[j, j] = d
+        for i in range(j + 1, n):
+            acc = a[i, j]
+            for k in range(j):
+                acc -= a[i, k] * a[j, k]
+            a[i, j] = acc / d
+    return True
+
+
+@njit(cache=True, inline="always")
+def _cho_solve(n, a, x):
+    for i in range(n):
+        acc = x[i]
+        for k in range(i):
+            acc -= a[i, k] * x[k]
+        x[i] = acc / a[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for k in range(i + 1, n):
+            acc -= a[k, i] * x[k]
+        x[i] = acc / a[i, i]
+
+
+@njit(cache=True, inline="always")
+def _factor(n, m, ns, v, w, kkt, shared, private_row, shared_vars, has_l, has_u, g_val,
+            g_col, g_ptr) -> bool:
+    """The reduced normal matrix of the shared variables (:func:`_direction`):
+    ``diag(D_S) + sum_rows W g_S g_S'`` with ``D = p + ml/sl + mu/su`` and each row's weight
+    ``W = lam / (s + lam t)``, ``t = sum_private g^2 / D`` (its private variables eliminated),
+    factorized in ``kkt``. False on a non-positive pivot."""
+    for j in range(n):
+        d = v[P, j]
+        if has_l[j]:
+            d += v[ML, j] * v[ISL, j]
+        if has_u[j]:
+            d += v[MU, j] * v[ISU, j]
+        d = d * (1.0 + 1e-14) + 1e-14
+        v[DIAG, j], v[IDIAG, j] = d, 1.0 / d
+    for a in range(ns):
+        for b in range(a + 1):
+            kkt[a, b] = 0.0
+        kkt[a, a] = v[DIAG, shared_vars[a]]
+    for i in range(m):
+        t = 0.0
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            if private_row[g_col[k]] >= 0:
+                t += g_val[k] * g_val[k] * v[IDIAG, g_col[k]]
+        den = w[S, i] + w[LAM, i] * t
+        w[IDEN, i] = 1.0 / den
+        weight = w[LAM, i] / den
+        w[WR, i] = weight
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            a = shared[g_col[k]]
+            if a < 0:
+                continue
+            wa = weight * g_val[k]
+            for k2 in range(g_ptr[i], g_ptr[i + 1]):
+                b = shared[g_col[k2]]
+                if 0 <= b <= a:
+                    kkt[a, b] += wa * g_val[k2]
+    return _cholesky(ns, kkt)
+
+
+@njit(cache=True, inline="always")
+def _direction(n, m, ns, v, w, kkt, rhs, shared, private_row, shared_vars, has_l, has_u,
+               g_val, g_col, g_ptr):
+    """Newton direction for the complementarity targets ``w[RC]``, ``v[RCL]``, ``v[RCU]`` on
+    the factorized matrix of :func:`_factor`; writes DZ, DS, DLAM, DSL, DML, DSU, DMU.
+
+    With the bounds eliminated, ``D dz + G' dlam = r`` (``r = -r_d + Sl^-1 (r_cl - Ml r_l)
+    - Su^-1 (r_cu - Mu r_u)``) and per row ``g . dz - (s / lam) dlam = -r_p - r_c / lam``.
+    A private variable gives ``dz = (r - g dlam) / D``, so per row, with ``u = sum_private
+    g r / D``: ``dlam = W (g_S . dz_S + u + r_p) + r_c / (s + lam t)``, and the shared
+    variables solve ``(diag(D_S) + sum W g_S g_S') dz_S = r_S - sum g_S (W (u + r_p) + r_c /
+    (s + lam t))``: no term grows as a slack or a multiplier goes to 0."""
+    for j in range(n):
+        value = -v[RD, j]
+        if has_l[j]:
+            value += (v[RCL, j] - v[ML, j] * v[RL, j]) * v[ISL, j]
+        if has_u[j]:
+            value -= (v[RCU, j] - v[MU, j] * v[RU, j]) * v[ISU, j]
+        v[R, j] = value
+    for a in range(ns):
+        rhs[a] = v[R, shared_vars[a]]
+    for i in range(m):
+        u = 0.0
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            j = g_col[k]
+            if private_row[j] >= 0:
+                u += g_val[k] * v[R, j] * v[IDIAG, j]
+        w[U, i] = u
+        push = w[WR, i] * (u + w[RP, i]) + w[RC, i] * w[IDEN, i]
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            a = shared[g_col[k]]
+            if a >= 0:
+                rhs[a] -= push * g_val[k]
+    _cho_solve(ns, kkt, rhs)
+    for j in range(n):
+        a = shared[j]
+        v[DZ, j] = rhs[a] if a >= 0 else v[R, j] * v[IDIAG, j]  # isolated: r / D
+    for i in range(m):
+        acc = w[U, i] + w[RP, i]
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            j = g_col[k]
+            if shared[j] >= 0:
+                acc += g_val[k] * v[DZ, j]
+        dlam = w[WR, i] * acc + w[RC, i] * w[IDEN, i]
+        w[DLAM, i] = dlam
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            j = g_col[k]
+            if private_row[j] >= 0:
+                v[DZ, j] = (v[R, j] - g_val[k] * dlam) * v[IDIAG, j]
+    for i in range(m):
+        acc = 0.0
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            acc += g_val[k] * v[DZ, g_col[k]]
+        w[DS, i] = -w[RP, i] - acc
+    for j in range(n):
+        if has_l[j]:
+            step = v[DZ, j] + v[RL, j]
+            v[DSL, j], v[DML, j] = step, (v[RCL, j] - v[ML, j] * step) * v[ISL, j]
+        if has_u[j]:
+            step = v[RU, j] - v[DZ, j]
+            v[DSU, j], v[DMU, j] = step, (v[RCU, j] - v[MU, j] * step) * v[ISU, j]
+
+
+@njit(cache=True, inline="always")
+def _max_step(n, m, v, w, has_l, has_u) -> float:
+    """Largest step in (0, 1] keeping every slack and multiplier non-negative."""
+    alpha = 1.0
+    for i in range(m):
+        if w[DS, i] < 0.0:
+            alpha = min(alpha, -w[S, i] / w[DS, i])
+        if w[DLAM, i] < 0.0:
+            alpha = min(alpha, -w[LAM, i] / w[DLAM, i])
+    for j in range(n):
+        if has_l[j]:
+            if v[DSL, j] < 0.0:
+                alpha = min(alpha, -v[SL, j] / v[DSL, j])
+            if v[DML, j] < 0.0:
+                alpha = min(alpha, -v[ML, j] / v[DML, j])
+        if has_u[j]:
+            if v[DSU, j] < 0.0:
+                alpha = min(alpha, -v[SU, j] / v[DSU, j])
+            if v[DMU, j] < 0.0:
+                alpha = min(alpha, -v[MU, j] / v[DMU, j])
+    return alpha
+
+
+@njit(cache=True, inline="always")
+def _complementarity_after(n, m, v, w, has_l, has_u, alpha) -> float:
+    total = 0.0
+    for i in range(m):
+        total += (w[S, i] + alpha * w[DS, i]) * (w[LAM, i] + alpha * w[DLAM, i])
+    for j in range(n):
+        if has_l[j]:
+            total += (v[SL, j] + alpha * v[DSL, j]) * (v[ML, j] + alpha * v[DML, j])
+        if has_u[j]:
+            total += (v[SU, j] + alpha * v[DSU, j]) * (v[MU, j] + alpha * v[DMU, j])
+    return total
+
+
+@njit(cache=True, inline="always")
+def _residuals(n, m, v, w, has_l, has_u, g_val, g_col, g_ptr):
+    """r_p, r_d, r_l, r_u and the inverses of the slacks; returns (largest primal residual,
+    largest dual residual, its scale ``1 + max(|P z + q|, |A' y|)``, complementarity sum,
+    primal objective)."""
+    primal, gap = 0.0, 0.0
+    for j in range(n):
+        v[RD, j] = v[MU, j] - v[ML, j]
+    for i in range(m):
+        acc = 0.0
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            acc += g_val[k] * v[Z, g_col[k]]
+            v[RD, g_col[k]] += g_val[k] * w[LAM, i]
+        w[RP, i] = acc + w[S, i] - w[H, i]
+        w[IS, i] = 1.0 / w[S, i]
+        primal = max(primal, abs(w[RP, i]))
+        gap += w[S, i] * w[LAM, i]
+    dual, scale, objective = 0.0, 1.0, 0.0
+    for j in range(n):
+        grad = v[P, j] * v[Z, j] + v[C, j]
+        scale = max(scale, 1.0 + abs(grad), 1.0 + abs(v[RD, j]))
+        v[RD, j] += grad
+        dual = max(dual, abs(v[RD, j]))
+        objective += (0.5 * v[P, j] * v[Z, j] + v[C, j]) * v[Z, j]
+        if has_l[j]:
+            v[RL, j] = v[Z, j] - v[LB, j] - v[SL, j]
+            v[ISL, j] = 1.0 / v[SL, j]
+            primal = max(primal, abs(v[RL, j]))
+            gap += v[SL, j] * v[ML, j]
+        if has_u[j]:
+            v[RU, j] = v[UB, j] - v[Z, j] - v[SU, j]
+            v[ISU, j] = 1.0 / v[SU, j]
+            primal = max(primal, abs(v[RU, j]))
+            gap += v[SU, j] * v[MU, j]
+    return primal, dual, scale, gap, objective
+
+
+@njit(cache=True)
+def _ipm(n, m, ns, v, w, kkt, rhs, shared, private_row, shared_vars, has_l, has_u, g_val,
+         g_col, g_ptr, tol, accept, max_iter):
+    """One block (module docstring). In: v[P], v[C], v[LB], v[UB], w[H]; out: v[Z]. Returns
+    (status code, iterations)."""
+    scale_p, n_bounds = 1.0, 0
+    for j in range(n):  # start: the unconstrained minimizer clipped into the bounds
+        has_l[j], has_u[j] = v[LB, j] > -1e20, v[UB, j] < 1e20
+        value = -v[C, j] / v[P, j]
+        v[ML, j], v[MU, j], v[SL, j], v[SU, j] = 0.0, 0.0, 1.0, 1.0
+        if has_l[j]:
+            value = max(value, v[LB, j])
+            scale_p = max(scale_p, 1.0 + abs(v[LB, j]))
+            n_bounds += 1
+        if has_u[j]:
+            value = min(value, v[UB, j])
+            scale_p = max(scale_p, 1.0 + abs(v[UB, j]))
+            n_bounds += 1
+        v[Z, j] = value
+        if has_l[j]:
+            v[SL, j], v[ML, j] = max(value - v[LB, j], 1.0), 1.0
+        if has_u[j]:
+            v[SU, j], v[MU, j] = max(v[UB, j] - value, 1.0), 1.0
+    for i in range(m):
+        acc = 0.0
+        for k in range(g_ptr[i], g_ptr[i + 1]):
+            acc += g_val[k] * v[Z, g_col[k]]
+        w[S, i], w[LAM, i] = max(w[H, i] - acc, 1.0), 1.0
+        scale_p = max(scale_p, 1.0 + abs(w[H, i]))
+    count = m + n_bounds
+    if count == 0:  # unconstrained: the start is the minimizer
+        return 0, 0
+    best = np.inf
+    for it in range(max_iter + 1):
+        primal, dual, scale_d, gap, objective = _residuals(n, m, v, w, has_l, has_u, g_val,
+                                                           g_col, g_ptr)
+        if not np.isfinite(primal + dual + gap + objective):
+            break
+        error = max(primal / scale_p, dual / scale_d, gap / (1.0 + abs(objective)))
+        if error <= tol and gap <= MU_TOL * count * scale_d:  # mu itself, too: a variable at
+            return 0, it  # a weakly active bound sits ~sqrt(mu) inside it
+        if error < best:  # kept: near the end, rounding in the normal equations can grow it
+            best = error
+            for j in range(n):
+                v[BEST, j] = v[Z, j]
+        elif error > 1e3 * best:  # diverging from the best iterate: stop there
+            break
+        if it == max_iter or _farkas(n, m, v, w, has_l, has_u):
+            break
+        if not _factor(n, m, ns, v, w, kkt, shared, private_row, shared_vars, has_l, has_u,
+                       g_val, g_col, g_ptr):
+            break
+        for i in range(m):  # predictor: complementarity target 0
+            w[RC, i] = -w[S, i] * w[LAM, i]
+        for j in range(n):
+            v[RCL, j], v[RCU, j] = -v[SL, j] * v[ML, j], -v[SU, j] * v[MU, j]
+        _direction(n, m, ns, v, w, kkt, rhs, shared, private_row, shared_vars, has_l, has_u,
+                   g_val, g_col, g_ptr)
+        alpha = _max_step(n, m, v, w, has_l, has_u)
+        mu = gap / count
+        sigma = (_complementarity_after(n, m, v, w, has_l, has_u, alpha) / gap) ** 3
+        for i in range(m):  # corrector: Mehrotra's second-order term, centring sigma mu
+            w[RC, i] = -w[S, i] * w[LAM, i] - w[DS, i] * w[DLAM, i] + sigma * mu
+        for j in range(n):
+            if has_l[j]:
+                v[RCL, j] = -v[SL, j] * v[ML, j] - v[DSL, j] * v[DML, j] + sigma * mu
+            if has_u[j]:
+                v[RCU, j] = -v[SU, j] * v[MU, j] - v[DSU, j] * v[DMU, j] + sigma * mu
+        _direction(n, m, ns, v, w, kkt, rhs, shared, private_row, shared_vars, has_l, has_u,
+                   g_val, g_col, g_ptr)
+        alpha = min(1.0, 0.99 * _max_step(n, m, v, w, has_l, has_u))
+        if alpha < 1e-12:  # stalled
+            break
+        for j in range(n):
+            v[Z, j] += alpha * v[DZ, j]
+            if has_l[j]:
+                v[SL, j] += alpha * v[DSL, j]
+                v[ML, j] += alpha * v[DML, j]
+            if has_u[j]:
+                v[SU, j] += alpha * v[DSU, j]
+                v[MU, j] += alpha * v[DMU, j]
+        for i in range(m):
+            w[S, i] += alpha * w[DS, i]
+            w[LAM, i] += alpha * w[DLAM, i]
+    if _farkas(n, m, v, w, has_l, has_u):
+        return 2, it
+    for j in range(n):  # the best iterate
+        v[Z, j] = v[BEST, j]
+    if best <= accept:
+        return 1, it
+    return (3 if it == max_iter else 4), it
+
+
+@njit(cache=True, inline="always")
+def _farkas(n, m, v, w, has_l, has_u) -> bool:
+    """The multipliers as a certificate of infeasibility of the rows and bounds ``A z <= b``:
+    ``y = (lam, ml, mu) >= 0`` large, with ``|A' y| <= FARKAS |y|`` and ``b' y < -FARKAS |y|``
+    (``A' y = G' lam - ml + mu = r_d - P z - q``, from the residuals just computed)."""
+    size = 0.0
+    for i in range(m):
+        size = max(size, w[LAM, i])
+    for j in range(n):
+        size = max(size, v[ML, j], v[MU, j])
+    if size < 1e3:
+        return False
+    worst, bty = 0.0, 0.0
+    for i in range(m):
+        bty += w[H, i] * w[LAM, i]
+    for j in range(n):
+        if has_l[j]:
+            bty -= v[LB, j] * v[ML, j]
+        if has_u[j]:
+            bty += v[UB, j] * v[MU, j]
+        worst = max(worst, abs(v[RD, j] - v[P, j] * v[Z, j] - v[C, j]))
+    return worst <= FARKAS * size and bty < -FARKAS * size

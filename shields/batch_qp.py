@@ -202,9 +202,11 @@ class BatchResult:
                 + (f"; {', '.join(parts)}" if parts else ""))
 
 
-def solve_blocks(problem, tol: float = TOL, max_iter: int = MAX_ITER) -> BatchResult:
-    """Solve a ``shields.qp.QPProblem`` block by block (module docstring)."""
+def solve_blocks(problem, tol: float = TOL, max_iter: int | None = None) -> BatchResult:
+    """Solve a ``shields.qp.QPProblem`` block by block (module docstring); ``max_iter``
+    defaults to :data:`MAX_ITER`."""
     b = blocks_of(problem.structure)
+    max_iter = MAX_ITER if max_iter is None else max_iter
     start = time.perf_counter()
     z, status, iterations = _solve_all(
         problem.p_diag, problem.q, problem.lb, problem.ub, problem.h, problem.g_values,

@@ -38,7 +38,7 @@ enforces ``L_g,i h_bar tau_i + delta_i w_i h_bar_hat <= w_i b`` with its own gai
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -64,6 +64,12 @@ class NeighbourLayout(BarrierLayout):
         return np.asarray(self.pair_array, dtype=np.int64).reshape(-1, 2)
 
     @cached_property
+    def names(self) -> tuple[str, ...]:
+        """As ``BarrierLayout.names``; the own barriers' names are built once per N."""
+        return tuple(f"h_ij[{i},{j}]" for i, j in self.pairs.tolist()) + _own_names(
+            self.n_agents)
+
+    @cached_property
     def of_agent(self) -> tuple[np.ndarray, ...]:
         """Barrier indices of each agent, ascending (one sort, not one scan per agent)."""
         pairs = np.flatnonzero(self.has_b)
@@ -72,6 +78,11 @@ class NeighbourLayout(BarrierLayout):
         order = np.lexsort((index, owner))
         counts = np.bincount(owner, minlength=self.n_agents)
         return tuple(np.split(index[order], np.cumsum(counts)[:-1]))
+
+
+@lru_cache(maxsize=4)
+def _own_names(n: int) -> tuple[str, ...]:
+    return BarrierLayout(n, pair_list=[]).names
 
 
 @dataclass(frozen=True, eq=False)

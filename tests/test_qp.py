@@ -206,3 +206,132 @@ def test_other_solvers_agree_with_piqp():
         applied, report = other.filter(proposal)
         assert report.status == "solved", (name, report.message)
         np.testing.assert_allclose(applied, reference, atol=1e-4)
+
+
+# -- the compiled block solver (shields.batch_qp) -------------------------------------------
+def _random_block_qp(rng, sizes, infeasible=()):
+    """A block-diagonal QP on ``QPProblem``'s fields: per block ``n`` variables, a few rows
+    with 2-3 non-zeros each, feasible at a random point inside the box (rows in ``infeasible``
+    get a contradicting twin)."""
+    from shields.qp import QPProblem
+
+    rows, cols, values, h = [], [], [], []
+    z0, start = [], 0
+    for b, n in enumerate(sizes):
+        point = rng.uniform(-0.5, 0.5, n)
+        z0.append(point)
+        for _ in range(rng.integers(1, 2 * n)):
+            picked = rng.choice(n, size=min(n, rng.integers(2, 4)), replace=False)
+            coef = rng.normal(size=len(picked)) * rng.choice([0.1, 1.0, 30.0])
+            rows += [len(h)] * len(picked)
+            cols += (start + picked).tolist()
+            values += coef.tolist()
+            h.append(float(coef @ point[picked] + rng.exponential(0.3)))
+            if b in infeasible:  # -row <= -(value + 1): no point meets both
+                rows += [len(h)] * len(picked)
+                cols += (start + picked).tolist()
+                values += (-coef).tolist()
+                h.append(-(h[-1] + 1.0))
+                infeasible = tuple(x for x in infeasible if x != b)
+        start += n
+    total = start
+    structure = type("S", (), {})()  # what blocks_of and residual read of a QPStructure
+    structure.pattern = (np.array(rows), np.array(cols))
+    structure.n_vars, structure.n_rows = total, len(h)
+    lb = np.where(rng.random(total) < 0.7, -1.0, -np.inf)
+    ub = np.where(rng.random(total) < 0.7, 1.0, np.inf)
+    return QPProblem(p_diag=rng.choice([1e-3, 0.1, 1.0, 100.0], total),
+                     q=rng.normal(size=total) * rng.choice([1.0, 100.0], total),
+                     g_values=np.array(values), h=np.array(h), lb=lb, ub=ub,
+                     structure=structure)
+
+
+def _objective(problem, z):
+    return 0.5 * problem.p_diag @ (z * z) + problem.q @ z
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_batch_solver_matches_piqp_on_random_block_qps(seed):
+    import scipy.sparse as sp
+
+    from shields.batch_qp import blocks_of, solve_blocks
+
+    rng = np.random.default_rng(seed)
+    problem = _random_block_qp(rng, rng.integers(1, 9, size=40))
+    result = solve_blocks(problem)
+    assert result.ok, result.summary()
+    assert blocks_of(problem.structure).n_blocks >= 40  # a block per group (or finer)
+    rows, cols = problem.structure.pattern
+    g = sp.csc_matrix((problem.g_values, (rows, cols)),
+                      shape=(problem.structure.n_rows, problem.structure.n_vars))
+    import qpsolvers
+
+    reference = qpsolvers.solve_qp(sp.diags(problem.p_diag, format="csc"), problem.q, g,
+                                   problem.h, lb=problem.lb, ub=problem.ub, solver="piqp",
+                                   eps_abs=1e-9, eps_rel=1e-9)
+    assert reference is not None
+    assert problem.residual(result.z) <= 1e-7 * problem.h_scale
+    f, f_ref = _objective(problem, result.z), _objective(problem, reference)
+    assert f <= f_ref + 1e-8 * (1.0 + abs(f_ref))  # as good as piqp's answer
+    np.testing.assert_allclose(result.z, reference, rtol=1e-4, atol=1e-4)
+
+
+def test_batch_solver_proves_infeasible_blocks_and_solves_the_rest():
+    from shields.batch_qp import STATUSES, solve_blocks
+
+    rng = np.random.default_rng(7)
+    problem = _random_block_qp(rng, [3, 4, 5, 3], infeasible=(1, 3))
+    result = solve_blocks(problem)
+    assert not result.ok
+    status = [STATUSES[code] for code in result.status]
+    assert status[1] == status[3] == "infeasible" and status[0] == status[2] == "solved"
+    assert "2 infeasible (blocks [1, 3])" in result.summary()
+    answer = solve(problem, "batch")
+    assert answer.status == "infeasible" and "infeasible (blocks [1, 3])" in answer.message
+
+
+def test_batch_solver_runs_out_of_iterations_loudly(monkeypatch):
+    """A block that neither solves nor proves infeasible within its iterations sends the QP
+    to piqp, and the message says so."""
+    import shields.batch_qp as batch_qp
+
+    rng = np.random.default_rng(3)
+    problem = _random_block_qp(rng, [5, 6])
+    assert not batch_qp.solve_blocks(problem, max_iter=2).ok
+    monkeypatch.setattr(batch_qp, "MAX_ITER", 2)
+    answer = solve(problem, "batch")
+    assert answer.ok and "max_iter" in answer.message and "piqp: solved" in answer.message
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_batch_solver_matches_piqp_on_decentralized_qps(seed):
+    """The decentralized mode's own QPs (N = 24, dense random scenario, current and noise),
+    plain and elastic, over a few steps: batch (auto) and piqp agree."""
+    from shields.batch_qp import blocks_of
+    from shields.solver import resolve_solver
+
+    env = Shield(marine_env.parallel_env(n_agents=24, scenario="random", gamma=0.5,
+                                         current="adversarial", eps=0.2, noise="uniform"),
+                 mode="decentralized")
+    env.reset(seed=seed)
+    core, rng = env.core, np.random.default_rng(seed)
+    compared = 0
+    for _ in range(4):
+        x_hat = env.unwrapped.x_hat
+        layout = core.strategy.layout(x_hat)
+        rows = core.strategy.qp_rows(core.rows(x_hat, layout)[0], layout)
+        proposal = rng.uniform(-1, 1, (24, 2))
+        for structure in core.strategy.structures(layout):
+            assert resolve_solver("auto", structure.n_vars, blocks=True) == "batch"
+            assert blocks_of(structure).n_blocks == 24  # one per agent
+            problem = assemble(rows, proposal, env.unwrapped.action_scale, structure,
+                               core.weights)
+            ours, ref = solve(problem, "batch"), solve(problem, "piqp", session=PiqpSession())
+            assert ours.ok == ref.ok, (ours.message, ref.message)
+            if ours.ok:
+                f, f_ref = _objective(problem, ours.z), _objective(problem, ref.z)
+                assert f <= f_ref + 1e-8 * (1.0 + abs(f_ref))
+                np.testing.assert_allclose(ours.z[:48], ref.z[:48], atol=2e-3)
+                compared += 1
+        env.step({a: proposal[i] for i, a in enumerate(env.agents)})
+    assert compared >= 4

@@ -31,7 +31,7 @@ from numba import njit
 
 #: Per-block outcomes, by code.
 STATUSES = ("solved", "inaccurate", "infeasible", "max_iter", "numerical")
-ACCEPTED = (0, 1)  # codes whose answers are returned
+ACCEPTED = 1  # codes up to this one are answers (solved, inaccurate)
 #: Relative tolerance on the primal and dual residuals and on the duality gap.
 TOL = 1e-9
 #: A block that stalls or runs out of iterations is accepted within this (then ``inaccurate``).
@@ -187,7 +187,7 @@ class BatchResult:
 
     @property
     def ok(self) -> bool:
-        return bool(np.all(np.isin(self.status, ACCEPTED)))
+        return bool((self.status <= ACCEPTED).all())
 
     def summary(self) -> str:
         """Counts of the blocks not ``solved`` and the first of them, for messages."""

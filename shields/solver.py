@@ -186,7 +186,7 @@ def _batch(problem: QPProblem, residual_tol: float, start: float) -> SolveResult
     except Exception as err:  # noqa: BLE001
         return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
                            f"batch: {type(err).__name__}: {err}")
-    failed = ~np.isin(blocks.status, ACCEPTED)
+    failed = blocks.status > ACCEPTED
     if np.any(failed) and not np.any(blocks.status == STATUSES.index("infeasible")):
         second = solve(problem, "piqp", residual_tol)
         return replace(second, solver_time=second.solver_time + solver_time,

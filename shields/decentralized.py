@@ -124,6 +124,38 @@ def split_weights(cbf_lg: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
     return np.divide(authority_a, total, out=np.full(len(total), 0.5), where=total > 0.0)
 
 
+def split_budget(cbf_lg: np.ndarray, rhs: np.ndarray, h_bar_hat: np.ndarray,
+                 tau_max: np.ndarray, proposal: np.ndarray, pairs: np.ndarray,
+                 share: np.ndarray, gain_max: float, recovery_gain: float) -> np.ndarray:
+    """The first agents' parts ``b_i`` of the pair rows' budgets ``b`` (P,); the second
+    agents get ``b - b_i``, and the gain term ``delta h_bar_hat`` is split by ``share``.
+
+    With ``l = L_g h_bar tau_max`` per agent and the proposals ``p``, the joint row
+    ``l_i a_i + l_j a_j <= b`` alone (the gain term aside) has the least-squares answer
+    ``a = p - nu l`` with the price ``nu = max(0, (l_i p_i + l_j p_j - b) / (|l_i|^2 +
+    |l_j|^2))``, which the centralized QP would give: ``b_i = l_i p_i - nu |l_i|^2`` (an
+    inactive row's slack ``b - l.p`` is split by the shares). An agent whose proposal already
+    lowers the row is asked for no more, and its partner keeps that room; an agent whose
+    proposal raises it pays for its own push. Then, with the room the gain can give
+    (``-delta h_bar_hat`` at its best bound), the effective budget ``B_i = b_i + room w_i``
+    is clipped into ``[-A_i, B + A_j]`` (``A`` the authorities of :func:`split_weights`): each
+    half row is feasible within the box whenever the joint row is, and the halves still add
+    up to it."""
+    l_a, l_b = cbf_lg[:, :2] * tau_max, cbf_lg[:, 2:] * tau_max
+    own_a = np.einsum("pc,pc->p", l_a, proposal[pairs[:, 0]])
+    own_b = np.einsum("pc,pc->p", l_b, proposal[pairs[:, 1]])
+    norm_a, norm_b = np.einsum("pc,pc->p", l_a, l_a), np.einsum("pc,pc->p", l_b, l_b)
+    excess = own_a + own_b - rhs
+    total = norm_a + norm_b
+    price = np.divide(excess, total, out=np.zeros_like(excess), where=total > 0.0)
+    first = np.where(excess > 0.0, own_a - price * norm_a, own_a - share * excess)
+    room = -np.where(h_bar_hat <= 0.0, gain_max, recovery_gain) * h_bar_hat
+    authority_a, authority_b = np.abs(l_a).sum(axis=1), np.abs(l_b).sum(axis=1)
+    effective = np.clip(first + share * room, -authority_a,
+                        np.maximum(rhs + room + authority_b, -authority_a))
+    return effective - share * room
+
+
 class Decentralized:
     """The strategy of the module docstring (``shields.strategy`` for the interface)."""
 
@@ -157,17 +189,29 @@ class Decentralized:
                              "layout(x_hat) call")
         return self._last[2]
 
-    def qp_rows(self, rows: Rows, layout: NeighbourLayout) -> Rows:
-        """The half rows (module docstring), owner's coefficients in slot a."""
+    def qp_rows(self, rows: Rows, layout: NeighbourLayout,
+                proposal: np.ndarray | None = None) -> Rows:
+        """The half rows (module docstring), owner's coefficients in slot a; with the
+        ``proposal``, each pair's budget split by :func:`split_budget`."""
         p, k = layout.n_pairs, layout.n_barriers
-        share = split_weights(rows.cbf_lg[:p], self.model.action_scale)
+        tau_max = self.model.action_scale
+        share = split_weights(rows.cbf_lg[:p], tau_max)
         self._share, self._moved = share, None
+        rhs = rows.cbf_rhs[:p]
+        if proposal is None:
+            first = share * rhs
+        else:
+            c = self.config
+            first = split_budget(rows.cbf_lg[:p], rhs, rows.h_bar_hat[:p], tau_max, proposal,
+                                 layout.pairs, share, c.gain_max_dt / self.model.dt,
+                                 c.recovery_gain)
         weight = np.concatenate([share, 1.0 - share, np.ones(k - p)])
         source = np.concatenate([np.arange(p), np.arange(p), np.arange(p, k)])
         lg = np.zeros((k + p, 4))
         lg[:p, :2], lg[p:2 * p, :2] = rows.cbf_lg[:p, :2], rows.cbf_lg[:p, 2:]
         lg[2 * p:, :2] = rows.cbf_lg[p:, :2]
-        return replace(rows, cbf_lg=lg, cbf_rhs=weight * rows.cbf_rhs[source],
+        cbf_rhs = np.concatenate([first, rhs - first, rows.cbf_rhs[p:]])
+        return replace(rows, cbf_lg=lg, cbf_rhs=cbf_rhs,
                        h_bar_hat=weight * rows.h_bar_hat[source])
 
     def unpack(self, z: np.ndarray, structure: QPStructure, layout: NeighbourLayout):

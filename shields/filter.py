@@ -169,14 +169,14 @@ class SafetyFilter:
         s = self.structure
         rows, terms, clf, extra = self.rows(x_hat, lay)
         t1 = clock()
-        result, assembly = self._solve(plan.qp_rows(rows, lay), proposal, s)
+        result, assembly = self._solve(plan.qp_rows(rows, lay, proposal), proposal, s)
         stage, message, solver_time = "none", result.message, result.solver_time
         if not result.ok and result.status != "nan_input" and c.fallback != "brake":
             if c.fallback == "elastic":
                 s, retry = self.elastic_structure, rows
             else:  # "relaxed": the rows without their margins
                 retry = replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"])
-            retry = plan.qp_rows(retry, lay)
+            retry = plan.qp_rows(retry, lay, proposal)
             second, more = self._solve(retry, proposal, s)
             assembly += more
             message = f"{result.message}; {c.fallback} QP: {second.status} {second.message}"

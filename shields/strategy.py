@@ -4,7 +4,7 @@ A strategy answers four questions for :class:`shields.filter.SafetyFilter`:
 
 - ``layout(x_hat)``: the barriers of this step (``marine_env.safety.BarrierLayout``);
 - ``structures(layout)``: the QP structures (plain, elastic) the rows are assembled into;
-- ``qp_rows(rows, layout)``: the rows as the QP holds them;
+- ``qp_rows(rows, layout, proposal)``: the rows as the QP holds them;
 - ``unpack(z, structure, layout)``: actions, CLF slacks, per-barrier gains and elastic amounts
   in the step's barrier order;
 - ``block_diagonal``: whether the QP splits into independent per-agent blocks (then
@@ -45,7 +45,7 @@ class Centralized:
     def structures(self, layout: BarrierLayout) -> tuple[QPStructure, QPStructure]:
         return self._structures
 
-    def qp_rows(self, rows: Rows, layout: BarrierLayout) -> Rows:
+    def qp_rows(self, rows: Rows, layout: BarrierLayout, proposal=None) -> Rows:
         return rows
 
     def unpack(self, z: np.ndarray, structure: QPStructure, layout: BarrierLayout):

@@ -16,7 +16,7 @@ from agents import RandomPolicy
 from marine_env.safety import BarrierLayout, SafetySpec, first_level_barrier
 from marine_env.vessel import VesselParams, rk4_step
 from shields import FilterModel, SafetyFilter, Shield, ShieldConfig
-from shields.decentralized import NeighbourLayout, split_weights
+from shields.decentralized import NeighbourLayout, split_budget, split_weights
 from shields.lipschitz import SafetyDomain
 from shields.neighbour_bound import active_pairs, pair_radius, speed_bounds
 
@@ -184,6 +184,43 @@ def test_split_guarantee_on_two_agent_rows():
         budget = b - gain_max * h_bar
         joint = -(reach_a + reach_b) <= budget
         assert joint == ((-reach_a <= w * budget) and (-reach_b <= (1 - w) * budget))
+
+
+def test_budget_split_adds_up_keeps_feasibility_and_prices_like_the_joint_row():
+    """Random pair rows and proposals: the two budgets add up to the joint one; both half rows
+    are feasible within the box (at the best gain) iff the joint row is; and where the row is
+    the only one and the box does not bind, the two agents' own least-squares answers are the
+    joint row's (centralized) answer."""
+    rng = np.random.default_rng(12)
+    tau_max, gain_max, recovery = VESSEL.tau_max, 20.0, 1.0
+    pairs = np.array([[0, 1]])
+    matched = 0
+    for _ in range(2000):
+        lg = rng.normal(size=(1, 4)) * rng.choice([0.0, 0.1, 1.0, 10.0], size=(1, 4))
+        b = np.array([rng.normal() * 5.0])
+        h_bar = np.array([-abs(rng.normal()) * rng.choice([0.0, 1.0])])
+        proposal = rng.uniform(-1, 1, size=(2, 2))
+        w = split_weights(lg, tau_max)
+        first = split_budget(lg, b, h_bar, tau_max, proposal, pairs, w, gain_max, recovery)[0]
+        second = b[0] - first
+        l_a, l_b = lg[0, :2] * tau_max, lg[0, 2:] * tau_max
+        room = -gain_max * h_bar[0]
+        reach_a, reach_b = np.abs(l_a).sum(), np.abs(l_b).sum()
+        joint = -(reach_a + reach_b) <= b[0] + room + 1e-9
+        halves = (-reach_a <= first + w[0] * room + 1e-9
+                  and -reach_b <= second + (1 - w[0]) * room + 1e-9)
+        assert joint == halves
+        if h_bar[0] == 0.0:  # the gain term aside: each agent's own projection
+            a = [p - max(0.0, (l @ p - budget) / (l @ l)) * l if l @ l > 0 else p
+                 for p, l, budget in ((proposal[0], l_a, first), (proposal[1], l_b, second))]
+            excess = l_a @ proposal[0] + l_b @ proposal[1] - b[0]
+            nu = max(0.0, excess / (l_a @ l_a + l_b @ l_b)) if l_a @ l_a + l_b @ l_b else 0.0
+            central = [proposal[0] - nu * l_a, proposal[1] - nu * l_b]
+            if all(np.all(np.abs(c) <= 1.0) for c in central) and halves:
+                np.testing.assert_allclose(np.concatenate(a), np.concatenate(central),
+                                           atol=1e-9)
+                matched += 1
+    assert matched > 100
 
 
 def _close_pair_model(gap: float, speed: float):

@@ -239,7 +239,9 @@ def test_filter_meets_the_joint_pair_row_when_both_comply():
         model, x_hat = _close_pair_model(gap, speed)
         core = SafetyFilter(model, ShieldConfig(mode="decentralized", clf=False))
         applied, report = core.filter(x_hat, np.array([[1.0, 0.0], [1.0, 0.0]]))
-        assert core.layout.n_pairs == 1 and report.fallback == "none"
+        # the pair's halves hold (agent 0 faces away from its point of interest here, so its
+        # own braking-form view row h_phi is relaxed: no business of the split)
+        assert core.layout.n_pairs == 1 and report.relaxed_cbf[0] == 0.0
         rows, terms, _, _ = core.rows(x_hat, core.layout)
         tau = applied * model.action_scale
         joint = terms.lg_h_bar[0, :2] @ tau[0] + terms.lg_h_bar[0, 2:] @ tau[1]

@@ -211,8 +211,9 @@ def test_budget_split_adds_up_keeps_feasibility_and_prices_like_the_joint_row():
                   and -reach_b <= second + (1 - w[0]) * room + 1e-9)
         assert joint == halves
         if h_bar[0] == 0.0:  # the gain term aside: each agent's own projection
-            a = [p - max(0.0, (l @ p - budget) / (l @ l)) * l if l @ l > 0 else p
-                 for p, l, budget in ((proposal[0], l_a, first), (proposal[1], l_b, second))]
+            a = [p - max(0.0, (lg_i @ p - budget) / (lg_i @ lg_i)) * lg_i if lg_i @ lg_i > 0
+                 else p for p, lg_i, budget in ((proposal[0], l_a, first),
+                                                (proposal[1], l_b, second))]
             excess = l_a @ proposal[0] + l_b @ proposal[1] - b[0]
             nu = max(0.0, excess / (l_a @ l_a + l_b @ l_b)) if l_a @ l_a + l_b @ l_b else 0.0
             central = [proposal[0] - nu * l_a, proposal[1] - nu * l_b]

@@ -202,16 +202,20 @@ class BatchResult:
                 + (f"; {', '.join(parts)}" if parts else ""))
 
 
-def solve_blocks(problem, tol: float = TOL, max_iter: int | None = None) -> BatchResult:
+def solve_blocks(problem, tol: float = TOL, max_iter: int | None = None,
+                 known: tuple[np.ndarray, np.ndarray] | None = None) -> BatchResult:
     """Solve a ``shields.qp.QPProblem`` block by block (module docstring); ``max_iter``
-    defaults to :data:`MAX_ITER`."""
+    defaults to :data:`MAX_ITER`. ``known = (z, mask)``: the blocks where ``mask`` is True
+    already have their answer in ``z`` (copied, status ``solved``, 0 iterations)."""
     b = blocks_of(problem.structure)
     max_iter = MAX_ITER if max_iter is None else max_iter
+    if known is None:
+        known = (np.zeros(problem.structure.n_vars), np.zeros(b.n_blocks, dtype=bool))
     start = time.perf_counter()
     z, status, iterations = _solve_all(
         problem.p_diag, problem.q, problem.lb, problem.ub, problem.h, problem.g_values,
         b.var_ptr, b.var_index, b.row_ptr, b.row_index, b.nz_ptr, b.nz_index, b.nz_col,
-        b.shared, b.private_row, tol, ACCEPT, max_iter)
+        b.shared, b.private_row, tol, ACCEPT, max_iter, known[0], known[1])
     return BatchResult(z, status, iterations, time.perf_counter() - start)
 
 
@@ -225,7 +229,8 @@ N_ROW_BUFFERS = 11
 
 @njit(cache=True)
 def _solve_all(p, q, lb, ub, h, values, var_ptr, var_index, row_ptr, row_index, nz_ptr,
-               nz_index, nz_col, shared, private_row, tol, accept, max_iter):
+               nz_index, nz_col, shared, private_row, tol, accept, max_iter, z_known,
+               is_known):
     n_blocks = var_ptr.shape[0] - 1
     n_max, m_max, nz_max, s_max = 1, 1, 1, 1
     for b in range(n_blocks):
@@ -251,6 +256,10 @@ def _solve_all(p, q, lb, ub, h, values, var_ptr, var_index, row_ptr, row_index, 
     g_ptr = np.zeros(m_max + 1, dtype=np.int64)
     for b in range(n_blocks):
         v0, n = var_ptr[b], var_ptr[b + 1] - var_ptr[b]
+        if is_known[b]:
+            for j in range(n):
+                z[var_index[v0 + j]] = z_known[var_index[v0 + j]]
+            continue
         r0, m = row_ptr[b], row_ptr[b + 1] - row_ptr[b]
         base = nz_ptr[r0]
         ns = 0

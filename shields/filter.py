@@ -142,16 +142,17 @@ class SafetyFilter:
                  "h_hat": h_hat, "in_domain": level <= 1.0}
         return rows, terms, clf, extra
 
-    def _solve(self, rows: Rows, proposal: np.ndarray, structure: QPStructure
-               ) -> tuple[SolveResult, float]:
-        """Assemble and solve; also returns the assembly's wall time."""
+    def _solve(self, rows: Rows, proposal: np.ndarray, structure: QPStructure,
+               plain: SolveResult | None = None) -> tuple[SolveResult, float]:
+        """Assemble and solve (``plain``: the answer of the same rows without elastic
+        variables, ``shields.solver.solve``); also returns the assembly's wall time."""
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
         solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0,
                                 self.strategy.block_diagonal)
         session = self._sessions[structure.elastic]
-        result = solve(problem, solver, self.config.residual_tol, session)
+        result = solve(problem, solver, self.config.residual_tol, session, plain)
         if not result.ok and result.status != "nan_input" and solver == "daqp" \
                 and self.config.solver == "auto":  # the size heuristic's pick failed: piqp
             second = solve(problem, "piqp", self.config.residual_tol, session)
@@ -177,7 +178,8 @@ class SafetyFilter:
             else:  # "relaxed": the rows without their margins
                 retry = replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"])
             retry = plan.qp_rows(retry, lay, proposal)
-            second, more = self._solve(retry, proposal, s)
+            second, more = self._solve(retry, proposal, s,
+                                       result if c.fallback == "elastic" else None)
             assembly += more
             message = f"{result.message}; {c.fallback} QP: {second.status} {second.message}"
             solver_time += second.solver_time

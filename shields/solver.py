@@ -36,6 +36,7 @@ class SolveResult:
     wall_time: float
     solver_time: float  # the solver's own reported run time (NaN if it reports none)
     message: str = ""
+    blocks: object = None  # solver="batch": its shields.batch_qp.BatchResult
 
     @property
     def ok(self) -> bool:
@@ -119,29 +120,31 @@ def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:
         info.get("solve_time", np.nan) if isinstance(info, dict) else np.nan)
 
 
-def batch_direct(problem: QPProblem):
-    """``shields.batch_qp`` on every block: (z or None unless every block has an accepted
-    answer, its run time, a summary for messages, the ``BatchResult``)."""
+def batch_direct(problem: QPProblem, known=None):
+    """``shields.batch_qp`` on every block (``known``: as ``solve_blocks``): (z or None unless
+    every block has an accepted answer, its run time, a summary for messages, the
+    ``BatchResult``)."""
     from shields.batch_qp import solve_blocks
 
-    result = solve_blocks(problem)
+    result = solve_blocks(problem, known=known)
     return (result.z if result.ok else None), result.wall_time, result.summary(), result
 
 
 def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
-          session: PiqpSession | None = None) -> SolveResult:
+          session: PiqpSession | None = None, plain: SolveResult | None = None) -> SolveResult:
     """Solve ``problem``; never raises for numerical trouble, reports it in ``status``.
 
     ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own,
     ``"batch"`` the compiled block solver (``shields.batch_qp``: blocks that neither solve nor
-    prove infeasible send the whole QP to piqp); every other name (or piqp without a session)
-    goes through qpsolvers."""
+    prove infeasible send the whole QP to piqp; on an elastic QP, ``plain`` = the batch
+    answer of the same rows without elastic variables lends its solved blocks, whose elastic
+    answer it is); every other name (or piqp without a session) goes through qpsolvers."""
     start = time.perf_counter()
     if not _all_finite(problem.p_diag, problem.q, problem.g_values, problem.h):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
     if solver == "batch":
-        return _batch(problem, residual_tol, start)
+        return _batch(problem, residual_tol, start, plain)
     if solver == "daqp":
         try:
             x, solver_time = daqp_direct(problem)
@@ -176,13 +179,16 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
                     residual_tol)
 
 
-def _batch(problem: QPProblem, residual_tol: float, start: float) -> SolveResult:
+def _batch(problem: QPProblem, residual_tol: float, start: float,
+           plain: SolveResult | None = None) -> SolveResult:
     """The block solver; where a block neither solved nor proved infeasible (a Farkas
-    certificate, ``shields.batch_qp``), piqp solves the whole QP again."""
+    certificate, ``shields.batch_qp``), piqp solves the whole QP again. With ``plain``, its
+    solved blocks keep their answer (:func:`elastic_known`)."""
     from shields.batch_qp import ACCEPTED, STATUSES
 
     try:
-        x, solver_time, summary, blocks = batch_direct(problem)
+        known = elastic_known(plain, problem.structure)
+        x, solver_time, summary, blocks = batch_direct(problem, known)
     except Exception as err:  # noqa: BLE001
         return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
                            f"batch: {type(err).__name__}: {err}")
@@ -191,10 +197,26 @@ def _batch(problem: QPProblem, residual_tol: float, start: float) -> SolveResult
         second = solve(problem, "piqp", residual_tol)
         return replace(second, solver_time=second.solver_time + solver_time,
                        message=f"{summary}; piqp: {second.status} {second.message}".strip())
-    result = _checked(problem, x, solver_time, start, residual_tol)
+    result = replace(_checked(problem, x, solver_time, start, residual_tol), blocks=blocks)
     if result.ok and not np.any(blocks.status):  # every block solved: nothing to say
         return result
     return replace(result, message=f"{summary}; {result.message}".rstrip("; "))
+
+
+def elastic_known(plain: SolveResult | None, structure):
+    """The elastic QP's answer on the blocks the plain QP (same rows, ``plain.blocks``) solved:
+    the plain answer with every elastic variable 0 (the elastic QP's exact penalty keeps a
+    row that can hold unrelaxed, ``shields.fallback``), as ``solve_blocks``' ``known``; None
+    when there is nothing to lend (no batch answer, or not the elastic twin of its QP)."""
+    if plain is None or plain.blocks is None or not structure.elastic:
+        return None
+    start, stop = structure.elastic_slice.start, structure.elastic_slice.stop
+    z_plain = plain.blocks.z
+    if len(z_plain) != structure.n_vars - (stop - start) \
+            or len(plain.blocks.status) != structure.n_agents:
+        return None
+    z = np.concatenate([z_plain[:start], np.zeros(stop - start), z_plain[start:]])
+    return z, plain.blocks.status == 0
 
 
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float

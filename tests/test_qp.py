@@ -335,3 +335,36 @@ def test_batch_solver_matches_piqp_on_decentralized_qps(seed):
                 compared += 1
         env.step({a: proposal[i] for i, a in enumerate(env.agents)})
     assert compared >= 4
+
+
+def test_elastic_batch_solve_keeps_the_plain_answer_of_solved_blocks():
+    """The decentralized elastic QP after an infeasible plain one: the blocks the plain QP
+    solved are lent (not re-solved) and the answer equals a full elastic solve there."""
+    from shields.solver import elastic_known
+
+    env = Shield(marine_env.parallel_env(n_agents=24, scenario="random", gamma=0.5,
+                                         current="adversarial", eps=0.2, noise="uniform"),
+                 mode="decentralized")
+    env.reset(seed=3)
+    core, rng = env.core, np.random.default_rng(3)
+    lent = 0
+    for _ in range(10):
+        x_hat = env.unwrapped.x_hat
+        layout = core.strategy.layout(x_hat)
+        rows = core.strategy.qp_rows(core.rows(x_hat, layout)[0], layout)
+        proposal = rng.uniform(-1, 1, (24, 2))
+        plain_s, elastic_s = core.strategy.structures(layout)
+        plain = solve(assemble(rows, proposal, env.unwrapped.action_scale, plain_s,
+                               core.weights), "batch")
+        if not plain.ok and plain.blocks is not None:
+            problem = assemble(rows, proposal, env.unwrapped.action_scale, elastic_s,
+                               core.weights)
+            known = elastic_known(plain, elastic_s)
+            assert known is not None and known[1].any() and not known[1].all()
+            fast, full = solve(problem, "batch", plain=plain), solve(problem, "batch")
+            assert fast.ok and full.ok
+            assert np.all(fast.blocks.iterations[known[1]] == 0)
+            np.testing.assert_allclose(fast.z[:48], full.z[:48], atol=2e-3)
+            lent += 1
+        env.step({a: proposal[i] for i, a in enumerate(env.agents)})
+    assert lent >= 2

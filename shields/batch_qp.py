@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numba import njit
@@ -65,6 +65,13 @@ class Blocks:
     @property
     def n_blocks(self) -> int:
         return len(self.var_ptr) - 1
+
+    @cached_property
+    def row_block(self) -> np.ndarray:
+        """The block of each row of the structure."""
+        out = np.empty(len(self.row_index), dtype=np.int64)
+        out[self.row_index] = np.repeat(np.arange(self.n_blocks), np.diff(self.row_ptr))
+        return out
 
     @property
     def sizes(self) -> tuple[np.ndarray, np.ndarray]:
@@ -184,6 +191,7 @@ class BatchResult:
     status: np.ndarray
     iterations: np.ndarray
     wall_time: float
+    problem: object = None  # the QPProblem solved
 
     @property
     def ok(self) -> bool:
@@ -216,7 +224,7 @@ def solve_blocks(problem, tol: float = TOL, max_iter: int | None = None,
         problem.p_diag, problem.q, problem.lb, problem.ub, problem.h, problem.g_values,
         b.var_ptr, b.var_index, b.row_ptr, b.row_index, b.nz_ptr, b.nz_index, b.nz_col,
         b.shared, b.private_row, tol, ACCEPT, max_iter, known[0], known[1])
-    return BatchResult(z, status, iterations, time.perf_counter() - start)
+    return BatchResult(z, status, iterations, time.perf_counter() - start, problem)
 
 
 # per-variable buffers (rows of ``v``) and per-row buffers (rows of ``w``) of _ipm

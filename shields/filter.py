@@ -186,7 +186,7 @@ class SafetyFilter:
             stage, result = c.fallback, second
             again = plan.retry_rows(retry, result.z, s, lay) if result.ok else None
             if again is not None:  # decentralized: partners take over relaxed shares
-                third, more = self._solve(again, proposal, s)
+                third, more = self._solve(again, proposal, s, result)  # lends unmoved
                 assembly += more
                 solver_time += third.solver_time
                 message += f"; shares moved: {third.status} {third.message}"

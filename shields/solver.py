@@ -136,9 +136,9 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
 
     ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own,
     ``"batch"`` the compiled block solver (``shields.batch_qp``: blocks that neither solve nor
-    prove infeasible send the whole QP to piqp; on an elastic QP, ``plain`` = the batch
-    answer of the same rows without elastic variables lends its solved blocks, whose elastic
-    answer it is); every other name (or piqp without a session) goes through qpsolvers."""
+    prove infeasible send the whole QP to piqp; an earlier batch answer ``plain`` lends the
+    blocks it already answers, :func:`elastic_known`); every other name (or piqp without a
+    session) goes through qpsolvers."""
     start = time.perf_counter()
     if not _all_finite(problem.p_diag, problem.q, problem.g_values, problem.h):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
@@ -187,7 +187,7 @@ def _batch(problem: QPProblem, residual_tol: float, start: float,
     from shields.batch_qp import ACCEPTED, STATUSES
 
     try:
-        known = elastic_known(plain, problem.structure)
+        known = elastic_known(plain, problem.structure, problem)
         x, solver_time, summary, blocks = batch_direct(problem, known)
     except Exception as err:  # noqa: BLE001
         return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
@@ -203,20 +203,39 @@ def _batch(problem: QPProblem, residual_tol: float, start: float,
     return replace(result, message=f"{summary}; {result.message}".rstrip("; "))
 
 
-def elastic_known(plain: SolveResult | None, structure):
-    """The elastic QP's answer on the blocks the plain QP (same rows, ``plain.blocks``) solved:
-    the plain answer with every elastic variable 0 (the elastic QP's exact penalty keeps a
-    row that can hold unrelaxed, ``shields.fallback``), as ``solve_blocks``' ``known``; None
-    when there is nothing to lend (no batch answer, or not the elastic twin of its QP)."""
-    if plain is None or plain.blocks is None or not structure.elastic:
+def elastic_known(plain: SolveResult | None, structure, problem: QPProblem | None = None):
+    """Blocks whose answer an earlier batch answer ``plain`` already gives, as
+    ``solve_blocks``' ``known`` (None when there is nothing to lend):
+
+    - ``plain`` solved the same rows without elastic variables and ``structure`` is their
+      elastic twin: its solved blocks, every elastic variable 0 (the elastic QP's exact
+      penalty keeps a row that can hold unrelaxed, ``shields.fallback``);
+    - ``plain`` solved the same structure and ``problem`` differs from it only in some rows'
+      right-hand sides (the decentralized retry moving shares): its solved blocks none of
+      whose rows changed."""
+    if plain is None or plain.blocks is None:
+        return None
+    blocks = plain.blocks
+    before = blocks.problem
+    if before is not None and problem is not None and before.structure is structure:
+        same = all(np.array_equal(getattr(before, name), getattr(problem, name))
+                   for name in ("p_diag", "q", "g_values", "lb", "ub"))
+        if not same:
+            return None
+        from shields.batch_qp import blocks_of
+
+        changed = np.zeros(len(blocks.status), dtype=bool)
+        changed[blocks_of(structure).row_block[before.h != problem.h]] = True
+        return blocks.z, (blocks.status == 0) & ~changed
+    if not structure.elastic:
         return None
     start, stop = structure.elastic_slice.start, structure.elastic_slice.stop
-    z_plain = plain.blocks.z
+    z_plain = blocks.z
     if len(z_plain) != structure.n_vars - (stop - start) \
-            or len(plain.blocks.status) != structure.n_agents:
+            or len(blocks.status) != structure.n_agents:
         return None
     z = np.concatenate([z_plain[:start], np.zeros(stop - start), z_plain[start:]])
-    return z, plain.blocks.status == 0
+    return z, blocks.status == 0
 
 
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float

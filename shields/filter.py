@@ -142,16 +142,18 @@ class SafetyFilter:
                  "h_hat": h_hat, "in_domain": level <= 1.0}
         return rows, terms, clf, extra
 
-    def _solve(self, rows: Rows, proposal: np.ndarray, structure: QPStructure
-               ) -> tuple[SolveResult, float]:
-        """Assemble and solve; also returns the assembly's wall time."""
+    def _solve(self, rows: Rows, proposal: np.ndarray, structure: QPStructure,
+               plain: SolveResult | None = None) -> tuple[SolveResult, float]:
+        """Assemble and solve (``plain``: the answer of the same rows without elastic
+        variables, ``shields.solver.solve``); also returns the assembly's wall time."""
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
-        solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0)
+        solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0,
+                                self.strategy.block_diagonal)
         session = self._sessions[structure.elastic]
-        result = solve(problem, solver, self.config.residual_tol, session)
-        if not result.ok and result.status != "nan_input" and solver != "piqp" \
+        result = solve(problem, solver, self.config.residual_tol, session, plain)
+        if not result.ok and result.status != "nan_input" and solver == "daqp" \
                 and self.config.solver == "auto":  # the size heuristic's pick failed: piqp
             second = solve(problem, "piqp", self.config.residual_tol, session)
             result = replace(second, solver_time=second.solver_time + result.solver_time,
@@ -168,22 +170,23 @@ class SafetyFilter:
         s = self.structure
         rows, terms, clf, extra = self.rows(x_hat, lay)
         t1 = clock()
-        result, assembly = self._solve(plan.qp_rows(rows, lay), proposal, s)
+        result, assembly = self._solve(plan.qp_rows(rows, lay, proposal), proposal, s)
         stage, message, solver_time = "none", result.message, result.solver_time
         if not result.ok and result.status != "nan_input" and c.fallback != "brake":
             if c.fallback == "elastic":
                 s, retry = self.elastic_structure, rows
             else:  # "relaxed": the rows without their margins
                 retry = replace(rows, cbf_rhs=rows.cbf_rhs + extra["qp_margin"])
-            retry = plan.qp_rows(retry, lay)
-            second, more = self._solve(retry, proposal, s)
+            retry = plan.qp_rows(retry, lay, proposal)
+            second, more = self._solve(retry, proposal, s,
+                                       result if c.fallback == "elastic" else None)
             assembly += more
             message = f"{result.message}; {c.fallback} QP: {second.status} {second.message}"
             solver_time += second.solver_time
             stage, result = c.fallback, second
             again = plan.retry_rows(retry, result.z, s, lay) if result.ok else None
             if again is not None:  # decentralized: partners take over relaxed shares
-                third, more = self._solve(again, proposal, s)
+                third, more = self._solve(again, proposal, s, result)  # lends unmoved
                 assembly += more
                 solver_time += third.solver_time
                 message += f"; shares moved: {third.status} {third.message}"

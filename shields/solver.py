@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import qpsolvers
@@ -36,6 +36,7 @@ class SolveResult:
     wall_time: float
     solver_time: float  # the solver's own reported run time (NaN if it reports none)
     message: str = ""
+    blocks: object = None  # solver="batch": its shields.batch_qp.BatchResult
 
     @property
     def ok(self) -> bool:
@@ -86,13 +87,18 @@ class PiqpSession:
 DAQP_MAX_VARS = 60
 
 
-def resolve_solver(name: str, n_vars: int, cuts: bool = False) -> str:
-    """The solver ``name`` stands for on a QP of ``n_vars`` variables (``auto``: by size; piqp
+def resolve_solver(name: str, n_vars: int, cuts: bool = False, blocks: bool = False
+                   ) -> str:
+    """The solver ``name`` stands for on a QP of ``n_vars`` variables (``auto``: ``batch``
+    (``shields.batch_qp``) on a QP of independent per-agent ``blocks``, the decentralized
+    mode's; otherwise by size; piqp
     whenever the QP carries the sampled CLF row's epigraph, whose near-zero cost weights the
     dual active set does not survive: measured, daqp reported the paper case's elastic QP
     infeasible on 69 of 800 steps where piqp solved all)."""
     if name != "auto":
         return name
+    if blocks:
+        return "batch"
     small = n_vars <= DAQP_MAX_VARS and not cuts
     return "daqp" if small and "daqp" in qpsolvers.available_solvers else "piqp"
 
@@ -114,16 +120,31 @@ def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:
         info.get("solve_time", np.nan) if isinstance(info, dict) else np.nan)
 
 
+def batch_direct(problem: QPProblem, known=None):
+    """``shields.batch_qp`` on every block (``known``: as ``solve_blocks``): (z or None unless
+    every block has an accepted answer, its run time, a summary for messages, the
+    ``BatchResult``)."""
+    from shields.batch_qp import solve_blocks
+
+    result = solve_blocks(problem, known=known)
+    return (result.z if result.ok else None), result.wall_time, result.summary(), result
+
+
 def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
-          session: PiqpSession | None = None) -> SolveResult:
+          session: PiqpSession | None = None, plain: SolveResult | None = None) -> SolveResult:
     """Solve ``problem``; never raises for numerical trouble, reports it in ``status``.
 
-    ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own; every
-    other name (or piqp without a session) goes through qpsolvers."""
+    ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own,
+    ``"batch"`` the compiled block solver (``shields.batch_qp``: blocks that neither solve nor
+    prove infeasible send the whole QP to piqp; an earlier batch answer ``plain`` lends the
+    blocks it already answers, :func:`elastic_known`); every other name (or piqp without a
+    session) goes through qpsolvers."""
     start = time.perf_counter()
     if not _all_finite(problem.p_diag, problem.q, problem.g_values, problem.h):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
+    if solver == "batch":
+        return _batch(problem, residual_tol, start, plain)
     if solver == "daqp":
         try:
             x, solver_time = daqp_direct(problem)
@@ -156,6 +177,65 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     solver_time = float(getattr(info, "run_time", np.nan)) if info is not None else np.nan
     return _checked(problem, solution.x if solution.found else None, solver_time, start,
                     residual_tol)
+
+
+def _batch(problem: QPProblem, residual_tol: float, start: float,
+           plain: SolveResult | None = None) -> SolveResult:
+    """The block solver; where a block neither solved nor proved infeasible (a Farkas
+    certificate, ``shields.batch_qp``), piqp solves the whole QP again. With ``plain``, its
+    solved blocks keep their answer (:func:`elastic_known`)."""
+    from shields.batch_qp import ACCEPTED, STATUSES
+
+    try:
+        known = elastic_known(plain, problem.structure, problem)
+        x, solver_time, summary, blocks = batch_direct(problem, known)
+    except Exception as err:  # noqa: BLE001
+        return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
+                           f"batch: {type(err).__name__}: {err}")
+    failed = blocks.status > ACCEPTED
+    if np.any(failed) and not np.any(blocks.status == STATUSES.index("infeasible")):
+        second = solve(problem, "piqp", residual_tol)
+        return replace(second, solver_time=second.solver_time + solver_time,
+                       message=f"{summary}; piqp: {second.status} {second.message}".strip())
+    result = replace(_checked(problem, x, solver_time, start, residual_tol), blocks=blocks)
+    if result.ok and not np.any(blocks.status):  # every block solved: nothing to say
+        return result
+    return replace(result, message=f"{summary}; {result.message}".rstrip("; "))
+
+
+def elastic_known(plain: SolveResult | None, structure, problem: QPProblem | None = None):
+    """Blocks whose answer an earlier batch answer ``plain`` already gives, as
+    ``solve_blocks``' ``known`` (None when there is nothing to lend):
+
+    - ``plain`` solved the same rows without elastic variables and ``structure`` is their
+      elastic twin: its solved blocks, every elastic variable 0 (the elastic QP's exact
+      penalty keeps a row that can hold unrelaxed, ``shields.fallback``);
+    - ``plain`` solved the same structure and ``problem`` differs from it only in some rows'
+      right-hand sides (the decentralized retry moving shares): its solved blocks none of
+      whose rows changed."""
+    if plain is None or plain.blocks is None:
+        return None
+    blocks = plain.blocks
+    before = blocks.problem
+    if before is not None and problem is not None and before.structure is structure:
+        same = all(np.array_equal(getattr(before, name), getattr(problem, name))
+                   for name in ("p_diag", "q", "g_values", "lb", "ub"))
+        if not same:
+            return None
+        from shields.batch_qp import blocks_of
+
+        changed = np.zeros(len(blocks.status), dtype=bool)
+        changed[blocks_of(structure).row_block[before.h != problem.h]] = True
+        return blocks.z, (blocks.status == 0) & ~changed
+    if not structure.elastic:
+        return None
+    start, stop = structure.elastic_slice.start, structure.elastic_slice.stop
+    z_plain = blocks.z
+    if len(z_plain) != structure.n_vars - (stop - start) \
+            or len(blocks.status) != structure.n_agents:
+        return None
+    z = np.concatenate([z_plain[:start], np.zeros(stop - start), z_plain[start:]])
+    return z, blocks.status == 0
 
 
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float

@@ -4,9 +4,11 @@ A strategy answers four questions for :class:`shields.filter.SafetyFilter`:
 
 - ``layout(x_hat)``: the barriers of this step (``marine_env.safety.BarrierLayout``);
 - ``structures(layout)``: the QP structures (plain, elastic) the rows are assembled into;
-- ``qp_rows(rows, layout)``: the rows as the QP holds them;
+- ``qp_rows(rows, layout, proposal)``: the rows as the QP holds them;
 - ``unpack(z, structure, layout)``: actions, CLF slacks, per-barrier gains and elastic amounts
   in the step's barrier order;
+- ``block_diagonal``: whether the QP splits into independent per-agent blocks (then
+  ``solver="auto"`` takes the compiled block solver, ``shields.batch_qp``);
 - ``retry_rows(rows, z, structure, layout)``: rows for one more elastic solve after the elastic
   fallback (decentralized: a partner takes over a relaxed share), or None.
 
@@ -28,6 +30,7 @@ class Centralized:
     """The joint QP over all agents and all barriers of ``model.layout``."""
 
     name = "centralized"
+    block_diagonal = False  # rows couple agents (shields.solver.resolve_solver)
 
     def __init__(self, model, config, gain: float) -> None:
         self.model = model
@@ -42,7 +45,7 @@ class Centralized:
     def structures(self, layout: BarrierLayout) -> tuple[QPStructure, QPStructure]:
         return self._structures
 
-    def qp_rows(self, rows: Rows, layout: BarrierLayout) -> Rows:
+    def qp_rows(self, rows: Rows, layout: BarrierLayout, proposal=None) -> Rows:
         return rows
 
     def unpack(self, z: np.ndarray, structure: QPStructure, layout: BarrierLayout):

@@ -14,19 +14,22 @@ POLICY_NAMES = (*sorted(POLICY_CLASSES), "ppo")  # ppo: agents/pretrained (the r
 
 
 @cache
-def shipped_ppo():
-    """The shipped policy (``agents/pretrained``), loaded once: it resets its decision hold per
-    episode, so one object serves every episode."""
+def trained_policy(path: str | None = None):
+    """A saved SB3 policy (default: the shipped one, ``agents/pretrained``), loaded once per
+    path: it resets its decision hold per episode, so one object serves every episode."""
     from agents import load_policy
     from agents.sb3 import PRETRAINED
 
-    return load_policy(PRETRAINED)
+    return load_policy(PRETRAINED if path is None else path)
 
 
-def policy_factory(name: str) -> Callable[[int], object]:
-    """``seed -> policy`` for one of :data:`POLICY_NAMES`."""
+def policy_factory(name: str, model: str | None = None) -> Callable[[int], object]:
+    """``seed -> policy`` for one of :data:`POLICY_NAMES` (``model``: the saved model ``ppo``
+    loads, default the shipped one)."""
+    if model is not None and name != "ppo":
+        raise ValueError(f"model={model!r} is only for the policy 'ppo', not {name!r}")
     if name == "ppo":
-        return lambda seed: shipped_ppo()
+        return lambda seed: trained_policy(None if model is None else str(model))
     if name not in POLICY_CLASSES:
         raise ValueError(f"policy {name!r}: expected one of {POLICY_NAMES}")
     cls = POLICY_CLASSES[name]

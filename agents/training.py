@@ -84,6 +84,7 @@ class TrainConfig:
     shaping: float = 1.0
     goal_shaping: float = 0.0
     intervention: float = 0.1
+    objective: str = "task"  # "violate": a learned red team (agents.redteam_reward)
     lagrangian: LagrangianConfig | None = None
     ppo: PPOConfig = field(default_factory=PPOConfig)
     sim_steps: int = 1_000_000
@@ -110,6 +111,10 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name}={value!r}: expected an integer >= 0")
+        from agents.redteam_reward import OBJECTIVES
+
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective={self.objective!r}: expected one of {OBJECTIVES}")
         if not isinstance(self.env, dict):
             raise TypeError(f"env={self.env!r}: expected a dict of marine_env arguments")
         seeds = tuple(int(s) for s in self.eval_seeds)
@@ -182,8 +187,14 @@ def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True
         venv = concat_vec_env([marine_vec_env(config, j) for j in range(n_envs)])
     lam = config.lagrangian.lambda_init if config.lagrangian is not None else 0.0
     goal_level = venv.get_attr("scenario")[0].goal_level
-    venv = training_reward_class()(VecMonitor(venv), config.ppo.gamma, config.shaping,
-                                   config.intervention, lam, config.goal_shaping, goal_level)
+    if config.objective == "violate":
+        from agents.redteam_reward import violation_reward_class
+
+        venv = violation_reward_class()(VecMonitor(venv))
+    else:
+        venv = training_reward_class()(VecMonitor(venv), config.ppo.gamma, config.shaping,
+                                       config.intervention, lam, config.goal_shaping,
+                                       goal_level)
     return VecNormalize(venv, training=training, norm_obs=config.norm_obs,
                         norm_reward=config.norm_reward and training, gamma=config.ppo.gamma)
 

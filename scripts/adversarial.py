@@ -37,7 +37,7 @@ COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", 
 
 def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, episodes: int,
              seed: int, shield_options: dict, n_agents: int = 4, max_time: float | None = None,
-             progress: bool = True, scenario: str = "random") -> dict:
+             progress: bool = True, scenario: str = "random", model: str | None = None) -> dict:
     """One cell of the grid: its summary (``agents.rollout.summarize``) and episodes."""
     def make_env():
         return Shield(marine_env.parallel_env(
@@ -45,7 +45,7 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
             gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time),
             **shield_options)
 
-    make_policy = policy_factory(policy)  # ppo: the shipped policy (needs the rl extra)
+    make_policy = policy_factory(policy, model if policy == "ppo" else None)  # rl extra
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
                                 desc=f"{policy} g={gamma} e={eps}", progress=progress)
     return {"scenario": scenario, "policy": policy,
@@ -66,6 +66,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         choices=POLICY_NAMES,
                         help="proposal policies (redteam: into the most critical barrier; ppo: "
                              "the shipped policy, agents/pretrained)")
+    parser.add_argument("--model", default=None,
+                        help="saved SB3 model for --policy ppo (default: the shipped one), e.g. a "
+                             "red team from `scripts.train_rl --objective violate`")
     parser.add_argument("--gamma", nargs="+", type=float, default=[0.5],
                         help="current bounds |w| <= gamma (m/s)")
     parser.add_argument("--eps", nargs="+", type=float, default=[0.5],
@@ -97,7 +100,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         options["clf_row"] = args.clf_row
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,
                       {**options, "mode": mode}, args.n_agents, args.max_time,
-                      not args.no_progress, args.scenario)
+                      not args.no_progress, args.scenario, args.model)
              for mode, policy, gamma, eps in itertools.product(args.mode, args.policy,
                                                                args.gamma, args.eps)]
     (out / "adversarial.json").write_text(json.dumps(cells, indent=1, default=float))

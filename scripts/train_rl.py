@@ -50,7 +50,7 @@ def config_of(args, variant: str):
                         "view_decel": args.view_decel}, decision_interval=args.decision_interval,
         residual_scale=args.residual, features=tuple(args.features), norm_obs=args.norm_obs,
         norm_reward=args.norm_reward, shaping=args.shaping, goal_shaping=args.goal_shaping,
-        intervention=args.intervention,
+        intervention=args.intervention, objective=args.objective,
         lagrangian=lagrangian, ppo=ppo, sim_steps=args.sim_steps, seed=args.seed,
         eval_seeds=tuple(range(args.eval_first_seed, args.eval_first_seed + args.eval_episodes)),
         eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
@@ -74,6 +74,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "shaping gamma Phi' - Phi, Phi = -sqrt(2V) (0: none)")
     p.add_argument("--goal-shaping", type=float, default=0.0, help="weight of the potential "
                    "term -log(1 + V / V_goal), steep near the goal set")
+    p.add_argument("--objective", choices=("task", "violate"), default="task",
+                   help="violate: a learned red team, rewarded for driving its true barriers "
+                        "up through the shield (agents.redteam_reward)")
     p.add_argument("--intervention", type=float, default=0.1,
                    help="penalty per unit of |a_applied - a_proposed| per env step")
     p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=True)

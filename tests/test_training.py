@@ -305,3 +305,28 @@ def test_resume_continues_the_model_and_its_statistics(tmp_path):
     a, b = (pickle.loads((tmp_path / d / "model_vecnormalize.pkl").read_bytes()).obs_rms
             for d in "ab")
     assert b.count > a.count + 60  # the statistics went on from the first run's
+
+
+def test_red_team_objective_pays_for_barriers_and_violations(tmp_path):
+    """``objective="violate"`` (agents.redteam_reward): the reward is k clip(h_max, -2, 1) plus 10
+    per violating agent-step, checked on hand-built folded infos and on a tiny run through the
+    shield (whose rewards must equal the formula on the infos it saw)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from agents.redteam_reward import violation_reward, violation_reward_class
+
+    infos = [{"env_steps": 5, "h_max": -3.0, "unsafe_steps": 0},
+             {"env_steps": 5, "h_max": -0.5, "unsafe_steps": 0},
+             {"env_steps": 5, "h_max": 0.3, "unsafe_steps": 2}]
+    np.testing.assert_allclose(violation_reward(infos), [-10.0, -2.5, 21.5])
+    with pytest.raises(ValueError, match="objective"):
+        tiny(objective="crash")
+    inner = vec_env_class()(make_env(shield=True, **TINY), decision_interval=5)
+    inner.seed(3)
+    venv = violation_reward_class()(VecMonitor(inner))
+    venv.reset()
+    for _ in range(3):
+        _, reward, _, infos = venv.step(np.ones((2, 2), dtype=np.float32))
+        np.testing.assert_allclose(reward, violation_reward(infos), rtol=1e-6)
+    result = train(tiny(objective="violate"), tmp_path, progress=False, formats=())
+    assert result["sim_agent_steps"] >= 320 and (tmp_path / "model.zip").stat().st_size > 0

@@ -11,8 +11,9 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from marine_env.config import EnvConfig, RewardConfig
-from marine_env.env import MarineVehiclesEnv, NonFiniteStateError
+from marine_env.env import MarineVehiclesEnv
 from marine_env.scenarios import Scenario
+from marine_env.validation import NonFiniteStateError
 from marine_env.vessel import DEFAULT_VESSEL, PAPER_AS_PRINTED, VesselParams
 
 ENV_ID = "marine_shield/MarineVehicles-v0"

@@ -15,10 +15,11 @@ from marine_env.disturbances import CriticalDirection, Current, EstimationNoise
 from marine_env.observations import observation_size, observations
 from marine_env.physics import integrate_step, integrate_step_near, pack_vessel
 from marine_env.reach import displacement_budget, full_pairs, report_pairs
-from marine_env.rewards import TERMS, reward_terms
+from marine_env.rewards import reward_terms
 from marine_env.safety import BarrierLayout, clf_geometry, step_summary
 from marine_env.scenarios import RANDOMIZED, Scenario, make_scenario
-from marine_env.validation import action_array, real_number
+from marine_env.step_info import step_infos
+from marine_env.validation import NonFiniteStateError, action_array, real_number
 from marine_env.vessel import CONTROL_DIM, STATE_DIM, VesselParams, drift, input_matrix
 
 _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
@@ -26,15 +27,6 @@ _FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 #: step (``marine_env.reach``); at and below it every pair is evaluated (faster there, measured
 #: by ``scripts.bench_env --pair-paths``).
 FULL_PAIRS_MAX_N = 256
-
-
-class NonFiniteStateError(FloatingPointError):
-    """The integration left the finite numbers (an unstable parameter set, dt or input bound);
-    ``agents`` names the vessels whose state or barriers became NaN/inf."""
-
-    def __init__(self, message: str, agents: list[str]) -> None:
-        super().__init__(message)
-        self.agents = agents
 
 
 class MarineVehiclesEnv(ParallelEnv):
@@ -367,19 +359,8 @@ class MarineVehiclesEnv(ParallelEnv):
         done = self._step_count >= self._steps_total
         t, p = self.time, len(pairs)
         view = worst[p:].reshape(3, n).T  # h_R, h_phi, h_c
-        cols = zip(pair_max.tolist(), view_max.tolist(), value.tolist(), nearest.tolist(),
-                   self._goal_time.tolist(), n_clipped.tolist(), terms.tolist(), view.tolist())
-        infos = {}
-        for agent, h_ij, (p_max, v_max, v_i, near, goal_t, clip, term, (h_r, h_phi, h_c)) in zip(
-                self.agents, rows, cols):
-            infos[agent] = {
-                "t": t, "h_ij": h_ij, "h_ij_max": p_max, "h_R": h_r, "h_phi": h_phi,
-                "h_c": h_c,
-                "h_max": max(p_max, v_max), "V": v_i, "collision": p_max > 0.0,
-                "fov_violation": v_max > 0.0, "nearest_distance": near,
-                "goal_reached": goal_t == goal_t, "goal_time": None if goal_t != goal_t else goal_t,
-                "action_clipped": clip, "reward_terms": dict(zip(TERMS, term)),
-            }
+        infos = step_infos(self.agents, t, rows, pair_max, view_max, value, nearest,
+                           self._goal_time, n_clipped, terms, view)
         rewards = dict(zip(self.agents, terms[:, -1].tolist()))
         observations_ = self._obs_dict()
         terminations = {a: False for a in self.agents}

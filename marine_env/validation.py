@@ -1,5 +1,5 @@
 """The checks that every validated input of the project builds on: real numbers (config) and
-actions (the env's ``step``, its AEC form, the shield)."""
+actions (the env's ``step``, its AEC form, the shield), and the env's error types."""
 
 from __future__ import annotations
 
@@ -11,6 +11,15 @@ import numpy as np
 #: dtype kinds of arrays that are not numbers an action can be made of, and what to call them
 _NOT_NUMBERS = {"b": "bool", "U": "string", "S": "bytes", "c": "complex", "M": "datetime64",
                 "m": "timedelta64", "V": "structured (void)"}
+
+
+class NonFiniteStateError(FloatingPointError):
+    """The integration left the finite numbers (an unstable parameter set, dt or input bound);
+    ``agents`` names the vessels whose state or barriers became NaN/inf."""
+
+    def __init__(self, message: str, agents: list[str]) -> None:
+        super().__init__(message)
+        self.agents = agents
 
 
 class ActionTypeError(TypeError, ValueError):

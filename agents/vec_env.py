@@ -145,6 +145,9 @@ def vec_env_class():
             self._seed: int | None = None
             self._raw: np.ndarray | None = None  # the env's last observations (N, obs)
             self.render_mode = getattr(env, "render_mode", None)
+            # the outermost env is a Shield (its class defines step_joint; an attribute
+            # forwarded from a Shield further in would skip the wrappers outside it)
+            self._joint_step = callable(getattr(type(env), "step_joint", None))
             size = space.shape[0] + len(self.features)
             obs_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
             super().__init__(len(agents), obs_space, act)
@@ -184,13 +187,17 @@ def vec_env_class():
                                  f"{(self.num_envs, *self.action_space.shape)}")
             reward = np.zeros(self.num_envs, dtype=np.float64)
             steps, done = [], False
+            joint_step = self._joint_step
             for _ in range(self.decision_interval):
                 proposal = combine(actions, self._raw, self.residual_scale, self.nominal)
-                joint = {a: proposal[i] for i, a in enumerate(self.agents)}
-                observations, rewards, terms, truncs, infos = self.env.step(joint)
+                if joint_step:  # Shield.step_joint: the array as it is, checked at once
+                    observations, rewards, terms, truncs, infos = self.env.step_joint(proposal)
+                else:
+                    joint = {a: proposal[i] for i, a in enumerate(self.agents)}
+                    observations, rewards, terms, truncs, infos = self.env.step(joint)
                 reward += [rewards[a] for a in self.agents]
                 steps.append([infos[a] for a in self.agents])
-                obs = self._observe(observations)
+                self._raw = self._stack(observations)
                 ended = [bool(terms[a]) or bool(truncs[a]) for a in self.agents]
                 if any(ended):
                     if not all(ended):
@@ -200,6 +207,7 @@ def vec_env_class():
                     done = True
                     break
             info_list = fold_infos(steps, reward)
+            obs = policy_features(self._raw, self.env, self.features)  # the decision's last
             if done:
                 t_bar = self.env.unwrapped.t_bar
                 for i, info in enumerate(info_list):
@@ -214,10 +222,12 @@ def vec_env_class():
             dones = np.full(self.num_envs, done)
             return obs, reward.astype(np.float32), dones, info_list
 
+        def _stack(self, observations: dict) -> np.ndarray:
+            return np.stack([np.asarray(observations[a], dtype=np.float32) for a in self.agents])
+
         def _observe(self, observations: dict) -> np.ndarray:
-            raw = np.stack([np.asarray(observations[a], dtype=np.float32) for a in self.agents])
-            self._raw = raw
-            return policy_features(raw, self.env, self.features)
+            self._raw = self._stack(observations)
+            return policy_features(self._raw, self.env, self.features)
 
         def close(self) -> None:
             self.env.close()

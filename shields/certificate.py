@@ -39,3 +39,22 @@ def certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau, in_domain, ag
         out[m] = (h_hat[m] <= 0.0 and s[m] <= 0.0 and dk[m] >= 0.0 and dk[m] * dt <= 1.0
                   and row <= -dk[m] * s[m] + tol and in_domain[a] and in_domain[b])
     return out
+
+
+@njit(cache=True)
+def clip_and_certify(actions, elastic, relaxed_tol, lf, lg, push, certified_margin, s, h_hat,
+                     dk, tau_max, in_domain, agent_a, agent_b, has_b, dt):
+    """The applied action (the QP's ``actions`` clipped into the box), the elastic amounts
+    (those below ``relaxed_tol`` are solver noise: 0) and :func:`certificate` of the applied
+    ``tau``, in one compiled pass."""
+    n = actions.shape[0]
+    applied, tau = np.empty((n, 2)), np.empty((n, 2))
+    for i in range(n):
+        for c in range(2):
+            applied[i, c] = min(max(actions[i, c], -1.0), 1.0)
+            tau[i, c] = applied[i, c] * tau_max[c]
+    relaxed = np.empty(elastic.shape[0])
+    for r in range(elastic.shape[0]):
+        relaxed[r] = elastic[r] if elastic[r] > relaxed_tol else 0.0
+    return applied, relaxed, certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau,
+                                         in_domain, agent_a, agent_b, has_b, dt)

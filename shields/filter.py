@@ -15,7 +15,7 @@ import numpy as np
 from marine_env.safety import BarrierLayout, upper_bound_and_radius
 from marine_env.scenarios import Scenario
 from marine_env.vessel import VesselParams
-from shields.certificate import certificate
+from shields.certificate import clip_and_certify
 from shields.clf import fixed_time_clf_rows
 from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
@@ -24,7 +24,8 @@ from shields.margins import row_margins
 from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
 from shields.report import StepReport
-from shields.solver import PiqpSession, SolveResult, resolve_solver, solve
+from shields.sessions import SolverSessions
+from shields.solver import SolveResult, resolve_solver, solve
 from shields.strategy import make_strategy
 
 
@@ -102,7 +103,7 @@ class SafetyFilter:
 
     def reset(self) -> None:
         """Forget solver state (warm starts), so that a seed replays bit for bit."""
-        self._sessions = {False: PiqpSession(), True: PiqpSession()}  # by QPStructure.elastic
+        self._sessions = {False: SolverSessions(), True: SolverSessions()}  # by .elastic
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -151,11 +152,11 @@ class SafetyFilter:
         assembly = time.perf_counter() - start
         solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0,
                                 self.strategy.block_diagonal)
-        session = self._sessions[structure.elastic]
-        result = solve(problem, solver, self.config.residual_tol, session, plain)
+        sessions = self._sessions[structure.elastic]
+        result = solve(problem, solver, self.config.residual_tol, sessions.get(solver), plain)
         if not result.ok and result.status != "nan_input" and solver == "daqp" \
                 and self.config.solver == "auto":  # the size heuristic's pick failed: piqp
-            second = solve(problem, "piqp", self.config.residual_tol, session)
+            second = solve(problem, "piqp", self.config.residual_tol, sessions.piqp)
             result = replace(second, solver_time=second.solver_time + result.solver_time,
                              message=f"{solver}: {result.status}; piqp: {second.message}")
         return result, assembly
@@ -196,14 +197,12 @@ class SafetyFilter:
         elastic = np.zeros(s.n_clf_rows + lay.n_barriers)
         if result.ok:
             applied, d1, dk, elastic = plan.unpack(result.z, s, lay)
-            elastic = np.where(elastic > RELAXED_TOL, elastic, 0.0)  # solver noise is not a row
-            applied = np.clip(applied, -1.0, 1.0)
             if not c.slack_gain:
                 dk = np.full(lay.n_barriers, c.cbf_gain)
-            certified = certificate(
-                terms.lf_h_bar, terms.lg_h_bar, terms.push_h_bar, extra["certified_margin"],
-                extra["s"], extra["h_hat"], dk, applied * m.action_scale, extra["in_domain"],
-                lay.agent_a, lay.agent_b, lay.has_b, m.dt)
+            applied, elastic, certified = clip_and_certify(  # elastic noise is not a row
+                applied, elastic, RELAXED_TOL, terms.lf_h_bar, terms.lg_h_bar,
+                terms.push_h_bar, extra["certified_margin"], extra["s"], extra["h_hat"], dk,
+                m.action_scale, extra["in_domain"], lay.agent_a, lay.agent_b, lay.has_b, m.dt)
         else:
             stage = "brake"
             applied = braking_action(x_hat)

@@ -107,6 +107,16 @@ class QPStructure:
         return (self.n_agents if self.clf else 0) + self.layout.n_barriers + self.n_cut_rows
 
     @cached_property
+    def n_values(self) -> int:
+        """Non-zeros of ``G`` (the length of :attr:`pattern`)."""
+        return len(self.pattern[0])
+
+    @cached_property
+    def cost_cache(self) -> dict:
+        """``id(weights) -> (weights, p_diag, q, lb, ub)`` (:func:`cost_and_bounds`)."""
+        return {}
+
+    @cached_property
     def pattern(self) -> tuple[np.ndarray, np.ndarray]:
         """Row and column of every non-zero of ``G``, in the order :func:`row_values` fills."""
         n, lay = self.n_agents, self.layout
@@ -179,6 +189,12 @@ class QPProblem:
         """``1 + max |h|``: the scale the residual tolerance is relative to."""
         return 1.0 + float(np.abs(self.h).max(initial=0.0))
 
+    def check(self, z: np.ndarray) -> tuple[bool, float, float]:
+        """``(finite, residual, h_scale)`` of an answer ``z`` in one compiled pass (the residual
+        inf where ``z`` is not finite)."""
+        rows, cols = self.structure.pattern
+        return _check(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
+
 
 @dataclass(frozen=True)
 class Rows:
@@ -215,25 +231,37 @@ class Weights:
 def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
              weights: Weights) -> QPProblem:
     """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2).
-    ``weights.nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper."""
+    ``weights.nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper.
+
+    Pure: every array of the result is new except ``p_diag`` and ``ub`` (read-only, shared by the
+    steps of one structure and weights). The parts that change with the step (the proposal's
+    linear cost, the recovery bounds, the rows) are written by one compiled kernel."""
     s, w = structure, weights
-    p_diag, q, lb, ub = _cost_and_bounds(s, w)
-    q = q.copy()
-    q[:s.n_actions] = -w.action * proposal.reshape(-1)
-    if s.slack_gain and w.recovery_gain > 0.0 and np.any(rows.h_bar_hat > 0.0):
-        lb = lb.copy()  # outside {h_bar <= 0} the row must pull h_bar back at a least rate
-        outside = rows.h_bar_hat > 0.0
-        lb[s.cbf_slice] = np.where(outside, w.recovery_gain, lb[s.cbf_slice])
-    g_values, h = _row_values(rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs,
-                              rows.h_bar_hat, tau_max, s.layout.has_b, s.clf, s.slack_gain,
-                              w.cbf_gain, s.elastic)
+    p_diag, q_base, lb_base, ub = cost_and_bounds(s, w)
+    q, lb = np.empty(s.n_vars), np.empty(s.n_vars)
+    values, h = np.empty(s.n_values), np.empty(s.n_rows)
+    _fill(q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
+          float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0, s.cbf_slice.start,
+          rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
+          tau_max, s.layout.has_b, s.clf, s.slack_gain, float(w.cbf_gain), s.elastic,
+          q, lb, values, h)
     if s.n_cut_rows:
         if rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts:
             raise ValueError(f"QPStructure.clf_cuts={s.clf_cuts}: the rows carry no sampled CLF "
                              "row with as many tangent points (shields.clf)")
-        cut_values, cut_h = _cut_values(rows.clf_curvature, rows.clf_points)
-        g_values, h = np.concatenate([g_values, cut_values]), np.concatenate([h, cut_h])
-    return QPProblem(p_diag=p_diag, q=q, g_values=g_values, h=h, lb=lb, ub=ub, structure=s)
+        _cut_values(rows.clf_curvature, rows.clf_points, values, h)
+    return QPProblem(p_diag=p_diag, q=q, g_values=values, h=h, lb=lb, ub=ub, structure=s)
+
+
+def cost_and_bounds(s: QPStructure, w: Weights):
+    """``(p_diag, q, lb, ub)`` of :func:`_cost_and_bounds`, looked up on the structure by the
+    identity of ``w`` (hashing the two dataclasses costs microseconds per step)."""
+    entry = s.cost_cache.get(id(w))
+    if entry is None or entry[0] is not w:
+        if len(s.cost_cache) >= 8:  # a structure outlives few Weights: bound the cache
+            s.cost_cache.clear()
+        entry = s.cost_cache[id(w)] = (w, *_cost_and_bounds(s, w))  # holds w: its id stays
+    return entry[1:]
 
 
 @lru_cache(maxsize=32)
@@ -263,18 +291,22 @@ def _cost_and_bounds(s: QPStructure, w: Weights):
 
 
 @njit(cache=True)
-def _row_values(clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf,
-                slack_gain, cbf_gain, elastic):
-    """Non-zeros of G in ``QPStructure.pattern`` order, and h."""
+def _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg, clf_rhs,
+          v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf, slack_gain, cbf_gain, elastic,
+          q, lb, values, h):
+    """The step's part of the QP, into ``q``, ``lb``, ``values`` (non-zeros of G in
+    ``QPStructure.pattern`` order, the cut rows' after) and ``h``: the linear cost
+    ``-w_a a_prop`` of the actions, ``delta_k >= recovery_gain`` where ``h_bar_hat > 0``, the
+    CLF rows (eq. C2) and the CBF rows (eq. C3/C4) of the module docstring."""
+    q[:] = q_base
+    lb[:] = lb_base
+    for i in range(proposal.shape[0]):
+        q[i] = -action_weight * proposal[i]
     n, k = clf_lg.shape[0], cbf_lg.shape[0]
-    n_pairs = 0
-    for m in range(k):
-        n_pairs += has_b[m]
-    n_rows = (n if clf else 0) + k  # the cut rows of a sampled CLF row are added after
-    size = ((3 * n if clf else 0) + 2 * k + 2 * n_pairs + (k if slack_gain else 0)
-            + (n_rows if elastic else 0))
-    values = np.empty(size)
-    h = np.empty((n if clf else 0) + k)
+    if recovery_gain > 0.0:  # only with slack gains (assemble)
+        for m in range(k):
+            if h_bar_hat[m] > 0.0:
+                lb[cbf_start + m] = recovery_gain
     at = 0
     if clf:
         for col in range(2):
@@ -295,32 +327,29 @@ def _row_values(clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has
     if slack_gain:
         values[at:at + k] = h_bar_hat
         at += k
-        h[offset:] = cbf_rhs
+        h[offset:offset + k] = cbf_rhs
     else:
-        h[offset:] = cbf_rhs - cbf_gain * h_bar_hat
+        h[offset:offset + k] = cbf_rhs - cbf_gain * h_bar_hat
     if elastic:  # G z - e <= h
-        values[at:at + n_rows] = -1.0
-    return values, h
+        values[at:at + offset + k] = -1.0
 
 
 @njit(cache=True)
-def _cut_values(curvature, points):
-    """Non-zeros and right-hand sides of the sampled CLF row's epigraph (``shields.clf``): ``+1``
-    on ``t_c`` in the CLF row, and per tangent point ``p`` the cut ``q p a_c - t_c <= q p^2 / 2``
-    of ``t_c >= q a_c^2 / 2``."""
+def _cut_values(curvature, points, values, h):
+    """Non-zeros and right-hand sides of the sampled CLF row's epigraph (``shields.clf``), the
+    last ones of ``values`` and ``h``: ``+1`` on ``t_c`` in the CLF row, and per tangent point
+    ``p`` the cut ``q p a_c - t_c <= q p^2 / 2`` of ``t_c >= q a_c^2 / 2``."""
     n, cuts = curvature.shape[0], points.shape[2]
-    values = np.empty(2 * n + 4 * n * cuts)
-    h = np.empty(2 * n * cuts)
-    values[:2 * n] = 1.0
+    base, top = values.shape[0] - (2 * n + 4 * n * cuts), h.shape[0] - 2 * n * cuts
+    values[base:base + 2 * n] = 1.0
     for i in range(n):
         for c in range(2):
             for j in range(cuts):
                 at = (2 * i + c) * cuts + j
                 p = points[i, c, j]
-                values[2 * n + at] = curvature[i, c] * p
-                h[at] = 0.5 * curvature[i, c] * p * p
-    values[2 * n + 2 * n * cuts:] = -1.0
-    return values, h
+                values[base + 2 * n + at] = curvature[i, c] * p
+                h[top + at] = 0.5 * curvature[i, c] * p * p
+    values[base + 2 * n + 2 * n * cuts:] = -1.0
 
 
 def unpack(z: np.ndarray, structure: QPStructure
@@ -347,3 +376,14 @@ def _residual(rows, cols, values, h, lb, ub, z) -> float:
     for i in range(z.shape[0]):
         worst = max(worst, lb[i] - z[i], z[i] - ub[i])
     return worst
+
+
+@njit(cache=True)
+def _check(rows, cols, values, h, lb, ub, z):
+    scale = 0.0
+    for r in range(h.shape[0]):
+        scale = max(scale, abs(h[r]))
+    for i in range(z.shape[0]):
+        if not np.isfinite(z[i]):
+            return False, np.inf, 1.0 + scale
+    return True, _residual(rows, cols, values, h, lb, ub, z), 1.0 + scale

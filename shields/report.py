@@ -6,10 +6,12 @@ break replay by seed) unless ``ShieldConfig.timings_in_info``; they are always i
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from marine_env.safety import BarrierLayout
 
@@ -73,26 +75,20 @@ class StepReport:
 
     def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False
                     ) -> dict[str, dict]:
-        """``info[agent]["shield"]`` dicts and flat keys, per agent. Every per-barrier array is
-        gathered once in agent order (:func:`agent_order`) and each agent takes its slice; the
-        flat maxima are per-agent reductions (an agent without barriers gets NaN)."""
-        names = layout.names
-        flat, start = agent_order(layout)
-        counts = np.diff(start)
-        intervention = np.linalg.norm(self.applied - self.proposed, axis=1).tolist()
-        certified = self.certified_agents(layout).tolist()
-        fallback = self.fallback_agents(layout).tolist()
-        order = flat.tolist()
-        own_names = [names[k] for k in order]
-        delta, h_hat, h_bar_hat = (self.delta_cbf[flat], self.h_hat[flat],
-                                   self.h_bar_hat[flat])
-        maxima = [_segment_max(values, start, counts).tolist()
-                  for values in (delta, h_hat, h_bar_hat)]
-        delta, h_hat, h_bar_hat = delta.tolist(), h_hat.tolist(), h_bar_hat.tolist()
-        ok = self.certified_barrier[flat].tolist()
-        relaxed_flat = self.relaxed_cbf[flat]
-        any_relaxed = bool(np.any(relaxed_flat > 0.0))
-        relaxed = relaxed_flat.tolist()
+        """``info[agent]["shield"]`` dicts and flat keys, per agent. One compiled pass
+        (:func:`_gather`) takes every per-barrier array in agent order (:func:`agent_order`) and
+        every per-agent reduction (an agent without barriers gets NaN maxima); the dicts are
+        then built from Python lists, the names per agent cached with the layout."""
+        view = _view(layout)
+        own_names = view.names
+        brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
+        per_barrier, per_agent = _gather(
+            self.delta_cbf, self.h_hat, self.h_bar_hat, self.relaxed_cbf,
+            self.certified_barrier, self.applied, self.proposed, view.flat, view.start)
+        delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
+        intervention, delta_max, h_hat_max, h_bar_hat_max, certified, own_relaxed_rows = \
+            per_agent.tolist()
+        any_relaxed = max(own_relaxed_rows, default=0.0) > 0.0
         clf_relaxed = (self.elastic[:self.n_clf_rows].tolist() if self.n_clf_rows
                        else [0.0] * len(agents))
         proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
@@ -100,44 +96,111 @@ class StepReport:
                     else self.reversal.tolist())
         d1, v, v_hat = self.delta_clf.tolist(), self.v.tolist(), self.v_hat.tolist()
         status, message, stage = self.status, self.message, self.fallback
-        bounds = start.tolist()
+        ok = self.certified_barrier[view.flat] if not all(certified) else None
+        bounds = view.bounds
         out = {}
         for i, agent in enumerate(agents):
             lo, hi = bounds[i], bounds[i + 1]
-            own = own_names[lo:hi]
+            own = own_names[i]
             own_relaxed = ({n: r for n, r in zip(own, relaxed[lo:hi]) if r > 0.0}
                            if any_relaxed else {})
             if clf_relaxed[i] > 0.0:
                 own_relaxed["clf"] = clf_relaxed[i]
+            good, back = certified[i] > 0.0, reversal[i]
+            fell = brake_all or own_relaxed_rows[i] > 0.0
+            own_delta = {"clf": d1[i]}
+            own_delta.update(zip(own, delta[lo:hi]))
             shield = {
                 "proposed": proposed[i], "applied": applied[i], "intervention": intervention[i],
-                "delta": {"clf": d1[i], **dict(zip(own, delta[lo:hi]))},
+                "delta": own_delta,
                 "h_hat": dict(zip(own, h_hat[lo:hi])),
                 "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
                 "V": v[i], "V_hat": v_hat[i], "status": status, "message": message,
-                "fallback": fallback[i], "fallback_stage": stage,
-                "relaxed": own_relaxed, "certified": certified[i], "reversal": reversal[i],
-                "uncertified": ([] if certified[i] else
-                                [n for n, good in zip(own, ok[lo:hi]) if not good]),
+                "fallback": fell, "fallback_stage": stage,
+                "relaxed": own_relaxed, "certified": good, "reversal": back,
+                "uncertified": ([] if good else
+                                [n for n, g in zip(own, ok[lo:hi].tolist()) if not g]),
             }
             out[agent] = {
                 "shield": shield,
                 "shield_intervention": intervention[i],
                 "shield_delta_clf": d1[i],
-                "shield_delta_cbf_max": maxima[0][i],
-                "shield_h_hat_max": maxima[1][i],
-                "shield_h_bar_hat_max": maxima[2][i],
+                "shield_delta_cbf_max": delta_max[i],
+                "shield_h_hat_max": h_hat_max[i],
+                "shield_h_bar_hat_max": h_bar_hat_max[i],
                 "shield_V_hat": v_hat[i],
-                "shield_fallback": float(fallback[i]),
+                "shield_fallback": float(fell),
                 "shield_relaxed_max": max(own_relaxed.values(), default=0.0),
-                "shield_certified": float(certified[i]),
-                "shield_reversal": float(reversal[i]),
+                "shield_certified": float(good),
+                "shield_reversal": float(back),
             }
             if timings:
                 shield["solve_time"] = self.solve_time
                 shield["solver_time"] = self.solver_time
                 out[agent]["shield_solve_time"] = self.solve_time
         return out
+
+    def with_reversal(self, reversal: np.ndarray) -> StepReport:
+        """This report with ``reversal`` set (a shallow copy: ``dataclasses.replace`` re-runs
+        the initializer over every field, microseconds per step)."""
+        out = copy.copy(self)
+        object.__setattr__(out, "reversal", reversal)
+        return out
+
+
+@dataclass(frozen=True)
+class _LayoutView:
+    """What :meth:`StepReport.agent_infos` needs of a layout, built once per layout."""
+
+    flat: np.ndarray  # each agent's barriers, agent after agent (agent_order)
+    start: np.ndarray  # (N+1,) where each agent's run starts
+    bounds: list  # start as a list
+    names: tuple  # per agent: the names of its barriers
+
+
+@lru_cache(maxsize=4)
+def _view(layout: BarrierLayout) -> _LayoutView:
+    flat, start = agent_order(layout)
+    names = [layout.names[k] for k in flat.tolist()]
+    bounds = start.tolist()
+    own = tuple(tuple(names[bounds[i]:bounds[i + 1]]) for i in range(layout.n_agents))
+    return _LayoutView(flat, start, bounds, own)
+
+
+@njit(cache=True)
+def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat, start):
+    """Per barrier in agent order: ``delta, h_hat, h_bar_hat, relaxed`` (4, len(flat)); per
+    agent (6, N): the intervention ``|applied - proposed|``, the largest ``delta``, ``h_hat``
+    and ``h_bar_hat`` of its barriers (NaN if it has none or one is NaN, as
+    ``np.maximum``), 1.0 where all its barriers are certified, 1.0 where one of its CBF rows
+    was relaxed."""
+    total, n = flat.shape[0], start.shape[0] - 1
+    per_barrier = np.empty((4, total))
+    for j in range(total):
+        k = flat[j]
+        per_barrier[0, j], per_barrier[1, j] = delta[k], h_hat[k]
+        per_barrier[2, j], per_barrier[3, j] = h_bar_hat[k], relaxed[k]
+    per_agent = np.empty((6, n))
+    for i in range(n):
+        d0, d1 = applied[i, 0] - proposed[i, 0], applied[i, 1] - proposed[i, 1]
+        per_agent[0, i] = np.sqrt(d0 * d0 + d1 * d1)
+        good, fell = 1.0, 0.0
+        for q in range(3):
+            top = np.nan if start[i + 1] == start[i] else -np.inf
+            for j in range(start[i], start[i + 1]):
+                value = per_barrier[q, j]
+                if np.isnan(value):
+                    top = np.nan
+                    break
+                top = max(top, value)
+            per_agent[1 + q, i] = top
+        for j in range(start[i], start[i + 1]):
+            if not certified[flat[j]]:
+                good = 0.0
+            if per_barrier[3, j] > 0.0:
+                fell = 1.0
+        per_agent[4, i], per_agent[5, i] = good, fell
+    return per_barrier, per_agent
 
 
 def agent_order(layout: BarrierLayout) -> tuple[np.ndarray, np.ndarray]:
@@ -156,15 +219,6 @@ def _agent_order(layout: BarrierLayout) -> tuple[np.ndarray, np.ndarray]:
     start = np.zeros(layout.n_agents + 1, dtype=np.int64)
     np.cumsum(np.bincount(owner, minlength=layout.n_agents), out=start[1:])
     return index[order], start
-
-
-def _segment_max(values: np.ndarray, start: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Largest value of each agent's run (NaN where an agent has none)."""
-    out = np.full(len(counts), np.nan)
-    some = counts > 0
-    if len(values):
-        out[some] = np.maximum.reduceat(values, start[:-1][some])
-    return out
 
 
 def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:

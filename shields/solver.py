@@ -10,6 +10,11 @@ import qpsolvers
 from numba import njit
 
 from shields.qp import QPProblem
+from shields.sessions import PIQP_SETTINGS, DaqpSession, PiqpSession, daqp_direct
+
+__all__ = ["SPARSE_ABOVE", "SOLVER_SETTINGS", "DAQP_MAX_VARS", "SolveResult", "PiqpSession",
+           "DaqpSession", "daqp_direct", "resolve_solver", "solve", "batch_direct",
+           "elastic_known"]
 
 #: Above this many variables the QP is passed to the solver as sparse matrices.
 SPARSE_ABOVE = 120
@@ -17,8 +22,7 @@ SPARSE_ABOVE = 120
 SPARSE_ONLY = {"clarabel", "osqp", "scs", "highs"}
 #: Tight tolerances for the solvers that take them (defaults are too loose for a safety filter).
 SOLVER_SETTINGS = {
-    "piqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "eps_duality_gap_abs": 1e-9,
-             "eps_duality_gap_rel": 1e-9, "compute_timings": True},
+    "piqp": PIQP_SETTINGS,
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True},
     "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
 }
@@ -41,43 +45,6 @@ class SolveResult:
     @property
     def ok(self) -> bool:
         return self.status == "solved"
-
-
-class PiqpSession:
-    """piqp through its own API, sparse, set up once per QP structure and then only updated
-    (the sparsity pattern of the assembled QP never changes): about a third of qpsolvers' cost
-    on small problems."""
-
-    def __init__(self) -> None:
-        self._solver = None
-        self._structure = None
-
-    def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
-        import piqp
-        import scipy.sparse as sp
-
-        if self._solver is None or self._structure is not problem.structure:
-            self._p = sp.diags(problem.p_diag, format="csc")
-            self._g = problem.g_sparse()
-            self._perm = problem.structure.csc_order[2]
-            self._solver = piqp.SparseSolver()
-            for key, value in SOLVER_SETTINGS["piqp"].items():
-                setattr(self._solver.settings, key, value)
-            self._solver.setup(self._p, problem.q, G=self._g, h_u=problem.h, x_l=problem.lb,
-                               x_u=problem.ub)
-            self._structure = problem.structure
-        else:  # same pattern: refill the matrices' values in place
-            self._p.data[:] = problem.p_diag
-            self._g.data[:] = problem.g_values[self._perm]
-            self._solver.update(P=self._p, c=problem.q, G=self._g, h_u=problem.h,
-                                x_l=problem.lb, x_u=problem.ub)
-        status = self._solver.solve()
-        result = self._solver.result
-        found = status == piqp.PIQP_SOLVED
-        return (result.x.copy() if found else None), float(result.info.run_time)
-
-    def reset(self) -> None:
-        self._solver = None
 
 
 #: ``solver="auto"`` takes daqp (dense, dual active set) up to this many QP variables and piqp
@@ -103,23 +70,6 @@ def resolve_solver(name: str, n_vars: int, cuts: bool = False, blocks: bool = Fa
     return "daqp" if small and "daqp" in qpsolvers.available_solvers else "piqp"
 
 
-def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:
-    """daqp through its own API on the dense QP: the variable bounds as its simple bounds, the
-    rows below them."""
-    import daqp
-
-    n = problem.structure.n_vars
-    g = problem.g_dense()
-    upper = np.concatenate([problem.ub, problem.h])
-    lower = np.concatenate([problem.lb, np.full(len(problem.h), -np.inf)])
-    upper, lower = np.minimum(upper, 1e30), np.maximum(lower, -1e30)  # daqp: finite bounds
-    x, _, exitflag, info = daqp.solve(np.diag(problem.p_diag), problem.q, g, upper, lower,
-                                      np.zeros(n + len(problem.h), dtype=np.int32))
-    found = exitflag == 1
-    return (np.asarray(x, dtype=float).copy() if found else None), float(
-        info.get("solve_time", np.nan) if isinstance(info, dict) else np.nan)
-
-
 def batch_direct(problem: QPProblem, known=None):
     """``shields.batch_qp`` on every block (``known``: as ``solve_blocks``): (z or None unless
     every block has an accepted answer, its run time, a summary for messages, the
@@ -131,29 +81,35 @@ def batch_direct(problem: QPProblem, known=None):
 
 
 def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
-          session: PiqpSession | None = None, plain: SolveResult | None = None) -> SolveResult:
+          session: PiqpSession | DaqpSession | None = None, plain: SolveResult | None = None
+          ) -> SolveResult:
     """Solve ``problem``; never raises for numerical trouble, reports it in ``status``.
 
-    ``solver="piqp"`` with a ``session`` calls piqp's own API, ``"daqp"`` daqp's own,
+    ``solver="piqp"`` with a :class:`PiqpSession` calls piqp's own API, ``"daqp"`` daqp's own
+    (warm-started through a :class:`DaqpSession`, from scratch without one,
+    ``shields.sessions``),
     ``"batch"`` the compiled block solver (``shields.batch_qp``: blocks that neither solve nor
     prove infeasible send the whole QP to piqp; an earlier batch answer ``plain`` lends the
     blocks it already answers, :func:`elastic_known`); every other name (or piqp without a
     session) goes through qpsolvers."""
     start = time.perf_counter()
-    if not _all_finite(problem.p_diag, problem.q, problem.g_values, problem.h):
+    if not _finite4(problem.p_diag, problem.q, problem.g_values, problem.h):
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
     if solver == "batch":
         return _batch(problem, residual_tol, start, plain)
     if solver == "daqp":
         try:
-            x, solver_time = daqp_direct(problem)
+            x, solver_time = (session(problem) if isinstance(session, DaqpSession)
+                              else daqp_direct(problem))
         except Exception as err:  # noqa: BLE001
+            if isinstance(session, DaqpSession):
+                session.reset()
             return SolveResult("solver_error", None, np.inf, time.perf_counter() - start,
                                np.nan, f"{type(err).__name__}: {err}")
         return _checked(problem, x, solver_time, start, residual_tol)
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
-    if solver == "piqp" and session is not None:
+    if solver == "piqp" and isinstance(session, PiqpSession):
         try:
             x, solver_time = session(problem)
         except Exception as err:  # noqa: BLE001
@@ -241,19 +197,16 @@ def elastic_known(plain: SolveResult | None, structure, problem: QPProblem | Non
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float
              ) -> SolveResult:
     """Accept a solver's answer only if it is finite and meets every row and bound."""
-    if x is None or not _all_finite(x):
+    finite, residual, scale = (False, np.inf, 1.0) if x is None else problem.check(
+        np.asarray(x, dtype=float))
+    if not finite:
         return SolveResult("infeasible", None, np.inf, time.perf_counter() - start, solver_time,
                            "no solution found")
-    residual, scale = problem.residual(x), problem.h_scale
     if residual > residual_tol * scale:
         return SolveResult("residual", None, residual, time.perf_counter() - start, solver_time,
                            f"constraint residual {residual:.3g} above {residual_tol * scale:.3g}")
     return SolveResult("solved", np.asarray(x, dtype=float), residual,
                        time.perf_counter() - start, solver_time)
-
-
-def _all_finite(*arrays: np.ndarray) -> bool:
-    return all(_finite(array) for array in arrays)
 
 
 @njit(cache=True)
@@ -262,3 +215,9 @@ def _finite(array) -> bool:
         if not np.isfinite(value):
             return False
     return True
+
+
+@njit(cache=True)
+def _finite4(a, b, c, d) -> bool:
+    """Every entry of the four arrays finite (one dispatch)."""
+    return _finite(a) and _finite(b) and _finite(c) and _finite(d)

@@ -8,7 +8,6 @@ guarantee behind ``certified`` is stated in ``shields.certificate``.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
@@ -18,6 +17,8 @@ from shields.filter import FilterModel, SafetyFilter
 from shields.metrics import reversal_flags
 from shields.report import StepReport
 
+#: dtypes :meth:`Shield.step_joint` takes at once (as the env's own fast check).
+FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 #: What the wrapped env must expose (``marine_env.MarineVehiclesEnv``).
 MODEL_ATTRIBUTES = ("scenario", "vessel", "gamma", "eps", "dt", "layout", "action_scale",
                     "x_hat", "validate_actions")
@@ -77,10 +78,29 @@ class Shield(BaseParallelWrapper):
 
     def step(self, actions: dict):
         proposal, _ = self._base.validate_actions(actions)  # clear errors, env untouched
+        return self._step(proposal)
+
+    def step_joint(self, joint: np.ndarray):
+        """:meth:`step` for the joint action as one ``(N, 2)`` array in agent order (what a
+        vectorized trainer holds, ``agents.vec_env``), without a dict and its per-agent
+        checks: a finite float array of that shape is clipped into the box at once; one with
+        NaN or inf goes through :meth:`step` for its error naming the agent."""
+        agents = self._base.agents
+        if type(joint) is not np.ndarray or joint.shape != (len(agents), 2) or not agents:
+            if agents:
+                raise ValueError(f"step_joint: a joint action of "
+                                 f"{getattr(joint, 'shape', type(joint).__name__)}; expected "
+                                 f"a numpy array of shape ({len(agents)}, 2)")
+            return self.step({})  # not running: the env's error
+        if joint.dtype not in FAST_DTYPES or not np.isfinite(joint).all():
+            return self.step(dict(zip(agents, joint)))  # the env's checks and errors
+        return self._step(np.minimum(np.maximum(joint.astype(np.float64), -1.0), 1.0))
+
+    def _step(self, proposal: np.ndarray):
         agents = list(self._base.agents)
         applied, report = self.filter(proposal)
         if self._previous_applied is not None:  # chatter, per agent-step
-            report = replace(report, reversal=reversal_flags(self._previous_applied, applied))
+            report = report.with_reversal(reversal_flags(self._previous_applied, applied))
             self.last_report = report
         self._previous_applied = applied
         observations, rewards, terminations, truncations, infos = self.env.step(

@@ -6,7 +6,6 @@ break replay by seed) unless ``ShieldConfig.timings_in_info``; they are always i
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -14,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from marine_env.safety import BarrierLayout
+from shields.metrics import REVERSAL_JUMP
 
 #: Flat scalar keys added to ``info[agent]``.
 FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
@@ -140,11 +140,15 @@ class StepReport:
                 out[agent]["shield_solve_time"] = self.solve_time
         return out
 
-    def with_reversal(self, reversal: np.ndarray) -> StepReport:
-        """This report with ``reversal`` set (a shallow copy: ``dataclasses.replace`` re-runs
-        the initializer over every field, microseconds per step)."""
-        out = copy.copy(self)
-        object.__setattr__(out, "reversal", reversal)
+    def with_reversal(self, previous: np.ndarray) -> StepReport:
+        """This report with ``reversal`` set from the ``previous`` step's applied action
+        (``shields.metrics.reversal_flags``, compiled); a shallow copy (``dataclasses.replace``
+        re-runs the initializer over every field, microseconds per step)."""
+        out = object.__new__(StepReport)
+        out.__dict__.update(self.__dict__)
+        object.__setattr__(out, "reversal", _reversal(
+            np.asarray(previous, dtype=np.float64), np.asarray(self.applied, dtype=np.float64),
+            REVERSAL_JUMP))
         return out
 
 
@@ -228,3 +232,17 @@ def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:
     count = np.bincount(layout.agent_a, weights=flags, minlength=n)
     pairs = layout.has_b
     return count + np.bincount(layout.agent_b[pairs], weights=flags[pairs], minlength=n)
+
+
+@njit(cache=True)
+def _reversal(previous, applied, jump):
+    """``shields.metrics.reversal_flags``: an agent reverses when a channel changes sign
+    (``previous * applied < 0``) by more than ``jump``."""
+    if previous.shape != applied.shape:
+        raise ValueError("reversal: the previous and the applied action differ in shape")
+    out = np.zeros(applied.shape[0], dtype=np.bool_)
+    for i in range(applied.shape[0]):
+        for c in range(applied.shape[1]):
+            if previous[i, c] * applied[i, c] < 0.0 and abs(applied[i, c] - previous[i, c]) > jump:
+                out[i] = True
+    return out

@@ -137,7 +137,7 @@ class SolverSessions:
         self.piqp, self.daqp = PiqpSession(), DaqpSession()
 
     def get(self, solver: str):
-        return {"piqp": self.piqp, "daqp": self.daqp}.get(solver)
+        return self.daqp if solver == "daqp" else self.piqp if solver == "piqp" else None
 
     def reset(self) -> None:
         self.piqp.reset()

@@ -14,7 +14,6 @@ from pettingzoo.utils import BaseParallelWrapper
 
 from shields.config import ShieldConfig
 from shields.filter import FilterModel, SafetyFilter
-from shields.metrics import reversal_flags
 from shields.report import StepReport
 
 #: dtypes :meth:`Shield.step_joint` takes at once (as the env's own fast check).
@@ -100,7 +99,7 @@ class Shield(BaseParallelWrapper):
         agents = list(self._base.agents)
         applied, report = self.filter(proposal)
         if self._previous_applied is not None:  # chatter, per agent-step
-            report = report.with_reversal(reversal_flags(self._previous_applied, applied))
+            report = report.with_reversal(self._previous_applied)
             self.last_report = report
         self._previous_applied = applied
         observations, rewards, terminations, truncations, infos = self.env.step(

@@ -73,7 +73,7 @@ def test_assembly_equals_the_dense_qp_of_the_docstring(clf, slack_gain, elastic)
     rng = np.random.default_rng(7)
     tau_max = np.array([20.0, 3.0])
     weights = Weights(1.5, 100.0, 2.0, 0.1, 3.0, recovery_gain=0.7)
-    for trial in range(30):
+    for _ in range(30):
         n = int(rng.integers(1, 6))
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < 0.7]
         structure = QPStructure(BarrierLayout(n, pair_list=tuple(pairs)), clf, slack_gain,
@@ -250,7 +250,7 @@ def reference_infos(report: StepReport, agents, layout: BarrierLayout) -> dict:
 
 def test_info_equals_the_per_agent_reference_on_random_reports():
     rng = np.random.default_rng(2)
-    for trial in range(300):
+    for _ in range(300):
         n = int(rng.integers(1, 7))
         pairs = tuple((i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < 0.6)
         layout = BarrierLayout(n, pair_list=pairs if rng.random() < 0.5 else None)

@@ -3,9 +3,11 @@ policy over the agents), with a decision interval and a residual-on-nominal opti
 
 * **Decision interval** ``k``: one VecEnv step holds the policy's decision for ``k`` env steps.
   The env passed in may be ``Shield(env)``: the shield then still filters every env step
-  (``dt``), only the policy decides every ``k dt``. The per-step infos are folded into one per
-  decision (:func:`fold_infos`): worst barrier, any violation, counts of violating and fallback
-  agent-steps, mean intervention, the env's own reward summed.
+  (``dt``), only the policy decides every ``k dt`` (through ``Shield.step_joint``: one
+  check of the joint action, and only the flat ``shield_*`` info keys on the steps before the
+  decision's last, whose info is made whole). The per-step infos are folded into one per
+  decision (:func:`fold_infos`): worst barrier, any violation, counts of violating and
+  fallback agent-steps, mean intervention, the env's own reward summed.
 * **Residual**: the proposal is ``clip(nominal + scale * a, -1, 1)``, the nominal
   (:class:`agents.NominalPolicy`) recomputed at every env step from the current observation,
   the residual ``a`` held over the interval.
@@ -190,8 +192,9 @@ def vec_env_class():
             joint_step = self._joint_step
             for _ in range(self.decision_interval):
                 proposal = combine(actions, self._raw, self.residual_scale, self.nominal)
-                if joint_step:  # Shield.step_joint: the array as it is, checked at once
-                    observations, rewards, terms, truncs, infos = self.env.step_joint(proposal)
+                if joint_step:  # Shield.step_joint: the array checked at once, flat info keys
+                    observations, rewards, terms, truncs, infos = self.env.step_joint(
+                        proposal, flat_info=True)
                 else:
                     joint = {a: proposal[i] for i, a in enumerate(self.agents)}
                     observations, rewards, terms, truncs, infos = self.env.step(joint)
@@ -206,6 +209,8 @@ def vec_env_class():
                             "sharing over a fixed set of agents needs them to end together")
                     done = True
                     break
+            if joint_step:  # the decision's last step with its full shield info
+                self.env.complete_infos(infos)
             info_list = fold_infos(steps, reward)
             obs = policy_features(self._raw, self.env, self.features)  # the decision's last
             if done:

@@ -5,6 +5,12 @@ Usage::
 
     python -m scripts.rl_throughput --out results/rl_throughput --sim-steps 100000
 
+Before the timed cases, an untimed warm-up (``--warmup-resets``, 0 to skip) resets a shielded
+env of each shield setting over seeds ``0..resets-1`` and runs one short learn: the numba
+kernels are loaded (compiled on a fresh checkout) and the shield's calibrations are done (one per
+scenario radius bin, ~1.5 s each, cached per process), so that every case is timed in steady
+state whatever its order; the warm-up's seconds are printed and saved.
+
 Writes ``<out>/throughput.json`` and ``<out>/throughput.csv``; prints the table and the
 shielded/unshielded CPU ratio at equal simulated steps.
 """
@@ -18,6 +24,27 @@ from pathlib import Path
 
 from scripts.timing import json_safe, machine, versions
 
+#: simulated agent-steps of the warm-up's short learn
+WARMUP_SIM_STEPS = 2048
+
+
+def warm_up(configs: list, resets: int) -> float:
+    """The untimed warm-up of the module docstring; its wall seconds."""
+    import time
+
+    from agents.sb3 import make_env
+    from agents.training import measure_throughput
+
+    start = time.perf_counter()
+    settings = {repr(sorted(c.shield_options.items())): c for c in configs if c.shield}
+    for config in settings.values():
+        env = make_env(shield=True, shield_options=dict(config.shield_options), **config.env)
+        for seed in range(resets):
+            env.reset(seed=seed)
+    for config in {c.shield: c for c in configs}.values():  # kernels, torch: one short learn
+        measure_throughput(config, WARMUP_SIM_STEPS)
+    return time.perf_counter() - start
+
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -26,19 +53,28 @@ def main(argv=None) -> dict:
     p.add_argument("--intervals", type=int, nargs="+", default=[1, 5])
     p.add_argument("--layouts", nargs="+", default=["1", "2", "2-subproc"],
                    help="envs per rollout: N (in process) or N-subproc (worker processes)")
+    p.add_argument("--warmup-resets", type=int, default=100,
+                   help="resets of the untimed warm-up (module docstring; 0: no warm-up)")
     args = p.parse_args(argv)
+    if args.warmup_resets < 0:
+        p.error(f"--warmup-resets={args.warmup_resets}: expected an integer >= 0")
     from tqdm.auto import tqdm
 
     from agents.training import TrainConfig, measure_throughput
 
-    cases = [(shield, k, layout) for shield in (True, False) for k in args.intervals
-             for layout in args.layouts]
-    rows = []
-    for shield, k, layout in tqdm(cases, desc="throughput"):
-        n, _, sub = layout.partition("-")
-        config = TrainConfig(shield=shield, decision_interval=k, n_envs=int(n),
-                             subproc=sub == "subproc", eval_every=0)
-        rows.append(measure_throughput(config, args.sim_steps))
+    configs = []
+    for shield in (True, False):
+        for k in args.intervals:
+            for layout in args.layouts:
+                n, _, sub = layout.partition("-")
+                configs.append(TrainConfig(shield=shield, decision_interval=k, n_envs=int(n),
+                                           subproc=sub == "subproc", eval_every=0))
+    warm = warm_up(configs, args.warmup_resets) if args.warmup_resets else 0.0
+    print(f"warm-up ({args.warmup_resets} resets per shield setting, one short learn): "
+          f"{warm:.1f} s")
+    rows = [measure_throughput(config, args.sim_steps)
+            for config in tqdm(configs, desc="throughput")]
+    ratios = cpu_ratios(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     table = args.out / "throughput.csv"
     with table.open("w", newline="") as handle:
@@ -46,7 +82,10 @@ def main(argv=None) -> dict:
         writer.writeheader()
         writer.writerows(rows)
     report = args.out / "throughput.json"
-    report.write_text(json.dumps(json_safe({"rows": rows, "machine": machine(),
+    report.write_text(json.dumps(json_safe({"rows": rows, "shielded_over_unshielded_cpu": ratios,
+                                            "warmup_s": warm,
+                                            "warmup_resets": args.warmup_resets,
+                                            "machine": machine(),
                                             "versions": versions("stable_baselines3", "torch")}),
                                  indent=2))
     for row in rows:
@@ -54,8 +93,23 @@ def main(argv=None) -> dict:
         print(f"{row['variant']:<16} k={row['decision_interval']} envs={row['n_envs']}"
               f"{' subproc' if row['subproc'] else ''}: {per_cpu}/CPU-s "
               f"{row['per_wall_s']:8.0f} /wall-s")
+    for case, ratio in ratios.items():
+        print(f"shielded/unshielded CPU at equal simulated steps, {case}: {ratio:.2f}x")
     print(f"wrote:\n  {table}\n  {report}")
     return {"rows": rows, "files": [str(table), str(report)]}
+
+
+def cpu_ratios(rows: list[dict]) -> dict:
+    """Shielded over unshielded CPU time at equal simulated steps (their per-CPU-s rates
+    inverted), per decision interval and layout measured both ways."""
+    rate = {(r["variant"].endswith("_shielded"), r["decision_interval"], r["n_envs"],
+             r["subproc"]): r["per_cpu_s"] for r in rows}
+    out = {}
+    for (shielded, k, n, sub), value in rate.items():
+        other = rate.get((False, k, n, sub))
+        if shielded and value and other:
+            out[f"k={k} envs={n}{' subproc' if sub else ''}"] = other / value
+    return out
 
 
 if __name__ == "__main__":

@@ -73,31 +73,51 @@ class StepReport:
         """Agents all of whose barriers are certified, (N,) bool."""
         return _count_per_agent(~self.certified_barrier, layout) == 0
 
-    def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False
-                    ) -> dict[str, dict]:
-        """``info[agent]["shield"]`` dicts and flat keys, per agent. One compiled pass
+    def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False,
+                    flat_only: bool = False) -> dict[str, dict]:
+        """``info[agent]["shield"]`` dicts and flat keys, per agent (``flat_only``: the flat keys
+        only, for a caller that folds steps, ``agents.vec_env``). One compiled pass
         (:func:`_gather`) takes every per-barrier array in agent order (:func:`agent_order`) and
         every per-agent reduction (an agent without barriers gets NaN maxima); the dicts are
         then built from Python lists, the names per agent cached with the layout."""
         view = _view(layout)
-        own_names = view.names
         brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
         per_barrier, per_agent = _gather(
             self.delta_cbf, self.h_hat, self.h_bar_hat, self.relaxed_cbf,
             self.certified_barrier, self.applied, self.proposed, view.flat, view.start)
-        delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
-        intervention, delta_max, h_hat_max, h_bar_hat_max, certified, own_relaxed_rows = \
+        intervention, delta_max, h_hat_max, h_bar_hat_max, certified, relaxed_max = \
             per_agent.tolist()
-        any_relaxed = max(own_relaxed_rows, default=0.0) > 0.0
         clf_relaxed = (self.elastic[:self.n_clf_rows].tolist() if self.n_clf_rows
                        else [0.0] * len(agents))
-        proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
         reversal = ([False] * len(agents) if self.reversal is None
                     else self.reversal.tolist())
-        d1, v, v_hat = self.delta_clf.tolist(), self.v.tolist(), self.v_hat.tolist()
-        status, message, stage = self.status, self.message, self.fallback
+        d1, v_hat = self.delta_clf.tolist(), self.v_hat.tolist()
+        flat = {}
+        for i, agent in enumerate(agents):
+            fell = brake_all or relaxed_max[i] > 0.0
+            flat[agent] = {
+                "shield_intervention": intervention[i],
+                "shield_delta_clf": d1[i],
+                "shield_delta_cbf_max": delta_max[i],
+                "shield_h_hat_max": h_hat_max[i],
+                "shield_h_bar_hat_max": h_bar_hat_max[i],
+                "shield_V_hat": v_hat[i],
+                "shield_fallback": float(fell),
+                # the largest entry of the agent's "relaxed" (amounts >= 0; 0.0 if none)
+                "shield_relaxed_max": max(relaxed_max[i], clf_relaxed[i]),
+                "shield_certified": float(certified[i] > 0.0),
+                "shield_reversal": float(reversal[i]),
+            }
+            if timings:
+                flat[agent]["shield_solve_time"] = self.solve_time
+        if flat_only:
+            return flat
+        own_names, bounds = view.names, view.bounds
+        delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
+        any_relaxed = max(relaxed_max, default=0.0) > 0.0
+        proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
+        v, status, message, stage = self.v.tolist(), self.status, self.message, self.fallback
         ok = self.certified_barrier[view.flat] if not all(certified) else None
-        bounds = view.bounds
         out = {}
         for i, agent in enumerate(agents):
             lo, hi = bounds[i], bounds[i + 1]
@@ -106,8 +126,7 @@ class StepReport:
                            if any_relaxed else {})
             if clf_relaxed[i] > 0.0:
                 own_relaxed["clf"] = clf_relaxed[i]
-            good, back = certified[i] > 0.0, reversal[i]
-            fell = brake_all or own_relaxed_rows[i] > 0.0
+            good = certified[i] > 0.0
             own_delta = {"clf": d1[i]}
             own_delta.update(zip(own, delta[lo:hi]))
             shield = {
@@ -116,28 +135,15 @@ class StepReport:
                 "h_hat": dict(zip(own, h_hat[lo:hi])),
                 "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
                 "V": v[i], "V_hat": v_hat[i], "status": status, "message": message,
-                "fallback": fell, "fallback_stage": stage,
-                "relaxed": own_relaxed, "certified": good, "reversal": back,
+                "fallback": brake_all or relaxed_max[i] > 0.0, "fallback_stage": stage,
+                "relaxed": own_relaxed, "certified": good, "reversal": reversal[i],
                 "uncertified": ([] if good else
                                 [n for n, g in zip(own, ok[lo:hi].tolist()) if not g]),
-            }
-            out[agent] = {
-                "shield": shield,
-                "shield_intervention": intervention[i],
-                "shield_delta_clf": d1[i],
-                "shield_delta_cbf_max": delta_max[i],
-                "shield_h_hat_max": h_hat_max[i],
-                "shield_h_bar_hat_max": h_bar_hat_max[i],
-                "shield_V_hat": v_hat[i],
-                "shield_fallback": float(fell),
-                "shield_relaxed_max": max(own_relaxed.values(), default=0.0),
-                "shield_certified": float(good),
-                "shield_reversal": float(back),
             }
             if timings:
                 shield["solve_time"] = self.solve_time
                 shield["solver_time"] = self.solver_time
-                out[agent]["shield_solve_time"] = self.solve_time
+            out[agent] = {"shield": shield, **flat[agent]}
         return out
 
     def with_reversal(self, previous: np.ndarray) -> StepReport:
@@ -176,8 +182,8 @@ def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat
     """Per barrier in agent order: ``delta, h_hat, h_bar_hat, relaxed`` (4, len(flat)); per
     agent (6, N): the intervention ``|applied - proposed|``, the largest ``delta``, ``h_hat``
     and ``h_bar_hat`` of its barriers (NaN if it has none or one is NaN, as
-    ``np.maximum``), 1.0 where all its barriers are certified, 1.0 where one of its CBF rows
-    was relaxed."""
+    ``np.maximum``), 1.0 where all its barriers are certified, the largest elastic amount of
+    its CBF rows (0.0 if none)."""
     total, n = flat.shape[0], start.shape[0] - 1
     per_barrier = np.empty((4, total))
     for j in range(total):
@@ -201,8 +207,7 @@ def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat
         for j in range(start[i], start[i + 1]):
             if not certified[flat[j]]:
                 good = 0.0
-            if per_barrier[3, j] > 0.0:
-                fell = 1.0
+            fell = max(fell, per_barrier[3, j])
         per_agent[4, i], per_agent[5, i] = good, fell
     return per_barrier, per_agent
 

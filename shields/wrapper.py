@@ -14,7 +14,7 @@ from pettingzoo.utils import BaseParallelWrapper
 
 from shields.config import ShieldConfig
 from shields.filter import FilterModel, SafetyFilter
-from shields.report import StepReport
+from shields.report import FLAT_KEYS, TIMING_KEYS, StepReport
 
 #: dtypes :meth:`Shield.step_joint` takes at once (as the env's own fast check).
 FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
@@ -26,7 +26,8 @@ MODEL_ATTRIBUTES = ("scenario", "vessel", "gamma", "eps", "dt", "layout", "actio
 class Shield(BaseParallelWrapper):
     """Robust CBF-FxT-CLF QP shield. ``Shield(env, config=None, **options)`` with options as
     :class:`shields.config.ShieldConfig`. ``filter`` and ``rows`` are those of the core
-    (:class:`shields.filter.SafetyFilter`), on ``env.unwrapped.x_hat`` by default."""
+    (:class:`shields.filter.SafetyFilter`), on ``env.unwrapped.x_hat`` by default.
+    ``step_joint`` is ``step`` for a joint action array (``agents.vec_env``)."""
 
     def __init__(self, env, config: ShieldConfig | None = None, **options) -> None:
         super().__init__(env)
@@ -44,6 +45,7 @@ class Shield(BaseParallelWrapper):
         self.core = SafetyFilter(FilterModel.from_env(base), self.config)
         self.last_report: StepReport | None = None
         self._previous_applied: np.ndarray | None = None
+        self._last_agents: list[str] = []
 
     @property
     def structure(self):
@@ -79,11 +81,13 @@ class Shield(BaseParallelWrapper):
         proposal, _ = self._base.validate_actions(actions)  # clear errors, env untouched
         return self._step(proposal)
 
-    def step_joint(self, joint: np.ndarray):
+    def step_joint(self, joint: np.ndarray, flat_info: bool = False):
         """:meth:`step` for the joint action as one ``(N, 2)`` array in agent order (what a
         vectorized trainer holds, ``agents.vec_env``), without a dict and its per-agent
         checks: a finite float array of that shape is clipped into the box at once; one with
-        NaN or inf goes through :meth:`step` for its error naming the agent."""
+        NaN or inf goes through :meth:`step` for its error naming the agent. ``flat_info``: only
+        the flat ``shield_*`` keys in ``info`` (``shields.report.FLAT_KEYS``), for a caller that
+        folds steps and completes the last one with :meth:`complete_infos`."""
         agents = self._base.agents
         if type(joint) is not np.ndarray or joint.shape != (len(agents), 2) or not agents:
             if agents:
@@ -93,20 +97,37 @@ class Shield(BaseParallelWrapper):
             return self.step({})  # not running: the env's error
         if joint.dtype not in FAST_DTYPES or not np.isfinite(joint).all():
             return self.step(dict(zip(agents, joint)))  # the env's checks and errors
-        return self._step(np.minimum(np.maximum(joint.astype(np.float64), -1.0), 1.0))
+        return self._step(np.minimum(np.maximum(joint.astype(np.float64), -1.0), 1.0),
+                          flat_info)
 
-    def _step(self, proposal: np.ndarray):
+    def complete_infos(self, infos: dict) -> None:
+        """Turn the last step's ``infos`` (agent -> info) that :meth:`step_joint` gave with
+        ``flat_info`` into those :meth:`step` gives (``info[agent]["shield"]`` and the flat keys,
+        in its order)."""
+        if self.last_report is None:
+            raise RuntimeError("complete_infos() before a step")
+        timings = self.config.timings_in_info
+        keys = FLAT_KEYS + (TIMING_KEYS if timings else ())
+        for agent, extra in self.last_report.agent_infos(self._last_agents, self.core.layout,
+                                                         timings).items():
+            info = infos[agent]
+            for key in keys:
+                info.pop(key, None)
+            info.update(extra)
+
+    def _step(self, proposal: np.ndarray, flat_info: bool = False):
         agents = list(self._base.agents)
         applied, report = self.filter(proposal)
         if self._previous_applied is not None:  # chatter, per agent-step
             report = report.with_reversal(self._previous_applied)
             self.last_report = report
         self._previous_applied = applied
+        self._last_agents = agents
         observations, rewards, terminations, truncations, infos = self.env.step(
             {a: applied[i] for i, a in enumerate(agents)})
         start = time.perf_counter()
         for agent, extra in report.agent_infos(agents, self.core.layout,
-                                               self.config.timings_in_info).items():
+                                               self.config.timings_in_info, flat_info).items():
             infos[agent].update(extra)
         report.timings["info"] = time.perf_counter() - start
         return observations, rewards, terminations, truncations, infos

@@ -298,6 +298,14 @@ def test_step_joint_equals_step_and_gives_its_errors():
             same_info(a, b)
     with pytest.raises(RuntimeError, match="reset"):
         twins[1].step_joint(np.zeros((4, 2)))  # the episode ended
+    for env in twins:
+        env.reset(seed=5)
+    for _ in range(3):  # flat keys only, then made whole: as step() gives them
+        joint = rng.uniform(-1, 1, (4, 2))
+        infos = twins[1].step_joint(joint, flat_info=True)[-1]
+        assert "shield" not in infos["vessel_0"] and "shield_fallback" in infos["vessel_0"]
+        twins[1].complete_infos(infos)
+        same_info(twins[0].step(dict(zip(twins[0].agents, joint)))[-1], infos)
     env = Shield(marine_env.parallel_env())
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"vessel_2.*NaN"):

@@ -11,8 +11,11 @@ kernels are loaded (compiled on a fresh checkout) and the shield's calibrations 
 scenario radius bin, ~1.5 s each, cached per process), so that every case is timed in steady
 state whatever its order; the warm-up's seconds are printed and saved.
 
-Writes ``<out>/throughput.json`` and ``<out>/throughput.csv``; prints the table and the
-shielded/unshielded CPU ratio at equal simulated steps.
+``--repeats R`` runs every case ``R`` times in alternating order and reports the medians (on a
+shared machine the load moves between cases; a ratio of medians is steadier).
+
+Writes ``<out>/throughput.json`` (the median rows and every run) and ``<out>/throughput.csv``
+(every run); prints the table and the shielded/unshielded CPU ratio at equal simulated steps.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import argparse
 import csv
 import json
 from pathlib import Path
+
+import numpy as np
 
 from scripts.timing import json_safe, machine, versions
 
@@ -55,9 +60,14 @@ def main(argv=None) -> dict:
                    help="envs per rollout: N (in process) or N-subproc (worker processes)")
     p.add_argument("--warmup-resets", type=int, default=100,
                    help="resets of the untimed warm-up (module docstring; 0: no warm-up)")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="run every case this many times, in alternating order (forward, "
+                        "backward, ...), and report the median per case (a shared machine)")
     args = p.parse_args(argv)
     if args.warmup_resets < 0:
         p.error(f"--warmup-resets={args.warmup_resets}: expected an integer >= 0")
+    if args.repeats < 1:
+        p.error(f"--repeats={args.repeats}: expected an integer >= 1")
     from tqdm.auto import tqdm
 
     from agents.training import TrainConfig, measure_throughput
@@ -72,17 +82,23 @@ def main(argv=None) -> dict:
     warm = warm_up(configs, args.warmup_resets) if args.warmup_resets else 0.0
     print(f"warm-up ({args.warmup_resets} resets per shield setting, one short learn): "
           f"{warm:.1f} s")
-    rows = [measure_throughput(config, args.sim_steps)
-            for config in tqdm(configs, desc="throughput")]
+    runs = []  # every timed run, with its repeat
+    order = [(r, i) for r in range(args.repeats)
+             for i in (range(len(configs)) if r % 2 == 0 else reversed(range(len(configs))))]
+    for repeat, i in tqdm(order, desc="throughput"):
+        runs.append({**measure_throughput(configs[i], args.sim_steps), "repeat": repeat,
+                     "case": i})
+    rows = [median_row([run for run in runs if run["case"] == i]) for i in range(len(configs))]
     ratios = cpu_ratios(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     table = args.out / "throughput.csv"
     with table.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(handle, fieldnames=list(runs[0]))
         writer.writeheader()
-        writer.writerows(rows)
+        writer.writerows(runs)
     report = args.out / "throughput.json"
-    report.write_text(json.dumps(json_safe({"rows": rows, "shielded_over_unshielded_cpu": ratios,
+    report.write_text(json.dumps(json_safe({"rows": rows, "runs": runs,
+                                            "shielded_over_unshielded_cpu": ratios,
                                             "warmup_s": warm,
                                             "warmup_resets": args.warmup_resets,
                                             "machine": machine(),
@@ -92,11 +108,27 @@ def main(argv=None) -> dict:
         per_cpu = "       — " if row["per_cpu_s"] is None else f"{row['per_cpu_s']:8.0f} "
         print(f"{row['variant']:<16} k={row['decision_interval']} envs={row['n_envs']}"
               f"{' subproc' if row['subproc'] else ''}: {per_cpu}/CPU-s "
-              f"{row['per_wall_s']:8.0f} /wall-s")
+              f"{row['per_wall_s']:8.0f} /wall-s"
+              + (f"  (runs /CPU-s: {', '.join(f'{v:.0f}' for v in row['per_cpu_s_runs'])})"
+                 if row["repeats"] > 1 and row["per_cpu_s"] is not None else ""))
     for case, ratio in ratios.items():
         print(f"shielded/unshielded CPU at equal simulated steps, {case}: {ratio:.2f}x")
     print(f"wrote:\n  {table}\n  {report}")
     return {"rows": rows, "files": [str(table), str(report)]}
+
+
+CASE_KEYS = ("variant", "decision_interval", "n_envs", "subproc")
+
+
+def median_row(runs: list[dict]) -> dict:
+    """One case's runs as one row: the median rates (the per-run values under ``*_runs``)."""
+    row = {key: runs[0][key] for key in CASE_KEYS}
+    for key in ("per_cpu_s", "per_wall_s", "cpu_s", "wall_s"):
+        values = [run[key] for run in runs]
+        row[key] = None if None in values else float(np.median(values))
+        row[f"{key}_runs"] = values
+    row["sim_agent_steps"], row["repeats"] = runs[0]["sim_agent_steps"], len(runs)
+    return row
 
 
 def cpu_ratios(rows: list[dict]) -> dict:

@@ -47,11 +47,13 @@ class SolveResult:
         return self.status == "solved"
 
 
-#: ``solver="auto"`` takes daqp (dense, dual active set) up to this many QP variables and piqp
-#: (sparse interior point) above: measured by ``scripts.bench_shield`` (daqp wins on the small
-#: joint QPs of a few agents, and loses by orders of magnitude on large ones).
-#: Filter medians at N = 2/4/6/8 agents: daqp 114/136/206/355 us, piqp 149/194/277/352 us.
-DAQP_MAX_VARS = 60
+#: ``solver="auto"`` takes daqp (dense, dual active set, warm-started:
+#: ``shields.sessions.DaqpSession``) up to this many QP variables and piqp (sparse interior
+#: point, ``PiqpSession``) above: measured by ``scripts.bench_solvers`` (filter medians, two
+#: interleaved runs): with the paper's CLF row daqp is faster up to N = 8 (76 variables: 230
+#: against 358 us) and slower from N = 10 (105: 546 against 446 us; a tie in the other run); as
+#: the RL filter it is faster up to N = 10 (95: 361 against 456 us) and even at N = 12 (126).
+DAQP_MAX_VARS = 100
 
 
 def resolve_solver(name: str, n_vars: int, cuts: bool = False, blocks: bool = False

@@ -128,8 +128,8 @@ class SafetyFilter:
         cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
         cbf_rhs, h_bar_hat, certified_margin, s, qp_margin = row_margins(
             terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,
-            cell, self.bounds.tables, self.bounds.bin_width, m.eps, m.dt, c.margin == "full",
-            c.sampled_data)
+            cell, self.bounds.tables, self.bounds.finite_bins, self.bounds.bin_width, m.eps, m.dt,
+            c.margin == "full", c.sampled_data)
         clf = clf_terms(x_hat, spec, m.vessel, m.gamma)
         g1, g2 = c.fxt_exponents
         goal = fixed_time_clf_rows(clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar), g1,

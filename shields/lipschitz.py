@@ -143,6 +143,21 @@ class LipschitzBounds:
         cell = np.full(len(kind), len(self.speed_edges) - 1) if cell is None else cell
         return tuple(self._padded[:, kind, cell, b])
 
+    @cached_property
+    def finite_bins(self) -> np.ndarray:
+        """(2, kinds, cells+1): the first and last radius bin of each kind and speed cell where
+        every constant is finite (the last, inf, bin where none is). The QP's margins clamp the
+        radius bin into this range (``shields.margins``): a barrier estimated just outside the
+        calibrated radii, e.g. a pair below ``0.8 d_s`` plus the widening, keeps the margins of
+        the nearest calibrated bin instead of none."""
+        finite = np.all(np.isfinite(self._padded), axis=0)  # (kinds, cells+1, B+1)
+        last = finite.shape[2] - 1
+        out = np.full((2,) + finite.shape[:2], last, dtype=np.int64)
+        for kind, cell in zip(*np.nonzero(finite.any(axis=2))):
+            bins = np.flatnonzero(finite[kind, cell])
+            out[:, kind, cell] = bins[0], bins[-1]
+        return out
+
     @property
     def tables(self) -> np.ndarray:
         """(3, kinds, cells+1, B+1): l_h_bar, l_row, row_rate by kind, speed cell and bin, inf

@@ -9,8 +9,8 @@ from numba import njit
 
 
 @njit(cache=True)
-def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, bin_width, eps, dt, full,
-                sampled_data):
+def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, finite_bins, bin_width,
+                eps, dt, full, sampled_data):
     """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
     certified margin ``l_row eps + 1/2 M dt``, ``s = h_bar + l_h_bar eps`` and the QP's margin.
 
@@ -18,8 +18,13 @@ def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, bin_widt
     radius bin (``shields.lipschitz``; the last cell and bin inf). ``cell`` is each barrier's
     speed cell over the step (the larger of its agents'), so the sampled-data margin
     ``1/2 M dt`` is local: it bounds the row's rate at the speeds this state can reach.
-    Outside the calibrated domain the constants are inf: nothing is certified there, and the QP
-    keeps the paper's rows. In ``paper`` mode the estimation shift is the local gradient norm of
+    Outside the calibrated domain the constants are inf: nothing is certified there. The QP's
+    margins take the radius bin clamped into ``finite_bins`` (the calibrated bins of the kind
+    and cell, ``LipschitzBounds.finite_bins``): the domain starts at ``0.8 d_s`` for pairs and
+    at ``rho_min`` for the point of interest, and the widening by a step's motion makes the
+    first bins inf, which once gave a pair at contact or a vessel inside its keep-off disc no
+    sampled-data margin at all. Past the last speed cell the QP keeps the paper's rows (margin
+    0). In ``paper`` mode the estimation shift is the local gradient norm of
     ``h_bar`` times eps (the paper's ``l eps`` with ``l`` taken at ``x_hat``).
     """
     k = kind.shape[0]
@@ -33,12 +38,17 @@ def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, bin_widt
         rate = tables[2, kind[m], c, b]
         if eps == 0.0:
             l_h_bar, l_row = 0.0, 0.0
-        sampled = 0.5 * rate * dt
-        certified[m] = l_row * eps + sampled
+        certified[m] = l_row * eps + 0.5 * rate * dt
         s[m] = h_bar[m] + l_h_bar * eps
+        # the QP's constants: the nearest calibrated bin (docstring)
+        b = min(max(b, finite_bins[0, kind[m], c]), finite_bins[1, kind[m], c])
+        l_h_bar, l_row = tables[0, kind[m], c, b], tables[1, kind[m], c, b]
+        if eps == 0.0:
+            l_h_bar, l_row = 0.0, 0.0
+        sampled = 0.5 * tables[2, kind[m], c, b] * dt
         if full:
             shift = l_h_bar * eps
-            mg = certified[m] if sampled_data else l_row * eps
+            mg = l_row * eps + (sampled if sampled_data else 0.0)
         else:
             shift = eps * grad_norm[m]
             mg = sampled if sampled_data else 0.0

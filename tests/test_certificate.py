@@ -47,13 +47,19 @@ def test_certificate_row_is_an_inequality_not_an_equality():
     assert not certify(margin=1.101)
 
 
-def margins(eps=0.1, dt=0.05, full=False, sampled=True, cell=0, radius=3.0, grad_norm=2.0):
-    tables = np.zeros((3, 4, 2, 3))
+def margins(eps=0.1, dt=0.05, full=False, sampled=True, cell=0, radius=3.0, grad_norm=2.0,
+            first_bin=0):
+    tables = np.zeros((3, 4, 2, 4))
     tables[0], tables[1], tables[2] = 5.0, 7.0, 40.0  # l_h_bar, l_row, M
     tables[:, :, -1, :] = np.inf
+    tables[:, :, :, -1] = np.inf
+    tables[:, :, :, :first_bin] = np.inf  # radii below the calibrated domain
+    finite = np.empty((2, 4, 2), dtype=np.int64)
+    finite[0], finite[1] = first_bin, 2
+    finite[:, :, -1] = 3
     return row_margins(np.array([-1.0]), np.array([0.5]), np.array([0.25]),
                        np.array([grad_norm]), np.array([0]), np.array([radius]),
-                       np.array([cell]), tables, 2.0, eps, dt, full, sampled)
+                       np.array([cell]), tables, finite, 2.0, eps, dt, full, sampled)
 
 
 def test_paper_margin_shifts_h_bar_by_the_local_gradient_and_adds_half_m_dt():
@@ -62,6 +68,19 @@ def test_paper_margin_shifts_h_bar_by_the_local_gradient_and_adds_half_m_dt():
     assert margin[0] == pytest.approx(0.5 * 40.0 * 0.05)
     assert rhs[0] == pytest.approx(-0.5 - 0.25 - 1.0)
     assert certified[0] == pytest.approx(7.0 * 0.1 + 1.0) and s[0] == pytest.approx(-0.5)
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_below_the_calibrated_radii_the_qp_keeps_the_nearest_bins_margins(full):
+    """A pair at contact sits in bins the calibration cannot fill (below 0.8 d_s, widened by a
+    step's motion): nothing is certified there, but the QP's margins are those of the first
+    calibrated bin, not 0 (the held step's drift let a pair creep into contact)."""
+    near = margins(full=full, radius=1.0, first_bin=2)  # bin 0: inf in the tables
+    calibrated = margins(full=full, radius=4.0, first_bin=2)  # bin 2
+    assert np.isinf(near[2][0]) and np.isfinite(calibrated[2][0])  # certified margin
+    assert near[4][0] == pytest.approx(calibrated[4][0]) and near[4][0] > 0  # QP margin
+    assert near[1][0] == pytest.approx(calibrated[1][0])  # h_bar_hat
+    assert near[0][0] == pytest.approx(calibrated[0][0])  # rhs
 
 
 def test_full_margin_uses_the_lipschitz_constants():

@@ -19,10 +19,9 @@ from marine_env.rewards import reward_terms
 from marine_env.safety import BarrierLayout, clf_geometry, step_summary
 from marine_env.scenarios import RANDOMIZED, Scenario, make_scenario
 from marine_env.step_info import step_infos
-from marine_env.validation import NonFiniteStateError, action_array, real_number
+from marine_env.validation import NonFiniteStateError, action_array, joint_action, real_number
 from marine_env.vessel import CONTROL_DIM, STATE_DIM, VesselParams, drift, input_matrix
 
-_FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 #: Above this N the true-state pair report is limited to the pairs that can matter within the
 #: step (``marine_env.reach``); at and below it every pair is evaluated (faster there, measured
 #: by ``scripts.bench_env --pair-paths``).
@@ -261,26 +260,7 @@ class MarineVehiclesEnv(ParallelEnv):
         (:meth:`validate_action`); never changes the env.
         """
         self._check_running()
-        if not isinstance(actions, dict):
-            raise ValueError(f"actions must be a dict agent -> array, got {type(actions).__name__}")
-        unknown = set(actions) - set(self.agents)
-        if unknown:
-            raise ValueError(f"unknown agent(s) {sorted(map(str, unknown))}; "
-                             f"expected keys {self.agents}")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"missing action for agent(s) {missing}")
-        values = [actions[a] for a in self.agents]
-        joint = None
-        if all(type(v) is np.ndarray and v.dtype in _FAST_DTYPES and v.shape == (CONTROL_DIM,)
-               for v in values):  # the common case, checked at once
-            joint = np.array(values, dtype=np.float64)
-            if not np.isfinite(joint).all():
-                joint = None
-        if joint is None:
-            joint = np.stack([action_array(a, v, CONTROL_DIM) for a, v in zip(self.agents, values)])
-        clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
-        return clipped, (clipped != joint).sum(axis=1)
+        return joint_action(actions, self.agents, CONTROL_DIM)
 
     def validate_action(self, agent: str, action) -> np.ndarray:
         """One live agent's action as a finite float64 ``(2,)`` array (not clipped); raises

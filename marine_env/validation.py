@@ -124,3 +124,32 @@ def action_array(agent: str, action, dim: int) -> np.ndarray:
         raise ValueError(f"action of {agent}: {reprlib.repr(out.tolist())} contains NaN or inf "
                          "(as float64); expected finite values")
     return out
+
+
+_FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def joint_action(actions: dict, agents: list[str], dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """A joint action ``{agent: array}`` of exactly ``agents`` as the clipped ``(N, dim)`` array
+    and the per-agent count of clipped components; raises ``ValueError``/``TypeError`` naming
+    the agent and the problem (:func:`action_array`)."""
+    if not isinstance(actions, dict):
+        raise ValueError(f"actions must be a dict agent -> array, got {type(actions).__name__}")
+    unknown = set(actions) - set(agents)
+    if unknown:
+        raise ValueError(f"unknown agent(s) {sorted(map(str, unknown))}; "
+                         f"expected keys {agents}")
+    missing = [a for a in agents if a not in actions]
+    if missing:
+        raise ValueError(f"missing action for agent(s) {missing}")
+    values = [actions[a] for a in agents]
+    joint = None
+    if all(type(v) is np.ndarray and v.dtype in _FAST_DTYPES and v.shape == (dim,)
+           for v in values):  # the common case, checked at once
+        joint = np.array(values, dtype=np.float64)
+        if not np.isfinite(joint).all():
+            joint = None
+    if joint is None:
+        joint = np.stack([action_array(a, v, dim) for a, v in zip(agents, values)])
+    clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
+    return clipped, (clipped != joint).sum(axis=1)

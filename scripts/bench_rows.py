@@ -78,8 +78,8 @@ def kernel_args(env, x: np.ndarray) -> dict:
             x, float(m.eps), float(m.dt), vp, m.vessel.tau_max, core.domain.speed_bounds, 1.5)),
         "row_margins": (margins.row_margins, (
             terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,
-            cell, core.bounds.tables, core.bounds.bin_width, m.eps, m.dt, c.margin == "full",
-            c.sampled_data)),
+            cell, core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps,
+            m.dt, c.margin == "full", c.sampled_data)),
         "clf_geometry": (safety._clf_kernel, (
             x, spec.goals, spec.c1, spec.c2, spec.goal_blend_radius ** 2)),
         "clf_lie": (rd2._clf_lie, (x, grad, vp, float(m.gamma))),

@@ -49,10 +49,11 @@ class SolveResult:
 
 #: ``solver="auto"`` takes daqp (dense, dual active set, warm-started:
 #: ``shields.sessions.DaqpSession``) up to this many QP variables and piqp (sparse interior
-#: point, ``PiqpSession``) above: measured by ``scripts.bench_solvers`` (filter medians, two
-#: interleaved runs): with the paper's CLF row daqp is faster up to N = 8 (76 variables: 230
-#: against 358 us) and slower from N = 10 (105: 546 against 446 us; a tie in the other run); as
-#: the RL filter it is faster up to N = 10 (95: 361 against 456 us) and even at N = 12 (126).
+#: point, ``PiqpSession``) above: measured by ``scripts.bench_solvers`` (filter medians, three
+#: runs): with the paper's CLF row daqp is faster up to N = 8 (76 variables: 221 against 454 us),
+#: even with piqp at N = 10 (105: piqp/daqp 0.82-1.09) and slower from N = 12 (138: 1031 against
+#: 663 us); as the RL filter it is faster up to N = 10 (95: 379 against 456 us), even at N = 12
+#: (126: 0.96-1.22).
 DAQP_MAX_VARS = 100
 
 

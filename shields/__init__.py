@@ -2,8 +2,8 @@
 
 Dataflow of one step (``filter.SafetyFilter``, no PettingZoo): ``rd2`` (barrier and CLF terms
 at x_hat) -> ``clf`` and ``margins`` (the rows) -> ``qp`` (assembly) -> ``solver`` (piqp /
-qpsolvers) -> ``fallback`` -> ``certificate`` -> ``report``; ``wrapper.Shield`` is the thin
-PettingZoo parallel wrapper around it.
+daqp sessions, ``sessions``; the block solver; qpsolvers) -> ``fallback`` -> ``certificate`` ->
+``report``; ``wrapper.Shield`` is the thin PettingZoo parallel wrapper around it.
 """
 
 from shields.config import ShieldConfig

@@ -1,4 +1,7 @@
-"""Solving the assembled QP through qpsolvers, with the answer's residuals always checked."""
+"""Solving the assembled QP, with the answer's residuals always checked: piqp and daqp through
+their own APIs in sessions set up once per QP structure (``shields.sessions``), the compiled
+block solver (``shields.batch_qp``), any other solver through qpsolvers; ``solver="auto"`` picks
+by QP size (:func:`resolve_solver`)."""
 
 from __future__ import annotations
 

@@ -12,18 +12,18 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from marine_env.safety import BarrierLayout, upper_bound_and_radius
+from marine_env.safety import BarrierLayout
 from marine_env.scenarios import Scenario
 from marine_env.vessel import VesselParams
 from shields.certificate import clip_and_certify
 from shields.clf import fixed_time_clf_rows
 from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
-from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration, reach_level
-from shields.margins import row_margins
+from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
 from shields.qp import QPStructure, Rows, Weights, assemble
-from shields.rd2 import BarrierTerms, ClfTerms, barrier_terms, clf_terms
+from shields.rd2 import BarrierTerms, ClfTerms
 from shields.report import StepReport
+from shields.rows_stage import RowsStage
 from shields.sessions import SolverSessions
 from shields.solver import SolveResult, resolve_solver, solve
 from shields.strategy import make_strategy
@@ -77,6 +77,7 @@ class SafetyFilter:
                                c.elastic_weight, c.elastic_linear, c.elastic_priority,
                                c.elastic_clf_priority, c.gain_max_dt / model.dt,
                                c.recovery_gain)
+        self._rows_stage = None  # shields.rows_stage, packed per layout and calibration
         self._calibrate()
         self.reset()
 
@@ -122,16 +123,13 @@ class SafetyFilter:
         m, c = self.model, self.config
         spec = self.spec
         lay = self.strategy.layout(x_hat) if layout is None else layout
-        terms = barrier_terms(x_hat, spec, lay, m.vessel, m.gamma, self.gain, c.sigma)
-        h_hat, radius = upper_bound_and_radius(x_hat, m.eps, spec, lay)
-        level = reach_level(x_hat, m.eps, m.dt, m.vessel, self.domain)
-        agent_cell = self.bounds.speed_cell(level, clamp=True)  # certificate: level <= 1
-        cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
-        cbf_rhs, h_bar_hat, certified_margin, s, qp_margin = row_margins(
-            terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,
-            cell, self.bounds.tables, self.bounds.finite_bins, self.bounds.bin_width, m.eps, m.dt,
-            c.margin == "full", c.sampled_data)
-        clf = clf_terms(x_hat, spec, m.vessel, m.gamma)
+        stage = self._rows_stage
+        if stage is None or stage.layout is not lay or stage.bounds is not self.bounds:
+            stage = self._rows_stage = RowsStage(
+                spec, lay, m.vessel, m.gamma, self.gain, c.sigma, m.eps, m.dt, self.domain,
+                self.bounds, c.margin == "full", c.sampled_data)
+        (terms, clf, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat,
+         level) = stage(x_hat)  # shields.rows_stage: one compiled call
         g1, g2 = c.fxt_exponents
         goal = fixed_time_clf_rows(clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar), g1,
                                    g2, c.clf_row, c.clf_horizon or m.dt, m.action_scale,

@@ -1,0 +1,80 @@
+"""The filter's rows stage in one compiled call: barrier terms (``shields.rd2``), the barriers'
+upper bounds over the eps-ball (``marine_env.safety``), the reach level and speed cells
+(``shields.lipschitz``), the margins (``shields.margins``) and the goal CLF's terms.
+
+The kernels are those of the modules named, called unchanged from one ``njit`` function: at
+small N the stage's compiled work is a few microseconds and each kernel's call from Python
+(dispatch, boxing) cost more than its work (``scripts.bench_rows``: 36-38 µs for the stage at
+N = 4, of which ~5 µs compiled). ``tests/test_rows_stage.py`` checks it against the kernels
+called one by one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from marine_env.physics import pack_vessel
+from marine_env.safety import BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
+from shields.lipschitz import LipschitzBounds, SafetyDomain, _reach_kernel
+from shields.margins import row_margins
+from shields.rd2 import (
+    BarrierTerms,
+    ClfTerms,
+    _barrier_terms_kernel,
+    _clf_lie,
+    _clf_second_order,
+)
+
+#: ``shields.lipschitz.reach_level``'s default safety factor on a step's accelerations.
+REACH_SAFETY = 1.5
+
+
+class RowsStage:
+    """The packed inputs of one model and layout (cached by the filter), called per step."""
+
+    def __init__(self, spec: SafetySpec, layout: BarrierLayout, vessel, gamma: float,
+                 gain: float, sigma: float, eps: float, dt: float, domain: SafetyDomain,
+                 bounds: LipschitzBounds, full: bool, sampled_data: bool) -> None:
+        self.layout, self.bounds = layout, bounds
+        self.args = (
+            layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
+            float(spec.safety_distance), float(spec.fov_radius), float(spec.fov_half_angle),
+            float(spec.keep_off), float(spec.view_decel), float(gamma), float(gain),
+            float(sigma), pack_vessel(vessel), float(eps), float(dt),
+            np.asarray(vessel.tau_max, dtype=np.float64), domain.speed_bounds, REACH_SAFETY,
+            np.asarray(bounds.speed_edges, dtype=np.float64), bounds.tables,
+            bounds.finite_bins, float(bounds.bin_width), bool(full), bool(sampled_data),
+            np.ascontiguousarray(spec.goals, dtype=np.float64), float(spec.c1), float(spec.c2),
+            float(spec.goal_blend_radius) ** 2)
+
+    def __call__(self, x_hat: np.ndarray):
+        """``(BarrierTerms, ClfTerms, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin,
+        h_hat, level)`` at ``x_hat``."""
+        out = _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
+        terms = BarrierTerms(*out[:7])
+        clf = ClfTerms(*out[7:16])
+        return (terms, clf) + out[16:]
+
+
+@njit(cache=True)
+def _rows_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain,
+                 sigma, vp, eps, dt, tau_max, speed_bounds, reach_safety, edges, tables,
+                 finite_bins, bin_width, full, sampled_data, goals, c1, c2, rho0_sq):
+    h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
+        x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain, sigma, vp)
+    h_hat, dist = _upper_bound_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep,
+                                      eps)
+    level = _reach_kernel(x, eps, dt, vp, tau_max, speed_bounds, reach_safety)
+    last = edges.shape[0] - 1
+    agent_cell = np.minimum(np.searchsorted(edges, level), last)  # clamped (certificate: <= 1)
+    cell = np.maximum(agent_cell[agent_a], agent_cell[agent_b])
+    rhs, h_bar_hat, certified, s, margin = row_margins(
+        h_bar, lf, push, norm, kind, dist, cell, tables, finite_bins, bin_width, eps, dt, full,
+        sampled_data)
+    v, grad_v = _clf_kernel(x, goals, c1, c2, rho0_sq)
+    lf_v, lg_v, push_v, norm_v = _clf_lie(x, grad_v, vp, gamma)
+    lg2, nu, damping = _clf_second_order(x, grad_v, goals, c1, c2, rho0_sq, vp)
+    return (h, h_bar, grad_bar, lf, lg, push, norm,
+            v, grad_v, lf_v, lg_v, push_v, norm_v, lg2, nu, damping,
+            rhs, h_bar_hat, certified, s, margin, h_hat, level)

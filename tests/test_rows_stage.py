@@ -1,0 +1,55 @@
+"""The fused rows stage (``shields.rows_stage``) against its kernels called one by one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import marine_env
+from marine_env.safety import upper_bound_and_radius
+from shields import Shield
+from shields.lipschitz import reach_level
+from shields.margins import row_margins
+from shields.rd2 import barrier_terms, clf_terms
+
+
+@pytest.mark.parametrize("options", [
+    {"clf_row": "paper"},
+    {"clf_row": "sampled", "margin": "full"},
+    {"clf": False, "sampled_data": False},
+    {"mode": "decentralized"},
+])
+def test_fused_rows_equal_the_kernels_one_by_one(options):
+    env = Shield(marine_env.parallel_env(n_agents=4, scenario="random", current="adversarial",
+                                         gamma=0.5, noise="uniform", eps=0.2), **options)
+    env.reset(seed=31)
+    core = env.core
+    m, c, spec = core.model, core.config, core.spec
+    rng = np.random.default_rng(5)
+    for _ in range(25):
+        x = env.unwrapped.x_hat.copy()
+        x[:, :2] += rng.uniform(-3.0, 3.0, size=(4, 2))
+        x[:, 2:] += rng.uniform(-1.0, 1.0, size=(4, 4)) * [3.0, 1.0, 0.3, 1.0]
+        lay = core.strategy.layout(x)
+        rows, terms, clf, extra = core.rows(x, lay)
+        ref = barrier_terms(x, spec, lay, m.vessel, m.gamma, core.gain, c.sigma)
+        h_hat, radius = upper_bound_and_radius(x, m.eps, spec, lay)
+        level = reach_level(x, m.eps, m.dt, m.vessel, core.domain)
+        agent_cell = core.bounds.speed_cell(level, clamp=True)
+        cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
+        rhs, h_bar_hat, certified, s, margin = row_margins(
+            ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, radius, cell,
+            core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
+            c.margin == "full", c.sampled_data)
+        ref_clf = clf_terms(x, spec, m.vessel, m.gamma)
+        for name in ref.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(terms, name), getattr(ref, name), err_msg=name)
+        for name in ref_clf.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(clf, name), getattr(ref_clf, name), err_msg=name)
+        np.testing.assert_array_equal(rows.cbf_rhs, rhs)
+        np.testing.assert_array_equal(rows.h_bar_hat, h_bar_hat)
+        np.testing.assert_array_equal(extra["certified_margin"], certified)
+        np.testing.assert_array_equal(extra["s"], s)
+        np.testing.assert_array_equal(extra["qp_margin"], margin)
+        np.testing.assert_array_equal(extra["h_hat"], h_hat)
+        np.testing.assert_array_equal(extra["in_domain"], level <= 1.0)

@@ -322,6 +322,22 @@ class MarineVehiclesEnv(ParallelEnv):
 
     def step(self, actions: dict):
         joint, n_clipped = self.validate_actions(actions)
+        return self._advance(joint, n_clipped)
+
+    def step_joint(self, joint: np.ndarray):
+        """:meth:`step` for the joint action as one finite ``(N, 2)`` float array in agent order
+        (what ``shields.Shield`` applies), clipped into the box without the dict's per-agent
+        checks; anything else raises ``ValueError`` naming what was expected."""
+        self._check_running()
+        n = len(self.agents)
+        if (type(joint) is not np.ndarray or joint.shape != (n, CONTROL_DIM)
+                or joint.dtype != np.float64 or not np.isfinite(joint).all()):
+            raise ValueError(f"step_joint: expected a finite float64 array of shape "
+                             f"({n}, {CONTROL_DIM}), got {getattr(joint, 'shape', joint)!r}")
+        clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
+        return self._advance(clipped, (clipped != joint).sum(axis=1))
+
+    def _advance(self, joint: np.ndarray, n_clipped: np.ndarray):
         tau = joint * self.action_scale
         spec, n = self._spec, self.config.n_agents
         states, worst, pairs = self._integrate(tau)

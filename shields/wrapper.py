@@ -123,8 +123,12 @@ class Shield(BaseParallelWrapper):
             self.last_report = report
         self._previous_applied = applied
         self._last_agents = agents
-        observations, rewards, terminations, truncations, infos = self.env.step(
-            {a: applied[i] for i, a in enumerate(agents)})
+        if self.env is self._base and hasattr(self._base, "step_joint"):  # one array, no dict
+            observations, rewards, terminations, truncations, infos = self._base.step_joint(
+                np.ascontiguousarray(applied, dtype=np.float64))
+        else:
+            observations, rewards, terminations, truncations, infos = self.env.step(
+                {a: applied[i] for i, a in enumerate(agents)})
         start = time.perf_counter()
         for agent, extra in report.agent_infos(agents, self.core.layout,
                                                self.config.timings_in_info, flat_info).items():

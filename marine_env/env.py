@@ -324,7 +324,7 @@ class MarineVehiclesEnv(ParallelEnv):
         joint, n_clipped = self.validate_actions(actions)
         return self._advance(joint, n_clipped)
 
-    def step_joint(self, joint: np.ndarray):
+    def step_array(self, joint: np.ndarray):
         """:meth:`step` for the joint action as one finite ``(N, 2)`` float array in agent order
         (what ``shields.Shield`` applies), clipped into the box without the dict's per-agent
         checks; anything else raises ``ValueError`` naming what was expected."""
@@ -332,7 +332,7 @@ class MarineVehiclesEnv(ParallelEnv):
         n = len(self.agents)
         if (type(joint) is not np.ndarray or joint.shape != (n, CONTROL_DIM)
                 or joint.dtype != np.float64 or not np.isfinite(joint).all()):
-            raise ValueError(f"step_joint: expected a finite float64 array of shape "
+            raise ValueError(f"step_array: expected a finite float64 array of shape "
                              f"({n}, {CONTROL_DIM}), got {getattr(joint, 'shape', joint)!r}")
         clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
         return self._advance(clipped, (clipped != joint).sum(axis=1))

@@ -123,8 +123,8 @@ class Shield(BaseParallelWrapper):
             self.last_report = report
         self._previous_applied = applied
         self._last_agents = agents
-        if self.env is self._base and hasattr(self._base, "step_joint"):  # one array, no dict
-            observations, rewards, terminations, truncations, infos = self._base.step_joint(
+        if self.env is self._base and hasattr(self._base, "step_array"):  # one array, no dict
+            observations, rewards, terminations, truncations, infos = self._base.step_array(
                 np.ascontiguousarray(applied, dtype=np.float64))
         else:
             observations, rewards, terminations, truncations, infos = self.env.step(

@@ -349,8 +349,8 @@ def test_vec_env_over_a_shield_steps_as_the_dict_path():
                 np.testing.assert_array_equal(a, b)
 
 
-def test_env_step_joint_equals_step_and_rejects_bad_arrays():
-    """``MarineVehiclesEnv.step_joint`` (the shield's applied action, one array) steps exactly
+def test_env_step_array_equals_step_and_rejects_bad_arrays():
+    """``MarineVehiclesEnv.step_array`` (the shield's applied action, one array) steps exactly
     as ``step`` with the dict, clips into the box, and names what it expected otherwise."""
     import marine_env
 
@@ -361,13 +361,13 @@ def test_env_step_joint_equals_step_and_rejects_bad_arrays():
     for _ in range(20):
         joint = rng.uniform(-1.3, 1.3, size=(3, 2))
         a = envs[0].step({agent: joint[i] for i, agent in enumerate(envs[0].agents)})
-        b = envs[1].step_joint(joint.copy())
+        b = envs[1].step_array(joint.copy())
         for x, y in zip(a, b):
             assert x.keys() == y.keys()
             for agent in x:
                 np.testing.assert_equal(x[agent], y[agent])
     for bad in (np.zeros((2, 2)), np.full((3, 2), np.nan), np.zeros((3, 2), dtype=np.float32),
                 [[0.0, 0.0]] * 3):
-        with pytest.raises(ValueError, match="step_joint"):
-            envs[1].step_joint(bad)
-    envs[1].step_joint(np.zeros((3, 2)))  # still usable
+        with pytest.raises(ValueError, match="step_array"):
+            envs[1].step_array(bad)
+    envs[1].step_array(np.zeros((3, 2)))  # still usable

@@ -19,7 +19,12 @@ from marine_env.rewards import reward_terms
 from marine_env.safety import BarrierLayout, clf_geometry, step_summary
 from marine_env.scenarios import RANDOMIZED, Scenario, make_scenario
 from marine_env.step_info import step_infos
-from marine_env.validation import NonFiniteStateError, action_array, joint_action, real_number
+from marine_env.validation import (
+    action_array,
+    check_finite_step,
+    joint_action,
+    real_number,
+)
 from marine_env.vessel import CONTROL_DIM, STATE_DIM, VesselParams, drift, input_matrix
 
 #: Above this N the true-state pair report is limited to the pairs that can matter within the
@@ -277,22 +282,6 @@ class MarineVehiclesEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset() first")
 
-    def _check_finite(self, states: np.ndarray, worst: np.ndarray, pairs: np.ndarray) -> None:
-        """Raise :class:`NonFiniteStateError` if the step left the finite numbers (the env's
-        state is not yet touched)."""
-        if np.isfinite(states).all() and np.isfinite(worst).all():
-            return
-        n, p = self.config.n_agents, len(pairs)
-        bad = ~np.isfinite(states).all(axis=1) | ~np.isfinite(worst[p:]).reshape(3, n).all(axis=0)
-        bad[pairs[~np.isfinite(worst[:p])].ravel()] = True
-        agents = [a for a, b in zip(self.agents, bad) if b]
-        raise NonFiniteStateError(
-            f"the integration of the step from t={self.time:g} s left the finite numbers for "
-            f"{agents} (state or true barriers NaN/inf) with dt={self.dt:g}, "
-            f"substeps={self.config.substeps} and {self.vessel!r}: the parameter set is "
-            "numerically unstable at this step size (reduce dt, raise substeps or change the "
-            "parameters); the env keeps its state from before the step", agents)
-
     def _integrate(self, tau: np.ndarray):
         """The step's end state, the worst true barrier values over its sub-steps and the pair
         list they are stacked on (``marine_env.reach``; every pair unless ``limit_pairs``)."""
@@ -341,7 +330,8 @@ class MarineVehiclesEnv(ParallelEnv):
         tau = joint * self.action_scale
         spec, n = self._spec, self.config.n_agents
         states, worst, pairs = self._integrate(tau)
-        self._check_finite(states, worst, pairs)
+        check_finite_step(states, worst, pairs, self.agents, self.time, self.dt,
+                          self.config.substeps, self.vessel)
         pair_max, view_max, nearest, rows = step_summary(worst, pairs, n, spec.safety_distance)
         self._states = states
         self._step_count += 1

@@ -153,3 +153,23 @@ def joint_action(actions: dict, agents: list[str], dim: int) -> tuple[np.ndarray
         joint = np.stack([action_array(a, v, dim) for a, v in zip(agents, values)])
     clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
     return clipped, (clipped != joint).sum(axis=1)
+
+
+def check_finite_step(states: np.ndarray, worst: np.ndarray, pairs: np.ndarray,
+                      agents: list[str], time: float, dt: float, substeps: int,
+                      vessel) -> None:
+    """Raise :class:`NonFiniteStateError` naming the agents if a step's end ``states`` or its
+    worst true barriers ``worst`` (stacked on ``pairs``, then ``h_R, h_phi, h_c`` per agent) left
+    the finite numbers; the env's state is not yet touched."""
+    if np.isfinite(states).all() and np.isfinite(worst).all():
+        return
+    n, p = len(agents), len(pairs)
+    bad = ~np.isfinite(states).all(axis=1) | ~np.isfinite(worst[p:]).reshape(3, n).all(axis=0)
+    bad[pairs[~np.isfinite(worst[:p])].ravel()] = True
+    named = [a for a, b in zip(agents, bad) if b]
+    raise NonFiniteStateError(
+        f"the integration of the step from t={time:g} s left the finite numbers for "
+        f"{named} (state or true barriers NaN/inf) with dt={dt:g}, "
+        f"substeps={substeps} and {vessel!r}: the parameter set is "
+        "numerically unstable at this step size (reduce dt, raise substeps or change the "
+        "parameters); the env keeps its state from before the step", named)

@@ -58,6 +58,25 @@ def blocks_of(structure) -> Blocks:
 
 
 @njit(cache=True)
+def _bucket(label, count):
+    """Counting sort of items by block ``label`` (``count`` blocks): block starts ``ptr``
+    (count+1,), the items in block order ``index`` and each item's place ``slot`` in it."""
+    n = label.shape[0]
+    ptr = np.zeros(count + 1, dtype=np.int64)
+    for i in range(n):
+        ptr[label[i] + 1] += 1
+    ptr = np.cumsum(ptr)
+    index, slot = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    fill = ptr[:-1].copy()
+    for i in range(n):
+        b = label[i]
+        index[fill[b]] = i
+        slot[i] = fill[b]
+        fill[b] += 1
+    return ptr, index, slot
+
+
+@njit(cache=True)
 def _find(parent, v):
     while parent[v] != v:
         parent[v] = parent[parent[v]]
@@ -92,30 +111,9 @@ def _blocks(n_vars, n_rows, rows, cols):
     for r in range(n_rows):
         if first[r] >= 0:
             row_label[r] = label[first[r]]
-    var_ptr = np.zeros(count + 1, dtype=np.int64)
-    row_ptr = np.zeros(count + 1, dtype=np.int64)
-    for v in range(n_vars):
-        var_ptr[label[v] + 1] += 1
-    for r in range(n_rows):
-        row_ptr[row_label[r] + 1] += 1
-    var_ptr = np.cumsum(var_ptr)
-    row_ptr = np.cumsum(row_ptr)
-    var_index = np.empty(n_vars, dtype=np.int64)
-    local = np.empty(n_vars, dtype=np.int64)
-    fill = var_ptr[:-1].copy()
-    for v in range(n_vars):
-        b = label[v]
-        var_index[fill[b]] = v
-        local[v] = fill[b] - var_ptr[b]
-        fill[b] += 1
-    row_index = np.empty(n_rows, dtype=np.int64)
-    position = np.empty(n_rows, dtype=np.int64)
-    fill = row_ptr[:-1].copy()
-    for r in range(n_rows):
-        b = row_label[r]
-        row_index[fill[b]] = r
-        position[r] = fill[b]
-        fill[b] += 1
+    var_ptr, var_index, var_slot = _bucket(label, count)
+    row_ptr, row_index, position = _bucket(row_label, count)
+    local = var_slot - var_ptr[label]  # a variable's place inside its block
     nz_ptr = np.zeros(n_rows + 1, dtype=np.int64)
     for m in range(rows.shape[0]):
         nz_ptr[position[rows[m]] + 1] += 1

@@ -303,6 +303,24 @@ def test_batch_solver_runs_out_of_iterations_loudly(monkeypatch):
     assert answer.ok and "max_iter" in answer.message and "piqp: solved" in answer.message
 
 
+def _decentralized_shield(seed):
+    """A decentralized shield on a dense random N = 24 scenario with current and noise, reset
+    at ``seed``, with its core and a generator of proposals."""
+    env = Shield(marine_env.parallel_env(n_agents=24, scenario="random", gamma=0.5,
+                                         current="adversarial", eps=0.2, noise="uniform"),
+                 mode="decentralized")
+    env.reset(seed=seed)
+    return env, env.core, np.random.default_rng(seed)
+
+
+def _decentralized_step_rows(env, core, rng):
+    """The strategy's layout and QP rows at the current estimate, and a random proposal."""
+    x_hat = env.unwrapped.x_hat
+    layout = core.strategy.layout(x_hat)
+    rows = core.strategy.qp_rows(core.rows(x_hat, layout)[0], layout)
+    return layout, rows, rng.uniform(-1, 1, (24, 2))
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_batch_solver_matches_piqp_on_decentralized_qps(seed):
     """The decentralized mode's own QPs (N = 24, dense random scenario, current and noise),
@@ -310,17 +328,10 @@ def test_batch_solver_matches_piqp_on_decentralized_qps(seed):
     from shields.batch_qp import blocks_of
     from shields.solver import resolve_solver
 
-    env = Shield(marine_env.parallel_env(n_agents=24, scenario="random", gamma=0.5,
-                                         current="adversarial", eps=0.2, noise="uniform"),
-                 mode="decentralized")
-    env.reset(seed=seed)
-    core, rng = env.core, np.random.default_rng(seed)
+    env, core, rng = _decentralized_shield(seed)
     compared = 0
     for _ in range(4):
-        x_hat = env.unwrapped.x_hat
-        layout = core.strategy.layout(x_hat)
-        rows = core.strategy.qp_rows(core.rows(x_hat, layout)[0], layout)
-        proposal = rng.uniform(-1, 1, (24, 2))
+        layout, rows, proposal = _decentralized_step_rows(env, core, rng)
         for structure in core.strategy.structures(layout):
             assert resolve_solver("auto", structure.n_vars, blocks=True) == "batch"
             assert blocks_of(structure).n_blocks == 24  # one per agent
@@ -342,17 +353,10 @@ def test_elastic_batch_solve_keeps_the_plain_answer_of_solved_blocks():
     solved are lent (not re-solved) and the answer equals a full elastic solve there."""
     from shields.solver import elastic_known
 
-    env = Shield(marine_env.parallel_env(n_agents=24, scenario="random", gamma=0.5,
-                                         current="adversarial", eps=0.2, noise="uniform"),
-                 mode="decentralized")
-    env.reset(seed=3)
-    core, rng = env.core, np.random.default_rng(3)
+    env, core, rng = _decentralized_shield(3)
     lent = 0
     for _ in range(10):
-        x_hat = env.unwrapped.x_hat
-        layout = core.strategy.layout(x_hat)
-        rows = core.strategy.qp_rows(core.rows(x_hat, layout)[0], layout)
-        proposal = rng.uniform(-1, 1, (24, 2))
+        layout, rows, proposal = _decentralized_step_rows(env, core, rng)
         plain_s, elastic_s = core.strategy.structures(layout)
         plain = solve(assemble(rows, proposal, env.unwrapped.action_scale, plain_s,
                                core.weights), "batch")

@@ -76,10 +76,20 @@ class StepReport:
     def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False,
                     flat_only: bool = False) -> dict[str, dict]:
         """``info[agent]["shield"]`` dicts and flat keys, per agent (``flat_only``: the flat keys
-        only, for a caller that folds steps, ``agents.vec_env``). One compiled pass
-        (:func:`_gather`) takes every per-barrier array in agent order (:func:`agent_order`) and
-        every per-agent reduction (an agent without barriers gets NaN maxima); the dicts are
-        then built from Python lists, the names per agent cached with the layout."""
+        only, for a caller that folds steps, ``agents.vec_env``): :meth:`write_infos` into
+        empty dicts."""
+        out = {agent: {} for agent in agents}
+        self.write_infos(out, agents, layout, timings, flat_only)
+        return out
+
+    def write_infos(self, infos: dict, agents: list[str], layout: BarrierLayout,
+                    timings: bool = False, flat_only: bool = False) -> None:
+        """Set ``infos[agent]["shield"]`` and then the flat keys, in that order, as
+        ``infos[agent].update(agent_infos(...)[agent])`` would, without the intermediate dicts.
+        One compiled pass (:func:`_gather`) takes every per-barrier array in agent order
+        (:func:`agent_order`) and every per-agent reduction (an agent without barriers gets NaN
+        maxima); the dicts are then built from Python lists, the names per agent cached with
+        the layout."""
         view = _view(layout)
         brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
         per_barrier, per_agent = _gather(
@@ -92,59 +102,57 @@ class StepReport:
         reversal = ([False] * len(agents) if self.reversal is None
                     else self.reversal.tolist())
         d1, v_hat = self.delta_clf.tolist(), self.v_hat.tolist()
-        flat = {}
+        solve_time = self.solve_time if timings else None
+        if not flat_only:
+            own_names, bounds = view.names, view.bounds
+            delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
+            any_relaxed = max(relaxed_max, default=0.0) > 0.0
+            proposed = list(self.proposed.astype(np.float32))  # rows: (2,) views
+            applied = list(self.applied.astype(np.float32))
+            v, status, message, stage = self.v.tolist(), self.status, self.message, self.fallback
+            ok = self.certified_barrier[view.flat] if not all(certified) else None
         for i, agent in enumerate(agents):
+            info = infos[agent]
             fell = brake_all or relaxed_max[i] > 0.0
-            flat[agent] = {
-                "shield_intervention": intervention[i],
-                "shield_delta_clf": d1[i],
-                "shield_delta_cbf_max": delta_max[i],
-                "shield_h_hat_max": h_hat_max[i],
-                "shield_h_bar_hat_max": h_bar_hat_max[i],
-                "shield_V_hat": v_hat[i],
-                "shield_fallback": float(fell),
-                # the largest entry of the agent's "relaxed" (amounts >= 0; 0.0 if none)
-                "shield_relaxed_max": max(relaxed_max[i], clf_relaxed[i]),
-                "shield_certified": float(certified[i] > 0.0),
-                "shield_reversal": float(reversal[i]),
-            }
-            if timings:
-                flat[agent]["shield_solve_time"] = self.solve_time
-        if flat_only:
-            return flat
-        own_names, bounds = view.names, view.bounds
-        delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
-        any_relaxed = max(relaxed_max, default=0.0) > 0.0
-        proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
-        v, status, message, stage = self.v.tolist(), self.status, self.message, self.fallback
-        ok = self.certified_barrier[view.flat] if not all(certified) else None
-        out = {}
-        for i, agent in enumerate(agents):
-            lo, hi = bounds[i], bounds[i + 1]
-            own = own_names[i]
-            own_relaxed = ({n: r for n, r in zip(own, relaxed[lo:hi]) if r > 0.0}
-                           if any_relaxed else {})
-            if clf_relaxed[i] > 0.0:
-                own_relaxed["clf"] = clf_relaxed[i]
             good = certified[i] > 0.0
-            own_delta = {"clf": d1[i]}
-            own_delta.update(zip(own, delta[lo:hi]))
-            shield = {
-                "proposed": proposed[i], "applied": applied[i], "intervention": intervention[i],
-                "delta": own_delta,
-                "h_hat": dict(zip(own, h_hat[lo:hi])),
-                "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
-                "V": v[i], "V_hat": v_hat[i], "status": status, "message": message,
-                "fallback": brake_all or relaxed_max[i] > 0.0, "fallback_stage": stage,
-                "relaxed": own_relaxed, "certified": good, "reversal": reversal[i],
-                "uncertified": ([] if good else
-                                [n for n, g in zip(own, ok[lo:hi].tolist()) if not g]),
-            }
+            # the largest entry of the agent's "relaxed" (amounts >= 0; 0.0 if none)
+            relaxed_top = max(relaxed_max[i], clf_relaxed[i])
+            if not flat_only:
+                lo, hi = bounds[i], bounds[i + 1]
+                own = own_names[i]
+                own_relaxed = ({n: r for n, r in zip(own, relaxed[lo:hi]) if r > 0.0}
+                               if any_relaxed else {})
+                if clf_relaxed[i] > 0.0:
+                    own_relaxed["clf"] = clf_relaxed[i]
+                own_delta = {"clf": d1[i]}
+                own_delta.update(zip(own, delta[lo:hi]))
+                shield = {
+                    "proposed": proposed[i], "applied": applied[i],
+                    "intervention": intervention[i], "delta": own_delta,
+                    "h_hat": dict(zip(own, h_hat[lo:hi])),
+                    "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
+                    "V": v[i], "V_hat": v_hat[i], "status": status, "message": message,
+                    "fallback": fell, "fallback_stage": stage, "relaxed": own_relaxed,
+                    "certified": good, "reversal": reversal[i],
+                    "uncertified": ([] if good else
+                                    [n for n, g in zip(own, ok[lo:hi].tolist()) if not g]),
+                }
+                if timings:
+                    shield["solve_time"] = solve_time
+                    shield["solver_time"] = self.solver_time
+                info["shield"] = shield
+            info["shield_intervention"] = intervention[i]
+            info["shield_delta_clf"] = d1[i]
+            info["shield_delta_cbf_max"] = delta_max[i]
+            info["shield_h_hat_max"] = h_hat_max[i]
+            info["shield_h_bar_hat_max"] = h_bar_hat_max[i]
+            info["shield_V_hat"] = v_hat[i]
+            info["shield_fallback"] = float(fell)
+            info["shield_relaxed_max"] = relaxed_top
+            info["shield_certified"] = float(good)
+            info["shield_reversal"] = float(reversal[i])
             if timings:
-                shield["solve_time"] = self.solve_time
-                shield["solver_time"] = self.solver_time
-            out[agent] = {"shield": shield, **flat[agent]}
-        return out
+                info["shield_solve_time"] = solve_time
 
     def with_reversal(self, previous: np.ndarray) -> StepReport:
         """This report with ``reversal`` set from the ``previous`` step's applied action
@@ -168,8 +176,22 @@ class _LayoutView:
     names: tuple  # per agent: the names of its barriers
 
 
-@lru_cache(maxsize=4)
 def _view(layout: BarrierLayout) -> _LayoutView:
+    """The view of ``layout``: the last one's by identity (hashing a layout costs about a
+    microsecond per step), others from :func:`_build_view`."""
+    last = _LAST_VIEW[0]
+    if last is not None and last[0] is layout:
+        return last[1]
+    view = _build_view(layout)
+    _LAST_VIEW[0] = (layout, view)
+    return view
+
+
+_LAST_VIEW: list = [None]  # (layout, view) of the last call of _view
+
+
+@lru_cache(maxsize=4)
+def _build_view(layout: BarrierLayout) -> _LayoutView:
     flat, start = agent_order(layout)
     names = [layout.names[k] for k in flat.tolist()]
     bounds = start.tolist()

@@ -50,17 +50,26 @@ class RowsStage:
 
     def __call__(self, x_hat: np.ndarray):
         """``(BarrierTerms, ClfTerms, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin,
-        h_hat, level)`` at ``x_hat``."""
-        out = _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
-        terms = BarrierTerms(*out[:7])
-        clf = ClfTerms(*out[7:16])
-        return (terms, clf) + out[16:]
+        h_hat, level)`` at ``x_hat``: the vectors are rows of a few packed arrays (each array a
+        compiled call returns costs about half a microsecond to box, :func:`_rows_kernel`)."""
+        per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2 = _rows_kernel(
+            np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
+        h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s, margin, h_hat = per_barrier
+        v, lf_v, push_v, norm_v, level = per_agent
+        lg_v, lg2, nu, damping = per_agent_2
+        terms = BarrierTerms(h, h_bar, grad_bar, lf, lg, push, norm)
+        clf = ClfTerms(v, grad_v, lf_v, lg_v, push_v, norm_v, lg2, nu, damping)
+        return terms, clf, rhs, h_bar_hat, certified, s, margin, h_hat, level
 
 
 @njit(cache=True)
 def _rows_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain,
                  sigma, vp, eps, dt, tau_max, speed_bounds, reach_safety, edges, tables,
                  finite_bins, bin_width, full, sampled_data, goals, c1, c2, rho0_sq):
+    """Every kernel of the stage; returns ``(per_barrier (11, K): h, h_bar, L_f h_bar, push,
+    grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat; grad_h_bar (K, 12);
+    L_g h_bar (K, 4); per_agent (5, N): V, L_f V, push_v, |dV/dX|, reach level; grad_v (N, 6);
+    per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
         x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain, sigma, vp)
     h_hat, dist = _upper_bound_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep,
@@ -75,6 +84,14 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel
     v, grad_v = _clf_kernel(x, goals, c1, c2, rho0_sq)
     lf_v, lg_v, push_v, norm_v = _clf_lie(x, grad_v, vp, gamma)
     lg2, nu, damping = _clf_second_order(x, grad_v, goals, c1, c2, rho0_sq, vp)
-    return (h, h_bar, grad_bar, lf, lg, push, norm,
-            v, grad_v, lf_v, lg_v, push_v, norm_v, lg2, nu, damping,
-            rhs, h_bar_hat, certified, s, margin, h_hat, level)
+    per_barrier = np.empty((11, h.shape[0]))
+    for row, values in enumerate((h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s,
+                                  margin, h_hat)):
+        per_barrier[row] = values
+    per_agent = np.empty((5, v.shape[0]))
+    for row, values in enumerate((v, lf_v, push_v, norm_v, level)):
+        per_agent[row] = values
+    per_agent_2 = np.empty((4, v.shape[0], 2))
+    for row, values in enumerate((lg_v, lg2, nu, damping)):
+        per_agent_2[row] = values
+    return per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2

@@ -108,12 +108,11 @@ class Shield(BaseParallelWrapper):
             raise RuntimeError("complete_infos() before a step")
         timings = self.config.timings_in_info
         keys = FLAT_KEYS + (TIMING_KEYS if timings else ())
-        for agent, extra in self.last_report.agent_infos(self._last_agents, self.core.layout,
-                                                         timings).items():
+        for agent in self._last_agents:
             info = infos[agent]
             for key in keys:
                 info.pop(key, None)
-            info.update(extra)
+        self.last_report.write_infos(infos, self._last_agents, self.core.layout, timings)
 
     def _step(self, proposal: np.ndarray, flat_info: bool = False):
         agents = list(self._base.agents)
@@ -130,8 +129,7 @@ class Shield(BaseParallelWrapper):
             observations, rewards, terminations, truncations, infos = self.env.step(
                 {a: applied[i] for i, a in enumerate(agents)})
         start = time.perf_counter()
-        for agent, extra in report.agent_infos(agents, self.core.layout,
-                                               self.config.timings_in_info, flat_info).items():
-            infos[agent].update(extra)
+        report.write_infos(infos, agents, self.core.layout, self.config.timings_in_info,
+                           flat_info)
         report.timings["info"] = time.perf_counter() - start
         return observations, rewards, terminations, truncations, infos

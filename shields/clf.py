@@ -82,9 +82,12 @@ def clf_rows(terms: ClfTerms, goal_level: float, eps: float, alpha: float, g1: f
 def fixed_time_clf_rows(terms: ClfTerms, goal_level: float, eps: float, alpha: float, g1: float,
                         g2: float, kind: str = "paper", horizon: float = 0.0,
                         tau_max: np.ndarray | None = None, input_gain: np.ndarray | None = None,
-                        n_grid: int = 5) -> ClfRows:
-    """The CLF rows of ``kind`` (module docstring). ``input_gain`` is ``(1/m11, 1/m33)``."""
-    rhs, v_hat = clf_rows(terms, goal_level, eps, alpha, g1, g2)
+                        n_grid: int = 5, paper_rows: tuple | None = None) -> ClfRows:
+    """The CLF rows of ``kind`` (module docstring). ``input_gain`` is ``(1/m11, 1/m33)``;
+    ``paper_rows``: :func:`clf_rows` of these arguments when already computed (the filter's
+    compiled rows stage, ``shields.rows_stage``)."""
+    rhs, v_hat = (clf_rows(terms, goal_level, eps, alpha, g1, g2) if paper_rows is None
+                  else paper_rows)
     if kind == "paper":
         return ClfRows(terms.lg_v, rhs, v_hat)
     if kind != "sampled":

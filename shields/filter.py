@@ -78,6 +78,10 @@ class SafetyFilter:
                                c.elastic_clf_priority, c.gain_max_dt / model.dt,
                                c.recovery_gain)
         self._rows_stage = None  # shields.rows_stage, packed per layout and calibration
+        g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.clf.fixed_time_clf_rows)
+        self._clf_args = (self.spec.goal_level, model.eps, c.fxt_gain(model.scenario.t_bar), g1,
+                          g2, c.clf_row, c.clf_horizon or model.dt, model.action_scale,
+                          model.vessel.input_gain, c.clf_grid)
         self._calibrate()
         self.reset()
 
@@ -124,16 +128,15 @@ class SafetyFilter:
         spec = self.spec
         lay = self.strategy.layout(x_hat) if layout is None else layout
         stage = self._rows_stage
+        clf_args = self._clf_args
         if stage is None or stage.layout is not lay or stage.bounds is not self.bounds:
             stage = self._rows_stage = RowsStage(
                 spec, lay, m.vessel, m.gamma, self.gain, c.sigma, m.eps, m.dt, self.domain,
-                self.bounds, c.margin == "full", c.sampled_data)
+                self.bounds, c.margin == "full", c.sampled_data,
+                (clf_args[0], clf_args[2], clf_args[3], clf_args[4]))
         (terms, clf, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat,
-         level) = stage(x_hat)  # shields.rows_stage: one compiled call
-        g1, g2 = c.fxt_exponents
-        goal = fixed_time_clf_rows(clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar), g1,
-                                   g2, c.clf_row, c.clf_horizon or m.dt, m.action_scale,
-                                   m.vessel.input_gain, c.clf_grid)
+         level, paper_rows) = stage(x_hat)  # shields.rows_stage: one compiled call
+        goal = fixed_time_clf_rows(clf, *clf_args, paper_rows=paper_rows)
         rows = Rows(clf_lg=goal.lg, clf_rhs=goal.rhs, v_hat=goal.v_hat, cbf_lg=terms.lg_h_bar,
                     cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat, clf_curvature=goal.curvature,
                     clf_points=goal.points)

@@ -1,6 +1,7 @@
 """The filter's rows stage in one compiled call: barrier terms (``shields.rd2``), the barriers'
 upper bounds over the eps-ball (``marine_env.safety``), the reach level and speed cells
-(``shields.lipschitz``), the margins (``shields.margins``) and the goal CLF's terms.
+(``shields.lipschitz``), the margins (``shields.margins``), the goal CLF's terms and its paper
+row's right-hand side and ``V_hat`` (``shields.clf.clf_rows``, eq. C2).
 
 The kernels are those of the modules named, called unchanged from one ``njit`` function: at
 small N the stage's compiled work is a few microseconds and each kernel's call from Python
@@ -16,6 +17,7 @@ from numba import njit
 
 from marine_env.physics import pack_vessel
 from marine_env.safety import BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
+from shields.clf import _clf_rows
 from shields.lipschitz import LipschitzBounds, SafetyDomain, _reach_kernel
 from shields.margins import row_margins
 from shields.rd2 import (
@@ -35,7 +37,9 @@ class RowsStage:
 
     def __init__(self, spec: SafetySpec, layout: BarrierLayout, vessel, gamma: float,
                  gain: float, sigma: float, eps: float, dt: float, domain: SafetyDomain,
-                 bounds: LipschitzBounds, full: bool, sampled_data: bool) -> None:
+                 bounds: LipschitzBounds, full: bool, sampled_data: bool,
+                 clf_constants: tuple[float, float, float, float]) -> None:
+        """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row."""
         self.layout, self.bounds = layout, bounds
         self.args = (
             layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
@@ -46,29 +50,31 @@ class RowsStage:
             np.asarray(bounds.speed_edges, dtype=np.float64), bounds.tables,
             bounds.finite_bins, float(bounds.bin_width), bool(full), bool(sampled_data),
             np.ascontiguousarray(spec.goals, dtype=np.float64), float(spec.c1), float(spec.c2),
-            float(spec.goal_blend_radius) ** 2)
+            float(spec.goal_blend_radius) ** 2, *map(float, clf_constants))
 
     def __call__(self, x_hat: np.ndarray):
         """``(BarrierTerms, ClfTerms, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin,
-        h_hat, level)`` at ``x_hat``: the vectors are rows of a few packed arrays (each array a
-        compiled call returns costs about half a microsecond to box, :func:`_rows_kernel`)."""
+        h_hat, level, (clf_rhs, v_hat))`` at ``x_hat``: the vectors are rows of a few packed
+        arrays (every array a compiled call returns is boxed apart, :func:`_rows_kernel`)."""
         per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2 = _rows_kernel(
             np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
         h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s, margin, h_hat = per_barrier
-        v, lf_v, push_v, norm_v, level = per_agent
+        v, lf_v, push_v, norm_v, level, clf_rhs, v_hat = per_agent
         lg_v, lg2, nu, damping = per_agent_2
         terms = BarrierTerms(h, h_bar, grad_bar, lf, lg, push, norm)
         clf = ClfTerms(v, grad_v, lf_v, lg_v, push_v, norm_v, lg2, nu, damping)
-        return terms, clf, rhs, h_bar_hat, certified, s, margin, h_hat, level
+        return terms, clf, rhs, h_bar_hat, certified, s, margin, h_hat, level, (clf_rhs, v_hat)
 
 
 @njit(cache=True)
 def _rows_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain,
                  sigma, vp, eps, dt, tau_max, speed_bounds, reach_safety, edges, tables,
-                 finite_bins, bin_width, full, sampled_data, goals, c1, c2, rho0_sq):
+                 finite_bins, bin_width, full, sampled_data, goals, c1, c2, rho0_sq, goal_level,
+                 clf_alpha, g1, g2):
     """Every kernel of the stage; returns ``(per_barrier (11, K): h, h_bar, L_f h_bar, push,
     grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat; grad_h_bar (K, 12);
-    L_g h_bar (K, 4); per_agent (5, N): V, L_f V, push_v, |dV/dX|, reach level; grad_v (N, 6);
+    L_g h_bar (K, 4); per_agent (7, N): V, L_f V, push_v, |dV/dX|, reach level, the CLF row's
+    right-hand side and V_hat; grad_v (N, 6);
     per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
         x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain, sigma, vp)
@@ -88,8 +94,9 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel
     for row, values in enumerate((h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s,
                                   margin, h_hat)):
         per_barrier[row] = values
-    per_agent = np.empty((5, v.shape[0]))
-    for row, values in enumerate((v, lf_v, push_v, norm_v, level)):
+    clf_rhs, v_hat = _clf_rows(v, lf_v, push_v, norm_v, goal_level, eps, clf_alpha, g1, g2)
+    per_agent = np.empty((7, v.shape[0]))
+    for row, values in enumerate((v, lf_v, push_v, norm_v, level, clf_rhs, v_hat)):
         per_agent[row] = values
     per_agent_2 = np.empty((4, v.shape[0], 2))
     for row, values in enumerate((lg_v, lg2, nu, damping)):

@@ -10,6 +10,7 @@ from marine_env.safety import upper_bound_and_radius
 from shields import Shield
 from shields.lipschitz import reach_level
 from shields.margins import row_margins
+from shields.clf import clf_rows
 from shields.rd2 import barrier_terms, clf_terms
 
 
@@ -53,3 +54,9 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         np.testing.assert_array_equal(extra["qp_margin"], margin)
         np.testing.assert_array_equal(extra["h_hat"], h_hat)
         np.testing.assert_array_equal(extra["in_domain"], level <= 1.0)
+        g1, g2 = c.fxt_exponents  # the CLF row (eq. C2), computed in the stage
+        clf_rhs, v_hat = clf_rows(ref_clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
+                                  g1, g2)
+        np.testing.assert_array_equal(rows.v_hat, v_hat)
+        if c.clf_row == "paper":  # the sampled row moves its right-hand side (shields.clf)
+            np.testing.assert_array_equal(rows.clf_rhs, clf_rhs)

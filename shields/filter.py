@@ -22,7 +22,7 @@ from shields.fallback import RELAXED_TOL, braking_action
 from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
 from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.rd2 import BarrierTerms, ClfTerms
-from shields.report import StepReport
+from shields.report import StepReport, reversal
 from shields.rows_stage import RowsStage
 from shields.sessions import SolverSessions
 from shields.solver import SolveResult, resolve_solver, solve
@@ -162,8 +162,11 @@ class SafetyFilter:
                              message=f"{solver}: {result.status}; piqp: {second.message}")
         return result, assembly
 
-    def filter(self, x_hat: np.ndarray, proposal: np.ndarray) -> tuple[np.ndarray, StepReport]:
-        """Applied normalized joint action (N, 2) for a proposed one, and the step's report."""
+    def filter(self, x_hat: np.ndarray, proposal: np.ndarray,
+               previous: np.ndarray | None = None) -> tuple[np.ndarray, StepReport]:
+        """Applied normalized joint action (N, 2) for a proposed one, and the step's report;
+        with the ``previous`` step's applied action the report's ``reversal`` is set
+        (``StepReport.with_reversal``)."""
         m, c, plan = self.model, self.config, self.strategy
         clock = time.perf_counter
         t0 = clock()
@@ -215,6 +218,7 @@ class SafetyFilter:
             h_bar_hat=rows.h_bar_hat, v=clf.v, v_hat=rows.v_hat, status=result.status,
             message=message.strip(), fallback=stage, elastic=elastic,
             n_clf_rows=s.n_clf_rows, certified_barrier=certified,
+            reversal=None if previous is None else reversal(previous, applied),
             timings={"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
                      "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})
         return applied, report

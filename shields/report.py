@@ -160,9 +160,7 @@ class StepReport:
         re-runs the initializer over every field, microseconds per step)."""
         out = object.__new__(StepReport)
         out.__dict__.update(self.__dict__)
-        object.__setattr__(out, "reversal", _reversal(
-            np.asarray(previous, dtype=np.float64), np.asarray(self.applied, dtype=np.float64),
-            REVERSAL_JUMP))
+        object.__setattr__(out, "reversal", reversal(previous, self.applied))
         return out
 
 
@@ -259,6 +257,12 @@ def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:
     count = np.bincount(layout.agent_a, weights=flags, minlength=n)
     pairs = layout.has_b
     return count + np.bincount(layout.agent_b[pairs], weights=flags[pairs], minlength=n)
+
+
+def reversal(previous: np.ndarray, applied: np.ndarray) -> np.ndarray:
+    """(N,) bool: ``shields.metrics.reversal_flags`` of two applied actions, compiled."""
+    return _reversal(np.asarray(previous, dtype=np.float64),
+                     np.asarray(applied, dtype=np.float64), REVERSAL_JUMP)
 
 
 @njit(cache=True)

@@ -116,10 +116,9 @@ class Shield(BaseParallelWrapper):
 
     def _step(self, proposal: np.ndarray, flat_info: bool = False):
         agents = list(self._base.agents)
-        applied, report = self.filter(proposal)
-        if self._previous_applied is not None:  # chatter, per agent-step
-            report = report.with_reversal(self._previous_applied)
-            self.last_report = report
+        # reversal (chatter, per agent-step) against the previous step's applied action
+        applied, report = self.core.filter(self._base.x_hat, proposal, self._previous_applied)
+        self.last_report = report
         self._previous_applied = applied
         self._last_agents = agents
         if self.env is self._base and hasattr(self._base, "step_array"):  # one array, no dict

@@ -91,49 +91,45 @@ class StepReport:
         maxima); the dicts are then built from Python lists, the names per agent cached with
         the layout."""
         view = _view(layout)
+        n = len(agents)
         brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
+        clf_elastic = self.elastic[:self.n_clf_rows] if self.n_clf_rows else np.zeros(n)
+        flips = np.zeros(n, dtype=np.bool_) if self.reversal is None else self.reversal
         per_barrier, per_agent = _gather(
             self.delta_cbf, self.h_hat, self.h_bar_hat, self.relaxed_cbf,
-            self.certified_barrier, self.applied, self.proposed, view.flat, view.start)
-        intervention, delta_max, h_hat_max, h_bar_hat_max, certified, relaxed_max = \
-            per_agent.tolist()
-        clf_relaxed = (self.elastic[:self.n_clf_rows].tolist() if self.n_clf_rows
-                       else [0.0] * len(agents))
-        reversal = ([False] * len(agents) if self.reversal is None
-                    else self.reversal.tolist())
-        d1, v_hat = self.delta_clf.tolist(), self.v_hat.tolist()
+            self.certified_barrier, self.applied, self.proposed, view.flat, view.start,
+            self.delta_clf, self.v_hat, clf_elastic, flips, brake_all)
+        rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then its CBF rows' relaxed
         solve_time = self.solve_time if timings else None
         if not flat_only:
+            clf_relaxed = clf_elastic.tolist()
             own_names, bounds = view.names, view.bounds
             delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
-            any_relaxed = max(relaxed_max, default=0.0) > 0.0
+            any_relaxed = max([row[10] for row in rows], default=0.0) > 0.0
             proposed = list(self.proposed.astype(np.float32))  # rows: (2,) views
             applied = list(self.applied.astype(np.float32))
             v, status, message, stage = self.v.tolist(), self.status, self.message, self.fallback
-            ok = self.certified_barrier[view.flat] if not all(certified) else None
+            ok = (self.certified_barrier[view.flat]
+                  if not all(row[8] > 0.0 for row in rows) else None)
         for i, agent in enumerate(agents):
-            info = infos[agent]
-            fell = brake_all or relaxed_max[i] > 0.0
-            good = certified[i] > 0.0
-            # the largest entry of the agent's "relaxed" (amounts >= 0; 0.0 if none)
-            relaxed_top = max(relaxed_max[i], clf_relaxed[i])
+            info, row = infos[agent], rows[i]
             if not flat_only:
                 lo, hi = bounds[i], bounds[i + 1]
                 own = own_names[i]
+                good = row[8] > 0.0
                 own_relaxed = ({n: r for n, r in zip(own, relaxed[lo:hi]) if r > 0.0}
                                if any_relaxed else {})
                 if clf_relaxed[i] > 0.0:
                     own_relaxed["clf"] = clf_relaxed[i]
-                own_delta = {"clf": d1[i]}
+                own_delta = {"clf": row[1]}
                 own_delta.update(zip(own, delta[lo:hi]))
                 shield = {
-                    "proposed": proposed[i], "applied": applied[i],
-                    "intervention": intervention[i], "delta": own_delta,
-                    "h_hat": dict(zip(own, h_hat[lo:hi])),
+                    "proposed": proposed[i], "applied": applied[i], "intervention": row[0],
+                    "delta": own_delta, "h_hat": dict(zip(own, h_hat[lo:hi])),
                     "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
-                    "V": v[i], "V_hat": v_hat[i], "status": status, "message": message,
-                    "fallback": fell, "fallback_stage": stage, "relaxed": own_relaxed,
-                    "certified": good, "reversal": reversal[i],
+                    "V": v[i], "V_hat": row[5], "status": status, "message": message,
+                    "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
+                    "certified": good, "reversal": row[9] > 0.0,
                     "uncertified": ([] if good else
                                     [n for n, g in zip(own, ok[lo:hi].tolist()) if not g]),
                 }
@@ -141,16 +137,7 @@ class StepReport:
                     shield["solve_time"] = solve_time
                     shield["solver_time"] = self.solver_time
                 info["shield"] = shield
-            info["shield_intervention"] = intervention[i]
-            info["shield_delta_clf"] = d1[i]
-            info["shield_delta_cbf_max"] = delta_max[i]
-            info["shield_h_hat_max"] = h_hat_max[i]
-            info["shield_h_bar_hat_max"] = h_bar_hat_max[i]
-            info["shield_V_hat"] = v_hat[i]
-            info["shield_fallback"] = float(fell)
-            info["shield_relaxed_max"] = relaxed_top
-            info["shield_certified"] = float(good)
-            info["shield_reversal"] = float(reversal[i])
+            info.update(zip(FLAT_KEYS, row))  # zip stops at the last flat key
             if timings:
                 info["shield_solve_time"] = solve_time
 
@@ -198,22 +185,26 @@ def _build_view(layout: BarrierLayout) -> _LayoutView:
 
 
 @njit(cache=True)
-def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat, start):
+def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat, start,
+            delta_clf, v_hat, clf_relaxed, flips, brake_all):
     """Per barrier in agent order: ``delta, h_hat, h_bar_hat, relaxed`` (4, len(flat)); per
-    agent (6, N): the intervention ``|applied - proposed|``, the largest ``delta``, ``h_hat``
-    and ``h_bar_hat`` of its barriers (NaN if it has none or one is NaN, as
-    ``np.maximum``), 1.0 where all its barriers are certified, the largest elastic amount of
-    its CBF rows (0.0 if none)."""
+    agent (N, 11): the values of :data:`FLAT_KEYS` (the intervention ``|applied - proposed|``,
+    ``delta_clf``, the largest ``delta``, ``h_hat`` and ``h_bar_hat`` of its barriers (NaN if
+    it has none or one is NaN, as ``np.maximum``), ``V_hat``, 1.0 where it fell back (every
+    agent under ``brake_all``), the larger of its CLF row's and its CBF rows' largest elastic
+    amount, 1.0 where all its barriers are certified, 1.0 where it reversed), then the
+    largest elastic amount of its CBF rows (0.0 if none)."""
     total, n = flat.shape[0], start.shape[0] - 1
     per_barrier = np.empty((4, total))
     for j in range(total):
         k = flat[j]
         per_barrier[0, j], per_barrier[1, j] = delta[k], h_hat[k]
         per_barrier[2, j], per_barrier[3, j] = h_bar_hat[k], relaxed[k]
-    per_agent = np.empty((6, n))
+    per_agent = np.empty((n, 11))
     for i in range(n):
         d0, d1 = applied[i, 0] - proposed[i, 0], applied[i, 1] - proposed[i, 1]
-        per_agent[0, i] = np.sqrt(d0 * d0 + d1 * d1)
+        per_agent[i, 0] = np.sqrt(d0 * d0 + d1 * d1)
+        per_agent[i, 1], per_agent[i, 5] = delta_clf[i], v_hat[i]
         good, fell = 1.0, 0.0
         for q in range(3):
             top = np.nan if start[i + 1] == start[i] else -np.inf
@@ -223,12 +214,16 @@ def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat
                     top = np.nan
                     break
                 top = max(top, value)
-            per_agent[1 + q, i] = top
+            per_agent[i, 2 + q] = top
         for j in range(start[i], start[i + 1]):
             if not certified[flat[j]]:
                 good = 0.0
             fell = max(fell, per_barrier[3, j])
-        per_agent[4, i], per_agent[5, i] = good, fell
+        per_agent[i, 6] = 1.0 if brake_all or fell > 0.0 else 0.0
+        # Python's max(fell, clf): the first unless the second is larger
+        per_agent[i, 7] = clf_relaxed[i] if clf_relaxed[i] > fell else fell
+        per_agent[i, 8], per_agent[i, 9] = good, 1.0 if flips[i] else 0.0
+        per_agent[i, 10] = fell
     return per_barrier, per_agent
 
 

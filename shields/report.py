@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
+from itertools import compress
+from operator import itemgetter
 
 import numpy as np
 from numba import njit
@@ -103,35 +105,31 @@ class StepReport:
         solve_time = self.solve_time if timings else None
         if not flat_only:
             clf_relaxed = clf_elastic.tolist()
-            own_names, bounds = view.names, view.bounds
-            delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
-            any_relaxed = max([row[10] for row in rows], default=0.0) > 0.0
+            own_names, delta_names, bounds = view.names, view.delta_names, view.bounds
+            delta, h_hat, h_bar_hat, relaxed, uncertified = per_barrier.tolist()
+            any_relaxed = max(map(itemgetter(10), rows), default=0.0) > 0.0
             proposed = list(self.proposed.astype(np.float32))  # rows: (2,) views
             applied = list(self.applied.astype(np.float32))
             v, status, message, stage = self.v.tolist(), self.status, self.message, self.fallback
-            ok = (self.certified_barrier[view.flat]
-                  if not all(row[8] > 0.0 for row in rows) else None)
         for i, agent in enumerate(agents):
             info, row = infos[agent], rows[i]
             if not flat_only:
-                lo, hi = bounds[i], bounds[i + 1]
+                lo, hi = bounds[i], bounds[i + 1]  # the CLF slot, then the barriers
                 own = own_names[i]
                 good = row[8] > 0.0
-                own_relaxed = ({n: r for n, r in zip(own, relaxed[lo:hi]) if r > 0.0}
+                own_relaxed = ({n: r for n, r in zip(own, relaxed[lo + 1:hi]) if r > 0.0}
                                if any_relaxed else {})
                 if clf_relaxed[i] > 0.0:
                     own_relaxed["clf"] = clf_relaxed[i]
-                own_delta = {"clf": row[1]}
-                own_delta.update(zip(own, delta[lo:hi]))
                 shield = {
                     "proposed": proposed[i], "applied": applied[i], "intervention": row[0],
-                    "delta": own_delta, "h_hat": dict(zip(own, h_hat[lo:hi])),
-                    "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
+                    "delta": dict(zip(delta_names[i], delta[lo:hi])),
+                    "h_hat": dict(zip(own, h_hat[lo + 1:hi])),
+                    "h_bar_hat": dict(zip(own, h_bar_hat[lo + 1:hi])),
                     "V": v[i], "V_hat": row[5], "status": status, "message": message,
                     "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
                     "certified": good, "reversal": row[9] > 0.0,
-                    "uncertified": ([] if good else
-                                    [n for n, g in zip(own, ok[lo:hi].tolist()) if not g]),
+                    "uncertified": [] if good else list(compress(own, uncertified[lo + 1:hi])),
                 }
                 if timings:
                     shield["solve_time"] = solve_time
@@ -157,8 +155,9 @@ class _LayoutView:
 
     flat: np.ndarray  # each agent's barriers, agent after agent (agent_order)
     start: np.ndarray  # (N+1,) where each agent's run starts
-    bounds: list  # start as a list
+    bounds: list  # start[i] + i: where agent i's CLF slot starts in _gather's per_barrier
     names: tuple  # per agent: the names of its barriers
+    delta_names: tuple  # per agent: "clf", then the names of its barriers
 
 
 def _view(layout: BarrierLayout) -> _LayoutView:
@@ -181,44 +180,52 @@ def _build_view(layout: BarrierLayout) -> _LayoutView:
     names = [layout.names[k] for k in flat.tolist()]
     bounds = start.tolist()
     own = tuple(tuple(names[bounds[i]:bounds[i + 1]]) for i in range(layout.n_agents))
-    return _LayoutView(flat, start, bounds, own)
+    slots = [b + i for i, b in enumerate(bounds)]
+    return _LayoutView(flat, start, slots, own, tuple(("clf",) + names for names in own))
 
 
 @njit(cache=True)
 def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat, start,
             delta_clf, v_hat, clf_relaxed, flips, brake_all):
-    """Per barrier in agent order: ``delta, h_hat, h_bar_hat, relaxed`` (4, len(flat)); per
-    agent (N, 11): the values of :data:`FLAT_KEYS` (the intervention ``|applied - proposed|``,
+    """Per agent ``i`` one slot for its CLF row, then one per barrier (agent order), in
+    columns ``start[i] + i`` to ``start[i + 1] + i`` of ``per_barrier`` (5, len(flat) + N):
+    ``delta`` (``delta_clf`` in the CLF slot), ``h_hat``, ``h_bar_hat``, ``relaxed`` and 1.0
+    where the barrier is not certified (0.0 in the CLF slot of those four); per agent
+    (N, 11): the values of :data:`FLAT_KEYS` (the intervention ``|applied - proposed|``,
     ``delta_clf``, the largest ``delta``, ``h_hat`` and ``h_bar_hat`` of its barriers (NaN if
     it has none or one is NaN, as ``np.maximum``), ``V_hat``, 1.0 where it fell back (every
     agent under ``brake_all``), the larger of its CLF row's and its CBF rows' largest elastic
     amount, 1.0 where all its barriers are certified, 1.0 where it reversed), then the
     largest elastic amount of its CBF rows (0.0 if none)."""
     total, n = flat.shape[0], start.shape[0] - 1
-    per_barrier = np.empty((4, total))
-    for j in range(total):
-        k = flat[j]
-        per_barrier[0, j], per_barrier[1, j] = delta[k], h_hat[k]
-        per_barrier[2, j], per_barrier[3, j] = h_bar_hat[k], relaxed[k]
+    per_barrier = np.empty((5, total + n))
     per_agent = np.empty((n, 11))
     for i in range(n):
+        lo = start[i] + i
+        per_barrier[0, lo] = delta_clf[i]
+        per_barrier[1:, lo] = 0.0
+        for j in range(start[i], start[i + 1]):
+            k, col = flat[j], j + i + 1
+            per_barrier[0, col], per_barrier[1, col] = delta[k], h_hat[k]
+            per_barrier[2, col], per_barrier[3, col] = h_bar_hat[k], relaxed[k]
+            per_barrier[4, col] = 0.0 if certified[k] else 1.0
         d0, d1 = applied[i, 0] - proposed[i, 0], applied[i, 1] - proposed[i, 1]
         per_agent[i, 0] = np.sqrt(d0 * d0 + d1 * d1)
         per_agent[i, 1], per_agent[i, 5] = delta_clf[i], v_hat[i]
         good, fell = 1.0, 0.0
         for q in range(3):
             top = np.nan if start[i + 1] == start[i] else -np.inf
-            for j in range(start[i], start[i + 1]):
-                value = per_barrier[q, j]
+            for col in range(lo + 1, start[i + 1] + i + 1):
+                value = per_barrier[q, col]
                 if np.isnan(value):
                     top = np.nan
                     break
                 top = max(top, value)
             per_agent[i, 2 + q] = top
-        for j in range(start[i], start[i + 1]):
-            if not certified[flat[j]]:
+        for col in range(lo + 1, start[i + 1] + i + 1):
+            if per_barrier[4, col] > 0.0:
                 good = 0.0
-            fell = max(fell, per_barrier[3, j])
+            fell = max(fell, per_barrier[3, col])
         per_agent[i, 6] = 1.0 if brake_all or fell > 0.0 else 0.0
         # Python's max(fell, clf): the first unless the second is larger
         per_agent[i, 7] = clf_relaxed[i] if clf_relaxed[i] > fell else fell

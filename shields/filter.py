@@ -19,6 +19,7 @@ from shields.certificate import clip_and_certify
 from shields.clf import fixed_time_clf_rows
 from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
+from shields.fast_path import first_solve
 from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
 from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.rd2 import BarrierTerms, ClfTerms
@@ -110,6 +111,15 @@ class SafetyFilter:
         """Forget solver state (warm starts), so that a seed replays bit for bit."""
         self._sessions = {False: SolverSessions(), True: SolverSessions()}  # by .elastic
 
+    @property
+    def daqp_session(self):
+        """The daqp session of the plain (not elastic) QPs (``shields.sessions``)."""
+        return self._sessions[False].daqp
+
+    def sessions_of(self, structure: QPStructure) -> SolverSessions:
+        """The solver sessions of ``structure``'s family (plain or elastic)."""
+        return self._sessions[structure.elastic]
+
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state.pop("_sessions", None)
@@ -124,19 +134,26 @@ class SafetyFilter:
              ) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
         """Terms of every row of ``layout`` (default: the strategy's at ``x_hat``) at ``x_hat``
         and the margins used (``shields.margins``)."""
-        m, c = self.model, self.config
-        spec = self.spec
         lay = self.strategy.layout(x_hat) if layout is None else layout
+        return self.rows_of(self.rows_stage(lay)(x_hat))  # shields.rows_stage: one compiled call
+
+    def rows_stage(self, layout: BarrierLayout) -> RowsStage:
+        """The compiled rows stage of ``layout`` (packed again for a new layout or
+        calibration)."""
         stage = self._rows_stage
-        clf_args = self._clf_args
-        if stage is None or stage.layout is not lay or stage.bounds is not self.bounds:
+        if stage is None or stage.layout is not layout or stage.bounds is not self.bounds:
+            m, c, a = self.model, self.config, self._clf_args
             stage = self._rows_stage = RowsStage(
-                spec, lay, m.vessel, m.gamma, self.gain, c.sigma, m.eps, m.dt, self.domain,
-                self.bounds, c.margin == "full", c.sampled_data,
-                (clf_args[0], clf_args[2], clf_args[3], clf_args[4]))
+                self.spec, layout, m.vessel, m.gamma, self.gain, c.sigma, m.eps, m.dt,
+                self.domain, self.bounds, c.margin == "full", c.sampled_data,
+                (a[0], a[2], a[3], a[4]))
+        return stage
+
+    def rows_of(self, stage_out: tuple) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
+        """:meth:`rows` from the rows stage's result (``RowsStage.__call__``)."""
         (terms, clf, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat,
-         level, paper_rows) = stage(x_hat)  # shields.rows_stage: one compiled call
-        goal = fixed_time_clf_rows(clf, *clf_args, paper_rows=paper_rows)
+         level, paper_rows) = stage_out
+        goal = fixed_time_clf_rows(clf, *self._clf_args, paper_rows=paper_rows)
         rows = Rows(clf_lg=goal.lg, clf_rhs=goal.rhs, v_hat=goal.v_hat, cbf_lg=terms.lg_h_bar,
                     cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat, clf_curvature=goal.curvature,
                     clf_points=goal.points)
@@ -153,14 +170,20 @@ class SafetyFilter:
         assembly = time.perf_counter() - start
         solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0,
                                 self.strategy.block_diagonal)
-        sessions = self._sessions[structure.elastic]
+        sessions = self.sessions_of(structure)
         result = solve(problem, solver, self.config.residual_tol, sessions.get(solver), plain)
+        return self.second_opinion(result, problem, solver, sessions), assembly
+
+    def second_opinion(self, result: SolveResult, problem, solver: str, sessions
+                       ) -> SolveResult:
+        """``result``, or piqp's answer where the size heuristic's pick (daqp under
+        ``solver="auto"``) failed on a finite QP."""
         if not result.ok and result.status != "nan_input" and solver == "daqp" \
-                and self.config.solver == "auto":  # the size heuristic's pick failed: piqp
+                and self.config.solver == "auto":
             second = solve(problem, "piqp", self.config.residual_tol, sessions.piqp)
             result = replace(second, solver_time=second.solver_time + result.solver_time,
                              message=f"{solver}: {result.status}; piqp: {second.message}")
-        return result, assembly
+        return result
 
     def filter(self, x_hat: np.ndarray, proposal: np.ndarray,
                previous: np.ndarray | None = None) -> tuple[np.ndarray, StepReport]:
@@ -173,9 +196,20 @@ class SafetyFilter:
         self.layout = lay = plan.layout(x_hat)
         self.structure, self.elastic_structure = plan.structures(lay)
         s = self.structure
-        rows, terms, clf, extra = self.rows(x_hat, lay)
-        t1 = clock()
-        result, assembly = self._solve(plan.qp_rows(rows, lay, proposal), proposal, s)
+        fast = first_solve(self, x_hat, proposal, lay, s, t0)  # shields.fast_path
+        if fast is not None and fast[0] == "done":
+            (_, applied, d1, dk, elastic, certified, h_hat, h_bar_hat, v, v_hat, assembly,
+             solver_time, t1, t2, t3) = fast
+            return applied, self._report(
+                proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, "solved", "", "none",
+                elastic, s.n_clf_rows, certified, previous,
+                (t0, t1, t2, t3, assembly, solver_time))
+        if fast is not None:  # it got as far as a failed first solve: from there, as staged
+            (rows, terms, clf, extra), result, assembly, t1 = fast[1:]
+        else:
+            rows, terms, clf, extra = self.rows(x_hat, lay)
+            t1 = clock()
+            result, assembly = self._solve(plan.qp_rows(rows, lay, proposal), proposal, s)
         stage, message, solver_time = "none", result.message, result.solver_time
         if not result.ok and result.status != "nan_input" and c.fallback != "brake":
             if c.fallback == "elastic":
@@ -213,12 +247,21 @@ class SafetyFilter:
             d1, dk = np.full(lay.n_agents, np.nan), np.full(lay.n_barriers, np.nan)
             certified = np.zeros(lay.n_barriers, dtype=bool)
         t3 = clock()
-        report = StepReport(
-            proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk, h_hat=extra["h_hat"],
-            h_bar_hat=rows.h_bar_hat, v=clf.v, v_hat=rows.v_hat, status=result.status,
-            message=message.strip(), fallback=stage, elastic=elastic,
-            n_clf_rows=s.n_clf_rows, certified_barrier=certified,
+        return applied, self._report(
+            proposal, applied, d1, dk, extra["h_hat"], rows.h_bar_hat, clf.v, rows.v_hat,
+            result.status, message.strip(), stage, elastic, s.n_clf_rows, certified, previous,
+            (t0, t1, t2, t3, assembly, solver_time))
+
+    @staticmethod
+    def _report(proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,
+                elastic, n_clf_rows, certified, previous, clocks) -> StepReport:
+        """The step's report; ``clocks``: ``(t0, t1, t2, t3, assembly, solver_time)``: start,
+        rows done, solve done, certificate done, the assembly's and the solver's time."""
+        t0, t1, t2, t3, assembly, solver_time = clocks
+        return StepReport(
+            proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk, h_hat=h_hat,
+            h_bar_hat=h_bar_hat, v=v, v_hat=v_hat, status=status, message=message,
+            fallback=stage, elastic=elastic, n_clf_rows=n_clf_rows, certified_barrier=certified,
             reversal=None if previous is None else reversal(previous, applied),
             timings={"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
                      "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})
-        return applied, report

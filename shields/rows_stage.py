@@ -54,10 +54,18 @@ class RowsStage:
 
     def __call__(self, x_hat: np.ndarray):
         """``(BarrierTerms, ClfTerms, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin,
-        h_hat, level, (clf_rhs, v_hat))`` at ``x_hat``: the vectors are rows of a few packed
-        arrays (every array a compiled call returns is boxed apart, :func:`_rows_kernel`)."""
-        per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2 = _rows_kernel(
-            np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
+        h_hat, level, (clf_rhs, v_hat))`` at ``x_hat``: :meth:`split` of :meth:`packs`."""
+        return self.split(self.packs(x_hat))
+
+    def packs(self, x_hat: np.ndarray) -> tuple:
+        """The six packed arrays of :func:`_rows_kernel` at ``x_hat`` (every array a compiled
+        call returns is boxed apart: the vectors are rows of a few)."""
+        return _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
+
+    @staticmethod
+    def split(packs: tuple):
+        """The result of :meth:`__call__` from :meth:`packs`' arrays (row views)."""
+        per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2 = packs
         h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s, margin, h_hat = per_barrier
         v, lf_v, push_v, norm_v, level, clf_rhs, v_hat = per_agent
         lg_v, lg2, nu, damping = per_agent_2

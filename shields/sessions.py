@@ -93,13 +93,29 @@ class DaqpSession:
 
     def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
         s = problem.structure
-        if self._model is None or self._structure is not s or (
-                self._p_diag is not problem.p_diag
-                and not np.array_equal(self._p_diag, problem.p_diag)):
+        if not self.ready(s, problem.p_diag):
             return self._setup(problem)
         rows, cols = s.pattern
         _dense_data(rows, cols, problem.g_values, problem.h, problem.lb, problem.ub,
                     self._a, self._upper, self._lower)
+        return self.solve_loaded(problem)
+
+    def ready(self, structure, p_diag: np.ndarray) -> bool:
+        """Whether the model is set up for ``structure`` and this Hessian (then a step only
+        refills :attr:`buffers` and calls :meth:`solve_loaded`)."""
+        return self._model is not None and self._structure is structure and (
+            self._p_diag is p_diag or np.array_equal(self._p_diag, p_diag))
+
+    @property
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, upper, lower)``: the dense data :func:`_dense_data` writes for
+        :meth:`solve_loaded` (``shields.fast_path`` writes them in its compiled call)."""
+        return self._a, self._upper, self._lower
+
+    def solve_loaded(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
+        """The warm solve of ``problem`` whose dense data :attr:`buffers` already hold (the
+        model :meth:`ready` for it); a warm solve that does not end optimal is solved from
+        scratch (module docstring)."""
         self._model.update(f=problem.q, A=self._a, bupper=self._upper, blower=self._lower)
         x, _, exitflag, info = self._model.solve()
         if exitflag == 1:

@@ -105,15 +105,9 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     if solver == "batch":
         return _batch(problem, residual_tol, start, plain)
     if solver == "daqp":
-        try:
-            x, solver_time = (session(problem) if isinstance(session, DaqpSession)
-                              else daqp_direct(problem))
-        except Exception as err:  # noqa: BLE001
-            if isinstance(session, DaqpSession):
-                session.reset()
-            return SolveResult("solver_error", None, np.inf, time.perf_counter() - start,
-                               np.nan, f"{type(err).__name__}: {err}")
-        return _checked(problem, x, solver_time, start, residual_tol)
+        answer = daqp_answer(problem, session, start)
+        return (answer if isinstance(answer, SolveResult)
+                else _checked(problem, *answer, start, residual_tol))
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
     if solver == "piqp" and isinstance(session, PiqpSession):
         try:
@@ -139,6 +133,23 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     solver_time = float(getattr(info, "run_time", np.nan)) if info is not None else np.nan
     return _checked(problem, solution.x if solution.found else None, solver_time, start,
                     residual_tol)
+
+
+def daqp_answer(problem: QPProblem, session: DaqpSession | None, start: float,
+                loaded: bool = False) -> tuple[np.ndarray | None, float] | SolveResult:
+    """daqp's unchecked answer ``(x or None, its own time)`` on ``problem``: warm through a
+    :class:`DaqpSession` (``loaded``: on the dense data its buffers already hold,
+    ``DaqpSession.solve_loaded``), from scratch without one; the ``solver_error`` result when
+    it raised (the session is then reset)."""
+    try:
+        if isinstance(session, DaqpSession):
+            return session.solve_loaded(problem) if loaded else session(problem)
+        return daqp_direct(problem)
+    except Exception as err:  # noqa: BLE001
+        if isinstance(session, DaqpSession):
+            session.reset()
+        return SolveResult("solver_error", None, np.inf, time.perf_counter() - start, np.nan,
+                           f"{type(err).__name__}: {err}")
 
 
 def _batch(problem: QPProblem, residual_tol: float, start: float,

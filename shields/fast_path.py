@@ -38,11 +38,15 @@ def applies(core, structure) -> bool:
     """Whether the step of ``core`` (``shields.filter.SafetyFilter``) on ``structure`` can take
     this path: centralized, CLF rows and slack gains, no cut rows, daqp picked, its session
     set up for the structure."""
-    c = core.config
-    if not (core.strategy.name == "centralized" and structure.clf and structure.slack_gain
-            and c.slack_gain and not structure.elastic and not structure.n_cut_rows):
-        return False
-    if resolve_solver(c.solver, structure.n_vars, False, core.strategy.block_diagonal) != "daqp":
+    static = core.fast_path_static  # (structure, answer) of the checks that hold per structure
+    if static[0] is not structure:
+        c = core.config
+        static = core.fast_path_static = structure, (
+            core.strategy.name == "centralized" and structure.clf and structure.slack_gain
+            and c.slack_gain and not structure.elastic and not structure.n_cut_rows
+            and resolve_solver(c.solver, structure.n_vars, False,
+                               core.strategy.block_diagonal) == "daqp")
+    if not static[1]:
         return False
     session = core.daqp_session
     return isinstance(session, DaqpSession) and session.ready(

@@ -79,6 +79,7 @@ class SafetyFilter:
                                c.elastic_clf_priority, c.gain_max_dt / model.dt,
                                c.recovery_gain)
         self._rows_stage = None  # shields.rows_stage, packed per layout and calibration
+        self.fast_path_static = (None, False)  # shields.fast_path.applies, per structure
         g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.clf.fixed_time_clf_rows)
         self._clf_args = (self.spec.goal_level, model.eps, c.fxt_gain(model.scenario.t_bar), g1,
                           g2, c.clf_row, c.clf_horizon or model.dt, model.action_scale,
@@ -258,10 +259,9 @@ class SafetyFilter:
         """The step's report; ``clocks``: ``(t0, t1, t2, t3, assembly, solver_time)``: start,
         rows done, solve done, certificate done, the assembly's and the solver's time."""
         t0, t1, t2, t3, assembly, solver_time = clocks
-        return StepReport(
-            proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk, h_hat=h_hat,
-            h_bar_hat=h_bar_hat, v=v, v_hat=v_hat, status=status, message=message,
-            fallback=stage, elastic=elastic, n_clf_rows=n_clf_rows, certified_barrier=certified,
-            reversal=None if previous is None else reversal(previous, applied),
-            timings={"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
-                     "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})
+        return StepReport.of(  # every field, in order
+            proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,
+            elastic, n_clf_rows, certified,
+            None if previous is None else reversal(previous, applied),
+            {"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
+             "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})

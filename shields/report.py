@@ -6,7 +6,7 @@ break replay by seed) unless ``ShieldConfig.timings_in_info``; they are always i
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from itertools import compress
 from operator import itemgetter
@@ -48,6 +48,18 @@ class StepReport:
     certified_barrier: np.ndarray  # (K,) bool
     reversal: np.ndarray | None = None  # (N,) bool: the applied input reversed (shields.metrics)
     timings: dict = field(default_factory=dict)  # s: rows, solve, certify, solver, filter, info
+
+    @classmethod
+    def of(cls, *values) -> StepReport:
+        """A report from all its fields, positionally in their order: what ``StepReport(...)``
+        gives, without the frozen initializer's per-field ``object.__setattr__`` (about a
+        microsecond per step; ``shields.filter``)."""
+        if len(values) != len(_FIELDS):
+            raise TypeError(f"StepReport.of: {len(values)} values; expected {len(_FIELDS)} "
+                            f"({', '.join(_FIELDS)})")
+        out = object.__new__(cls)
+        out.__dict__.update(zip(_FIELDS, values))
+        return out
 
     @property
     def solve_time(self) -> float:
@@ -147,6 +159,9 @@ class StepReport:
         out.__dict__.update(self.__dict__)
         object.__setattr__(out, "reversal", reversal(previous, self.applied))
         return out
+
+
+_FIELDS = tuple(f.name for f in fields(StepReport))
 
 
 @dataclass(frozen=True)

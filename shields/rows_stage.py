@@ -41,16 +41,18 @@ class RowsStage:
                  clf_constants: tuple[float, float, float, float]) -> None:
         """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row."""
         self.layout, self.bounds = layout, bounds
+        scalars = np.array([  # one array: each argument of a compiled call costs its dispatch
+            spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
+            spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
+            spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants],
+            dtype=np.float64)
         self.args = (
             layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
-            float(spec.safety_distance), float(spec.fov_radius), float(spec.fov_half_angle),
-            float(spec.keep_off), float(spec.view_decel), float(gamma), float(gain),
-            float(sigma), pack_vessel(vessel), float(eps), float(dt),
-            np.asarray(vessel.tau_max, dtype=np.float64), domain.speed_bounds, REACH_SAFETY,
-            np.asarray(bounds.speed_edges, dtype=np.float64), bounds.tables,
-            bounds.finite_bins, float(bounds.bin_width), bool(full), bool(sampled_data),
-            np.ascontiguousarray(spec.goals, dtype=np.float64), float(spec.c1), float(spec.c2),
-            float(spec.goal_blend_radius) ** 2, *map(float, clf_constants))
+            pack_vessel(vessel), np.asarray(vessel.tau_max, dtype=np.float64),
+            domain.speed_bounds, np.asarray(bounds.speed_edges, dtype=np.float64),
+            bounds.tables, bounds.finite_bins,
+            np.ascontiguousarray(spec.goals, dtype=np.float64), scalars, bool(full),
+            bool(sampled_data))
 
     def __call__(self, x_hat: np.ndarray):
         """``(BarrierTerms, ClfTerms, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin,
@@ -75,15 +77,18 @@ class RowsStage:
 
 
 @njit(cache=True)
-def _rows_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain,
-                 sigma, vp, eps, dt, tau_max, speed_bounds, reach_safety, edges, tables,
-                 finite_bins, bin_width, full, sampled_data, goals, c1, c2, rho0_sq, goal_level,
-                 clf_alpha, g1, g2):
+def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edges, tables,
+                 finite_bins, goals, scalars, full, sampled_data):
     """Every kernel of the stage; returns ``(per_barrier (11, K): h, h_bar, L_f h_bar, push,
     grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat; grad_h_bar (K, 12);
     L_g h_bar (K, 4); per_agent (7, N): V, L_f V, push_v, |dV/dX|, reach level, the CLF row's
     right-hand side and V_hat; grad_v (N, 6);
     per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
+    (d_s, radius, alpha, keep, decel, gamma, gain, sigma, eps, dt, reach_safety, bin_width, c1,
+     c2, rho0_sq, goal_level, clf_alpha, g1, g2) = (
+        scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5], scalars[6],
+        scalars[7], scalars[8], scalars[9], scalars[10], scalars[11], scalars[12], scalars[13],
+        scalars[14], scalars[15], scalars[16], scalars[17], scalars[18])
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
         x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain, sigma, vp)
     h_hat, dist = _upper_bound_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep,

@@ -12,7 +12,7 @@ import pytest
 
 import marine_env
 import shields.filter as filter_module
-from shields import Shield, fast_path
+from shields import Shield, StepReport, fast_path
 from test_fast_path import perturbed, same_info
 
 FIELDS = ("proposed", "applied", "delta_clf", "delta_cbf", "h_hat", "h_bar_hat", "v", "v_hat",
@@ -61,3 +61,14 @@ def test_fast_first_solve_equals_the_staged_pipeline(monkeypatch, options):
                                           err_msg=name)
         assert set(report.timings) == set(expected.timings)
         same_info(info, expected_info)
+
+
+def test_step_report_of_equals_the_initializer():
+    values = (np.zeros((2, 2)), np.ones((2, 2)), np.zeros(2), np.zeros(3), np.zeros(3),
+              np.zeros(3), np.zeros(2), np.zeros(2), "solved", "", "none", np.zeros(5), 2,
+              np.ones(3, dtype=bool), None, {"filter": 1e-4})
+    fast, reference = StepReport.of(*values), StepReport(*values)
+    assert list(fast.__dict__) == list(reference.__dict__)
+    assert all(fast.__dict__[k] is reference.__dict__[k] for k in reference.__dict__)
+    with pytest.raises(TypeError, match="expected 16"):
+        StepReport.of(*values[:-1])

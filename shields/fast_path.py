@@ -34,23 +34,26 @@ from shields.sessions import DaqpSession, _dense_data
 from shields.solver import SolveResult, _checked, _finite4, daqp_answer, resolve_solver
 
 
-def applies(core, structure) -> bool:
-    """Whether the step of ``core`` (``shields.filter.SafetyFilter``) on ``structure`` can take
-    this path: centralized, CLF rows and slack gains, no cut rows, daqp picked, its session
-    set up for the structure."""
-    static = core.fast_path_static  # (structure, answer) of the checks that hold per structure
-    if static[0] is not structure:
-        c = core.config
-        static = core.fast_path_static = structure, (
-            core.strategy.name == "centralized" and structure.clf and structure.slack_gain
-            and c.slack_gain and not structure.elastic and not structure.n_cut_rows
-            and resolve_solver(c.solver, structure.n_vars, False,
-                               core.strategy.block_diagonal) == "daqp")
-    if not static[1]:
-        return False
-    session = core.daqp_session
-    return isinstance(session, DaqpSession) and session.ready(
-        structure, cost_and_bounds(structure, core.weights)[0])
+def _constants(core, s):
+    """What the path needs of ``s`` and the weights (held per structure by the filter); None
+    where the step of ``core`` (``shields.filter.SafetyFilter``) on ``s`` cannot take it:
+    unless centralized, with CLF rows and slack gains, no cut rows, daqp picked and its
+    session set up for the structure."""
+    static = core.fast_path_static  # (structure, constants or None)
+    if static[0] is not s:
+        c, w = core.config, core.weights
+        ok = (core.strategy.name == "centralized" and s.clf and s.slack_gain and c.slack_gain
+              and not s.elastic and not s.n_cut_rows
+              and resolve_solver(c.solver, s.n_vars, False,
+                                 core.strategy.block_diagonal) == "daqp")
+        static = core.fast_path_static = s, ((
+            *cost_and_bounds(s, w), *s.pattern, float(w.action), float(w.recovery_gain),
+            float(w.cbf_gain), s.cbf_slice.start, s.clf_slice, s.cbf_slice) if ok else None)
+    constants, session = static[1], core.daqp_session
+    if constants is None or not isinstance(session, DaqpSession) \
+            or not session.ready(s, constants[0]):
+        return None
+    return constants
 
 
 def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: float):
@@ -58,26 +61,24 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
     delta_cbf, elastic, certified, h_hat, h_bar_hat, V, V_hat, assembly, solver_time, t1, t2,
     t3)`` (solved and certified), or ``("staged", (rows, terms, clf, extra), result,
     assembly, t1)`` after a failed first solve (module docstring)."""
-    if not applies(core, s):
+    constants = _constants(core, s)
+    if constants is None:
         return None
+    (p_diag, q_base, lb_base, ub, rows, cols, action_weight, recovery_gain, cbf_gain,
+     cbf_start, clf_slice, cbf_slice) = constants
     clock = time.perf_counter
-    m, c, w = core.model, core.config, core.weights
+    m, c, session = core.model, core.config, core.daqp_session
     stage = core.rows_stage(layout)
     packs = stage.packs(x_hat)
     per_barrier, _, lg, per_agent, _, per_agent_2 = packs
     t1 = clock()
-    p_diag, q_base, lb_base, ub = cost_and_bounds(s, w)
     q, lb = np.empty(s.n_vars), np.empty(s.n_vars)
     values, h = np.empty(s.n_values), np.empty(s.n_rows)
-    rows, cols = s.pattern
-    session = core.daqp_session
-    a, upper, lower = session.buffers
-    if not _assemble_dense(  # per_agent_2[0]: L_g V; per_agent 5, 6: the CLF rhs and V_hat
+    if not _assemble_dense(
             q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
-            float(w.action), float(w.recovery_gain), s.cbf_slice.start, per_agent_2[0],
-            per_agent[5], per_agent[6], lg, per_barrier[5], per_barrier[6], m.action_scale,
-            layout.has_b, float(w.cbf_gain), q, lb, values, h, p_diag, ub, rows, cols, a,
-            upper, lower):
+            action_weight, recovery_gain, cbf_start, per_agent, per_agent_2, lg, per_barrier,
+            m.action_scale, layout.has_b, cbf_gain, q, lb, values, h, p_diag, ub, rows, cols,
+            *session.buffers):
         return None  # NaN or inf in the QP data: nothing touched, the staged path says so
     problem = QPProblem(p_diag=p_diag, q=q, g_values=values, h=h, lb=lb, ub=ub, structure=s)
     start = clock()
@@ -88,13 +89,11 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
         t2 = clock()
         if x is not None:
             ok, applied, elastic, certified = _finish(
-                x, rows, cols, values, h, lb, ub, c.residual_tol, s.n_agents,
-                s.cbf_slice.start, s.n_clf_rows, RELAXED_TOL,
-                per_barrier[2], lg, per_barrier[3], per_barrier[7], per_barrier[8],
-                per_barrier[10], m.action_scale, per_agent[4], layout.agent_a, layout.agent_b,
-                layout.has_b, m.dt)
-            if ok:
-                return ("done", applied, x[s.clf_slice], x[s.cbf_slice], elastic, certified,
+                x, rows, cols, values, h, lb, ub, c.residual_tol, cbf_start, s.n_clf_rows,
+                RELAXED_TOL, per_barrier, lg, per_agent, m.action_scale, layout.agent_a,
+                layout.agent_b, layout.has_b, m.dt)
+            if ok:  # per_barrier 10, 6: h_hat, h_bar_hat; per_agent 0, 6: V, V_hat
+                return ("done", applied, x[clf_slice], x[cbf_slice], elastic, certified,
                         per_barrier[10], per_barrier[6], per_agent[0], per_agent[6], assembly,
                         solver_time, t1, t2, clock())
         answer = _checked(problem, x, solver_time, start, c.residual_tol)
@@ -103,16 +102,18 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
 
 
 @njit(cache=True)
-def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg,
-                    clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, cbf_gain, q, lb,
+def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start,
+                    per_agent, per_agent_2, cbf_lg, per_barrier, tau_max, has_b, cbf_gain, q, lb,
                     values, h, p_diag, ub, rows, cols, a, upper, lower):
-    """``shields.qp.assemble``'s fill (CLF rows and slack gains, no elastic variables), the
-    finite check of ``shields.solver.solve`` and daqp's dense data
+    """``shields.qp.assemble``'s fill (CLF rows and slack gains, no elastic variables) from
+    the rows stage's packs (``shields.rows_stage._rows_kernel``: ``per_agent_2[0]`` L_g V,
+    ``per_agent[5], [6]`` the CLF rhs and V_hat, ``per_barrier[5], [6]`` the CBF rhs and
+    h_bar_hat), the finite check of ``shields.solver.solve`` and daqp's dense data
     (``shields.sessions._dense_data``); False (and daqp's data untouched) where the QP is not
     finite."""
-    _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg, clf_rhs,
-          v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, True, True, cbf_gain, False, q, lb,
-          values, h)
+    _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, per_agent_2[0],
+          per_agent[5], per_agent[6], cbf_lg, per_barrier[5], per_barrier[6], tau_max, has_b,
+          True, True, cbf_gain, False, q, lb, values, h)
     if not _finite4(p_diag, q, values, h):
         return False
     _dense_data(rows, cols, values, h, lb, ub, a, upper, lower)
@@ -120,19 +121,21 @@ def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf
 
 
 @njit(cache=True)
-def _finish(z, rows, cols, values, h, lb, ub, residual_tol, n, cbf_start, n_clf_rows,
-            relaxed_tol, lf, lg, push, certified_margin, s, h_hat, tau_max, level, agent_a,
-            agent_b, has_b, dt):
+def _finish(z, rows, cols, values, h, lb, ub, residual_tol, cbf_start, n_clf_rows,
+            relaxed_tol, per_barrier, lg, per_agent, tau_max, agent_a, agent_b, has_b, dt):
     """``shields.solver``'s check of the answer ``z`` (finite, within ``residual_tol`` of
     every row and bound, relative to ``1 + max |h|``), then ``shields.qp.unpack`` and
-    ``shields.certificate.clip_and_certify`` of it: ``(ok, applied, elastic, certified)``
-    (``ok`` False: the check failed, the rest empty)."""
+    ``shields.certificate.clip_and_certify`` of it on the rows stage's packs (``per_barrier``
+    2, 3, 7, 8, 10: L_f h_bar, push, certified margin, s, h_hat; ``per_agent[4]`` the reach
+    level): ``(ok, applied, elastic, certified)`` (``ok`` False: the check failed, the rest
+    empty)."""
     finite, residual, scale = _check(rows, cols, values, h, lb, ub, z)
     if not finite or residual > residual_tol * scale:
         return False, np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.bool_)
-    k = lf.shape[0]
+    n, k = per_agent.shape[1], lg.shape[0]
     actions = z[:2 * n].copy().reshape((n, 2))
     dk = z[cbf_start:cbf_start + k]
-    return (True,) + clip_and_certify(actions, np.zeros(n_clf_rows + k), relaxed_tol, lf, lg,
-                                      push, certified_margin, s, h_hat, dk, tau_max,
-                                      level <= 1.0, agent_a, agent_b, has_b, dt)
+    return (True,) + clip_and_certify(actions, np.zeros(n_clf_rows + k), relaxed_tol,
+                                      per_barrier[2], lg, per_barrier[3], per_barrier[7],
+                                      per_barrier[8], per_barrier[10], dk, tau_max,
+                                      per_agent[4] <= 1.0, agent_a, agent_b, has_b, dt)

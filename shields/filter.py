@@ -79,7 +79,7 @@ class SafetyFilter:
                                c.elastic_clf_priority, c.gain_max_dt / model.dt,
                                c.recovery_gain)
         self._rows_stage = None  # shields.rows_stage, packed per layout and calibration
-        self.fast_path_static = (None, False)  # shields.fast_path.applies, per structure
+        self.fast_path_static = (None, None)  # shields.fast_path._constants, per structure
         g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.clf.fixed_time_clf_rows)
         self._clf_args = (self.spec.goal_level, model.eps, c.fxt_gain(model.scenario.t_bar), g1,
                           g2, c.clf_row, c.clf_horizon or model.dt, model.action_scale,

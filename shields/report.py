@@ -109,20 +109,18 @@ class StepReport:
         brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
         clf_elastic = self.elastic[:self.n_clf_rows] if self.n_clf_rows else np.zeros(n)
         flips = np.zeros(n, dtype=np.bool_) if self.reversal is None else self.reversal
-        per_barrier, per_agent = _gather(
+        per_barrier, per_agent, actions = _gather(
             self.delta_cbf, self.h_hat, self.h_bar_hat, self.relaxed_cbf,
             self.certified_barrier, self.applied, self.proposed, view.flat, view.start,
-            self.delta_clf, self.v_hat, clf_elastic, flips, brake_all)
-        rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then its CBF rows' relaxed
+            self.delta_clf, self.v_hat, clf_elastic, flips, brake_all, self.v)
+        rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then 3 more (_gather)
         solve_time = self.solve_time if timings else None
         if not flat_only:
-            clf_relaxed = clf_elastic.tolist()
             own_names, delta_names, bounds = view.names, view.delta_names, view.bounds
             delta, h_hat, h_bar_hat, relaxed, uncertified = per_barrier.tolist()
             any_relaxed = max(map(itemgetter(10), rows), default=0.0) > 0.0
-            proposed = list(self.proposed.astype(np.float32))  # rows: (2,) views
-            applied = list(self.applied.astype(np.float32))
-            v, status, message, stage = self.v.tolist(), self.status, self.message, self.fallback
+            proposed, applied = map(list, actions)  # float32 (2,) rows
+            status, message, stage = self.status, self.message, self.fallback
         for i, agent in enumerate(agents):
             info, row = infos[agent], rows[i]
             if not flat_only:
@@ -131,14 +129,14 @@ class StepReport:
                 good = row[8] > 0.0
                 own_relaxed = ({n: r for n, r in zip(own, relaxed[lo + 1:hi]) if r > 0.0}
                                if any_relaxed else {})
-                if clf_relaxed[i] > 0.0:
-                    own_relaxed["clf"] = clf_relaxed[i]
+                if row[12] > 0.0:  # the CLF row's elastic amount
+                    own_relaxed["clf"] = row[12]
                 shield = {
                     "proposed": proposed[i], "applied": applied[i], "intervention": row[0],
                     "delta": dict(zip(delta_names[i], delta[lo:hi])),
                     "h_hat": dict(zip(own, h_hat[lo + 1:hi])),
                     "h_bar_hat": dict(zip(own, h_bar_hat[lo + 1:hi])),
-                    "V": v[i], "V_hat": row[5], "status": status, "message": message,
+                    "V": row[11], "V_hat": row[5], "status": status, "message": message,
                     "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
                     "certified": good, "reversal": row[9] > 0.0,
                     "uncertified": [] if good else list(compress(own, uncertified[lo + 1:hi])),
@@ -201,20 +199,22 @@ def _build_view(layout: BarrierLayout) -> _LayoutView:
 
 @njit(cache=True)
 def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat, start,
-            delta_clf, v_hat, clf_relaxed, flips, brake_all):
+            delta_clf, v_hat, clf_relaxed, flips, brake_all, v):
     """Per agent ``i`` one slot for its CLF row, then one per barrier (agent order), in
     columns ``start[i] + i`` to ``start[i + 1] + i`` of ``per_barrier`` (5, len(flat) + N):
     ``delta`` (``delta_clf`` in the CLF slot), ``h_hat``, ``h_bar_hat``, ``relaxed`` and 1.0
     where the barrier is not certified (0.0 in the CLF slot of those four); per agent
-    (N, 11): the values of :data:`FLAT_KEYS` (the intervention ``|applied - proposed|``,
+    (N, 13): the values of :data:`FLAT_KEYS` (the intervention ``|applied - proposed|``,
     ``delta_clf``, the largest ``delta``, ``h_hat`` and ``h_bar_hat`` of its barriers (NaN if
     it has none or one is NaN, as ``np.maximum``), ``V_hat``, 1.0 where it fell back (every
     agent under ``brake_all``), the larger of its CLF row's and its CBF rows' largest elastic
     amount, 1.0 where all its barriers are certified, 1.0 where it reversed), then the
-    largest elastic amount of its CBF rows (0.0 if none)."""
+    largest elastic amount of its CBF rows (0.0 if none), ``V`` and its CLF row's elastic
+    amount; ``proposed`` and ``applied`` as float32 (2, N, 2)."""
     total, n = flat.shape[0], start.shape[0] - 1
     per_barrier = np.empty((5, total + n))
-    per_agent = np.empty((n, 11))
+    per_agent = np.empty((n, 13))
+    actions = np.empty((2, n, 2), dtype=np.float32)
     for i in range(n):
         lo = start[i] + i
         per_barrier[0, lo] = delta_clf[i]
@@ -245,8 +245,10 @@ def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat
         # Python's max(fell, clf): the first unless the second is larger
         per_agent[i, 7] = clf_relaxed[i] if clf_relaxed[i] > fell else fell
         per_agent[i, 8], per_agent[i, 9] = good, 1.0 if flips[i] else 0.0
-        per_agent[i, 10] = fell
-    return per_barrier, per_agent
+        per_agent[i, 10], per_agent[i, 11], per_agent[i, 12] = fell, v[i], clf_relaxed[i]
+        for c in range(2):
+            actions[0, i, c], actions[1, i, c] = proposed[i, c], applied[i, c]
+    return per_barrier, per_agent, actions
 
 
 def agent_order(layout: BarrierLayout) -> tuple[np.ndarray, np.ndarray]:

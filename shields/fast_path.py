@@ -5,8 +5,9 @@ assembly -> solve -> certificate), in fewer calls and with fewer Python objects 
 
 - the rows stage's packed arrays (``RowsStage.packs``) are read directly, without the
   ``BarrierTerms``/``ClfTerms``/``Rows`` objects;
-- one compiled call (:func:`_assemble_dense`) fills the QP (``shields.qp._fill``), checks it
-  finite (``shields.solver``) and writes daqp's dense data into the session's buffers
+- one compiled call (:func:`_assemble_dense`) fills the QP (``shields.qp._fill``) into
+  buffers held per structure (the QP of a step is used within the step only), checks it finite
+  (``shields.solver``) and writes daqp's dense data into the session's buffers
   (``shields.sessions._dense_data``);
 - the warm daqp solve (``DaqpSession.solve_loaded``);
 - one compiled call (:func:`_finish`) checks the answer (``shields.qp._check``: finite, every
@@ -46,9 +47,12 @@ def _constants(core, s):
               and not s.elastic and not s.n_cut_rows
               and resolve_solver(c.solver, s.n_vars, False,
                                  core.strategy.block_diagonal) == "daqp")
+        buffers = (np.empty(s.n_vars), np.empty(s.n_vars), np.empty(s.n_values),
+                   np.empty(s.n_rows))  # q, lb, G's values, h: refilled every step
         static = core.fast_path_static = s, ((
             *cost_and_bounds(s, w), *s.pattern, float(w.action), float(w.recovery_gain),
-            float(w.cbf_gain), s.cbf_slice.start, s.clf_slice, s.cbf_slice) if ok else None)
+            float(w.cbf_gain), s.cbf_slice.start, s.clf_slice, s.cbf_slice, buffers)
+            if ok else None)
     constants, session = static[1], core.daqp_session
     if constants is None or not isinstance(session, DaqpSession) \
             or not session.ready(s, constants[0]):
@@ -65,15 +69,13 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
     if constants is None:
         return None
     (p_diag, q_base, lb_base, ub, rows, cols, action_weight, recovery_gain, cbf_gain,
-     cbf_start, clf_slice, cbf_slice) = constants
+     cbf_start, clf_slice, cbf_slice, (q, lb, values, h)) = constants
     clock = time.perf_counter
     m, c, session = core.model, core.config, core.daqp_session
     stage = core.rows_stage(layout)
     packs = stage.packs(x_hat)
     per_barrier, _, lg, per_agent, _, per_agent_2 = packs
     t1 = clock()
-    q, lb = np.empty(s.n_vars), np.empty(s.n_vars)
-    values, h = np.empty(s.n_values), np.empty(s.n_rows)
     if not _assemble_dense(
             q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
             action_weight, recovery_gain, cbf_start, per_agent, per_agent_2, lg, per_barrier,

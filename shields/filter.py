@@ -21,9 +21,10 @@ from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
 from shields.fast_path import first_solve
 from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
+from shields.metrics import REVERSAL_JUMP
 from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.rd2 import BarrierTerms, ClfTerms
-from shields.report import StepReport, reversal
+from shields.report import StepReport, _reversal
 from shields.rows_stage import RowsStage
 from shields.sessions import SolverSessions
 from shields.solver import SolveResult, resolve_solver, solve
@@ -262,6 +263,6 @@ class SafetyFilter:
         return StepReport.of(  # every field, in order
             proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,
             elastic, n_clf_rows, certified,
-            None if previous is None else reversal(previous, applied),
+            None if previous is None else _reversal(previous, applied, REVERSAL_JUMP),
             {"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
              "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})

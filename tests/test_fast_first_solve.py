@@ -9,11 +9,11 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from test_fast_path import perturbed, same_info
 
 import marine_env
 import shields.filter as filter_module
 from shields import Shield, StepReport, fast_path
-from test_fast_path import perturbed, same_info
 
 FIELDS = ("proposed", "applied", "delta_clf", "delta_cbf", "h_hat", "h_bar_hat", "v", "v_hat",
           "elastic", "certified_barrier", "reversal")

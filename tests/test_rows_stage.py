@@ -8,9 +8,9 @@ import pytest
 import marine_env
 from marine_env.safety import upper_bound_and_radius
 from shields import Shield
+from shields.clf import clf_rows
 from shields.lipschitz import reach_level
 from shields.margins import row_margins
-from shields.clf import clf_rows
 from shields.rd2 import barrier_terms, clf_terms
 
 

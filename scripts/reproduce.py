@@ -10,7 +10,8 @@ grid of gamma x eps (uniform estimation error) for each current model. Per setti
 (``shields.metrics``): seeds with all four agents in the goal set by T_bar, agents in (mean +-
 std over seeds), entry time, time in the set after entry, worst true h, chatter, fallbacks; per
 current, eps and CLF row the frontier (largest gamma up to which >= 80 % of the seeds had all
-agents in). Writes ``study.json``, ``cases.csv``, ``grid.csv`` and one heat-map PNG per current
+agents in), and where the agents that missed stand at T_bar (``shields.metrics.miss_geometry``:
+how many within 1 m of the goal with the goal off the bow). Writes ``study.json``, ``cases.csv``, ``grid.csv`` and one heat-map PNG per current
 model and metric (CLF rows side by side), and prints the files.
 """
 
@@ -45,9 +46,13 @@ def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
     run = run_case(env_kwargs, seed=seed, max_time=max_time, progress=False,
                    shield_options={**shield_options, "clf_row": clf_row})
     env = run["env"]
-    return metrics.episode_summary(run["V"], run["t"], run["tau"] / env.action_scale,
-                                   run["h_max"], env.scenario.goal_level, env.t_bar,
-                                   run["fallback_agents"])
+    summary = metrics.episode_summary(run["V"], run["t"], run["tau"] / env.action_scale,
+                                      run["h_max"], env.scenario.goal_level, env.t_bar,
+                                      run["fallback_agents"])
+    at_t_bar = min(int(round(env.t_bar / env.dt)), len(run["states"]) - 1)  # states[0]: reset
+    summary["misses"] = metrics.miss_geometry(run["states"][at_t_bar], env.scenario.goals,
+                                              env.scenario.poi, summary["reached"])
+    return summary
 
 
 def grid_setting(current: str, gamma: float, eps: float) -> dict:
@@ -109,6 +114,11 @@ def _flat(aggregate: dict) -> dict:
         else:
             out[name] = value
     return out
+
+
+def _misses(a: dict) -> str:
+    return (f"missed {a['misses']} agents ({a['near']} within {metrics.NEAR_GOAL:g} m, "
+            f"{a['near_off_bow']} of them with the goal >= {metrics.OFF_BOW:g} rad off the bow)")
 
 
 def write_csv(path: Path, rows: list[dict]) -> Path:
@@ -220,12 +230,17 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{c['clf_row']:14s} {c['case']:8s} all in by T_bar {a['all_reached']:.0%} of "
                   f"{a['seeds']} seeds, agents in {a['fraction_reached']['mean']:.2f} +- "
                   f"{a['fraction_reached']['std']:.2f}, chatter {a['chatter']['mean']:.3f}, "
-                  f"worst h {a['worst_h']:+.3f}")
+                  f"worst h {a['worst_h']:+.3f}, {_misses(a)}")
     if study["grid"]:
         files.append(write_csv(out / "grid.csv", [
             {"clf_row": g["clf_row"], "current": g["current"], "gamma": g["gamma"],
              "eps": g["eps"], **_flat(g["aggregate"])} for g in study["grid"]]))
         files += heatmaps(results["grid"], out)
+        for g in study["grid"]:
+            a = g["aggregate"]
+            print(f"{g['clf_row']:14s} {g['current']:12s} gamma={g['gamma']:g} eps={g['eps']:g}: "
+                  f"all in {a['all_reached']:.0%}, agents in {a['fraction_reached']['mean']:.2f}, "
+                  f"chatter {a['chatter']['mean']:.3f}, {_misses(a)}")
         for f in study["frontier"]:
             print(f"frontier {f['clf_row']:14s} {f['current']:12s} eps={f['eps']:g}: "
                   f"gamma <= {f['frontier_gamma']}")

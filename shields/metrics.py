@@ -11,6 +11,12 @@ per-step arrays (the env's true-state ``info`` and the applied normalized action
   in the set, the env's ``goal_time``) is at ``t <= T_bar``; *time in set* is the fraction of the
   steps from that first entry to the end of the episode whose ``V`` is in the set (the paper's
   guarantee is to reach and stay).
+- Misses (:func:`miss_geometry`): where an agent that did not reach its goal set by ``T_bar``
+  stands at ``T_bar``: its distance to the goal, and the goal's and the point of interest's
+  bearings off its heading. An underactuated vessel moves along its heading (sway is not
+  actuated), and the view rows hold the point of interest near the bow: a miss close to the goal
+  with the goal well off the bow is the CLF-CBF deadlock at the view set that the paper leaves
+  out of scope (its remark after Theorem 1), not a lack of thrust.
 """
 
 from __future__ import annotations
@@ -119,11 +125,43 @@ def episode_summary(v, t, actions, h_max, goal_level: float, t_bar: float,
     return out
 
 
+#: A miss within this distance (m) of its goal point is "near"; with the goal bearing at least
+#: ``OFF_BOW`` (rad) off the heading it is "near, goal off the bow".
+NEAR_GOAL, OFF_BOW = 1.0, 0.5
+
+
+def _bearing_off(frm: np.ndarray, to: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    d = to - frm
+    return np.abs(np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - heading))))
+
+
+def miss_geometry(states, goals, poi, reached) -> dict:
+    """Per agent that missed (``reached`` False), from its true state at ``T_bar`` (``states``
+    (N, 6)): ``distance`` to the goal point (m), ``goal_off_bow`` and ``poi_off_bow`` (rad, the
+    bearings' absolute angles off the heading), and the counts ``misses``, ``near`` (distance
+    <= ``NEAR_GOAL``) and ``near_off_bow`` (near, with the goal >= ``OFF_BOW`` off the bow)."""
+    states, goals, poi = (np.asarray(a, dtype=np.float64) for a in (states, goals, poi))
+    missed = ~np.asarray(reached, dtype=bool)
+    if states.ndim != 2 or states.shape[1] != 6 or goals.shape != (len(states), 2) \
+            or poi.shape != goals.shape or missed.shape != (len(states),):
+        raise ValueError(f"miss_geometry: expected states (N, 6), goals and poi (N, 2), reached "
+                         f"(N,); got {states.shape}, {goals.shape}, {poi.shape}, {missed.shape}")
+    x = states[missed]
+    distance = np.hypot(*(goals[missed] - x[:, :2]).T)
+    goal_off = _bearing_off(x[:, :2], goals[missed], x[:, 2])
+    poi_off = _bearing_off(x[:, :2], poi[missed], x[:, 2])
+    near = distance <= NEAR_GOAL
+    return {"distance": distance.tolist(), "goal_off_bow": goal_off.tolist(),
+            "poi_off_bow": poi_off.tolist(), "misses": int(missed.sum()),
+            "near": int(near.sum()), "near_off_bow": int((near & (goal_off >= OFF_BOW)).sum())}
+
+
 def aggregate(summaries: list[dict]) -> dict:
     """Figures over seeds from :func:`episode_summary` entries of one setting: fraction of seeds
     with all agents in by ``T_bar``, mean and standard deviation over seeds of the fraction of
     agents in, of the entry time and time in set (over the agents that entered), of chatter;
-    the worst true ``h`` and the number of seeds with a violation."""
+    the worst true ``h`` and the number of seeds with a violation; where the summaries hold
+    ``misses`` (:func:`miss_geometry`), their counts summed and medians over the missed agents."""
     if not summaries:
         raise ValueError("aggregate: expected at least one episode summary")
 
@@ -149,6 +187,12 @@ def aggregate(summaries: list[dict]) -> dict:
     for key in ("fallback_fraction", "chatter_without_fallback"):
         if all(key in s for s in summaries):
             out[key] = stats([s[key] for s in summaries])
+    if all("misses" in s for s in summaries):  # miss_geometry, summed over seeds
+        for key in ("misses", "near", "near_off_bow"):
+            out[key] = int(sum(s["misses"][key] for s in summaries))
+        for key in ("distance", "goal_off_bow", "poi_off_bow"):
+            values = [x for s in summaries for x in s["misses"][key]]
+            out[f"miss_{key}_median"] = float(np.median(values)) if values else None
     return out
 
 

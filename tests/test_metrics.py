@@ -89,3 +89,33 @@ def test_episode_summary_aggregate_and_frontier():
     assert metrics.frontier({0.0: {"all_reached": 0.7}}) is None
     with pytest.raises(ValueError):
         metrics.aggregate([])
+
+
+def test_miss_geometry_classifies_a_stall_beside_the_goal_and_skips_agents_that_reached():
+    # agent 0: 0.5 m from its goal, the goal 90 deg off the bow, the POI dead ahead (a stall at
+    # the view set); agent 1: 3 m short with the goal ahead; agent 2 reached (not counted)
+    states = np.zeros((3, 6))
+    states[:, :2] = [[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]
+    goals = np.array([[0.0, 0.5], [13.0, 0.0], [20.0, 0.1]])
+    poi = np.array([[8.0, 0.0], [10.0, 8.0], [28.0, 0.0]])
+    out = metrics.miss_geometry(states, goals, poi, [False, False, True])
+    assert out["misses"] == 2 and out["near"] == 1 and out["near_off_bow"] == 1
+    assert out["distance"] == pytest.approx([0.5, 3.0])
+    assert out["goal_off_bow"] == pytest.approx([np.pi / 2, 0.0])
+    assert out["poi_off_bow"] == pytest.approx([0.0, np.pi / 2])
+    # heading turned to the goal: no longer off the bow (the angle wraps through -pi)
+    states[0, 2] = np.pi / 2 - 2 * np.pi
+    assert metrics.miss_geometry(states, goals, poi, [False, True, True])["near_off_bow"] == 0
+    with pytest.raises(ValueError, match="miss_geometry"):
+        metrics.miss_geometry(states[:, :4], goals, poi, [False] * 3)
+
+
+def test_aggregate_sums_the_misses_over_seeds():
+    a = metrics.episode_summary(np.array([[1.0, 0.05]]), np.array([0.05]), np.zeros((1, 2, 2)),
+                                np.array([[-1.0, -1.0]]), 0.1, 30.0)
+    states = np.zeros((2, 6))
+    a["misses"] = metrics.miss_geometry(states, np.array([[0.0, 0.6], [1.0, 0.0]]),
+                                        np.array([[5.0, 0.0], [5.0, 0.0]]), a["reached"])
+    out = metrics.aggregate([a, a])
+    assert (out["misses"], out["near"], out["near_off_bow"]) == (2, 2, 2)
+    assert out["miss_distance_median"] == pytest.approx(0.6)

@@ -29,7 +29,8 @@ from shields import Shield
 from shields.config import CLF_ROWS, MODES
 
 COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
-           "violating_episodes", "first_violation_by_barrier", "unflagged_violations",
+           "violating_episodes", "first_violation_by_barrier", "first_violation_during_fallback",
+           "unflagged_violations",
            "worst_true_h", "fallback_rate",
            "brake_steps", "certified_fraction", "reach_rate", "all_reached_episodes",
            "chatter_rate", "mean_intervention", "mode")
@@ -110,13 +111,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         writer.writerows(cells)
     print(f"{'mode':13s} {'policy':8s} {'gamma':>5s} {'eps':>5s} {'viol.ep':>8s} {'worst h':>8s} "
           f"{'fallback':>8s} {'cert.':>6s} {'reach':>6s} {'chatter':>7s} {'interv.':>7s}  "
-          "first violations")
+          "first violations (of them during a fallback)")
     for c in cells:
         print(f"{c['mode']:13s} {c['policy']:8s} {c['gamma']:5.2f} {c['eps']:5.2f} "
               f"{c['violating_episodes']:4d}/{c['episodes']:<3d} {c['worst_true_h']:8.3f} "
               f"{c['fallback_rate']:8.2%} {c['certified_fraction']:6.1%} {c['reach_rate']:6.1%} "
               f"{c['chatter_rate']:7.2%} {c['mean_intervention']:7.3f}  "
-              f"{c['first_violation_by_barrier']}")
+              f"{c['first_violation_by_barrier']} ({c['first_violation_during_fallback']})")
     print(f"wrote:\n  {out / 'adversarial.json'}\n  {out / 'adversarial.csv'}")
     return cells
 

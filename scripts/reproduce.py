@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from scripts.baseline import CASES, LABELS, run_case
 from shields import metrics
-from shields.config import CLF_ROWS
+from shields.config import CLF_ROWS, parse_options
 
 GAMMAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 EPSS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -85,6 +85,7 @@ def run_study(args) -> dict:
     bar = tqdm(total=len(jobs) * len(seeds), desc="episodes", disable=args.no_progress)
     for table, key, env_kwargs in jobs:
         row, options = labels[key[0]]
+        options = {**args.shield_options, **options}
         summaries = []
         for seed in seeds:
             summaries.append(episode(env_kwargs, seed, row, options, args.max_time))
@@ -190,6 +191,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--horizons", nargs="+", type=float, default=None,
                         help="run the sampled row at each ShieldConfig.clf_horizon (s) "
                              "(default: its default horizon only)")
+    parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
+                        help="ShieldConfig options for every episode, e.g. clf_slack_linear=100")
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--gammas", nargs="+", type=float, default=list(GAMMAS))
     parser.add_argument("--epss", nargs="+", type=float, default=list(EPSS))
@@ -207,12 +210,17 @@ def main(argv: list[str] | None = None) -> dict:
         args.gammas, args.epss, args.currents = [0.0, 0.5], [0.0, 0.5], ["time_varying"]
     if args.seeds < 1:
         parser.error(f"--seeds={args.seeds}: expected at least 1")
+    try:
+        args.shield_options = parse_options(args.shield)
+    except ValueError as error:
+        parser.error(str(error))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = run_study(args)
     study = {
         "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
         "max_time": args.max_time, "horizons": args.horizons,
+        "shield_options": args.shield_options,
         "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
                   for k, v in results["cases"].items()],
         "grid": [{"clf_row": k[0], "current": k[1], "gamma": k[2], "eps": k[3], **v}

@@ -185,3 +185,28 @@ class ShieldConfig:
     def fxt_gain(self, t_bar: float) -> float:
         """``alpha_1 = alpha_2 = mu pi / (2 T_bar)``: convergence within ``T_bar``."""
         return self.mu * np.pi / (2.0 * t_bar)
+
+
+def parse_options(items: list[str]) -> dict:
+    """``["name=value", ...]`` (a CLI's ``--shield`` strings) -> ShieldConfig options, each value
+    read as its field's default type (bool: true/false); validated by building the config."""
+    defaults, out = ShieldConfig(), {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in ShieldConfig.__dataclass_fields__:
+            raise ValueError(f"shield option {item!r}: expected name=value with a ShieldConfig "
+                             f"field name ({', '.join(ShieldConfig.__dataclass_fields__)})")
+        default = getattr(defaults, name)
+        if isinstance(default, bool):
+            if text.lower() not in ("true", "false"):
+                raise ValueError(f"shield option {item!r}: expected true or false")
+            out[name] = text.lower() == "true"
+        elif isinstance(default, (int, float)) or default is None:
+            try:
+                out[name] = int(text) if isinstance(default, int) else float(text)
+            except ValueError:
+                raise ValueError(f"shield option {item!r}: expected a number") from None
+        else:
+            out[name] = text
+    ShieldConfig(**out)  # the config's own checks and messages
+    return out

@@ -3,6 +3,8 @@
 import csv
 import json
 
+import pytest
+
 from scripts import reproduce
 
 
@@ -21,6 +23,8 @@ def test_quick_study_writes_cases_grid_and_heatmaps(tmp_path, capsys):
     with (tmp_path / "grid.csv").open() as handle:
         rows = list(csv.DictReader(handle))
     assert len(rows) == 2 * 2 * 2  # CLF rows x gammas (0, 0.5) x eps (0, 0.5)
+    for row in rows:  # the misses of 4 s episodes: every agent, counted where it stands
+        assert int(row["misses"]) == 8 and 0 <= int(row["near_off_bow"]) <= int(row["near"]) <= 8
     assert "wrote:" in capsys.readouterr().out
 
 
@@ -28,3 +32,31 @@ def test_grid_setting_has_no_current_without_a_bound():
     assert reproduce.grid_setting("constant", 0.0, 0.2) == {
         "current": "none", "gamma": 0.0, "eps": 0.2, "noise": "uniform"}
     assert reproduce.grid_setting("constant", 0.3, 0.0)["noise"] == "none"
+
+
+def test_shield_options_reach_every_episode(tmp_path, monkeypatch):
+    seen = []
+    real = reproduce.run_case
+
+    def spy(env_kwargs, **kwargs):
+        seen.append(kwargs["shield_options"])
+        return real(env_kwargs, **kwargs)
+
+    monkeypatch.setattr(reproduce, "run_case", spy)
+    study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
+                            "--cases", "nominal", "--rows", "sampled",
+                            "--shield", "clf_slack_linear=100", "sampled_data=false"])
+    assert len(seen) == 2 and all(o == {"clf_slack_linear": 100.0, "sampled_data": False,
+                                        "clf_row": "sampled"} for o in seen)
+    assert study["shield_options"] == {"clf_slack_linear": 100.0, "sampled_data": False}
+
+
+def test_parse_options_reads_field_types_and_names_bad_input():
+    from shields.config import parse_options
+
+    assert parse_options(["mu=3", "clf_grid=7", "clf=false", "clf_row=sampled"]) == {
+        "mu": 3.0, "clf_grid": 7, "clf": False, "clf_row": "sampled"}
+    for bad, match in (("nosuch=1", "field name"), ("mu", "name=value"), ("mu=fast", "number"),
+                       ("clf=yes", "true or false"), ("mu=0.5", "mu > 1")):
+        with pytest.raises(ValueError, match=match):
+            parse_options([bad])

@@ -36,7 +36,8 @@ from shields.solver import SolveResult, _checked, _finite4, daqp_answer, resolve
 
 
 def _constants(core, s):
-    """What the path needs of ``s`` and the weights (held per structure by the filter); None
+    """What the path needs of ``s`` and the weights (held per structure by the filter) and the
+    daqp session; None
     where the step of ``core`` (``shields.filter.SafetyFilter``) on ``s`` cannot take it:
     unless centralized, with CLF rows and slack gains, no cut rows, daqp picked and its
     session set up for the structure."""
@@ -57,7 +58,7 @@ def _constants(core, s):
     if constants is None or not isinstance(session, DaqpSession) \
             or not session.ready(s, constants[0]):
         return None
-    return constants
+    return constants, session
 
 
 def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: float):
@@ -65,13 +66,13 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
     delta_cbf, elastic, certified, h_hat, h_bar_hat, V, V_hat, assembly, solver_time, t1, t2,
     t3)`` (solved and certified), or ``("staged", (rows, terms, clf, extra), result,
     assembly, t1)`` after a failed first solve (module docstring)."""
-    constants = _constants(core, s)
-    if constants is None:
+    ready = _constants(core, s)
+    if ready is None:
         return None
-    (p_diag, q_base, lb_base, ub, rows, cols, action_weight, recovery_gain, cbf_gain,
-     cbf_start, clf_slice, cbf_slice, (q, lb, values, h)) = constants
+    ((p_diag, q_base, lb_base, ub, rows, cols, action_weight, recovery_gain, cbf_gain,
+      cbf_start, clf_slice, cbf_slice, (q, lb, values, h)), session) = ready
     clock = time.perf_counter
-    m, c, session = core.model, core.config, core.daqp_session
+    m, c = core.model, core.config
     stage = core.rows_stage(layout)
     packs = stage.packs(x_hat)
     per_barrier, _, lg, per_agent, _, per_agent_2 = packs

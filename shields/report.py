@@ -107,12 +107,11 @@ class StepReport:
         view = _view(layout)
         n = len(agents)
         brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
-        clf_elastic = self.elastic[:self.n_clf_rows] if self.n_clf_rows else np.zeros(n)
         flips = np.zeros(n, dtype=np.bool_) if self.reversal is None else self.reversal
         per_barrier, per_agent, actions = _gather(
-            self.delta_cbf, self.h_hat, self.h_bar_hat, self.relaxed_cbf,
+            self.delta_cbf, self.h_hat, self.h_bar_hat, self.elastic, self.n_clf_rows,
             self.certified_barrier, self.applied, self.proposed, view.flat, view.start,
-            self.delta_clf, self.v_hat, clf_elastic, flips, brake_all, self.v)
+            self.delta_clf, self.v_hat, flips, brake_all, self.v)
         rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then 3 more (_gather)
         solve_time = self.solve_time if timings else None
         if not flat_only:
@@ -198,11 +197,12 @@ def _build_view(layout: BarrierLayout) -> _LayoutView:
 
 
 @njit(cache=True)
-def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat, start,
-            delta_clf, v_hat, clf_relaxed, flips, brake_all, v):
+def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, proposed, flat,
+            start, delta_clf, v_hat, flips, brake_all, v):
     """Per agent ``i`` one slot for its CLF row, then one per barrier (agent order), in
     columns ``start[i] + i`` to ``start[i + 1] + i`` of ``per_barrier`` (5, len(flat) + N):
-    ``delta`` (``delta_clf`` in the CLF slot), ``h_hat``, ``h_bar_hat``, ``relaxed`` and 1.0
+    ``delta`` (``delta_clf`` in the CLF slot), ``h_hat``, ``h_bar_hat``, the CBF row's elastic
+    amount (``elastic`` holds the ``n_clf_rows`` CLF rows' first) and 1.0
     where the barrier is not certified (0.0 in the CLF slot of those four); per agent
     (N, 13): the values of :data:`FLAT_KEYS` (the intervention ``|applied - proposed|``,
     ``delta_clf``, the largest ``delta``, ``h_hat`` and ``h_bar_hat`` of its barriers (NaN if
@@ -212,6 +212,8 @@ def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat
     largest elastic amount of its CBF rows (0.0 if none), ``V`` and its CLF row's elastic
     amount; ``proposed`` and ``applied`` as float32 (2, N, 2)."""
     total, n = flat.shape[0], start.shape[0] - 1
+    relaxed = elastic[n_clf_rows:]  # StepReport.relaxed_cbf; the CLF rows' first, if any
+    clf_relaxed = elastic[:n_clf_rows] if n_clf_rows else np.zeros(n)
     per_barrier = np.empty((5, total + n))
     per_agent = np.empty((n, 13))
     actions = np.empty((2, n, 2), dtype=np.float32)

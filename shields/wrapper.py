@@ -43,6 +43,7 @@ class Shield(BaseParallelWrapper):
             raise TypeError(f"Shield needs env.unwrapped.{missing[0]}; got {type(base).__name__}")
         self._base = base
         self.core = SafetyFilter(FilterModel.from_env(base), self.config)
+        self._direct = env is base and hasattr(base, "step_array")  # one array, no dict
         self.last_report: StepReport | None = None
         self._previous_applied: np.ndarray | None = None
         self._last_agents: list[str] = []
@@ -121,7 +122,7 @@ class Shield(BaseParallelWrapper):
         self.last_report = report
         self._previous_applied = applied
         self._last_agents = agents
-        if self.env is self._base and hasattr(self._base, "step_array"):  # one array, no dict
+        if self._direct:
             observations, rewards, terminations, truncations, infos = self._base.step_array(
                 np.ascontiguousarray(applied, dtype=np.float64))
         else:

@@ -5,8 +5,8 @@ assembly -> solve -> certificate), in fewer calls and with fewer Python objects 
 
 - the rows stage's packed arrays (``RowsStage.packs``) are read directly, without the
   ``BarrierTerms``/``ClfTerms``/``Rows`` objects;
-- one compiled call (:func:`_assemble_dense`) fills the QP (``shields.qp._fill``) into
-  buffers held per structure (the QP of a step is used within the step only), checks it finite
+- one compiled call (:func:`_assemble_dense`) fills the QP (``shields.qp._fill``) into a
+  ``QPProblem`` held per structure (the QP of a step is used within the step only), checks it finite
   (``shields.solver``) and writes daqp's dense data into the session's buffers
   (``shields.sessions._dense_data``);
 - the warm daqp solve (``DaqpSession.solve_loaded``);
@@ -48,11 +48,13 @@ def _constants(core, s):
               and not s.elastic and not s.n_cut_rows
               and resolve_solver(c.solver, s.n_vars, False,
                                  core.strategy.block_diagonal) == "daqp")
-        buffers = (np.empty(s.n_vars), np.empty(s.n_vars), np.empty(s.n_values),
-                   np.empty(s.n_rows))  # q, lb, G's values, h: refilled every step
+        p_diag, q_base, lb_base, ub = cost_and_bounds(s, w)
+        problem = QPProblem(  # its q, lb, G's values and h refilled every step
+            p_diag=p_diag, q=np.empty(s.n_vars), g_values=np.empty(s.n_values),
+            h=np.empty(s.n_rows), lb=np.empty(s.n_vars), ub=ub, structure=s)
         static = core.fast_path_static = s, ((
-            *cost_and_bounds(s, w), *s.pattern, float(w.action), float(w.recovery_gain),
-            float(w.cbf_gain), s.cbf_slice.start, s.clf_slice, s.cbf_slice, buffers)
+            p_diag, q_base, lb_base, ub, *s.pattern, float(w.action), float(w.recovery_gain),
+            float(w.cbf_gain), s.cbf_slice.start, s.clf_slice, s.cbf_slice, problem)
             if ok else None)
     constants, session = static[1], core.daqp_session
     if constants is None or not isinstance(session, DaqpSession) \
@@ -70,7 +72,8 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
     if ready is None:
         return None
     ((p_diag, q_base, lb_base, ub, rows, cols, action_weight, recovery_gain, cbf_gain,
-      cbf_start, clf_slice, cbf_slice, (q, lb, values, h)), session) = ready
+      cbf_start, clf_slice, cbf_slice, problem), session) = ready
+    q, lb, values, h = problem.q, problem.lb, problem.g_values, problem.h
     clock = time.perf_counter
     m, c = core.model, core.config
     stage = core.rows_stage(layout)
@@ -83,7 +86,6 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
             m.action_scale, layout.has_b, cbf_gain, q, lb, values, h, p_diag, ub, rows, cols,
             *session.buffers):
         return None  # NaN or inf in the QP data: nothing touched, the staged path says so
-    problem = QPProblem(p_diag=p_diag, q=q, g_values=values, h=h, lb=lb, ub=ub, structure=s)
     start = clock()
     assembly = start - t1
     answer = daqp_answer(problem, session, start, loaded=True)

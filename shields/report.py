@@ -124,21 +124,21 @@ class StepReport:
             info, row = infos[agent], rows[i]
             if not flat_only:
                 lo, hi = bounds[i], bounds[i + 1]  # the CLF slot, then the barriers
-                own = own_names[i]
+                own, first = own_names[i], lo + 1
                 good = row[8] > 0.0
-                own_relaxed = ({n: r for n, r in zip(own, relaxed[lo + 1:hi]) if r > 0.0}
+                own_relaxed = ({n: r for n, r in zip(own, relaxed[first:hi]) if r > 0.0}
                                if any_relaxed else {})
                 if row[12] > 0.0:  # the CLF row's elastic amount
                     own_relaxed["clf"] = row[12]
                 shield = {
                     "proposed": proposed[i], "applied": applied[i], "intervention": row[0],
                     "delta": dict(zip(delta_names[i], delta[lo:hi])),
-                    "h_hat": dict(zip(own, h_hat[lo + 1:hi])),
-                    "h_bar_hat": dict(zip(own, h_bar_hat[lo + 1:hi])),
+                    "h_hat": dict(zip(own, h_hat[first:hi])),
+                    "h_bar_hat": dict(zip(own, h_bar_hat[first:hi])),
                     "V": row[11], "V_hat": row[5], "status": status, "message": message,
                     "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
                     "certified": good, "reversal": row[9] > 0.0,
-                    "uncertified": [] if good else list(compress(own, uncertified[lo + 1:hi])),
+                    "uncertified": [] if good else list(compress(own, uncertified[first:hi])),
                 }
                 if timings:
                     shield["solve_time"] = solve_time

@@ -11,8 +11,8 @@ assembly -> solve -> certificate), in fewer calls and with fewer Python objects 
   (``shields.sessions._dense_data``);
 - the warm daqp solve (``DaqpSession.solve_loaded``);
 - one compiled call (:func:`_finish`) checks the answer (``shields.qp._check``: finite, every
-  row and bound within ``residual_tol``) and clips and certifies it
-  (``shields.certificate.clip_and_certify``).
+  row and bound within ``residual_tol``), clips and certifies it
+  (``shields.certificate.clip_and_certify``) and flags reversals (``shields.report``).
 
 Where the path does not apply or the QP is not finite, :func:`first_solve` returns None before
 anything changed (the staged pipeline runs the step); where daqp fails or its answer fails the
@@ -30,9 +30,13 @@ from numba import njit
 
 from shields.certificate import clip_and_certify
 from shields.fallback import RELAXED_TOL
+from shields.metrics import REVERSAL_JUMP
 from shields.qp import QPProblem, _check, _fill, cost_and_bounds
+from shields.report import _reversal
 from shields.sessions import DaqpSession, _dense_data
 from shields.solver import SolveResult, _checked, _finite4, daqp_answer, resolve_solver
+
+_NO_ACTION = np.empty((0, 2))  # the previous action's place when there is none
 
 
 def _constants(core, s):
@@ -63,11 +67,13 @@ def _constants(core, s):
     return constants, session
 
 
-def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: float):
+def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
+                previous: np.ndarray | None):
     """``None`` (the staged pipeline runs the step), ``("done", applied, delta_clf,
-    delta_cbf, elastic, certified, h_hat, h_bar_hat, V, V_hat, assembly, solver_time, t1, t2,
-    t3)`` (solved and certified), or ``("staged", (rows, terms, clf, extra), result,
-    assembly, t1)`` after a failed first solve (module docstring)."""
+    delta_cbf, elastic, certified, reversal, h_hat, h_bar_hat, V, V_hat, assembly,
+    solver_time, t1, t2, t3)`` (solved and certified; ``reversal`` against the ``previous``
+    step's applied action, None without one), or ``("staged", (rows, terms, clf, extra),
+    result, assembly, t1)`` after a failed first solve (module docstring)."""
     ready = _constants(core, s)
     if ready is None:
         return None
@@ -93,14 +99,16 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s, t0: fl
         x, solver_time = answer
         t2 = clock()
         if x is not None:
-            ok, applied, elastic, certified = _finish(
+            ok, applied, elastic, certified, flips = _finish(
                 x, rows, cols, values, h, lb, ub, c.residual_tol, cbf_start, s.n_clf_rows,
                 RELAXED_TOL, per_barrier, lg, per_agent, m.action_scale, layout.agent_a,
-                layout.agent_b, layout.has_b, m.dt)
+                layout.agent_b, layout.has_b, m.dt,
+                _NO_ACTION if previous is None else previous, previous is not None,
+                REVERSAL_JUMP)
             if ok:  # per_barrier 10, 6: h_hat, h_bar_hat; per_agent 0, 6: V, V_hat
                 return ("done", applied, x[clf_slice], x[cbf_slice], elastic, certified,
-                        per_barrier[10], per_barrier[6], per_agent[0], per_agent[6], assembly,
-                        solver_time, t1, t2, clock())
+                        None if previous is None else flips, per_barrier[10], per_barrier[6],
+                        per_agent[0], per_agent[6], assembly, solver_time, t1, t2, clock())
         answer = _checked(problem, x, solver_time, start, c.residual_tol)
     result = core.second_opinion(answer, problem, "daqp", core.sessions_of(s))
     return "staged", core.rows_of(stage.split(packs)), result, assembly, t1
@@ -127,20 +135,25 @@ def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf
 
 @njit(cache=True)
 def _finish(z, rows, cols, values, h, lb, ub, residual_tol, cbf_start, n_clf_rows,
-            relaxed_tol, per_barrier, lg, per_agent, tau_max, agent_a, agent_b, has_b, dt):
+            relaxed_tol, per_barrier, lg, per_agent, tau_max, agent_a, agent_b, has_b, dt,
+            previous, has_previous, jump):
     """``shields.solver``'s check of the answer ``z`` (finite, within ``residual_tol`` of
     every row and bound, relative to ``1 + max |h|``), then ``shields.qp.unpack`` and
     ``shields.certificate.clip_and_certify`` of it on the rows stage's packs (``per_barrier``
     2, 3, 7, 8, 10: L_f h_bar, push, certified margin, s, h_hat; ``per_agent[4]`` the reach
-    level): ``(ok, applied, elastic, certified)`` (``ok`` False: the check failed, the rest
-    empty)."""
+    level) and the reversal flags against ``previous`` (``shields.report.reversal``, empty
+    unless ``has_previous``): ``(ok, applied, elastic, certified, reversal)`` (``ok`` False:
+    the check failed, the rest empty)."""
     finite, residual, scale = _check(rows, cols, values, h, lb, ub, z)
+    none = np.empty(0, dtype=np.bool_)
     if not finite or residual > residual_tol * scale:
-        return False, np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.bool_)
+        return False, np.empty((0, 2)), np.empty(0), none, none
     n, k = per_agent.shape[1], lg.shape[0]
     actions = z[:2 * n].copy().reshape((n, 2))
     dk = z[cbf_start:cbf_start + k]
-    return (True,) + clip_and_certify(actions, np.zeros(n_clf_rows + k), relaxed_tol,
-                                      per_barrier[2], lg, per_barrier[3], per_barrier[7],
-                                      per_barrier[8], per_barrier[10], dk, tau_max,
-                                      per_agent[4] <= 1.0, agent_a, agent_b, has_b, dt)
+    applied, elastic, certified = clip_and_certify(
+        actions, np.zeros(n_clf_rows + k), relaxed_tol, per_barrier[2], lg, per_barrier[3],
+        per_barrier[7], per_barrier[8], per_barrier[10], dk, tau_max, per_agent[4] <= 1.0,
+        agent_a, agent_b, has_b, dt)
+    flips = _reversal(previous, applied, jump) if has_previous else none
+    return True, applied, elastic, certified, flips

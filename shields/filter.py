@@ -198,13 +198,13 @@ class SafetyFilter:
         self.layout = lay = plan.layout(x_hat)
         self.structure, self.elastic_structure = plan.structures(lay)
         s = self.structure
-        fast = first_solve(self, x_hat, proposal, lay, s, t0)  # shields.fast_path
+        fast = first_solve(self, x_hat, proposal, lay, s, previous)  # shields.fast_path
         if fast is not None and fast[0] == "done":
-            (_, applied, d1, dk, elastic, certified, h_hat, h_bar_hat, v, v_hat, assembly,
-             solver_time, t1, t2, t3) = fast
+            (_, applied, d1, dk, elastic, certified, flips, h_hat, h_bar_hat, v, v_hat,
+             assembly, solver_time, t1, t2, t3) = fast
             return applied, self._report(
                 proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, "solved", "", "none",
-                elastic, s.n_clf_rows, certified, previous,
+                elastic, s.n_clf_rows, certified, flips,
                 (t0, t1, t2, t3, assembly, solver_time))
         if fast is not None:  # it got as far as a failed first solve: from there, as staged
             (rows, terms, clf, extra), result, assembly, t1 = fast[1:]
@@ -251,18 +251,19 @@ class SafetyFilter:
         t3 = clock()
         return applied, self._report(
             proposal, applied, d1, dk, extra["h_hat"], rows.h_bar_hat, clf.v, rows.v_hat,
-            result.status, message.strip(), stage, elastic, s.n_clf_rows, certified, previous,
+            result.status, message.strip(), stage, elastic, s.n_clf_rows, certified,
+            None if previous is None else _reversal(previous, applied, REVERSAL_JUMP),
             (t0, t1, t2, t3, assembly, solver_time))
 
     @staticmethod
     def _report(proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,
-                elastic, n_clf_rows, certified, previous, clocks) -> StepReport:
-        """The step's report; ``clocks``: ``(t0, t1, t2, t3, assembly, solver_time)``: start,
-        rows done, solve done, certificate done, the assembly's and the solver's time."""
+                elastic, n_clf_rows, certified, flips, clocks) -> StepReport:
+        """The step's report (``flips``: its ``reversal``); ``clocks``: ``(t0, t1, t2, t3,
+        assembly, solver_time)``: start, rows done, solve done, certificate done, the
+        assembly's and the solver's time."""
         t0, t1, t2, t3, assembly, solver_time = clocks
         return StepReport.of(  # every field, in order
             proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,
-            elastic, n_clf_rows, certified,
-            None if previous is None else _reversal(previous, applied, REVERSAL_JUMP),
+            elastic, n_clf_rows, certified, flips,
             {"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
              "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})

@@ -26,7 +26,7 @@ import marine_env
 from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
 from shields import Shield
-from shields.config import CLF_ROWS, MODES
+from shields.config import CLF_ROWS, FALLBACKS, MODES, parse_options
 
 COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
            "violating_episodes", "first_violation_by_barrier", "first_violation_during_fallback",
@@ -80,12 +80,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--no-clf", action="store_true", help="pure safety filter (no CLF rows)")
     parser.add_argument("--margin", default="paper", choices=["paper", "full"],
                         help="QP margins (full: the certified Lipschitz margins)")
-    parser.add_argument("--fallback", default="elastic", choices=["elastic", "relaxed", "brake"],
+    parser.add_argument("--fallback", default="elastic", choices=list(FALLBACKS),
                         help="what an infeasible QP does")
     parser.add_argument("--clf-row", default=None, choices=list(CLF_ROWS),
                         help="form of the CLF row (default: ShieldConfig's)")
     parser.add_argument("--mode", nargs="+", default=["centralized"], choices=list(MODES),
                         help="shield strategies, each on the same seeds (shields.strategy)")
+    parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
+                        help="further ShieldConfig options, e.g. elastic_weight=1e4")
     parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")
     parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
     parser.add_argument("--n-agents", type=int, default=4, help="agents per scenario")
@@ -96,7 +98,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback}
+    try:
+        extra = parse_options(args.shield)
+    except ValueError as error:
+        parser.error(str(error))
+    options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback, **extra}
     if args.clf_row is not None:
         options["clf_row"] = args.clf_row
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,

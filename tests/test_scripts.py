@@ -53,3 +53,20 @@ def test_adversarial_runs_the_shipped_policy_behind_the_pure_filter(tmp_path):
                               "--no-progress"])
     assert cells[0]["policy"] == "ppo" and cells[0]["episodes"] == 1
     assert cells[0]["mean_intervention"] >= 0.0
+
+
+def test_adversarial_passes_shield_options_and_rejects_bad_ones(tmp_path, monkeypatch, capsys):
+    seen = []
+    real = adversarial.run_cell
+
+    def spy(*args, **kwargs):
+        seen.append(args[7])  # the shield options
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(adversarial, "run_cell", spy)
+    adversarial.main(["--out", str(tmp_path), "--episodes", "1", "--eps", "0", "--gamma", "0",
+                      "--max-time", "1", "--no-progress", "--shield", "mu=3", "clf=false"])
+    assert seen[0]["mu"] == 3.0 and seen[0]["clf"] is False
+    with pytest.raises(SystemExit):
+        adversarial.main(["--out", str(tmp_path), "--shield", "mu=0.5"])
+    assert "mu > 1" in capsys.readouterr().err

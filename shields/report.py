@@ -6,8 +6,10 @@ break replay by seed) unless ``ShieldConfig.timings_in_info``; they are always i
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
+from itertools import compress
+from operator import itemgetter
 
 import numpy as np
 from numba import njit
@@ -47,6 +49,18 @@ class StepReport:
     reversal: np.ndarray | None = None  # (N,) bool: the applied input reversed (shields.metrics)
     timings: dict = field(default_factory=dict)  # s: rows, solve, certify, solver, filter, info
 
+    @classmethod
+    def of(cls, *values) -> StepReport:
+        """A report from all its fields, positionally in their order: what ``StepReport(...)``
+        gives, without the frozen initializer's per-field ``object.__setattr__`` (about a
+        microsecond per step; ``shields.filter``)."""
+        if len(values) != len(_FIELDS):
+            raise TypeError(f"StepReport.of: {len(values)} values; expected {len(_FIELDS)} "
+                            f"({', '.join(_FIELDS)})")
+        out = object.__new__(cls)
+        out.__dict__.update(zip(_FIELDS, values))
+        return out
+
     @property
     def solve_time(self) -> float:
         """Wall time of the whole filter call, s."""
@@ -76,75 +90,63 @@ class StepReport:
     def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False,
                     flat_only: bool = False) -> dict[str, dict]:
         """``info[agent]["shield"]`` dicts and flat keys, per agent (``flat_only``: the flat keys
-        only, for a caller that folds steps, ``agents.vec_env``). One compiled pass
-        (:func:`_gather`) takes every per-barrier array in agent order (:func:`agent_order`) and
-        every per-agent reduction (an agent without barriers gets NaN maxima); the dicts are
-        then built from Python lists, the names per agent cached with the layout."""
-        view = _view(layout)
-        brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
-        per_barrier, per_agent = _gather(
-            self.delta_cbf, self.h_hat, self.h_bar_hat, self.relaxed_cbf,
-            self.certified_barrier, self.applied, self.proposed, view.flat, view.start)
-        intervention, delta_max, h_hat_max, h_bar_hat_max, certified, relaxed_max = \
-            per_agent.tolist()
-        clf_relaxed = (self.elastic[:self.n_clf_rows].tolist() if self.n_clf_rows
-                       else [0.0] * len(agents))
-        reversal = ([False] * len(agents) if self.reversal is None
-                    else self.reversal.tolist())
-        d1, v_hat = self.delta_clf.tolist(), self.v_hat.tolist()
-        flat = {}
-        for i, agent in enumerate(agents):
-            fell = brake_all or relaxed_max[i] > 0.0
-            flat[agent] = {
-                "shield_intervention": intervention[i],
-                "shield_delta_clf": d1[i],
-                "shield_delta_cbf_max": delta_max[i],
-                "shield_h_hat_max": h_hat_max[i],
-                "shield_h_bar_hat_max": h_bar_hat_max[i],
-                "shield_V_hat": v_hat[i],
-                "shield_fallback": float(fell),
-                # the largest entry of the agent's "relaxed" (amounts >= 0; 0.0 if none)
-                "shield_relaxed_max": max(relaxed_max[i], clf_relaxed[i]),
-                "shield_certified": float(certified[i] > 0.0),
-                "shield_reversal": float(reversal[i]),
-            }
-            if timings:
-                flat[agent]["shield_solve_time"] = self.solve_time
-        if flat_only:
-            return flat
-        own_names, bounds = view.names, view.bounds
-        delta, h_hat, h_bar_hat, relaxed = per_barrier.tolist()
-        any_relaxed = max(relaxed_max, default=0.0) > 0.0
-        proposed, applied = self.proposed.astype(np.float32), self.applied.astype(np.float32)
-        v, status, message, stage = self.v.tolist(), self.status, self.message, self.fallback
-        ok = self.certified_barrier[view.flat] if not all(certified) else None
-        out = {}
-        for i, agent in enumerate(agents):
-            lo, hi = bounds[i], bounds[i + 1]
-            own = own_names[i]
-            own_relaxed = ({n: r for n, r in zip(own, relaxed[lo:hi]) if r > 0.0}
-                           if any_relaxed else {})
-            if clf_relaxed[i] > 0.0:
-                own_relaxed["clf"] = clf_relaxed[i]
-            good = certified[i] > 0.0
-            own_delta = {"clf": d1[i]}
-            own_delta.update(zip(own, delta[lo:hi]))
-            shield = {
-                "proposed": proposed[i], "applied": applied[i], "intervention": intervention[i],
-                "delta": own_delta,
-                "h_hat": dict(zip(own, h_hat[lo:hi])),
-                "h_bar_hat": dict(zip(own, h_bar_hat[lo:hi])),
-                "V": v[i], "V_hat": v_hat[i], "status": status, "message": message,
-                "fallback": brake_all or relaxed_max[i] > 0.0, "fallback_stage": stage,
-                "relaxed": own_relaxed, "certified": good, "reversal": reversal[i],
-                "uncertified": ([] if good else
-                                [n for n, g in zip(own, ok[lo:hi].tolist()) if not g]),
-            }
-            if timings:
-                shield["solve_time"] = self.solve_time
-                shield["solver_time"] = self.solver_time
-            out[agent] = {"shield": shield, **flat[agent]}
+        only, for a caller that folds steps, ``agents.vec_env``): :meth:`write_infos` into
+        empty dicts."""
+        out = {agent: {} for agent in agents}
+        self.write_infos(out, agents, layout, timings, flat_only)
         return out
+
+    def write_infos(self, infos: dict, agents: list[str], layout: BarrierLayout,
+                    timings: bool = False, flat_only: bool = False) -> None:
+        """Set ``infos[agent]["shield"]`` and then the flat keys, in that order, as
+        ``infos[agent].update(agent_infos(...)[agent])`` would, without the intermediate dicts.
+        One compiled pass (:func:`_gather`) takes every per-barrier array in agent order
+        (:func:`agent_order`) and every per-agent reduction (an agent without barriers gets NaN
+        maxima); the dicts are then built from Python lists, the names per agent cached with
+        the layout."""
+        view = _view(layout)
+        n = len(agents)
+        brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
+        flips = np.zeros(n, dtype=np.bool_) if self.reversal is None else self.reversal
+        per_barrier, per_agent, actions = _gather(
+            self.delta_cbf, self.h_hat, self.h_bar_hat, self.elastic, self.n_clf_rows,
+            self.certified_barrier, self.applied, self.proposed, view.flat, view.start,
+            self.delta_clf, self.v_hat, flips, brake_all, self.v)
+        rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then 3 more (_gather)
+        solve_time = self.solve_time if timings else None
+        if not flat_only:
+            own_names, delta_names, bounds = view.names, view.delta_names, view.bounds
+            delta, h_hat, h_bar_hat, relaxed, uncertified = per_barrier.tolist()
+            any_relaxed = max(map(itemgetter(10), rows), default=0.0) > 0.0
+            proposed, applied = map(list, actions)  # float32 (2,) rows
+            status, message, stage = self.status, self.message, self.fallback
+        for i, agent in enumerate(agents):
+            info, row = infos[agent], rows[i]
+            if not flat_only:
+                lo, hi = bounds[i], bounds[i + 1]  # the CLF slot, then the barriers
+                own, first = own_names[i], lo + 1
+                good = row[8] > 0.0
+                own_relaxed = ({n: r for n, r in zip(own, relaxed[first:hi]) if r > 0.0}
+                               if any_relaxed else {})
+                if row[12] > 0.0:  # the CLF row's elastic amount
+                    own_relaxed["clf"] = row[12]
+                shield = {
+                    "proposed": proposed[i], "applied": applied[i], "intervention": row[0],
+                    "delta": dict(zip(delta_names[i], delta[lo:hi])),
+                    "h_hat": dict(zip(own, h_hat[first:hi])),
+                    "h_bar_hat": dict(zip(own, h_bar_hat[first:hi])),
+                    "V": row[11], "V_hat": row[5], "status": status, "message": message,
+                    "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
+                    "certified": good, "reversal": row[9] > 0.0,
+                    "uncertified": [] if good else list(compress(own, uncertified[first:hi])),
+                }
+                if timings:
+                    shield["solve_time"] = solve_time
+                    shield["solver_time"] = self.solver_time
+                info["shield"] = shield
+            info.update(zip(FLAT_KEYS, row))  # zip stops at the last flat key
+            if timings:
+                info["shield_solve_time"] = solve_time
 
     def with_reversal(self, previous: np.ndarray) -> StepReport:
         """This report with ``reversal`` set from the ``previous`` step's applied action
@@ -152,10 +154,11 @@ class StepReport:
         re-runs the initializer over every field, microseconds per step)."""
         out = object.__new__(StepReport)
         out.__dict__.update(self.__dict__)
-        object.__setattr__(out, "reversal", _reversal(
-            np.asarray(previous, dtype=np.float64), np.asarray(self.applied, dtype=np.float64),
-            REVERSAL_JUMP))
+        object.__setattr__(out, "reversal", reversal(previous, self.applied))
         return out
+
+
+_FIELDS = tuple(f.name for f in fields(StepReport))
 
 
 @dataclass(frozen=True)
@@ -164,52 +167,90 @@ class _LayoutView:
 
     flat: np.ndarray  # each agent's barriers, agent after agent (agent_order)
     start: np.ndarray  # (N+1,) where each agent's run starts
-    bounds: list  # start as a list
+    bounds: list  # start[i] + i: where agent i's CLF slot starts in _gather's per_barrier
     names: tuple  # per agent: the names of its barriers
+    delta_names: tuple  # per agent: "clf", then the names of its barriers
+
+
+def _view(layout: BarrierLayout) -> _LayoutView:
+    """The view of ``layout``: the last one's by identity (hashing a layout costs about a
+    microsecond per step), others from :func:`_build_view`."""
+    last = _LAST_VIEW[0]
+    if last is not None and last[0] is layout:
+        return last[1]
+    view = _build_view(layout)
+    _LAST_VIEW[0] = (layout, view)
+    return view
+
+
+_LAST_VIEW: list = [None]  # (layout, view) of the last call of _view
 
 
 @lru_cache(maxsize=4)
-def _view(layout: BarrierLayout) -> _LayoutView:
+def _build_view(layout: BarrierLayout) -> _LayoutView:
     flat, start = agent_order(layout)
     names = [layout.names[k] for k in flat.tolist()]
     bounds = start.tolist()
     own = tuple(tuple(names[bounds[i]:bounds[i + 1]]) for i in range(layout.n_agents))
-    return _LayoutView(flat, start, bounds, own)
+    slots = [b + i for i, b in enumerate(bounds)]
+    return _LayoutView(flat, start, slots, own, tuple(("clf",) + names for names in own))
 
 
 @njit(cache=True)
-def _gather(delta, h_hat, h_bar_hat, relaxed, certified, applied, proposed, flat, start):
-    """Per barrier in agent order: ``delta, h_hat, h_bar_hat, relaxed`` (4, len(flat)); per
-    agent (6, N): the intervention ``|applied - proposed|``, the largest ``delta``, ``h_hat``
-    and ``h_bar_hat`` of its barriers (NaN if it has none or one is NaN, as
-    ``np.maximum``), 1.0 where all its barriers are certified, the largest elastic amount of
-    its CBF rows (0.0 if none)."""
+def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, proposed, flat,
+            start, delta_clf, v_hat, flips, brake_all, v):
+    """Per agent ``i`` one slot for its CLF row, then one per barrier (agent order), in
+    columns ``start[i] + i`` to ``start[i + 1] + i`` of ``per_barrier`` (5, len(flat) + N):
+    ``delta`` (``delta_clf`` in the CLF slot), ``h_hat``, ``h_bar_hat``, the CBF row's elastic
+    amount (``elastic`` holds the ``n_clf_rows`` CLF rows' first) and 1.0
+    where the barrier is not certified (0.0 in the CLF slot of those four); per agent
+    (N, 13): the values of :data:`FLAT_KEYS` (the intervention ``|applied - proposed|``,
+    ``delta_clf``, the largest ``delta``, ``h_hat`` and ``h_bar_hat`` of its barriers (NaN if
+    it has none or one is NaN, as ``np.maximum``), ``V_hat``, 1.0 where it fell back (every
+    agent under ``brake_all``), the larger of its CLF row's and its CBF rows' largest elastic
+    amount, 1.0 where all its barriers are certified, 1.0 where it reversed), then the
+    largest elastic amount of its CBF rows (0.0 if none), ``V`` and its CLF row's elastic
+    amount; ``proposed`` and ``applied`` as float32 (2, N, 2)."""
     total, n = flat.shape[0], start.shape[0] - 1
-    per_barrier = np.empty((4, total))
-    for j in range(total):
-        k = flat[j]
-        per_barrier[0, j], per_barrier[1, j] = delta[k], h_hat[k]
-        per_barrier[2, j], per_barrier[3, j] = h_bar_hat[k], relaxed[k]
-    per_agent = np.empty((6, n))
+    relaxed = elastic[n_clf_rows:]  # StepReport.relaxed_cbf; the CLF rows' first, if any
+    clf_relaxed = elastic[:n_clf_rows] if n_clf_rows else np.zeros(n)
+    per_barrier = np.empty((5, total + n))
+    per_agent = np.empty((n, 13))
+    actions = np.empty((2, n, 2), dtype=np.float32)
     for i in range(n):
+        lo = start[i] + i
+        per_barrier[0, lo] = delta_clf[i]
+        per_barrier[1:, lo] = 0.0
+        for j in range(start[i], start[i + 1]):
+            k, col = flat[j], j + i + 1
+            per_barrier[0, col], per_barrier[1, col] = delta[k], h_hat[k]
+            per_barrier[2, col], per_barrier[3, col] = h_bar_hat[k], relaxed[k]
+            per_barrier[4, col] = 0.0 if certified[k] else 1.0
         d0, d1 = applied[i, 0] - proposed[i, 0], applied[i, 1] - proposed[i, 1]
-        per_agent[0, i] = np.sqrt(d0 * d0 + d1 * d1)
+        per_agent[i, 0] = np.sqrt(d0 * d0 + d1 * d1)
+        per_agent[i, 1], per_agent[i, 5] = delta_clf[i], v_hat[i]
         good, fell = 1.0, 0.0
         for q in range(3):
             top = np.nan if start[i + 1] == start[i] else -np.inf
-            for j in range(start[i], start[i + 1]):
-                value = per_barrier[q, j]
+            for col in range(lo + 1, start[i + 1] + i + 1):
+                value = per_barrier[q, col]
                 if np.isnan(value):
                     top = np.nan
                     break
                 top = max(top, value)
-            per_agent[1 + q, i] = top
-        for j in range(start[i], start[i + 1]):
-            if not certified[flat[j]]:
+            per_agent[i, 2 + q] = top
+        for col in range(lo + 1, start[i + 1] + i + 1):
+            if per_barrier[4, col] > 0.0:
                 good = 0.0
-            fell = max(fell, per_barrier[3, j])
-        per_agent[4, i], per_agent[5, i] = good, fell
-    return per_barrier, per_agent
+            fell = max(fell, per_barrier[3, col])
+        per_agent[i, 6] = 1.0 if brake_all or fell > 0.0 else 0.0
+        # Python's max(fell, clf): the first unless the second is larger
+        per_agent[i, 7] = clf_relaxed[i] if clf_relaxed[i] > fell else fell
+        per_agent[i, 8], per_agent[i, 9] = good, 1.0 if flips[i] else 0.0
+        per_agent[i, 10], per_agent[i, 11], per_agent[i, 12] = fell, v[i], clf_relaxed[i]
+        for c in range(2):
+            actions[0, i, c], actions[1, i, c] = proposed[i, c], applied[i, c]
+    return per_barrier, per_agent, actions
 
 
 def agent_order(layout: BarrierLayout) -> tuple[np.ndarray, np.ndarray]:
@@ -237,6 +278,12 @@ def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:
     count = np.bincount(layout.agent_a, weights=flags, minlength=n)
     pairs = layout.has_b
     return count + np.bincount(layout.agent_b[pairs], weights=flags[pairs], minlength=n)
+
+
+def reversal(previous: np.ndarray, applied: np.ndarray) -> np.ndarray:
+    """(N,) bool: ``shields.metrics.reversal_flags`` of two applied actions, compiled."""
+    return _reversal(np.asarray(previous, dtype=np.float64),
+                     np.asarray(applied, dtype=np.float64), REVERSAL_JUMP)
 
 
 @njit(cache=True)

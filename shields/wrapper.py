@@ -43,6 +43,7 @@ class Shield(BaseParallelWrapper):
             raise TypeError(f"Shield needs env.unwrapped.{missing[0]}; got {type(base).__name__}")
         self._base = base
         self.core = SafetyFilter(FilterModel.from_env(base), self.config)
+        self._direct = env is base and hasattr(base, "step_array")  # one array, no dict
         self.last_report: StepReport | None = None
         self._previous_applied: np.ndarray | None = None
         self._last_agents: list[str] = []
@@ -108,30 +109,27 @@ class Shield(BaseParallelWrapper):
             raise RuntimeError("complete_infos() before a step")
         timings = self.config.timings_in_info
         keys = FLAT_KEYS + (TIMING_KEYS if timings else ())
-        for agent, extra in self.last_report.agent_infos(self._last_agents, self.core.layout,
-                                                         timings).items():
+        for agent in self._last_agents:
             info = infos[agent]
             for key in keys:
                 info.pop(key, None)
-            info.update(extra)
+        self.last_report.write_infos(infos, self._last_agents, self.core.layout, timings)
 
     def _step(self, proposal: np.ndarray, flat_info: bool = False):
         agents = list(self._base.agents)
-        applied, report = self.filter(proposal)
-        if self._previous_applied is not None:  # chatter, per agent-step
-            report = report.with_reversal(self._previous_applied)
-            self.last_report = report
+        # reversal (chatter, per agent-step) against the previous step's applied action
+        applied, report = self.core.filter(self._base.x_hat, proposal, self._previous_applied)
+        self.last_report = report
         self._previous_applied = applied
         self._last_agents = agents
-        if self.env is self._base and hasattr(self._base, "step_array"):  # one array, no dict
+        if self._direct:
             observations, rewards, terminations, truncations, infos = self._base.step_array(
                 np.ascontiguousarray(applied, dtype=np.float64))
         else:
             observations, rewards, terminations, truncations, infos = self.env.step(
                 {a: applied[i] for i, a in enumerate(agents)})
         start = time.perf_counter()
-        for agent, extra in report.agent_infos(agents, self.core.layout,
-                                               self.config.timings_in_info, flat_info).items():
-            infos[agent].update(extra)
+        report.write_infos(infos, agents, self.core.layout, self.config.timings_in_info,
+                           flat_info)
         report.timings["info"] = time.perf_counter() - start
         return observations, rewards, terminations, truncations, infos

@@ -1,5 +1,6 @@
 """The filter's first solve on the path most steps take at small N under the defaults
-(centralized, the paper's CLF row, ``solver="auto"`` picking daqp, its session warm): the same
+(centralized, the paper's CLF row or no CLF rows (``clf=False``, the RL shield
+``agents.training.RL_SHIELD``), ``solver="auto"`` picking daqp, its session warm): the same
 compiled kernels in the same order as the staged pipeline (``shields.filter``: rows ->
 assembly -> solve -> certificate), in fewer calls and with fewer Python objects per step.
 
@@ -43,12 +44,12 @@ def _constants(core, s):
     """What the path needs of ``s`` and the weights (held per structure by the filter) and the
     daqp session; None
     where the step of ``core`` (``shields.filter.SafetyFilter``) on ``s`` cannot take it:
-    unless centralized, with CLF rows and slack gains, no cut rows, daqp picked and its
+    unless centralized, with slack gains (CLF rows or none), no cut rows, daqp picked and its
     session set up for the structure."""
     static = core.fast_path_static  # (structure, constants or None)
     if static[0] is not s:
         c, w = core.config, core.weights
-        ok = (core.strategy.name == "centralized" and s.clf and s.slack_gain and c.slack_gain
+        ok = (core.strategy.name == "centralized" and s.slack_gain and c.slack_gain
               and not s.elastic and not s.n_cut_rows
               and resolve_solver(c.solver, s.n_vars, False,
                                  core.strategy.block_diagonal) == "daqp")
@@ -58,7 +59,7 @@ def _constants(core, s):
             h=np.empty(s.n_rows), lb=np.empty(s.n_vars), ub=ub, structure=s)
         static = core.fast_path_static = s, ((
             p_diag, q_base, lb_base, ub, *s.pattern, float(w.action), float(w.recovery_gain),
-            float(w.cbf_gain), s.cbf_slice.start, s.clf_slice, s.cbf_slice, problem)
+            float(w.cbf_gain), s.cbf_slice.start, s.clf, s.clf_slice, s.cbf_slice, problem)
             if ok else None)
     constants, session = static[1], core.daqp_session
     if constants is None or not isinstance(session, DaqpSession) \
@@ -78,7 +79,7 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
     if ready is None:
         return None
     ((p_diag, q_base, lb_base, ub, rows, cols, action_weight, recovery_gain, cbf_gain,
-      cbf_start, clf_slice, cbf_slice, problem), session) = ready
+      cbf_start, clf, clf_slice, cbf_slice, problem), session) = ready
     q, lb, values, h = problem.q, problem.lb, problem.g_values, problem.h
     clock = time.perf_counter
     m, c = core.model, core.config
@@ -89,7 +90,7 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
     if not _assemble_dense(
             q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
             action_weight, recovery_gain, cbf_start, per_agent, per_agent_2, lg, per_barrier,
-            m.action_scale, layout.has_b, cbf_gain, q, lb, values, h, p_diag, ub, rows, cols,
+            m.action_scale, layout.has_b, clf, cbf_gain, q, lb, values, h, p_diag, ub, rows, cols,
             *session.buffers):
         return None  # NaN or inf in the QP data: nothing touched, the staged path says so
     start = clock()
@@ -106,7 +107,8 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
                 _NO_ACTION if previous is None else previous, previous is not None,
                 REVERSAL_JUMP)
             if ok:  # per_barrier 10, 6: h_hat, h_bar_hat; per_agent 0, 6: V, V_hat
-                return ("done", applied, x[clf_slice], x[cbf_slice], elastic, certified,
+                d1 = x[clf_slice] if clf else np.full(len(applied), np.nan)  # as unpack
+                return ("done", applied, d1, x[cbf_slice], elastic, certified,
                         None if previous is None else flips, per_barrier[10], per_barrier[6],
                         per_agent[0], per_agent[6], assembly, solver_time, t1, t2, clock())
         answer = _checked(problem, x, solver_time, start, c.residual_tol)
@@ -116,17 +118,17 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
 
 @njit(cache=True)
 def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start,
-                    per_agent, per_agent_2, cbf_lg, per_barrier, tau_max, has_b, cbf_gain, q, lb,
-                    values, h, p_diag, ub, rows, cols, a, upper, lower):
-    """``shields.qp.assemble``'s fill (CLF rows and slack gains, no elastic variables) from
-    the rows stage's packs (``shields.rows_stage._rows_kernel``: ``per_agent_2[0]`` L_g V,
-    ``per_agent[5], [6]`` the CLF rhs and V_hat, ``per_barrier[5], [6]`` the CBF rhs and
-    h_bar_hat), the finite check of ``shields.solver.solve`` and daqp's dense data
-    (``shields.sessions._dense_data``); False (and daqp's data untouched) where the QP is not
-    finite."""
+                    per_agent, per_agent_2, cbf_lg, per_barrier, tau_max, has_b, clf, cbf_gain,
+                    q, lb, values, h, p_diag, ub, rows, cols, a, upper, lower):
+    """``shields.qp.assemble``'s fill (slack gains, CLF rows where ``clf``, no elastic
+    variables) from the rows stage's packs (``shields.rows_stage._rows_kernel``:
+    ``per_agent_2[0]`` L_g V, ``per_agent[5], [6]`` the CLF rhs and V_hat, ``per_barrier[5],
+    [6]`` the CBF rhs and h_bar_hat), the finite check of ``shields.solver.solve`` and daqp's
+    dense data (``shields.sessions._dense_data``); False (and daqp's data untouched) where the
+    QP is not finite."""
     _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, per_agent_2[0],
           per_agent[5], per_agent[6], cbf_lg, per_barrier[5], per_barrier[6], tau_max, has_b,
-          True, True, cbf_gain, False, q, lb, values, h)
+          clf, True, cbf_gain, False, q, lb, values, h)
     if not _finite4(p_diag, q, values, h):
         return False
     _dense_data(rows, cols, values, h, lb, ub, a, upper, lower)

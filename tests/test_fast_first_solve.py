@@ -13,6 +13,7 @@ from test_fast_path import perturbed, same_info
 
 import marine_env
 import shields.filter as filter_module
+from agents.training import RL_SHIELD
 from shields import Shield, StepReport, fast_path
 
 FIELDS = ("proposed", "applied", "delta_clf", "delta_cbf", "h_hat", "h_bar_hat", "v", "v_hat",
@@ -37,7 +38,8 @@ def run(steps: int, seed: int, options: dict):
     return out
 
 
-@pytest.mark.parametrize("options", [{}, {"view_barrier": "braking", "fallback": "relaxed"}])
+@pytest.mark.parametrize("options", [{}, {"view_barrier": "braking", "fallback": "relaxed"},
+                                     RL_SHIELD])  # the RL route's pure safety filter: no CLF
 def test_fast_first_solve_equals_the_staged_pipeline(monkeypatch, options):
     paths = Counter()
     first_solve = fast_path.first_solve

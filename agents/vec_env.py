@@ -5,7 +5,8 @@ policy over the agents), with a decision interval and a residual-on-nominal opti
   The env passed in may be ``Shield(env)``: the shield then still filters every env step
   (``dt``), only the policy decides every ``k dt`` (through ``Shield.step_joint``: one
   check of the joint action, and only the flat ``shield_*`` info keys on the steps before the
-  decision's last, whose info is made whole). The per-step infos are folded into one per
+  decision's last, which has the full info; an episode that ends earlier has its last step's
+  made whole, ``Shield.complete_infos``). The per-step infos are folded into one per
   decision (:func:`fold_infos`): worst barrier, any violation, counts of violating and
   fallback agent-steps, mean intervention, the env's own reward summed.
 * **Residual**: the proposal is ``clip(nominal + scale * a, -1, 1)``, the nominal
@@ -189,12 +190,12 @@ def vec_env_class():
                                  f"{(self.num_envs, *self.action_space.shape)}")
             reward = np.zeros(self.num_envs, dtype=np.float64)
             steps, done = [], False
-            joint_step = self._joint_step
-            for _ in range(self.decision_interval):
+            joint_step, last = self._joint_step, self.decision_interval - 1
+            for j in range(self.decision_interval):
                 proposal = combine(actions, self._raw, self.residual_scale, self.nominal)
                 if joint_step:  # Shield.step_joint: the array checked at once, flat info keys
                     observations, rewards, terms, truncs, infos = self.env.step_joint(
-                        proposal, flat_info=True)
+                        proposal, flat_info=j < last)  # the decision's last: the full info
                 else:
                     joint = {a: proposal[i] for i, a in enumerate(self.agents)}
                     observations, rewards, terms, truncs, infos = self.env.step(joint)
@@ -209,7 +210,7 @@ def vec_env_class():
                             "sharing over a fixed set of agents needs them to end together")
                     done = True
                     break
-            if joint_step:  # the decision's last step with its full shield info
+            if joint_step and j < last:  # ended early: that step's shield info made whole
                 self.env.complete_infos(infos)
             info_list = fold_infos(steps, reward)
             obs = policy_features(self._raw, self.env, self.features)  # the decision's last

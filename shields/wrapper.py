@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from numba import njit
 from pettingzoo.utils import BaseParallelWrapper
 
 from shields.config import ShieldConfig
@@ -96,10 +97,10 @@ class Shield(BaseParallelWrapper):
                                  f"{getattr(joint, 'shape', type(joint).__name__)}; expected "
                                  f"a numpy array of shape ({len(agents)}, 2)")
             return self.step({})  # not running: the env's error
-        if joint.dtype not in FAST_DTYPES or not np.isfinite(joint).all():
+        finite, clipped = _clip_finite(joint) if joint.dtype in FAST_DTYPES else (False, None)
+        if not finite:
             return self.step(dict(zip(agents, joint)))  # the env's checks and errors
-        return self._step(np.minimum(np.maximum(joint.astype(np.float64), -1.0), 1.0),
-                          flat_info)
+        return self._step(clipped, flat_info)
 
     def complete_infos(self, infos: dict) -> None:
         """Turn the last step's ``infos`` (agent -> info) that :meth:`step_joint` gave with
@@ -133,3 +134,18 @@ class Shield(BaseParallelWrapper):
                            flat_info)
         report.timings["info"] = time.perf_counter() - start
         return observations, rewards, terminations, truncations, infos
+
+
+@njit(cache=True)
+def _clip_finite(joint):
+    """``(finite, clip(joint as float64, -1, 1))`` in one compiled pass (``finite`` False at
+    the first NaN or inf, the rest then unset): :meth:`Shield.step_joint`'s check and clip, as
+    ``np.minimum(np.maximum(joint.astype(np.float64), -1.0), 1.0)`` gives them."""
+    out = np.empty(joint.shape)
+    for i in range(joint.shape[0]):
+        for j in range(joint.shape[1]):
+            value = np.float64(joint[i, j])
+            if not np.isfinite(value):
+                return False, out
+            out[i, j] = min(max(value, -1.0), 1.0)
+    return True, out

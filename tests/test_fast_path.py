@@ -316,6 +316,25 @@ def test_step_joint_equals_step_and_gives_its_errors():
         env.step_joint([[0.0, 0.0]] * 4)
 
 
+def test_step_joint_clip_equals_numpy_and_stops_at_nan_or_inf():
+    from shields.wrapper import _clip_finite
+
+    rng = np.random.default_rng(6)
+    for dtype in (np.float32, np.float64):
+        joint = np.concatenate([rng.uniform(-3, 3, (6, 2)),
+                                [[-0.0, 0.0], [1.0, -1.0], [1e300 if dtype is np.float64
+                                                           else 3e38, -1e-300]]]).astype(dtype)
+        finite, clipped = _clip_finite(joint)
+        want = np.minimum(np.maximum(joint.astype(np.float64), -1.0), 1.0)
+        assert finite and clipped.dtype == np.float64
+        np.testing.assert_array_equal(clipped, want)
+        assert np.array_equal(np.signbit(clipped), np.signbit(want))  # -0.0 stays -0.0
+        for bad in (np.nan, np.inf, -np.inf):
+            broken = joint.copy()
+            broken[3, 1] = bad
+            assert not _clip_finite(broken)[0]
+
+
 def test_vec_env_over_a_shield_steps_as_the_dict_path():
     pytest.importorskip("stable_baselines3")
     from pettingzoo.utils import BaseParallelWrapper

@@ -11,8 +11,10 @@ grid of gamma x eps (uniform estimation error) for each current model. Per setti
 std over seeds), entry time, time in the set after entry, worst true h, chatter, fallbacks; per
 current, eps and CLF row the frontier (largest gamma up to which >= 80 % of the seeds had all
 agents in), and where the agents that missed stand at T_bar (``shields.metrics.miss_geometry``:
-how many within 1 m of the goal with the goal off the bow). Writes ``study.json``, ``cases.csv``, ``grid.csv`` and one heat-map PNG per current
-model and metric (CLF rows side by side), and prints the files.
+how many within 1 m of the goal with the goal off the bow). ``--shield NAME=VALUE`` sets any
+``ShieldConfig`` option for every episode. Writes ``study.json``, ``cases.csv``, ``grid.csv``
+and one heat-map PNG per current model and metric (CLF rows side by side), and prints the
+files.
 """
 
 from __future__ import annotations

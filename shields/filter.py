@@ -21,10 +21,9 @@ from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
 from shields.fast_path import first_solve
 from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
-from shields.metrics import REVERSAL_JUMP
 from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.rd2 import BarrierTerms, ClfTerms
-from shields.report import StepReport, _reversal
+from shields.report import StepReport, reversal
 from shields.rows_stage import RowsStage
 from shields.sessions import SolverSessions
 from shields.solver import SolveResult, resolve_solver, solve
@@ -191,7 +190,7 @@ class SafetyFilter:
                previous: np.ndarray | None = None) -> tuple[np.ndarray, StepReport]:
         """Applied normalized joint action (N, 2) for a proposed one, and the step's report;
         with the ``previous`` step's applied action the report's ``reversal`` is set
-        (``StepReport.with_reversal``)."""
+        (``shields.report.reversal``)."""
         m, c, plan = self.model, self.config, self.strategy
         clock = time.perf_counter
         t0 = clock()
@@ -252,7 +251,7 @@ class SafetyFilter:
         return applied, self._report(
             proposal, applied, d1, dk, extra["h_hat"], rows.h_bar_hat, clf.v, rows.v_hat,
             result.status, message.strip(), stage, elastic, s.n_clf_rows, certified,
-            None if previous is None else _reversal(previous, applied, REVERSAL_JUMP),
+            None if previous is None else reversal(previous, applied),
             (t0, t1, t2, t3, assembly, solver_time))
 
     @staticmethod

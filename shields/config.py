@@ -86,6 +86,11 @@ class ShieldConfig:
       every barrier; ``"decentralized"`` one small QP per agent on the pairs whose ``h_bar`` can
       reach 0 within the step, each pair row split between its two agents
       (``shields.decentralized``).
+    - ``cluster_resolve`` (decentralized mode; ``shields.cluster``): after the elastic
+      fallback, the agents with a relaxed barrier row and their partners within
+      ``cluster_hops`` hops over the step's pairs are solved again as joint elastic QPs, one
+      per connected cluster (pairs to agents outside keep those agents' actions fixed); a
+      cluster's answer is taken where it relaxes no more than the agents' QPs did.
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -122,9 +127,12 @@ class ShieldConfig:
     view_barrier: str = "braking"
     view_decel: float = 0.9
     mode: str = "centralized"
+    cluster_resolve: bool = True
+    cluster_hops: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info"):
+        for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info",
+                     "cluster_resolve"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
@@ -167,7 +175,7 @@ class ShieldConfig:
                 self.solver not in OWN_SOLVERS and self.solver not in qpsolvers.available_solvers):
             raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected one of {OWN_SOLVERS}"
                              f" or the installed solvers {sorted(qpsolvers.available_solvers)}")
-        for name, low in (("calibration_samples", 100), ("seed", 0)):
+        for name, low in (("calibration_samples", 100), ("seed", 0), ("cluster_hops", 0)):
             value = getattr(self, name)
             if not _is_int(value) or value < low:
                 raise ValueError(f"ShieldConfig.{name}={value!r}: expected an integer >= {low}")

@@ -33,6 +33,10 @@ enforces ``L_g,i h_bar tau_i + delta_i w_i h_bar_hat <= w_i b`` with its own gai
   what the two halves together miss of the joint row) is reported under ``relaxed`` for both
   agents, which are both flagged ``fallback``, and the pair is not certified. Braking (no solve
   at all) brakes every agent, as in centralized mode.
+- Then (``ShieldConfig.cluster_resolve``, :meth:`Decentralized.resolve`) the neighbourhood of
+  every agent still relaxed is solved again as one joint elastic QP (``shields.cluster``): an
+  agent whose own row gives way because its halves block it, or which cannot trade load
+  between its pairs, gets its partners' help there.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from marine_env.safety import BarrierLayout
+from shields.cluster import ClusterOutcome, resolve_clusters
 from shields.neighbour_bound import active_pairs
 from shields.qp import QPStructure, Rows, unpack
 
@@ -248,3 +253,12 @@ class Decentralized:
     def accept_retry(self, ok: bool) -> None:
         self._moved = self._pending if ok else None
         self._pending = None
+
+    def resolve(self, rows: Rows, layout: NeighbourLayout, proposal: np.ndarray,
+                answer: tuple, weights) -> ClusterOutcome | None:
+        """The neighbourhood re-solve (``shields.cluster``) of the unpacked elastic
+        ``answer``; None when it is off or no barrier row is relaxed."""
+        if not self.config.cluster_resolve:
+            return None
+        return resolve_clusters(rows, layout, proposal, answer, self.config, weights,
+                                self.model.action_scale, self._cuts)

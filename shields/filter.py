@@ -232,10 +232,19 @@ class SafetyFilter:
                 message += f"; shares moved: {third.status} {third.message}"
                 result = third if third.ok else result
                 plan.accept_retry(third.ok)
+        cluster = 0.0
+        if result.ok:
+            answer = plan.unpack(result.z, s, lay)
+            refined = plan.resolve(rows, lay, proposal, answer, self.weights) \
+                if stage == "elastic" else None
+            if refined is not None:  # decentralized: neighbourhoods re-solved jointly
+                answer, cluster = refined.answer, refined.wall_time
+                message += f"; {refined.message}"
+                solver_time += refined.solver_time
         t2 = clock()
         elastic = np.zeros(s.n_clf_rows + lay.n_barriers)
         if result.ok:
-            applied, d1, dk, elastic = plan.unpack(result.z, s, lay)
+            applied, d1, dk, elastic = answer
             if not c.slack_gain:
                 dk = np.full(lay.n_barriers, c.cbf_gain)
             applied, elastic, certified = clip_and_certify(  # elastic noise is not a row
@@ -252,17 +261,20 @@ class SafetyFilter:
             proposal, applied, d1, dk, extra["h_hat"], rows.h_bar_hat, clf.v, rows.v_hat,
             result.status, message.strip(), stage, elastic, s.n_clf_rows, certified,
             None if previous is None else reversal(previous, applied),
-            (t0, t1, t2, t3, assembly, solver_time))
+            (t0, t1, t2, t3, assembly, solver_time), cluster)
 
     @staticmethod
     def _report(proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,
-                elastic, n_clf_rows, certified, flips, clocks) -> StepReport:
+                elastic, n_clf_rows, certified, flips, clocks, cluster: float = 0.0
+                ) -> StepReport:
         """The step's report (``flips``: its ``reversal``); ``clocks``: ``(t0, t1, t2, t3,
         assembly, solver_time)``: start, rows done, solve done, certificate done, the
-        assembly's and the solver's time."""
+        assembly's and the solver's time; ``cluster``: the neighbourhood re-solve's wall time
+        (within ``solve``; ``shields.cluster``)."""
         t0, t1, t2, t3, assembly, solver_time = clocks
         return StepReport.of(  # every field, in order
             proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,
             elastic, n_clf_rows, certified, flips,
             {"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
-             "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0})
+             "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0,
+             "cluster": cluster})

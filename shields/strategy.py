@@ -10,7 +10,11 @@ A strategy answers four questions for :class:`shields.filter.SafetyFilter`:
 - ``block_diagonal``: whether the QP splits into independent per-agent blocks (then
   ``solver="auto"`` takes the compiled block solver, ``shields.batch_qp``);
 - ``retry_rows(rows, z, structure, layout)``: rows for one more elastic solve after the elastic
-  fallback (decentralized: a partner takes over a relaxed share), or None.
+  fallback (decentralized: a partner takes over a relaxed share), or None;
+- ``resolve(rows, layout, proposal, answer, weights)``: after the elastic fallback, a better
+  unpacked ``answer = (actions, d1, dk, elastic)`` as a ``shields.cluster.ClusterOutcome``, or
+  None when there is nothing to do (decentralized: the neighbourhoods of the agents with a
+  relaxed row re-solved as joint QPs, ``shields.cluster``).
 
 ``centralized`` (:class:`Centralized`) solves one joint QP over every barrier of the env's
 layout; ``decentralized`` (``shields.decentralized``) one small QP per agent, on the pairs that
@@ -59,6 +63,11 @@ class Centralized:
 
     def accept_retry(self, ok: bool) -> None:
         """Told whether the retry's answer replaced the elastic one."""
+
+    def resolve(self, rows: Rows, layout: BarrierLayout, proposal: np.ndarray, answer: tuple,
+                weights) -> None:
+        """Nothing to do: the joint QP's elastic answer is already the joint one."""
+        return None
 
 
 def make_strategy(model, config, gain: float):

@@ -70,3 +70,16 @@ def test_adversarial_passes_shield_options_and_rejects_bad_ones(tmp_path, monkey
     with pytest.raises(SystemExit):
         adversarial.main(["--out", str(tmp_path), "--shield", "mu=0.5"])
     assert "mu > 1" in capsys.readouterr().err
+
+
+def test_bench_cluster_writes_its_figures(tmp_path):
+    from scripts import bench_cluster
+
+    out = tmp_path / "cluster"
+    assert bench_cluster.main(["--out", str(out), "--n-agents", "8", "--episodes", "1",
+                               "--max-time", "2", "--no-progress"]) == 0
+    report = json.loads((out / "bench_cluster.json").read_text())
+    for setting in ("re-solve on", "re-solve off"):
+        assert report["results"][setting]["steps"] == 40
+    assert report["results"]["re-solve off"]["clustered_steps"] == 0
+    assert (out / "bench_cluster.png").exists()

@@ -1,0 +1,103 @@
+"""``python -m scripts.bench_cluster``: what the decentralized shield's neighbourhood re-solve
+(``ShieldConfig.cluster_resolve``, ``shields.cluster``) costs on the steps where it runs.
+
+Dense cell: N vessels in the random scenario, random proposals, an adversarial current and
+uniform noise; the decentralized shield with the re-solve on and off, episodes alternated on
+the same seeds (``agents.step_timings``). Per setting: the filter time on every step, on the
+fallback steps and on the re-solved steps, and the re-solve's own time there.
+
+    python -m scripts.bench_cluster --out results/s5_cluster/bench_cluster
+
+Writes ``<out>/bench_cluster.json`` and ``<out>/bench_cluster.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from scripts import timing
+
+SETTINGS = {"re-solve on": {"cluster_resolve": True}, "re-solve off": {"cluster_resolve": False}}
+ROWS = ("filter_all", "filter_fallback", "filter_clustered", "cluster_clustered")
+
+
+def table(results: dict) -> str:
+    head = (f"{'setting':>13} {'steps':>6} {'fallb.':>6} {'re-sol.':>7} "
+            + " ".join(f"{k + ' med/p90':>24}" for k in ROWS))
+    lines = ["times in us (median / p90): filter_*: report.solve_time on all / fallback / "
+             "re-solved steps; cluster_clustered: the re-solve itself", head, "-" * len(head)]
+    for name, r in results.items():
+        cells = [f"{timing.fmt(r[k]['median'])} / {timing.fmt(r[k].get('p90'))}" for k in ROWS]
+        lines.append(f"{name:>13} {r['steps']:>6} {r['fallback_steps']:>6} "
+                     f"{r['clustered_steps']:>7} " + " ".join(f"{c:>24}" for c in cells))
+    return "\n".join(lines)
+
+
+def plot(records: dict):
+    import numpy as np
+
+    fig, (ax1, ax2) = timing.figure(2, (12.0, 4.6))
+    for name, recs in records.items():
+        filt = np.concatenate([r["filter"] for r in recs]) * 1e3
+        fallback = np.concatenate([r["fallback"] for r in recs]).astype(bool)
+        ax1.hist(filt[fallback], bins=40, alpha=0.5, label=f"{name}: fallback steps")
+        clustered = np.concatenate([r["clustered"] for r in recs]).astype(bool)
+        if clustered.any():
+            cluster = np.concatenate([r["cluster"] for r in recs])[clustered] * 1e3
+            ax2.hist(cluster, bins=40, alpha=0.7, label=f"{name}: re-solve time")
+    ax1.set(xlabel="filter time (ms)", ylabel="steps", title="filter time on fallback steps")
+    ax2.set(xlabel="re-solve time (ms)", ylabel="steps", title="the re-solve on its steps")
+    for ax in (ax1, ax2):
+        ax.legend(fontsize=8)
+        ax.grid(True, alpha=0.3)
+    return fig
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("results/bench_cluster"))
+    parser.add_argument("--n-agents", type=int, default=64)
+    parser.add_argument("--episodes", type=int, default=6, help="episodes per setting")
+    parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
+    parser.add_argument("--gamma", type=float, default=0.5)
+    parser.add_argument("--eps", type=float, default=0.0)
+    parser.add_argument("--current", default="adversarial")
+    parser.add_argument("--max-time", type=float, default=20.0)
+    parser.add_argument("--no-progress", action="store_true")
+    parser.set_defaults(strict=False)  # no targets to judge (scripts.timing.finish)
+    args = parser.parse_args(argv)
+    head = timing.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
+
+    import time
+
+    from tqdm import tqdm
+
+    import marine_env
+    from agents import RandomPolicy
+    from agents.step_timings import episode_step_timings, split_summary
+    from shields import Shield
+
+    envs = {name: Shield(marine_env.parallel_env(
+        n_agents=args.n_agents, scenario="random", current=args.current, gamma=args.gamma,
+        noise="uniform" if args.eps > 0 else "none", eps=args.eps, max_time=args.max_time),
+        mode="decentralized", **options) for name, options in SETTINGS.items()}
+    records = {name: [] for name in SETTINGS}
+    start = time.perf_counter()
+    runs = [(seed, name) for seed in range(args.seed, args.seed + args.episodes)
+            for name in SETTINGS]
+    for seed, name in tqdm(runs, disable=args.no_progress, desc="episodes"):
+        records[name].append(episode_step_timings(envs[name], RandomPolicy(seed), seed))
+    results = {name: split_summary(recs, timing.summary) for name, recs in records.items()}
+    result = {**head, "method": {"timer": "report.timings of every Shield.step",
+                                 "total_wall_s": time.perf_counter() - start},
+              "results": results, "targets": {},
+              "versions": timing.versions("numba", "piqp", "scipy")}
+    print()
+    print(table(results))
+    print()
+    return timing.finish(args, result, lambda: plot(records))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -3,7 +3,8 @@
 
 Dense cell: N vessels in the random scenario, random proposals, an adversarial current and
 uniform noise; the decentralized shield with the re-solve on and off, episodes alternated on
-the same seeds (``agents.step_timings``). Per setting: the filter time on every step, on the
+the same seeds (``agents.step_timings``), one setting per ``--hops`` (``cluster_hops``; a
+value >= N takes each seed's whole connected component). Per setting: the filter time on every step, on the
 fallback steps and on the re-solved steps, and the re-solve's own time there.
 
     python -m scripts.bench_cluster --out results/s5_cluster/bench_cluster
@@ -18,7 +19,13 @@ from pathlib import Path
 
 from scripts import timing
 
-SETTINGS = {"re-solve on": {"cluster_resolve": True}, "re-solve off": {"cluster_resolve": False}}
+OFF = "re-solve off"
+
+
+def settings(hops: list[int]) -> dict[str, dict]:
+    """Shield options per setting name: the re-solve off, then on with each ``hops``."""
+    return {OFF: {"cluster_resolve": False},
+            **{f"hops {h}": {"cluster_resolve": True, "cluster_hops": h} for h in hops}}
 ROWS = ("filter_all", "filter_fallback", "filter_clustered", "cluster_clustered")
 
 
@@ -64,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eps", type=float, default=0.0)
     parser.add_argument("--current", default="adversarial")
     parser.add_argument("--max-time", type=float, default=20.0)
+    parser.add_argument("--hops", type=int, nargs="+", default=[1],
+                        help="cluster_hops of the settings with the re-solve on")
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(strict=False)  # no targets to judge (scripts.timing.finish)
     args = parser.parse_args(argv)
@@ -81,11 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     envs = {name: Shield(marine_env.parallel_env(
         n_agents=args.n_agents, scenario="random", current=args.current, gamma=args.gamma,
         noise="uniform" if args.eps > 0 else "none", eps=args.eps, max_time=args.max_time),
-        mode="decentralized", **options) for name, options in SETTINGS.items()}
-    records = {name: [] for name in SETTINGS}
+        mode="decentralized", **options) for name, options in settings(args.hops).items()}
+    records = {name: [] for name in envs}
     start = time.perf_counter()
     runs = [(seed, name) for seed in range(args.seed, args.seed + args.episodes)
-            for name in SETTINGS]
+            for name in envs]
     for seed, name in tqdm(runs, disable=args.no_progress, desc="episodes"):
         records[name].append(episode_step_timings(envs[name], RandomPolicy(seed), seed))
     results = {name: split_summary(recs, timing.summary) for name, recs in records.items()}

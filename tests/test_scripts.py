@@ -79,7 +79,7 @@ def test_bench_cluster_writes_its_figures(tmp_path):
     assert bench_cluster.main(["--out", str(out), "--n-agents", "8", "--episodes", "1",
                                "--max-time", "2", "--no-progress"]) == 0
     report = json.loads((out / "bench_cluster.json").read_text())
-    for setting in ("re-solve on", "re-solve off"):
+    for setting in ("hops 1", "re-solve off"):
         assert report["results"][setting]["steps"] == 40
     assert report["results"]["re-solve off"]["clustered_steps"] == 0
     assert (out / "bench_cluster.png").exists()

@@ -149,12 +149,11 @@ def cluster_rows(rows: Rows, layout, clusters: Clusters, actions: np.ndarray,
     joint = pair & in_a & in_b
     owner = np.where(in_a, local[a], local[b])
     second = np.where(joint, local[b], owner)
-    sampled = rows.clf_points is not None
-    cut = (lambda array: array[clusters.members]) if sampled else (lambda array: None)
-    cluster = Rows(clf_lg=rows.clf_lg[clusters.members], clf_rhs=rows.clf_rhs[clusters.members],
-                   v_hat=rows.v_hat[clusters.members], cbf_lg=lg, cbf_rhs=rhs,
-                   h_bar_hat=rows.h_bar_hat[k], clf_curvature=cut(rows.clf_curvature),
-                   clf_points=cut(rows.clf_points))
+    members, sampled = clusters.members, rows.clf_points is not None  # sampled CLF row
+    cluster = Rows(clf_lg=rows.clf_lg[members], clf_rhs=rows.clf_rhs[members],
+                   v_hat=rows.v_hat[members], cbf_lg=lg, cbf_rhs=rhs, h_bar_hat=rows.h_bar_hat[k],
+                   clf_curvature=rows.clf_curvature[members] if sampled else None,
+                   clf_points=rows.clf_points[members] if sampled else None)
     return cluster, ClusterLayout(m, layout.kind[k], owner, second, joint)
 
 

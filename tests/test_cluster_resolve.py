@@ -220,9 +220,11 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     np.testing.assert_allclose(gains, gains_c, atol=1e-2)
 
 
-def test_filter_reports_the_re_solve_and_its_time():
+@pytest.mark.parametrize("clf_row", ["paper", "sampled"])
+def test_filter_reports_the_re_solve_and_its_time(clf_row):
     """In a crowd under current and noise some steps fall back; where the re-solve ran, the
-    report says so and times it; with the option off it never runs."""
+    report says so and times it, and no barrier row it left relaxed is unflagged; with the
+    option off it never runs."""
     env = marine_env.parallel_env(n_agents=16, scenario="random", gamma=0.5,
                                   current="adversarial", eps=0.2, noise="uniform")
     env.reset(seed=7)
@@ -231,7 +233,8 @@ def test_filter_reports_the_re_solve_and_its_time():
     runs = {}
     for on in (True, False):
         rng = np.random.default_rng(7)
-        core = SafetyFilter(model, ShieldConfig(mode="decentralized", cluster_resolve=on))
+        core = SafetyFilter(model, ShieldConfig(mode="decentralized", cluster_resolve=on,
+                                                clf_row=clf_row))
         seen = 0
         for _ in range(40):
             x_hat = model.scenario.initial_states.copy()
@@ -240,6 +243,10 @@ def test_filter_reports_the_re_solve_and_its_time():
             _, report = core.filter(x_hat, rng.uniform(-1, 1, size=(16, 2)))
             ran = "clusters re-solved" in report.message
             assert ran == (report.timings["cluster"] > 0.0)
+            flagged = report.fallback_agents(core.layout)
+            relaxed = report.relaxed_cbf > 0.0
+            assert flagged[core.layout.agent_a[relaxed]].all()
+            assert not report.certified_barrier[relaxed].any()
             seen += ran
         runs[on] = seen
     assert runs[True] > 0 and runs[False] == 0

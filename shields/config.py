@@ -90,7 +90,11 @@ class ShieldConfig:
       fallback, the agents with a relaxed barrier row and their partners within
       ``cluster_hops`` hops over the step's pairs are solved again as joint elastic QPs, one
       per connected cluster (pairs to agents outside keep those agents' actions fixed); a
-      cluster's answer is taken where it relaxes no more than the agents' QPs did.
+      cluster's answer is taken where it relaxes no more than the agents' QPs did. Default
+      2 hops, measured (random N = 64, adversarial current 0.5, eps 0, seeds 20000-20039,
+      violating episodes): off 18/20 on the first 20; hops 0, 1, 2: 14, 12, 9 of 40 (14/20 on
+      the first 20); the whole connected component 8/40, with a slower tail (README,
+      "Neighbourhood re-solve").
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -128,7 +132,7 @@ class ShieldConfig:
     view_decel: float = 0.9
     mode: str = "centralized"
     cluster_resolve: bool = True
-    cluster_hops: int = 1
+    cluster_hops: int = 2
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info",

@@ -127,7 +127,7 @@ def _joint_rows_hold(rows, layout, actions, gains, tau_max, tol=1e-6):
 
 def test_joint_re_solve_meets_what_the_halves_could_not():
     model, layout, rows, proposal = _chain()
-    core = SafetyFilter(model, ShieldConfig(mode="decentralized", clf=False))
+    core = SafetyFilter(model, ShieldConfig(mode="decentralized", clf=False, cluster_hops=1))
     answer = _block_diagonal_answer(core, layout, rows, proposal)
     actions, _, gains, elastic = answer
     assert elastic.max() > RELAXED_TOL  # the block-diagonal answer relaxes some rows
@@ -141,7 +141,8 @@ def test_joint_re_solve_meets_what_the_halves_could_not():
     # agent 3 used more of pair 3-4 than its half: the remaining budget with a_4 fixed
     half = core.strategy.qp_rows(rows, layout, proposal)
     assert -new_actions[3, 0] > half.cbf_rhs[3] + 1e-3
-    # agents outside the cluster {0, 1, 2, 3} keep the block-diagonal answer bit for bit
+    # agents outside the cluster {0, 1, 2, 3} (seeds 0-2, one hop) keep the block-diagonal
+    # answer bit for bit
     np.testing.assert_array_equal(new_actions[4:], actions[4:])
     own_45 = [4 + 4, 4 + 5, 4 + 6 + 4, 4 + 6 + 5, 4 + 12 + 4, 4 + 12 + 5]
     np.testing.assert_array_equal(new_gains[own_45], gains[own_45])

@@ -64,7 +64,7 @@ class ClusterLayout:
 class Clusters:
     """The step's clusters: ``members`` the agents (global indices) in cluster order,
     ``start`` where each cluster begins in it (C+1,), ``barriers`` the step's barriers in the
-    joint QPs' row order and ``label`` the cluster of each of those rows."""
+    joint QPs' row order and ``row_label`` the cluster of each of those rows."""
 
     members: np.ndarray
     start: np.ndarray

@@ -92,9 +92,9 @@ class ShieldConfig:
       per connected cluster (pairs to agents outside keep those agents' actions fixed); a
       cluster's answer is taken where it relaxes no more than the agents' QPs did. Default
       2 hops, measured (random N = 64, adversarial current 0.5, eps 0, seeds 20000-20039,
-      violating episodes): off 18/20 on the first 20; hops 0, 1, 2: 14, 12, 9 of 40 (14/20 on
-      the first 20); the whole connected component 8/40, with a slower tail (README,
-      "Neighbourhood re-solve").
+      violating episodes): off 36/40; the seeds alone 14/20 (first 20 seeds); hops 1, 2: 12,
+      9 of 40; the whole connected component 8/40 with a slower tail; centralized 10/40
+      (README, "Neighbourhood re-solve").
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """

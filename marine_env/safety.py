@@ -125,6 +125,9 @@ class SafetySpec:
     #: > 0: the shield's braking first level for ``h_phi`` with this yaw deceleration (rad/s^2,
     #: ``shields.rd2``); 0: the paper's ``h_bar = L_f h + ... + k h`` for every barrier
     view_decel: float = 0.0
+    #: > 0: the shield's pair barrier on bow points ``l`` ahead of the vessels (m,
+    #: :func:`barrier_one`); 0: the paper's ``h_ij`` (the env's true-state safety)
+    pair_lead: float = 0.0
 
 
 def configurations(states: np.ndarray, layout: BarrierLayout) -> np.ndarray:
@@ -134,8 +137,11 @@ def configurations(states: np.ndarray, layout: BarrierLayout) -> np.ndarray:
 
 
 @njit(cache=True)
-def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, keep, grad, hess):
-    """Value of one barrier; fills its gradient (6,) and Hessian (6, 6) in ``q``."""
+def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, keep, lead, grad, hess):
+    """Value of one barrier; fills its gradient (6,) and Hessian (6, 6) in ``q``.
+
+    ``lead > 0`` (the shield's pair barrier, ``SafetySpec.pair_lead``): ``h_ij`` on the bow
+    points ``p + l (cos psi, sin psi)`` kept ``d_s + 2 l`` apart, :func:`_lead_pair`."""
     grad[:] = 0.0
     hess[:] = 0.0
     if kind == KEEP:  # h_c = d_c^2 - |p - c|^2
@@ -143,6 +149,8 @@ def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, keep, grad, hess):
         grad[0], grad[1] = -2.0 * rx, -2.0 * ry
         hess[0, 0] = hess[1, 1] = -2.0
         return keep * keep - rx * rx - ry * ry
+    if kind == PAIR and lead > 0.0:
+        return _lead_pair(a, b, states, d_s, lead, grad, hess)
     if kind == PAIR:  # h_ij = d_s^2 - |p_i - p_j|^2
         dx, dy = states[a, 0] - states[b, 0], states[a, 1] - states[b, 1]
         grad[0], grad[1], grad[3], grad[4] = -2.0 * dx, -2.0 * dy, 2.0 * dx, 2.0 * dy
@@ -174,14 +182,39 @@ def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, keep, grad, hess):
 
 
 @njit(cache=True)
-def _geometry_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep):
+def _lead_pair(a, b, states, d_s, lead, grad, hess):
+    """``h = (d_s + 2 l)^2 - |D|^2`` with ``D = p_a - p_b + l (w_a - w_b)``, ``w = (cos psi,
+    sin psi)``: the pair barrier on points ``l`` ahead of the bows. ``|p_a - p_b| >= |D| - 2 l``,
+    so ``h <= 0`` implies the paper's ``h_ij <= 0``; it depends on the headings, so its first
+    level holds ``tau_r`` (two vessels bow to bow can turn apart, not only back off)."""
+    ca, sa = np.cos(states[a, 2]), np.sin(states[a, 2])
+    cb, sb = np.cos(states[b, 2]), np.sin(states[b, 2])
+    dx = states[a, 0] - states[b, 0] + lead * (ca - cb)
+    dy = states[a, 1] - states[b, 1] + lead * (sa - sb)
+    jac = np.zeros((2, 6))  # d D / d q, q = (x_a, y_a, psi_a, x_b, y_b, psi_b)
+    jac[0, 0] = jac[1, 1] = 1.0
+    jac[0, 3] = jac[1, 4] = -1.0
+    jac[0, 2], jac[1, 2] = -lead * sa, lead * ca
+    jac[0, 5], jac[1, 5] = lead * sb, -lead * cb
+    for i in range(6):
+        grad[i] = -2.0 * (dx * jac[0, i] + dy * jac[1, i])
+        for j in range(6):
+            hess[i, j] = -2.0 * (jac[0, i] * jac[0, j] + jac[1, i] * jac[1, j])
+    hess[2, 2] += 2.0 * lead * (dx * ca + dy * sa)  # -2 D . d^2 D / d psi_a^2
+    hess[5, 5] -= 2.0 * lead * (dx * cb + dy * sb)
+    span = d_s + 2.0 * lead
+    return span * span - dx * dx - dy * dy
+
+
+@njit(cache=True)
+def _geometry_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, lead):
     k = kind.shape[0]
     h = np.empty(k)
     grad = np.empty((k, Q_DIM))
     hess = np.empty((k, Q_DIM, Q_DIM))
     for m in range(k):
         h[m] = barrier_one(kind[m], agent_a[m], agent_b[m], states, poi, d_s, radius, alpha,
-                           keep, grad[m], hess[m])
+                           keep, lead, grad[m], hess[m])
     return h, grad, hess
 
 
@@ -192,7 +225,8 @@ def barrier_geometry(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout
     return _geometry_kernel(np.ascontiguousarray(states, dtype=np.float64), layout.kind,
                             layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
                             float(spec.safety_distance), float(spec.fov_radius),
-                            float(spec.fov_half_angle), float(spec.keep_off))
+                            float(spec.fov_half_angle), float(spec.keep_off),
+                            float(spec.pair_lead))
 
 
 def barrier_values(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout) -> np.ndarray:
@@ -219,16 +253,25 @@ def upper_bound_and_radius(states_hat: np.ndarray, eps: float, spec: SafetySpec,
     return _upper_bound_kernel(np.ascontiguousarray(states_hat, dtype=np.float64), layout.kind,
                                layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
                                float(spec.safety_distance), float(spec.fov_radius),
-                               float(spec.fov_half_angle), float(spec.keep_off), float(eps))
+                               float(spec.fov_half_angle), float(spec.keep_off), float(eps),
+                               float(spec.pair_lead))
 
 
 @njit(cache=True)
-def _upper_bound_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, eps):
+def _upper_bound_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, eps,
+                        lead):
     k = kind.shape[0]
     bound, dist = np.empty(k), np.empty(k)
     for m in range(k):
         a, b = agent_a[m], agent_b[m]
-        if kind[m] == PAIR:
+        if kind[m] == PAIR and lead > 0.0:  # bow points: each moves by <= sqrt(1 + l^2) eps
+            d = np.hypot(states[a, 0] - states[b, 0] + lead * (np.cos(states[a, 2])
+                                                               - np.cos(states[b, 2])),
+                         states[a, 1] - states[b, 1] + lead * (np.sin(states[a, 2])
+                                                               - np.sin(states[b, 2])))
+            span = d_s + 2.0 * lead
+            bound[m] = span * span - max(d - 2.0 * np.sqrt(1.0 + lead * lead) * eps, 0.0) ** 2
+        elif kind[m] == PAIR:
             d = np.hypot(states[a, 0] - states[b, 0], states[a, 1] - states[b, 1])
             bound[m] = d_s * d_s - max(d - 2.0 * eps, 0.0) ** 2
         else:

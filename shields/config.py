@@ -121,6 +121,7 @@ class ShieldConfig:
     clf_grid: int = 5
     view_barrier: str = "braking"
     view_decel: float = 0.9
+    pair_lead: float = 0.0
     mode: str = "centralized"
 
     def __post_init__(self) -> None:
@@ -155,6 +156,9 @@ class ShieldConfig:
         if self.view_barrier not in VIEW_BARRIERS:
             raise ValueError(f"ShieldConfig.view_barrier={self.view_barrier!r}: expected one of "
                              f"{VIEW_BARRIERS}")
+        if not (is_real(self.pair_lead) and 0 <= self.pair_lead <= 5):
+            raise ValueError(f"ShieldConfig.pair_lead={self.pair_lead!r}: expected a distance "
+                             f"in [0, 5] m")
         if not (is_real(self.view_decel) and 0 < self.view_decel <= 1):
             raise ValueError(f"ShieldConfig.view_decel={self.view_decel!r}: expected a fraction "
                              "in (0, 1] of the largest yaw acceleration tau_r_max / m33")

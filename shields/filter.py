@@ -68,7 +68,8 @@ class SafetyFilter:
         self.model = model
         decel = c.view_decel * model.vessel.tau_r_max / model.vessel.m33
         self.spec = replace(model.scenario.safety,  # what the rows use (shields.rd2)
-                            view_decel=decel if c.view_barrier == "braking" else 0.0)
+                            view_decel=decel if c.view_barrier == "braking" else 0.0,
+                            pair_lead=c.pair_lead)
         self.strategy = make_strategy(model, c, self.gain)  # shields.strategy: by config.mode
         self.layout = model.layout  # the barriers of the last step (decentralized: its pairs)
         self.structure, self.elastic_structure = self.strategy.structures(
@@ -100,11 +101,13 @@ class SafetyFilter:
         scenario = m.scenario
         radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
         key = (radius, scenario.fov_half_angle, scenario.safety_distance, scenario.keep_off,
-               self.spec.view_decel, self.gain, m.gamma, m.eps, m.dt, m.vessel)
+               self.spec.view_decel, self.spec.pair_lead, self.gain, m.gamma, m.eps, m.dt,
+               m.vessel)
         if key != self._calibrated_for:
             self.bounds = cached_calibration(
                 scenario.safety_distance, radius, scenario.fov_half_angle, scenario.keep_off,
-                self.spec.view_decel, m.vessel, m.gamma, self.gain, c.sigma, self.domain,
+                self.spec.view_decel, self.spec.pair_lead, m.vessel, m.gamma, self.gain,
+                c.sigma, self.domain,
                 c.calibration_samples, c.seed, c.lipschitz_safety, m.eps, m.dt)
             self._calibrated_for = key
 

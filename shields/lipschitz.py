@@ -31,7 +31,7 @@ checks them on fresh corner-biased samples.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property, lru_cache
 
 import numpy as np
@@ -203,11 +203,7 @@ def sample_domain(spec: SafetySpec, domain: SafetyDomain, n: int, rng: np.random
     rho = rng.uniform(domain.rho_min, 1.1 * spec.fov_radius, size=m)
     bearing = states[:, 2] + rng.uniform(-1.1, 1.1, size=m) * spec.fov_half_angle
     poi = states[:, 0:2] + rho[:, None] * np.stack([np.cos(bearing), np.sin(bearing)], axis=1)
-    sampled = SafetySpec(goals=np.zeros((m, 2)), poi=poi, fov_radius=spec.fov_radius,
-                         fov_half_angle=spec.fov_half_angle,
-                         safety_distance=spec.safety_distance, goal_level=spec.goal_level,
-                         c1=spec.c1, c2=spec.c2, goal_blend_radius=spec.goal_blend_radius,
-                         keep_off=spec.keep_off, view_decel=spec.view_decel)
+    sampled = replace(spec, goals=np.zeros((m, 2)), poi=poi)
     layout = BarrierLayout(m, pair_list=tuple((2 * i, 2 * i + 1) for i in range(n)))
     return states, layout, sampled
 
@@ -302,12 +298,13 @@ def _cell_tables(spec, vessel, gamma, gain, sigma, domain, n, rng, bin_width, n_
 
 @lru_cache(maxsize=64)
 def cached_calibration(safety_distance: float, fov_radius: float, fov_half_angle: float,
-                       keep_off: float, view_decel: float, vessel: VesselParams, gamma: float,
+                       keep_off: float, view_decel: float, pair_lead: float,
+                       vessel: VesselParams, gamma: float,
                        gain: float, sigma: float, domain: SafetyDomain, n: int, seed: int,
                        safety: float, eps: float, dt: float) -> LipschitzBounds:
     """:func:`calibrate` memoized on everything the constants depend on."""
     spec = SafetySpec(goals=np.zeros((1, 2)), poi=np.zeros((1, 2)), fov_radius=fov_radius,
                       fov_half_angle=fov_half_angle, safety_distance=safety_distance,
                       goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0, keep_off=keep_off,
-                      view_decel=view_decel)
+                      view_decel=view_decel, pair_lead=pair_lead)
     return calibrate(spec, vessel, gamma, gain, sigma, domain, n, seed, safety, eps, dt)

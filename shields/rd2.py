@@ -87,13 +87,14 @@ def barrier_terms(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout,
         np.ascontiguousarray(states, dtype=np.float64), layout.kind, layout.agent_a,
         layout.agent_b, np.ascontiguousarray(spec.poi), float(spec.safety_distance),
         float(spec.fov_radius), float(spec.fov_half_angle), float(spec.keep_off),
-        float(spec.view_decel), float(gamma), float(gain), float(sigma), pack_vessel(vessel))
+        float(spec.view_decel), float(gamma), float(gain), float(sigma), pack_vessel(vessel),
+        float(spec.pair_lead))
     return BarrierTerms(*out)
 
 
 @njit(cache=True)
 def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel,
-                          gamma, gain, sigma, vp):
+                          gamma, gain, sigma, vp, lead):
     n, k = states.shape[0], kind.shape[0]
     f = np.empty((n, 6))
     derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)  # drift f(X)
@@ -104,7 +105,8 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
     for m in range(k):
         a, b = agent_a[m], agent_b[m]
         two = kind[m] == PAIR  # a second agent in slot b
-        h[m] = barrier_one(kind[m], a, b, states, poi, d_s, radius, alpha, keep, grad, hess)
+        h[m] = barrier_one(kind[m], a, b, states, poi, d_s, radius, alpha, keep, lead, grad,
+                           hess)
         if kind[m] == ANGLE and decel > 0.0:
             h_bar[m], lf[m], push[m], norm[m] = _braking_view(states[a], poi[a], alpha, gamma,
                                                               decel, f[a], grad_bar[m])

@@ -173,7 +173,8 @@ class Decentralized:
     def layout(self, x_hat: np.ndarray) -> NeighbourLayout:
         m = self.model
         pairs = active_pairs(x_hat, m.eps, m.dt, m.vessel, m.gamma, self.gain,
-                             m.scenario.safety_distance, self.config.sigma)
+                             m.scenario.safety_distance, self.config.sigma,
+                             self.config.pair_lead)
         if self._last is not None and np.array_equal(self._last[0], pairs):
             return self._last[1]  # same pattern: the solver session is only updated
         layout = NeighbourLayout(m.layout.n_agents, pair_array=pairs)

@@ -19,6 +19,14 @@ the box and every current ``|w| <= gamma``, the true distance stays above
 so a pair with ``D_hat > D* + 2 eps + dt (S + 2 gamma)`` (:func:`pair_radius`) keeps
 ``h_bar < 0`` (and ``h < 0``) over the whole step whatever the shield does: its row is dropped.
 ``tests/test_decentralized.py`` checks it on randomized states simulated through the step.
+
+The shield's pair barrier on bow points ``l`` ahead (``ShieldConfig.pair_lead``,
+``marine_env.safety._lead_pair``: ``h = (d_s + 2 l)^2 - |Delta|^2``, ``Delta = p_i - p_j + l (w_i
+- w_j)``) has the same ``g`` in ``|Delta|`` with ``d_s + 2 l`` for ``d_s`` and the bow points'
+speeds ``S' = S + l (r_i+ + r_j+)`` for ``S`` (``|Delta_dot| <= s_i + s_j + l (|r_i| + |r_j|)``);
+``|Delta| >= D - 2 l`` and ``|Delta|`` moves by at most ``2 sqrt(1 + l^2) eps + dt (S' + 2
+gamma)`` over the step and the eps-ball, so the radius is ``D*(S', d_s + 2 l) + 2 l + 2 sqrt(1 +
+l^2) eps + dt (S' + 2 gamma)``.
 """
 
 from __future__ import annotations
@@ -42,20 +50,26 @@ def speed_bounds(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams
     drag only slows them), so bounds ``B >= |nu_hat| + eps + dt a(B)`` hold over the step; ``B``
     is the least fixed point, reached by iteration from ``|nu_hat| + eps``. Raises
     ``FloatingPointError`` when it does not converge (``dt`` far too large for the speeds)."""
-    bounds = _speed_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), float(eps), float(dt),
-                           vessel.m11, vessel.m22, vessel.m33, vessel.tau_u_max,
-                           vessel.tau_r_max, SPEED_ITERATIONS)
+    return speed_and_yaw_bounds(x_hat, eps, dt, vessel)[0]
+
+
+def speed_and_yaw_bounds(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`speed_bounds` and the matching bounds on ``|r|`` over the held step, both (N,)."""
+    bounds, yaw = _speed_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), float(eps),
+                                float(dt), vessel.m11, vessel.m22, vessel.m33, vessel.tau_u_max,
+                                vessel.tau_r_max, SPEED_ITERATIONS)
     if not np.all(np.isfinite(bounds)):
         bad = int(np.flatnonzero(~np.isfinite(bounds))[0])
         raise FloatingPointError(f"speed_bounds: no bound over dt={dt} for agent {bad} at "
                                  f"x_hat={x_hat[bad].tolist()} (non-finite or not converged)")
-    return bounds
+    return bounds, yaw
 
 
 @njit(cache=True)
 def _speed_kernel(x_hat, eps, dt, m11, m22, m33, tau_u, tau_r, iterations):
     n = x_hat.shape[0]
-    out = np.empty(n)
+    out, yaw = np.empty(n), np.empty(n)
     for i in range(n):
         u0, v0, r0 = abs(x_hat[i, 3]) + eps, abs(x_hat[i, 4]) + eps, abs(x_hat[i, 5]) + eps
         u, v, r = u0, v0, r0
@@ -68,32 +82,36 @@ def _speed_kernel(x_hat, eps, dt, m11, m22, m33, tau_u, tau_r, iterations):
         slack = 1e-9 * (1.0 + u + v + r)
         ok = need_u <= u + slack and need_v <= v + slack and need_r <= r + slack
         out[i] = np.sqrt(u * u + v * v) if ok else np.inf
-    return out
+        yaw[i] = r if ok else np.inf
+    return out, yaw
 
 
 def pair_radius(speed_sum, gamma: float, gain: float, safety_distance: float, sigma: float,
-                eps: float, dt: float):
+                eps: float, dt: float, lead: float = 0.0, yaw_sum=0.0):
     """``D* + 2 eps + dt (S + 2 gamma)`` of the module docstring for ``S = speed_sum``
-    (scalar or array): pairs estimated farther apart keep ``h_bar < 0`` over the step."""
-    drive = np.asarray(speed_sum, dtype=np.float64) + 2.0 * gamma
-    root = (drive + np.sqrt(drive**2 + gain * (gain * safety_distance**2 + 2.0 * gamma * sigma))
-            ) / gain
-    return root + 2.0 * eps + dt * drive
+    (scalar or array): pairs estimated farther apart keep ``h_bar < 0`` over the step; with
+    ``lead`` (the bow-point barrier) and ``yaw_sum = r_i+ + r_j+``, its radius."""
+    drive = (np.asarray(speed_sum, dtype=np.float64) + lead * np.asarray(yaw_sum, dtype=np.float64)
+             + 2.0 * gamma)
+    span = safety_distance + 2.0 * lead
+    root = (drive + np.sqrt(drive**2 + gain * (gain * span**2 + 2.0 * gamma * sigma))) / gain
+    return root + 2.0 * lead + 2.0 * np.sqrt(1.0 + lead * lead) * eps + dt * drive
 
 
 def active_pairs(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams, gamma: float,
-                 gain: float, safety_distance: float, sigma: float) -> np.ndarray:
+                 gain: float, safety_distance: float, sigma: float, lead: float = 0.0
+                 ) -> np.ndarray:
     """Pairs ``(i, j)``, ``i < j`` (lexicographic, (P, 2)) whose ``h_bar`` may reach 0 within
     the step: a cKDTree query at the largest radius (``marine_env.neighbours``), then each
-    pair against the radius of its own two speed bounds."""
-    speeds = speed_bounds(x_hat, eps, dt, vessel)
+    pair against the radius of its own two speed bounds (``lead``: the bow-point barrier's)."""
+    speeds, yaw = speed_and_yaw_bounds(x_hat, eps, dt, vessel)
     top = pair_radius(2.0 * speeds.max(initial=0.0), gamma, gain, safety_distance, sigma, eps,
-                      dt)
+                      dt, lead, 2.0 * yaw.max(initial=0.0))
     pairs = candidate_pairs(x_hat[:, :2], float(top))
     if not len(pairs):
         return pairs
     i, j = pairs[:, 0], pairs[:, 1]
     gap = np.hypot(x_hat[i, 0] - x_hat[j, 0], x_hat[i, 1] - x_hat[j, 1])
     keep = gap <= pair_radius(speeds[i] + speeds[j], gamma, gain, safety_distance, sigma, eps,
-                              dt)
+                              dt, lead, yaw[i] + yaw[j])
     return pairs[keep]

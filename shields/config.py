@@ -14,6 +14,9 @@ FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
 VIEW_BARRIERS = ("braking", "paper")
 MODES = ("centralized", "decentralized")  # shields.strategy
+#: ``pair_lead=None``: the bow points' lead (m) and the largest ``eps`` it is used at (README,
+#: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
+PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
 OWN_SOLVERS = ("auto", "batch")  # shields.solver.resolve_solver, shields.batch_qp
 
 
@@ -59,8 +62,10 @@ class ShieldConfig:
     - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
       ``"elastic"`` solves it again with a penalized elastic variable on every row, so only the
       rows that must give are relaxed (weights ``elastic_weight``, ``elastic_linear``, times
-      ``elastic_priority`` per barrier kind ``h_ij, h_R, h_phi, h_c`` and
-      ``elastic_clf_priority`` for the goal rows, which give first by default);
+      ``elastic_priority`` per barrier kind ``h_ij, h_R, h_phi, h_c``, the view rows last by
+      default: the exact penalty drives an input to its bound along any row that gives, and
+      a pair row's ``tau_r`` coefficient (``pair_lead``) would otherwise spin a vessel out of
+      its view cone; ``elastic_clf_priority`` for the goal rows, which give first by default);
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
@@ -82,6 +87,14 @@ class ShieldConfig:
       yaw rate everywhere in the cone, so the set is viable under the input bound. ``"paper"``:
       ``L_f h + ... + k h`` as for the other barriers, which lets a vessel spin through ``e = 0``
       faster than its yaw moment can stop it before ``|e| = alpha`` (README, "The view barrier").
+    - ``pair_lead`` (``marine_env.safety._lead_pair``): the shield's pair rows keep points
+      ``pair_lead`` metres ahead of the bows ``d_s + 2 pair_lead`` apart, which implies the
+      paper's ``h_ij <= 0`` and puts ``tau_r`` in the row's first level: two vessels bow to bow
+      can turn apart, not only back off (the paper's ``h_ij`` sees ``tau_u`` only, ``tau_r``
+      at relative degree 3). ``None`` (default): :data:`PAIR_LEAD` where the declared ``eps``
+      is at most :data:`PAIR_LEAD_MAX_EPS`, the paper's ``h_ij`` above (a heading error of
+      0.5 rad steers the yaw coupling; README, "The pair barrier on bow points"); ``0``: the
+      paper's ``h_ij``. The env's true-state safety is always the paper's ``h_ij``.
     - ``mode`` (``shields.strategy``): ``"centralized"`` (default) solves one joint QP over
       every barrier; ``"decentralized"`` one small QP per agent on the pairs whose ``h_bar`` can
       reach 0 within the step, each pair row split between its two agents
@@ -110,7 +123,7 @@ class ShieldConfig:
     fallback: str = "elastic"
     elastic_weight: float = 1e3
     elastic_linear: float = 1e4
-    elastic_priority: tuple = (1.0, 1.0, 1.0, 1.0)
+    elastic_priority: tuple = (1.0, 1.0, 1e4, 1.0)
     elastic_clf_priority: float = 0.01
     calibration_samples: int = 8000
     lipschitz_safety: float = 1.5
@@ -121,7 +134,7 @@ class ShieldConfig:
     clf_grid: int = 5
     view_barrier: str = "braking"
     view_decel: float = 0.9
-    pair_lead: float = 0.0
+    pair_lead: float | None = None
     mode: str = "centralized"
 
     def __post_init__(self) -> None:
@@ -156,9 +169,10 @@ class ShieldConfig:
         if self.view_barrier not in VIEW_BARRIERS:
             raise ValueError(f"ShieldConfig.view_barrier={self.view_barrier!r}: expected one of "
                              f"{VIEW_BARRIERS}")
-        if not (is_real(self.pair_lead) and 0 <= self.pair_lead <= 5):
-            raise ValueError(f"ShieldConfig.pair_lead={self.pair_lead!r}: expected a distance "
-                             f"in [0, 5] m")
+        if self.pair_lead is not None and not (is_real(self.pair_lead)
+                                               and 0 <= self.pair_lead <= 5):
+            raise ValueError(f"ShieldConfig.pair_lead={self.pair_lead!r}: expected None (auto) "
+                             f"or a distance in [0, 5] m")
         if not (is_real(self.view_decel) and 0 < self.view_decel <= 1):
             raise ValueError(f"ShieldConfig.view_decel={self.view_decel!r}: expected a fraction "
                              "in (0, 1] of the largest yaw acceleration tau_r_max / m33")
@@ -185,6 +199,14 @@ class ShieldConfig:
     def fxt_exponents(self) -> tuple[float, float]:
         """``(gamma_1, gamma_2) = (1 + 1/mu, 1 - 1/mu)``."""
         return 1.0 + 1.0 / self.mu, 1.0 - 1.0 / self.mu
+
+    def lead_for(self, eps: float) -> float:
+        """The pair barrier's bow-point lead (m) for the declared estimation bound ``eps``:
+        ``pair_lead``, or with ``None`` :data:`PAIR_LEAD` where ``eps <= PAIR_LEAD_MAX_EPS``
+        and 0 (the paper's ``h_ij``) above."""
+        if self.pair_lead is not None:
+            return float(self.pair_lead)
+        return PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0
 
     def fxt_gain(self, t_bar: float) -> float:
         """``alpha_1 = alpha_2 = mu pi / (2 T_bar)``: convergence within ``T_bar``."""

@@ -174,7 +174,7 @@ class Decentralized:
         m = self.model
         pairs = active_pairs(x_hat, m.eps, m.dt, m.vessel, m.gamma, self.gain,
                              m.scenario.safety_distance, self.config.sigma,
-                             self.config.pair_lead)
+                             self.config.lead_for(m.eps))
         if self._last is not None and np.array_equal(self._last[0], pairs):
             return self._last[1]  # same pattern: the solver session is only updated
         layout = NeighbourLayout(m.layout.n_agents, pair_array=pairs)

@@ -69,7 +69,7 @@ class SafetyFilter:
         decel = c.view_decel * model.vessel.tau_r_max / model.vessel.m33
         self.spec = replace(model.scenario.safety,  # what the rows use (shields.rd2)
                             view_decel=decel if c.view_barrier == "braking" else 0.0,
-                            pair_lead=c.pair_lead)
+                            pair_lead=c.lead_for(model.eps))
         self.strategy = make_strategy(model, c, self.gain)  # shields.strategy: by config.mode
         self.layout = model.layout  # the barriers of the last step (decentralized: its pairs)
         self.structure, self.elastic_structure = self.strategy.structures(

@@ -62,11 +62,12 @@ def scatter(grad_ab: np.ndarray, layout: BarrierLayout) -> np.ndarray:
     return out
 
 
+@pytest.mark.parametrize("lead", [0.0, 0.6])  # the paper's h_ij; the bow-point pair barrier
 @pytest.mark.parametrize("seed", range(25))
-def test_barrier_gradient_and_hessian(seed):
+def test_barrier_gradient_and_hessian(seed, lead):
     rng = np.random.default_rng(seed)
     n = 4
-    spec = make_spec(n, rng)
+    spec = replace(make_spec(n, rng), pair_lead=lead)
     layout = BarrierLayout(n)
     states = random_states(n, rng, spec)
     h, grad, hess = barrier_geometry(states, spec, layout)
@@ -108,12 +109,14 @@ def test_view_barrier_across_the_angle_wrap():
         np.testing.assert_allclose(fd[1, 0, :3], grad[1, :3], atol=1e-6)
 
 
-@pytest.mark.parametrize("decel", [0.0, 0.98])  # paper first level; braking view barrier
+@pytest.mark.parametrize("decel,lead", [(0.0, 0.0), (0.98, 0.0), (0.98, 0.6)])
 @pytest.mark.parametrize("seed", range(40))
-def test_h_bar_gradient_and_lie_derivatives(seed, decel):
+def test_h_bar_gradient_and_lie_derivatives(seed, decel, lead):
+    """``decel``: the paper's first level or the braking view barrier; ``lead``: the paper's
+    ``h_ij`` or the bow-point pair barrier."""
     rng = np.random.default_rng(100 + seed)
     n = 3
-    spec = replace(make_spec(n, rng), view_decel=decel)
+    spec = replace(make_spec(n, rng), view_decel=decel, pair_lead=lead)
     layout = BarrierLayout(n)
     states = random_states(n, rng, spec)
     gamma, gain, sigma = rng.uniform(0, 0.6), rng.uniform(0.5, 3), 1e-2

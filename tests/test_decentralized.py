@@ -51,10 +51,11 @@ def test_mode_is_validated():
 def test_equals_centralized_where_no_pair_row_is_active(seed):
     """Agents 60 m apart: centralized carries pair rows whose multipliers vanish;
     decentralized drops them, and both give the same actions, CLF slacks and own-barrier
-    gains."""
+    gains. (The paper's h_ij: the bow-point rows' first level has a drift term of order
+    ``l D`` at D = 60 m, which their slack gains absorb at a small but not vanishing price.)"""
     model = _spread(_model(4, seed=seed), 60.0)
-    central = SafetyFilter(model, ShieldConfig(seed=seed))
-    local = SafetyFilter(model, ShieldConfig(mode="decentralized", seed=seed))
+    central = SafetyFilter(model, ShieldConfig(seed=seed, pair_lead=0.0))
+    local = SafetyFilter(model, ShieldConfig(mode="decentralized", seed=seed, pair_lead=0.0))
     rng = np.random.default_rng(seed)
     compared = 0
     for _ in range(20):

@@ -18,7 +18,12 @@ from marine_env.vessel import VesselParams, rk4_step
 from shields import FilterModel, SafetyFilter, Shield, ShieldConfig
 from shields.decentralized import NeighbourLayout, split_budget, split_weights
 from shields.lipschitz import SafetyDomain
-from shields.neighbour_bound import active_pairs, pair_radius, speed_bounds
+from shields.neighbour_bound import (
+    active_pairs,
+    pair_radius,
+    speed_and_yaw_bounds,
+    speed_bounds,
+)
 
 VESSEL = VesselParams()
 
@@ -101,8 +106,9 @@ def _ball(rng, eps, size):
     return eps * rng.uniform(0, 1, size=(*size[:-1], 1)) ** (1 / 6) * direction
 
 
+@pytest.mark.parametrize("lead", [0.0, 0.5])  # the paper's h_ij; the bow-point pair barrier
 @pytest.mark.parametrize("gamma,eps,gain", [(0.0, 0.0, 1.0), (0.5, 0.2, 1.0), (0.5, 0.1, 2.0)])
-def test_neighbour_bound_never_drops_a_pair_whose_barrier_becomes_active(gamma, eps, gain):
+def test_neighbour_bound_never_drops_a_pair_whose_barrier_becomes_active(gamma, eps, gain, lead):
     """Randomized: two agents at the edge of the bound (just outside the radius), fast, headed
     at each other or anywhere; true states in the eps-ball, inputs in the box (corners
     favoured), currents |w| <= gamma pushing them together. Every dropped pair keeps h_bar < 0
@@ -112,19 +118,20 @@ def test_neighbour_bound_never_drops_a_pair_whose_barrier_becomes_active(gamma, 
     domain = SafetyDomain.for_vessel(VESSEL)
     spec = SafetySpec(goals=np.zeros((2, 2)), poi=np.full((2, 2), 100.0), fov_radius=22.0,
                       fov_half_angle=1.0, safety_distance=d_s, goal_level=0.1, c1=0.3, c2=0.5,
-                      goal_blend_radius=0.5)
+                      goal_blend_radius=0.5, pair_lead=lead)
     dropped, inside_hits = 0, 0
     for trial in range(300):
         x_hat = np.zeros((2, 6))
         x_hat[:, 3:] = rng.uniform(-1, 1, size=(2, 3)) * domain.speed_bounds
-        speeds = speed_bounds(x_hat, eps, dt, VESSEL)
-        radius = pair_radius(speeds.sum(), gamma, gain, d_s, sigma, eps, dt)
+        speeds, yaw = speed_and_yaw_bounds(x_hat, eps, dt, VESSEL)
+        assert np.array_equal(speeds, speed_bounds(x_hat, eps, dt, VESSEL))
+        radius = pair_radius(speeds.sum(), gamma, gain, d_s, sigma, eps, dt, lead, yaw.sum())
         inside = trial % 3 == 0
         gap = radius * (rng.uniform(0.2, 0.5) if inside else 1.0 + rng.uniform(1e-3, 0.05))
         x_hat[1, 0] = gap
         x_hat[0, 2] = 0.0 if trial % 2 else rng.uniform(-np.pi, np.pi)  # at b, or anywhere
         x_hat[1, 2] = np.pi if trial % 2 else rng.uniform(-np.pi, np.pi)
-        pairs = active_pairs(x_hat, eps, dt, VESSEL, gamma, gain, d_s, sigma)
+        pairs = active_pairs(x_hat, eps, dt, VESSEL, gamma, gain, d_s, sigma, lead)
         assert len(pairs) == (1 if inside else 0)
         worst = -np.inf
         for _ in range(8):

@@ -96,13 +96,18 @@ class SB3Policy:
     ``VecNormalize`` it was trained under) applied as ``VecNormalize`` does,
     ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``, a new decision every
     ``decision_interval`` calls (held in between; the count restarts when ``env`` is at time 0),
-    and with ``residual_scale`` the proposal ``clip(nominal + scale * a, -1, 1)``.
+    with ``residual_scale`` the proposal ``clip(nominal + scale * a, -1, 1)``, with ``setpoint``
+    (an :class:`agents.setpoint.SetpointConfig` or its dict: ``action = "velocity"``) ``a`` a
+    speed set-point turned into tau by the inner loop at every call, on the vessel of ``env``
+    (``vessel`` when ``env`` is None).
     """
 
     def __init__(self, model, deterministic: bool = True, obs_normalization: dict | None = None,
                  decision_interval: int = 1, residual_scale: float | None = None,
-                 features=()) -> None:
+                 features=(), setpoint=None, vessel=None) -> None:
+        from agents.setpoint import SetpointConfig
         from agents.simple import NominalPolicy
+        from marine_env.vessel import DEFAULT_VESSEL
         from agents.vec_env import _check_features
 
         if isinstance(decision_interval, bool) or int(decision_interval) != decision_interval \
@@ -115,6 +120,14 @@ class SB3Policy:
         self.residual_scale = residual_scale
         self.features = _check_features(features)
         self.nominal = NominalPolicy()
+        if isinstance(setpoint, dict):
+            setpoint = SetpointConfig(**setpoint)
+        if setpoint is not None and residual_scale is not None:
+            raise ValueError(f"residual_scale={residual_scale!r} with setpoint={setpoint!r}: "
+                             "a residual acts on tau, not on set-points")
+        self.setpoint = setpoint
+        self.vessel = DEFAULT_VESSEL if vessel is None else vessel
+        self._loops: dict = {}  # SetpointLoop per vessel model
         if obs_normalization is not None:
             self._mean = np.asarray(obs_normalization["mean"], dtype=np.float64)
             self._scale = np.sqrt(np.asarray(obs_normalization["var"], dtype=np.float64)
@@ -161,9 +174,22 @@ class SB3Policy:
             self._held = self.decide(obs, env)
             self._calls = 0
         self._calls += 1
-        actions = combine(self._held, obs, self.residual_scale, self.nominal)
+        actions = combine(self._held, obs, self.residual_scale, self.nominal,
+                          self._loop(env))
         actions = actions.astype(np.float32)
         return {a: actions[i] for i, a in enumerate(agents)}
+
+
+    def _loop(self, env):
+        """The set-point inner loop on the vessel of ``env`` (None for torque actions)."""
+        from agents.setpoint import SetpointLoop
+
+        if self.setpoint is None:
+            return None
+        vessel = self.vessel if env is None else env.unwrapped.vessel
+        if vessel not in self._loops:
+            self._loops[vessel] = SetpointLoop(self.setpoint, vessel)
+        return self._loops[vessel]
 
 
 # -- save / load ----------------------------------------------------------------------------
@@ -228,13 +254,18 @@ def load_model(path, algorithm: str | None = None, device: str = "cpu"):
 
 def load_policy(path, algorithm: str | None = None, deterministic: bool = True) -> SB3Policy:
     """:class:`SB3Policy` of a saved model, acting as it was trained: the observation
-    normalization, decision interval, residual and features named in its sidecar."""
+    normalization, decision interval, residual, action parameterization (velocity set-points)
+    and features named in its sidecar."""
+    from agents.setpoint import check_action
+
     meta = load_metadata(path)
+    velocity = check_action(meta.get("action", "torque")) == "velocity"
     return SB3Policy(load_model(path, algorithm), deterministic=deterministic,
                      obs_normalization=meta.get("obs_normalization"),
                      decision_interval=meta.get("decision_interval", 1),
                      residual_scale=meta.get("residual_scale"),
-                     features=meta.get("features", ()))
+                     features=meta.get("features", ()),
+                     setpoint=meta.get("setpoint") if velocity else None)
 
 
 __all__ = ["INSTALL_HINT", "PRETRAINED", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822

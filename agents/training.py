@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from agents.lagrangian import LagrangianConfig, lagrangian_callback
+from agents.setpoint import SetpointConfig, check_action
 from agents.vec_env import _check_features
 from marine_env.validation import is_real
 
@@ -78,6 +79,8 @@ class TrainConfig:
     shield_options: dict = field(default_factory=lambda: dict(RL_SHIELD))
     decision_interval: int = 5
     residual_scale: float | None = None
+    action: str = "torque"  # "velocity": set-points through agents.setpoint's inner loop
+    setpoint: SetpointConfig = field(default_factory=SetpointConfig)  # used by "velocity"
     features: tuple[str, ...] = ("clf",)
     norm_obs: bool = True
     norm_reward: bool = True
@@ -103,6 +106,14 @@ class TrainConfig:
         _positive("threads", self.threads, integer=True)
         if self.residual_scale is not None:
             _positive("residual_scale", self.residual_scale)
+        check_action(self.action)
+        if isinstance(self.setpoint, dict):
+            object.__setattr__(self, "setpoint", SetpointConfig(**self.setpoint))
+        if not isinstance(self.setpoint, SetpointConfig):
+            raise ValueError(f"setpoint={self.setpoint!r}: expected a SetpointConfig")
+        if self.action == "velocity" and self.residual_scale is not None:
+            raise ValueError(f"action='velocity' with residual_scale={self.residual_scale!r}: "
+                             "a residual acts on tau, not on set-points (pick one)")
         for name in ("shaping", "goal_shaping", "intervention"):
             value = getattr(self, name)
             if not is_real(value) or value < 0:
@@ -145,6 +156,7 @@ class TrainConfig:
     def from_json(cls, data: dict) -> TrainConfig:
         data = dict(data)
         data["ppo"] = PPOConfig(**data.get("ppo", {}))
+        data["setpoint"] = SetpointConfig(**data.get("setpoint", {}))
         if data.get("lagrangian") is not None:
             data["lagrangian"] = LagrangianConfig(**data["lagrangian"])
         return cls(**{k: tuple(v) if k in ("features", "eval_seeds") else v
@@ -160,7 +172,8 @@ def marine_vec_env(config: TrainConfig, index: int = 0, episode_seeds=None):
     env = make_env(shield=config.shield, shield_options=dict(config.shield_options),
                    **config.env)
     venv = vec_env_class()(env, config.decision_interval, config.residual_scale,
-                           config.features, episode_seeds=episode_seeds)
+                           config.features, episode_seeds=episode_seeds,
+                           setpoint=velocity_setpoint(config))
     venv.seed(config.seed + index)
     return venv
 
@@ -293,11 +306,19 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
     return result
 
 
+def velocity_setpoint(config: TrainConfig) -> SetpointConfig | None:
+    """The set-point settings of a ``"velocity"`` config, None for ``"torque"``."""
+    return config.setpoint if config.action == "velocity" else None
+
+
 def policy_metadata(config: TrainConfig) -> dict:
     """What a loaded policy needs to act as it was trained (``agents.sb3.load_policy``) and the
     env and shield settings it was trained with."""
+    setpoint = velocity_setpoint(config)
     return {"variant": config.variant, "decision_interval": config.decision_interval,
-            "residual_scale": config.residual_scale, "features": list(config.features),
+            "residual_scale": config.residual_scale, "action": config.action,
+            "setpoint": None if setpoint is None else asdict(setpoint),
+            "features": list(config.features),
             "env": config.env, "shield": config.shield,
             "shield_options": config.shield_options if config.shield else None,
             "train_config": config.to_json()}

@@ -12,6 +12,9 @@ policy over the agents), with a decision interval and a residual-on-nominal opti
 * **Residual**: the proposal is ``clip(nominal + scale * a, -1, 1)``, the nominal
   (:class:`agents.NominalPolicy`) recomputed at every env step from the current observation,
   the residual ``a`` held over the interval.
+* **Velocity set-points** (``setpoint``, :mod:`agents.setpoint`): the action is a surge-speed /
+  yaw-rate set-point held over the interval; the fixed inner loop turns it into the tau proposal
+  at every env step from the current observation (no nominal policy inside).
 * **Features** (:func:`policy_features`): the env's observation, optionally extended by
   ``sqrt(2 V_hat)`` (the paper's goal CLF at the estimate ``x_hat``; the env observation does not
   carry it).
@@ -59,9 +62,13 @@ def policy_features(obs: np.ndarray, env, features: tuple[str, ...]) -> np.ndarr
 
 
 def combine(actions: np.ndarray, obs: np.ndarray, residual_scale: float | None,
-            nominal: NominalPolicy) -> np.ndarray:
-    """The proposal (N, 2): the policy's action, or ``clip(nominal(obs) + scale a, -1, 1)``."""
+            nominal: NominalPolicy, setpoint=None) -> np.ndarray:
+    """The proposal (N, 2): the policy's action, or ``clip(nominal(obs) + scale a, -1, 1)``, or
+    with ``setpoint`` (an :class:`agents.setpoint.SetpointLoop`) the inner loop's tau for the
+    set-point ``a`` at the observed speeds."""
     actions = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+    if setpoint is not None:
+        return setpoint(actions, obs)
     if residual_scale is None:
         return actions
     base = nominal.predict({i: obs[i] for i in range(obs.shape[0])})
@@ -120,7 +127,9 @@ def vec_env_class():
         """
 
         def __init__(self, env, decision_interval: int = 1, residual_scale: float | None = None,
-                     features=(), episode_seeds=None) -> None:
+                     features=(), episode_seeds=None, setpoint=None) -> None:
+            from agents.setpoint import SetpointLoop
+
             self.env = env
             agents = list(env.possible_agents)
             if not agents:
@@ -136,6 +145,11 @@ def vec_env_class():
                                  "integer >= 1")
             if residual_scale is not None and not residual_scale > 0:
                 raise ValueError(f"residual_scale={residual_scale!r}: expected None or > 0")
+            if residual_scale is not None and setpoint is not None:
+                raise ValueError(f"residual_scale={residual_scale!r} with setpoint="
+                                 f"{setpoint!r}: a residual acts on tau, not on set-points")
+            self.setpoint = None if setpoint is None else SetpointLoop(setpoint,
+                                                                       env.unwrapped.vessel)
             self.features = _check_features(features)
             self.decision_interval = int(decision_interval)
             self.residual_scale = residual_scale
@@ -192,7 +206,8 @@ def vec_env_class():
             steps, done = [], False
             joint_step, last = self._joint_step, self.decision_interval - 1
             for j in range(self.decision_interval):
-                proposal = combine(actions, self._raw, self.residual_scale, self.nominal)
+                proposal = combine(actions, self._raw, self.residual_scale, self.nominal,
+                                   self.setpoint)
                 if joint_step:  # Shield.step_joint: the array checked at once, flat info keys
                     observations, rewards, terms, truncs, infos = self.env.step_joint(
                         proposal, flat_info=j < last)  # the decision's last: the full info

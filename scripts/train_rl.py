@@ -7,6 +7,7 @@ Usage::
     python -m scripts.train_rl --out results/rl                                  # shielded
     python -m scripts.train_rl --out results/rl --variants shielded lagrangian   # side by side
     python -m scripts.train_rl --out results/rl_res --residual 0.5               # residual
+    python -m scripts.train_rl --out results/rl_vel --action velocity            # set-points
     python -m scripts.train_rl --out /tmp/rl --sim-steps 20000 --eval-every 0    # smoke run
     python -m scripts.train_rl --out results/rl --resume results/rl/shielded/model.zip
 
@@ -33,6 +34,7 @@ VARIANTS = ("shielded", "unshielded", "lagrangian")
 def config_of(args, variant: str):
     """The :class:`agents.training.TrainConfig` of ``variant`` under the command line."""
     from agents.lagrangian import LagrangianConfig
+    from agents.setpoint import SetpointConfig
     from agents.training import RL_SHIELD, PPOConfig, TrainConfig
 
     env = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
@@ -48,7 +50,9 @@ def config_of(args, variant: str):
         env=env, shield=variant == "shielded",
         shield_options={**RL_SHIELD, "view_barrier": args.view_barrier,
                         "view_decel": args.view_decel}, decision_interval=args.decision_interval,
-        residual_scale=args.residual, features=tuple(args.features), norm_obs=args.norm_obs,
+        residual_scale=args.residual, action=args.action,
+        setpoint=SetpointConfig(u_max=args.u_max, u_reverse=args.u_reverse, r_max=args.r_max),
+        features=tuple(args.features), norm_obs=args.norm_obs,
         norm_reward=args.norm_reward, shaping=args.shaping, goal_shaping=args.goal_shaping,
         intervention=args.intervention, objective=args.objective,
         lagrangian=lagrangian, ppo=ppo, sim_steps=args.sim_steps, seed=args.seed,
@@ -66,6 +70,15 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="budget per variant in simulated agent-steps")
     p.add_argument("--residual", type=float, default=None, metavar="SCALE",
                    help="act as clip(nominal + SCALE * a): a residual on NominalPolicy")
+    p.add_argument("--action", choices=["torque", "velocity"], default="torque",
+                   help="torque: a is the normalized tau; velocity: a is a surge-speed / "
+                        "yaw-rate set-point, an inner loop gives tau every env step "
+                        "(agents.setpoint)")
+    p.add_argument("--u-max", type=float, default=1.0, help="velocity: top surge set-point, m/s")
+    p.add_argument("--u-reverse", type=float, default=0.5,
+                   help="velocity: top reverse surge set-point, m/s")
+    p.add_argument("--r-max", type=float, default=1.0, help="velocity: top yaw-rate set-point, "
+                   "rad/s")
     p.add_argument("--decision-interval", type=int, default=5,
                    help="env steps a decision is held (the shield filters every env step)")
     p.add_argument("--features", nargs="*", default=["clf"], choices=["clf"],

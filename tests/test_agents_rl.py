@@ -208,12 +208,13 @@ def test_shipped_policy_loads_and_acts():
     from agents.sb3 import PRETRAINED
 
     meta = load_metadata(PRETRAINED)
-    assert meta["shield"] is True and meta["shield_options"] == {"clf": False}
+    assert meta["shield"] is True and meta["shield_options"]["clf"] is False
     assert meta["env"]["scenario"] == "random" and meta["env"]["n_agents"] == 4
     assert PRETRAINED.stat().st_size < 1_000_000
     policy = agents.load_policy(PRETRAINED)
     assert policy.decision_interval == meta["decision_interval"]
     assert policy.obs_normalization is not None
+    assert (policy.setpoint is not None) == (meta.get("action") == "velocity")
     env = make_env(shield=True, shield_options=meta["shield_options"], **meta["env"])
     observations, _ = env.reset(seed=10_000)
     start = {a: np.hypot(*observations[a][:2]) for a in env.agents}

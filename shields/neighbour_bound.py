@@ -24,9 +24,11 @@ The shield's pair barrier on bow points ``l`` ahead (``ShieldConfig.pair_lead``,
 ``marine_env.safety._lead_pair``: ``h = (d_s + 2 l)^2 - |Delta|^2``, ``Delta = p_i - p_j + l (w_i
 - w_j)``) has the same ``g`` in ``|Delta|`` with ``d_s + 2 l`` for ``d_s`` and the bow points'
 speeds ``S' = S + l (r_i+ + r_j+)`` for ``S`` (``|Delta_dot| <= s_i + s_j + l (|r_i| + |r_j|)``);
-``|Delta| >= D - 2 l`` and ``|Delta|`` moves by at most ``2 sqrt(1 + l^2) eps + dt (S' + 2
-gamma)`` over the step and the eps-ball, so the radius is ``D*(S', d_s + 2 l) + 2 l + 2 sqrt(1 +
-l^2) eps + dt (S' + 2 gamma)``.
+``|Delta|`` moves by at most ``2 sqrt(1 + l^2) eps + dt (S' + 2 gamma)`` over the step and the
+eps-ball, so a pair whose estimated bow points are farther apart than ``D*(S', d_s + 2 l) + 2
+sqrt(1 + l^2) eps + dt (S' + 2 gamma)`` is dropped. The radius is in ``|Delta_hat|`` (the bow
+points' distance, direction-aware), not in the centres' ``D``: the candidates come from the
+spatial index at that radius plus ``2 l`` (``|Delta| <= D + 2 l``), which it then filters.
 """
 
 from __future__ import annotations
@@ -90,12 +92,21 @@ def pair_radius(speed_sum, gamma: float, gain: float, safety_distance: float, si
                 eps: float, dt: float, lead: float = 0.0, yaw_sum=0.0):
     """``D* + 2 eps + dt (S + 2 gamma)`` of the module docstring for ``S = speed_sum``
     (scalar or array): pairs estimated farther apart keep ``h_bar < 0`` over the step; with
-    ``lead`` (the bow-point barrier) and ``yaw_sum = r_i+ + r_j+``, its radius."""
+    ``lead`` (the bow-point barrier) and ``yaw_sum = r_i+ + r_j+``, its radius in the bow points'
+    distance ``|Delta_hat|`` (:func:`bow_gap`)."""
     drive = (np.asarray(speed_sum, dtype=np.float64) + lead * np.asarray(yaw_sum, dtype=np.float64)
              + 2.0 * gamma)
     span = safety_distance + 2.0 * lead
     root = (drive + np.sqrt(drive**2 + gain * (gain * span**2 + 2.0 * gamma * sigma))) / gain
-    return root + 2.0 * lead + 2.0 * np.sqrt(1.0 + lead * lead) * eps + dt * drive
+    return root + 2.0 * np.sqrt(1.0 + lead * lead) * eps + dt * drive
+
+
+def bow_gap(x_hat: np.ndarray, i: np.ndarray, j: np.ndarray, lead: float) -> np.ndarray:
+    """``|Delta| = |p_i - p_j + l (w_i - w_j)|`` of the pairs ``(i, j)`` (``w``: the heading's
+    unit vector; the centres' distance for ``lead = 0``)."""
+    dx = x_hat[i, 0] - x_hat[j, 0] + lead * (np.cos(x_hat[i, 2]) - np.cos(x_hat[j, 2]))
+    dy = x_hat[i, 1] - x_hat[j, 1] + lead * (np.sin(x_hat[i, 2]) - np.sin(x_hat[j, 2]))
+    return np.hypot(dx, dy)
 
 
 def active_pairs(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams, gamma: float,
@@ -107,11 +118,10 @@ def active_pairs(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams,
     speeds, yaw = speed_and_yaw_bounds(x_hat, eps, dt, vessel)
     top = pair_radius(2.0 * speeds.max(initial=0.0), gamma, gain, safety_distance, sigma, eps,
                       dt, lead, 2.0 * yaw.max(initial=0.0))
-    pairs = candidate_pairs(x_hat[:, :2], float(top))
+    pairs = candidate_pairs(x_hat[:, :2], float(top) + 2.0 * lead)
     if not len(pairs):
         return pairs
     i, j = pairs[:, 0], pairs[:, 1]
-    gap = np.hypot(x_hat[i, 0] - x_hat[j, 0], x_hat[i, 1] - x_hat[j, 1])
-    keep = gap <= pair_radius(speeds[i] + speeds[j], gamma, gain, safety_distance, sigma, eps,
+    keep = bow_gap(x_hat, i, j, lead) <= pair_radius(speeds[i] + speeds[j], gamma, gain, safety_distance, sigma, eps,
                               dt, lead, yaw[i] + yaw[j])
     return pairs[keep]

@@ -20,6 +20,7 @@ from shields.decentralized import NeighbourLayout, split_budget, split_weights
 from shields.lipschitz import SafetyDomain
 from shields.neighbour_bound import (
     active_pairs,
+    bow_gap,
     pair_radius,
     speed_and_yaw_bounds,
     speed_bounds,
@@ -128,9 +129,13 @@ def test_neighbour_bound_never_drops_a_pair_whose_barrier_becomes_active(gamma, 
         radius = pair_radius(speeds.sum(), gamma, gain, d_s, sigma, eps, dt, lead, yaw.sum())
         inside = trial % 3 == 0
         gap = radius * (rng.uniform(0.2, 0.5) if inside else 1.0 + rng.uniform(1e-3, 0.05))
-        x_hat[1, 0] = gap
         x_hat[0, 2] = 0.0 if trial % 2 else rng.uniform(-np.pi, np.pi)  # at b, or anywhere
         x_hat[1, 2] = np.pi if trial % 2 else rng.uniform(-np.pi, np.pi)
+        # agent 1 on the x axis with the bow points' distance |Delta_hat| = gap
+        c = lead * np.array([np.cos(x_hat[0, 2]) - np.cos(x_hat[1, 2]),
+                             np.sin(x_hat[0, 2]) - np.sin(x_hat[1, 2])])
+        x_hat[1, 0] = c[0] + np.sqrt(gap**2 - c[1] ** 2)
+        assert np.isclose(bow_gap(x_hat, np.array([0]), np.array([1]), lead)[0], gap)
         pairs = active_pairs(x_hat, eps, dt, VESSEL, gamma, gain, d_s, sigma, lead)
         assert len(pairs) == (1 if inside else 0)
         worst = -np.inf

@@ -125,6 +125,9 @@ class SafetySpec:
     #: > 0: the shield's braking first level for ``h_phi`` with this yaw deceleration (rad/s^2,
     #: ``shields.rd2``); 0: the paper's ``h_bar = L_f h + ... + k h`` for every barrier
     view_decel: float = 0.0
+    #: > 0 (with ``view_decel``): the braking deceleration falls with the Munk moment, to the
+    #: fraction ``1 - view_munk |u v|`` of ``view_decel`` (soft floor; ``shields.rd2``)
+    view_munk: float = 0.0
     #: > 0: the shield's pair barrier on bow points ``l`` ahead of the vessels (m,
     #: :func:`barrier_one`); 0: the paper's ``h_ij`` (the env's true-state safety)
     pair_lead: float = 0.0

@@ -71,9 +71,11 @@ def kernel_args(env, x: np.ndarray) -> dict:
     return {
         "barrier_terms": (rd2._barrier_terms_kernel, (
             x, lay.kind, lay.agent_a, lay.agent_b, poi, *geometry, float(spec.view_decel),
-            float(m.gamma), float(core.gain), float(c.sigma), vp)),
+            float(spec.view_munk), float(m.gamma), float(core.gain), float(c.sigma), vp,
+            float(spec.pair_lead))),
         "upper_bound_and_radius": (safety._upper_bound_kernel, (
-            x, lay.kind, lay.agent_a, lay.agent_b, poi, *geometry, float(m.eps))),
+            x, lay.kind, lay.agent_a, lay.agent_b, poi, *geometry, float(m.eps),
+            float(spec.pair_lead))),
         "reach_level": (lipschitz._reach_kernel, (
             x, float(m.eps), float(m.dt), vp, m.vessel.tau_max, core.domain.speed_bounds, 1.5)),
         "row_margins": (margins.row_margins, (

@@ -87,6 +87,11 @@ class ShieldConfig:
       yaw rate everywhere in the cone, so the set is viable under the input bound. ``"paper"``:
       ``L_f h + ... + k h`` as for the other barriers, which lets a vessel spin through ``e = 0``
       faster than its yaw moment can stop it before ``|e| = alpha`` (README, "The view barrier").
+    - ``view_munk``: with the braking view barrier, the deceleration falls with the Munk
+      moment ``(m11 - m22) u v`` that braking the yaw rate may have to work against (to the
+      share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.25; ``shields.rd2``), so
+      the view row sees ``tau_u`` and can slow a fast, sliding vessel down; off: a constant
+      deceleration.
     - ``pair_lead`` (``marine_env.safety._lead_pair``): the shield's pair rows keep points
       ``pair_lead`` metres ahead of the bows ``d_s + 2 pair_lead`` apart, which implies the
       paper's ``h_ij <= 0`` and puts ``tau_r`` in the row's first level: two vessels bow to bow
@@ -143,6 +148,7 @@ class ShieldConfig:
     clf_grid: int = 5
     view_barrier: str = "braking"
     view_decel: float = 0.9
+    view_munk: bool = False
     pair_lead: float | None = None
     mode: str = "centralized"
     cluster_resolve: bool = True
@@ -150,7 +156,7 @@ class ShieldConfig:
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info",
-                     "cluster_resolve"):
+                     "cluster_resolve", "view_munk"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",

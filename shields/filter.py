@@ -66,9 +66,12 @@ class SafetyFilter:
         """Use ``model`` (e.g. a new random scenario after reset); re-calibrates if needed."""
         c = self.config
         self.model = model
-        decel = c.view_decel * model.vessel.tau_r_max / model.vessel.m33
+        vessel, braking = model.vessel, c.view_barrier == "braking"
+        decel = c.view_decel * vessel.tau_r_max / vessel.m33
+        munk = abs(vessel.m11 - vessel.m22) / vessel.tau_r_max  # the Munk moment's share
         self.spec = replace(model.scenario.safety,  # what the rows use (shields.rd2)
-                            view_decel=decel if c.view_barrier == "braking" else 0.0,
+                            view_decel=decel if braking else 0.0,
+                            view_munk=munk if braking and c.view_munk else 0.0,
                             pair_lead=c.lead_for(model.eps))
         self.strategy = make_strategy(model, c, self.gain)  # shields.strategy: by config.mode
         self.layout = model.layout  # the barriers of the last step (decentralized: its pairs)
@@ -101,12 +104,14 @@ class SafetyFilter:
         scenario = m.scenario
         radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
         key = (radius, scenario.fov_half_angle, scenario.safety_distance, scenario.keep_off,
-               self.spec.view_decel, self.spec.pair_lead, self.gain, m.gamma, m.eps, m.dt,
+               self.spec.view_decel, self.spec.pair_lead, self.spec.view_munk, self.gain,
+               m.gamma, m.eps, m.dt,
                m.vessel)
         if key != self._calibrated_for:
             self.bounds = cached_calibration(
                 scenario.safety_distance, radius, scenario.fov_half_angle, scenario.keep_off,
-                self.spec.view_decel, self.spec.pair_lead, m.vessel, m.gamma, self.gain,
+                self.spec.view_decel, self.spec.pair_lead, self.spec.view_munk, m.vessel,
+                m.gamma, self.gain,
                 c.sigma, self.domain,
                 c.calibration_samples, c.seed, c.lipschitz_safety, m.eps, m.dt)
             self._calibrated_for = key

@@ -27,6 +27,14 @@ Unlike ``L_f h + k h`` for ``h = e^2 - alpha^2`` (``2 e e_dot + k (e^2 - alpha^2
 is allowed through ``e = 0``), it bounds the yaw rate everywhere in the cone by what the yaw
 moment can still stop (README, "The view barrier").
 
+With ``SafetySpec.view_munk = kappa > 0`` the deceleration is state-dependent,
+``a(u, v) = a0 g(1 - kappa q)``, ``q`` a smooth ``|u v|`` and ``g`` a soft floor at
+:data:`MUNK_FLOOR`: braking the yaw rate works against the Munk moment ``(m11 - m22) u v``, which
+at ``kappa = |m11 - m22| / tau_r_max`` is the share of the yaw authority it can take. Then
+``h_bar`` depends on ``u`` and ``v``, and ``tau_u`` enters the view row: slowing down is a way
+to keep the cone viable (a vessel reversing at 1.3 m/s with 0.2 m/s of sway has 40% of its yaw
+moment taken).
+
 Everything is analytic (compiled with numba): gradients and Hessians of ``h`` in ``q`` come from
 ``marine_env.safety.barrier_one``; tests compare every derivative with finite differences.
 """
@@ -46,6 +54,9 @@ from marine_env.vessel import VesselParams
 VIEW_LEAD = 0.5
 #: ``s`` in ``phi(z) = sqrt(z^2 + s^2)`` of the braking view barrier (rad).
 VIEW_SMOOTHING = 0.5
+#: The Munk-aware deceleration's soft floor (a fraction of ``a0``) and its smoothing widths
+#: (of the floor, and of ``|u v|`` in m^2/s^2).
+MUNK_FLOOR, MUNK_FLOOR_WIDTH, MUNK_UV_WIDTH = 0.25, 0.1, 0.02
 
 
 @dataclass(frozen=True)
@@ -87,14 +98,14 @@ def barrier_terms(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout,
         np.ascontiguousarray(states, dtype=np.float64), layout.kind, layout.agent_a,
         layout.agent_b, np.ascontiguousarray(spec.poi), float(spec.safety_distance),
         float(spec.fov_radius), float(spec.fov_half_angle), float(spec.keep_off),
-        float(spec.view_decel), float(gamma), float(gain), float(sigma), pack_vessel(vessel),
-        float(spec.pair_lead))
+        float(spec.view_decel), float(spec.view_munk), float(gamma), float(gain), float(sigma),
+        pack_vessel(vessel), float(spec.pair_lead))
     return BarrierTerms(*out)
 
 
 @njit(cache=True)
 def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel,
-                          gamma, gain, sigma, vp, lead):
+                          munk, gamma, gain, sigma, vp, lead):
     n, k = states.shape[0], kind.shape[0]
     f = np.empty((n, 6))
     derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)  # drift f(X)
@@ -109,7 +120,7 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
                            hess)
         if kind[m] == ANGLE and decel > 0.0:
             h_bar[m], lf[m], push[m], norm[m] = _braking_view(states[a], poi[a], alpha, gamma,
-                                                              decel, f[a], grad_bar[m])
+                                                              decel, munk, f[a], grad_bar[m])
             lg[m, 0], lg[m, 1] = grad_bar[m, 3] / vp[0], grad_bar[m, 5] / vp[2]
             lg[m, 2], lg[m, 3] = 0.0, 0.0
             continue
@@ -167,7 +178,22 @@ def _brake(z, decel):
 
 
 @njit(cache=True)
-def _braking_view(x, poi, alpha, gamma, decel, f, out):
+def _munk_decel(u, v, decel, munk):
+    """``a(u, v)`` and its ``d/du``, ``d/dv`` (module docstring; ``munk = 0``: ``a0``)."""
+    if munk <= 0.0:
+        return decel, 0.0, 0.0
+    uv = u * v
+    root = np.sqrt(uv * uv + MUNK_UV_WIDTH * MUNK_UV_WIDTH)
+    frac = 1.0 - munk * (root - MUNK_UV_WIDTH)
+    gap = frac - MUNK_FLOOR
+    soft = np.sqrt(gap * gap + MUNK_FLOOR_WIDTH * MUNK_FLOOR_WIDTH)
+    g = 0.5 * (frac + MUNK_FLOOR + soft)
+    dg = 0.5 * (1.0 + gap / soft) * (-munk) * uv / root  # d g / d(uv)
+    return decel * g, decel * dg * v, decel * dg * u
+
+
+@njit(cache=True)
+def _braking_view(x, poi, alpha, gamma, decel0, munk, f, out):
     """Braking first level of ``h_phi`` at one agent's state ``x`` (module docstring): fills
     ``d h_bar / d X`` into ``out[:6]`` and returns ``h_bar, L_f h_bar, gamma |dh_bar/dp|`` and
     ``|dh_bar/dX|``."""
@@ -180,10 +206,12 @@ def _braking_view(x, poi, alpha, gamma, decel, f, out):
     e = np.pi - np.mod(np.pi - (np.arctan2(dy, dx) - psi), 2.0 * np.pi)
     th_dot = (dy * xd - dx * yd) / rho2  # bearing rate
     e_dot = th_dot - r
+    decel, da_u, da_v = _munk_decel(u, v, decel0, munk)
     b, db = _brake(e_dot, decel)
     e_stop = e + b
     bw, dbw = _brake(gamma / rho, decel)
     alpha_eff = alpha - bw
+    # b and bw scale as 1 / a: d b / d a = -b / a
     # d e / dX and d e_dot / dX, X = (x, y, psi, u, v, r)
     ge = (dy / rho2, -dx / rho2, -1.0, 0.0, 0.0, 0.0)
     ged = ((yd + 2.0 * dx * th_dot) / rho2, (-xd + 2.0 * dy * th_dot) / rho2,
@@ -196,6 +224,8 @@ def _braking_view(x, poi, alpha, gamma, decel, f, out):
     # alpha_eff depends on rho: d (gamma / rho) / dp = gamma (dx, dy) / rho^3
     out[0] += alpha_eff / phi_alpha * dbw * gamma * dx / (rho2 * rho)
     out[1] += alpha_eff / phi_alpha * dbw * gamma * dy / (rho2 * rho)
+    for i, da in ((3, da_u), (4, da_v)):
+        out[i] += (-e_stop / phi * b + alpha_eff / phi_alpha * (-bw)) / decel * da
     lf = 0.0
     for i in range(6):
         lf += out[i] * f[i]

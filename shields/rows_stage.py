@@ -44,7 +44,8 @@ class RowsStage:
         scalars = np.array([  # one array: each argument of a compiled call costs its dispatch
             spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
             spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
-            spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants, spec.pair_lead],
+            spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants, spec.pair_lead,
+            spec.view_munk],
             dtype=np.float64)
         self.args = (
             layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
@@ -85,13 +86,14 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     right-hand side and V_hat; grad_v (N, 6);
     per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
     (d_s, radius, alpha, keep, decel, gamma, gain, sigma, eps, dt, reach_safety, bin_width, c1,
-     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead) = (
+     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk) = (
         scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5], scalars[6],
         scalars[7], scalars[8], scalars[9], scalars[10], scalars[11], scalars[12], scalars[13],
-        scalars[14], scalars[15], scalars[16], scalars[17], scalars[18], scalars[19])
+        scalars[14], scalars[15], scalars[16], scalars[17], scalars[18], scalars[19],
+        scalars[20])
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
-        x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, gamma, gain, sigma, vp,
-        lead)
+        x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, munk, gamma, gain, sigma,
+        vp, lead)
     h_hat, dist = _upper_bound_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep,
                                       eps, lead)
     level = _reach_kernel(x, eps, dt, vp, tau_max, speed_bounds, reach_safety)

@@ -109,14 +109,15 @@ def test_view_barrier_across_the_angle_wrap():
         np.testing.assert_allclose(fd[1, 0, :3], grad[1, :3], atol=1e-6)
 
 
-@pytest.mark.parametrize("decel,lead", [(0.0, 0.0), (0.98, 0.0), (0.98, 0.6)])
+@pytest.mark.parametrize("decel,lead,munk", [(0.0, 0.0, 0.0), (0.98, 0.0, 0.0),
+                                             (0.98, 0.6, 0.0), (0.98, 0.0, 1.37)])
 @pytest.mark.parametrize("seed", range(40))
-def test_h_bar_gradient_and_lie_derivatives(seed, decel, lead):
+def test_h_bar_gradient_and_lie_derivatives(seed, decel, lead, munk):
     """``decel``: the paper's first level or the braking view barrier; ``lead``: the paper's
-    ``h_ij`` or the bow-point pair barrier."""
+    ``h_ij`` or the bow-point pair barrier; ``munk``: the braking deceleration's Munk share."""
     rng = np.random.default_rng(100 + seed)
     n = 3
-    spec = replace(make_spec(n, rng), view_decel=decel, pair_lead=lead)
+    spec = replace(make_spec(n, rng), view_decel=decel, pair_lead=lead, view_munk=munk)
     layout = BarrierLayout(n)
     states = random_states(n, rng, spec)
     gamma, gain, sigma = rng.uniform(0, 0.6), rng.uniform(0.5, 3), 1e-2

@@ -94,6 +94,43 @@ def test_states_the_braking_form_admits_can_be_stopped_inside_the_cone():
         assert peak_error_under_full_braking(state) <= ALPHA, state
 
 
+MUNK = abs(DEFAULT_VESSEL.m11 - DEFAULT_VESSEL.m22) / DEFAULT_VESSEL.tau_r_max  # the filter's
+
+
+def test_munk_aware_braking_admits_only_states_it_can_stop():
+    """Fast and sliding (|u| up to 1.4 m/s, |v| up to 0.4 m/s: a vessel reversing out of a
+    pair row's recovery, issue 6's seed 20004): the Munk moment ``(m11 - m22) u v`` takes up to
+    half the yaw moment, and the constant deceleration admits states whose turn full braking
+    cannot stop inside the cone; the Munk-aware deceleration (``view_munk``) admits none."""
+    rng = np.random.default_rng(11)
+    admitted, overshoot = {0.0: 0, MUNK: 0}, {0.0: 0, MUNK: 0}
+    while admitted[MUNK] < 1500:
+        state = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-ALPHA, ALPHA),
+                          rng.uniform(-1.3, 1.4), rng.uniform(-0.4, 0.4), rng.uniform(-2, 2)])
+        if abs(heading_error(state)) > ALPHA:
+            continue
+        over = peak_error_under_full_braking(state) > ALPHA
+        for munk in admitted:
+            sp = replace(spec(DECEL), view_munk=munk)
+            if barrier_terms(state[None], sp, LAYOUT, DEFAULT_VESSEL, 0.0, 1.0,
+                             1e-2).h_bar[ANGLE_ROW] <= 0.0:
+                admitted[munk] += 1
+                overshoot[munk] += over
+    assert overshoot[0.0] >= 1  # the mechanism: constant braking is not viable here
+    assert overshoot[MUNK] == 0
+    assert admitted[MUNK] >= 0.85 * admitted[0.0]  # not a blanket: most states stay admitted
+
+
+def test_munk_aware_braking_is_the_filter_option():
+    from marine_env import parallel_env
+    from shields import Shield
+    on = Shield(parallel_env(), view_munk=True)
+    off = Shield(parallel_env())
+    assert on.core.spec.view_munk == pytest.approx(MUNK) and off.core.spec.view_munk == 0.0
+    with pytest.raises(ValueError, match="view_munk"):
+        ShieldConfig(view_munk=1)
+
+
 def test_view_barrier_options_are_validated():
     assert ShieldConfig().view_barrier == "braking"
     with pytest.raises(ValueError, match="view_barrier"):

@@ -56,7 +56,7 @@ VIEW_LEAD = 0.5
 VIEW_SMOOTHING = 0.5
 #: The Munk-aware deceleration's soft floor (a fraction of ``a0``) and its smoothing widths
 #: (of the floor, and of ``|u v|`` in m^2/s^2).
-MUNK_FLOOR, MUNK_FLOOR_WIDTH, MUNK_UV_WIDTH = 0.25, 0.1, 0.02
+MUNK_FLOOR, MUNK_FLOOR_WIDTH, MUNK_UV_WIDTH = 0.5, 0.1, 0.02
 
 
 @dataclass(frozen=True)

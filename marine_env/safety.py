@@ -144,8 +144,7 @@ def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, keep, lead, grad, h
     """Value of one barrier; fills its gradient (6,) and Hessian (6, 6) in ``q``.
 
     ``lead > 0`` (the shield's pair barrier, ``SafetySpec.pair_lead``): ``h_ij`` on the bow
-    points ``p + l (cos psi, sin psi)`` kept ``d_s + l |w_a - w_b|`` (smoothed) apart,
-    :func:`_lead_pair`."""
+    points ``p + l (cos psi, sin psi)`` kept ``d_s + 2 l`` apart, :func:`_lead_pair`."""
     grad[:] = 0.0
     hess[:] = 0.0
     if kind == KEEP:  # h_c = d_c^2 - |p - c|^2
@@ -186,28 +185,11 @@ def barrier_one(kind, a, b, states, poi, d_s, radius, alpha, keep, lead, grad, h
 
 
 @njit(cache=True)
-def lead_span(d_s, lead, cos_delta):
-    """The bow-point pair barrier's span ``S = d_s + l c`` (:func:`_lead_pair`) at
-    ``cos(psi_a - psi_b)``, and ``c = sqrt(|w_a - w_b|^2 + sigma^2)``."""
-    c = np.sqrt(2.0 - 2.0 * cos_delta + LEAD_SPAN_SIGMA * LEAD_SPAN_SIGMA)
-    return d_s + lead * c, c
-
-
-#: Smoothing of ``|w_a - w_b|`` in the bow-point pair barrier's span (:func:`_lead_pair`).
-LEAD_SPAN_SIGMA = 0.3
-#: The largest ``c`` of :func:`lead_span` (headings opposite).
-LEAD_SPAN_C_MAX = float(np.sqrt(4.0 + LEAD_SPAN_SIGMA**2))
-
-
-@njit(cache=True)
 def _lead_pair(a, b, states, d_s, lead, grad, hess):
-    """``h = S^2 - |D|^2`` with ``D = p_a - p_b + l (w_a - w_b)``, ``w = (cos psi, sin psi)``,
-    and ``S = d_s + l sqrt(|w_a - w_b|^2 + sigma^2)``: the pair barrier on points ``l`` ahead of
-    the bows. ``|p_a - p_b| >= |D| - l |w_a - w_b| >= |D| - (S - d_s)``, so ``h <= 0`` implies the
-    paper's ``h_ij <= 0``; it depends on the headings, so its first level holds ``tau_r`` (two
-    vessels bow to bow can turn apart, not only back off). The span follows the headings: bow to
-    bow ``d_s + 2 l`` (about), side by side or in line with one heading ``d_s + l sigma``, so
-    vessels moving together keep the paper's spacing, not ``2 l`` more."""
+    """``h = (d_s + 2 l)^2 - |D|^2`` with ``D = p_a - p_b + l (w_a - w_b)``, ``w = (cos psi,
+    sin psi)``: the pair barrier on points ``l`` ahead of the bows. ``|p_a - p_b| >= |D| - 2 l``,
+    so ``h <= 0`` implies the paper's ``h_ij <= 0``; it depends on the headings, so its first
+    level holds ``tau_r`` (two vessels bow to bow can turn apart, not only back off)."""
     ca, sa = np.cos(states[a, 2]), np.sin(states[a, 2])
     cb, sb = np.cos(states[b, 2]), np.sin(states[b, 2])
     dx = states[a, 0] - states[b, 0] + lead * (ca - cb)
@@ -223,18 +205,7 @@ def _lead_pair(a, b, states, d_s, lead, grad, hess):
             hess[i, j] = -2.0 * (jac[0, i] * jac[0, j] + jac[1, i] * jac[1, j])
     hess[2, 2] += 2.0 * lead * (dx * ca + dy * sa)  # -2 D . d^2 D / d psi_a^2
     hess[5, 5] -= 2.0 * lead * (dx * cb + dy * sb)
-    # + S^2, S = d_s + l c(delta), delta = psi_a - psi_b, c = sqrt(2 - 2 cos delta + sigma^2)
-    sd, cd = np.sin(states[a, 2] - states[b, 2]), np.cos(states[a, 2] - states[b, 2])
-    span, c = lead_span(d_s, lead, cd)
-    c1 = sd / c  # d c / d delta
-    c2 = cd / c - sd * sd / (c * c * c)  # d^2 c / d delta^2
-    grad[2] += 2.0 * span * lead * c1
-    grad[5] -= 2.0 * span * lead * c1
-    curv = 2.0 * lead * lead * c1 * c1 + 2.0 * span * lead * c2  # d^2 S^2 / d delta^2
-    hess[2, 2] += curv
-    hess[5, 5] += curv
-    hess[2, 5] -= curv
-    hess[5, 2] -= curv
+    span = d_s + 2.0 * lead
     return span * span - dx * dx - dy * dy
 
 
@@ -301,9 +272,7 @@ def _upper_bound_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha,
                                                                - np.cos(states[b, 2])),
                          states[a, 1] - states[b, 1] + lead * (np.sin(states[a, 2])
                                                                - np.sin(states[b, 2])))
-            # the span's c moves by at most 2 eps (|dc/d delta| <= 1, each heading by eps)
-            c = lead_span(d_s, lead, np.cos(states[a, 2] - states[b, 2]))[1]
-            span = d_s + lead * min(c + 2.0 * eps, LEAD_SPAN_C_MAX)
+            span = d_s + 2.0 * lead
             bound[m] = span * span - max(d - 2.0 * np.sqrt(1.0 + lead * lead) * eps, 0.0) ** 2
         elif kind[m] == PAIR:
             d = np.hypot(states[a, 0] - states[b, 0], states[a, 1] - states[b, 1])

@@ -21,11 +21,9 @@ so a pair with ``D_hat > D* + 2 eps + dt (S + 2 gamma)`` (:func:`pair_radius`) k
 ``tests/test_decentralized.py`` checks it on randomized states simulated through the step.
 
 The shield's pair barrier on bow points ``l`` ahead (``ShieldConfig.pair_lead``,
-``marine_env.safety._lead_pair``: ``h = S^2 - |Delta|^2``, ``Delta = p_i - p_j + l (w_i - w_j)``,
-span ``S = d_s + l c`` with ``c <= c_max`` and ``|c_dot| <= |r_i| + |r_j|``) has the same ``g`` in
-``|Delta|`` with ``S_max = d_s + l c_max`` for ``d_s``, the bow points' speeds ``S' = S + l (r_i+ +
-r_j+)`` for ``S`` (``|Delta_dot| <= s_i + s_j + l (|r_i| + |r_j|)``) and the span's own rate
-``2 S_max l (r_i+ + r_j+)`` added to the constant;
+``marine_env.safety._lead_pair``: ``h = (d_s + 2 l)^2 - |Delta|^2``, ``Delta = p_i - p_j + l (w_i
+- w_j)``) has the same ``g`` in ``|Delta|`` with ``d_s + 2 l`` for ``d_s`` and the bow points'
+speeds ``S' = S + l (r_i+ + r_j+)`` for ``S`` (``|Delta_dot| <= s_i + s_j + l (|r_i| + |r_j|)``);
 ``|Delta|`` moves by at most ``2 sqrt(1 + l^2) eps + dt (S' + 2 gamma)`` over the step and the
 eps-ball, so a pair whose estimated bow points are farther apart than ``D*(S', d_s + 2 l) + 2
 sqrt(1 + l^2) eps + dt (S' + 2 gamma)`` is dropped. The radius is in ``|Delta_hat|`` (the bow
@@ -39,7 +37,6 @@ import numpy as np
 from numba import njit
 
 from marine_env.neighbours import candidate_pairs
-from marine_env.safety import LEAD_SPAN_C_MAX
 from marine_env.vessel import VesselParams
 
 #: Fixed-point iterations of :func:`speed_bounds` (dt a / speed is ~0.1 at the default dt).
@@ -97,11 +94,10 @@ def pair_radius(speed_sum, gamma: float, gain: float, safety_distance: float, si
     (scalar or array): pairs estimated farther apart keep ``h_bar < 0`` over the step; with
     ``lead`` (the bow-point barrier) and ``yaw_sum = r_i+ + r_j+``, its radius in the bow points'
     distance ``|Delta_hat|`` (:func:`bow_gap`)."""
-    yaw = np.asarray(yaw_sum, dtype=np.float64)
-    drive = np.asarray(speed_sum, dtype=np.float64) + lead * yaw + 2.0 * gamma
-    span = safety_distance + lead * LEAD_SPAN_C_MAX
-    constant = gain * span**2 + 2.0 * gamma * sigma + 2.0 * span * lead * yaw
-    root = (drive + np.sqrt(drive**2 + gain * constant)) / gain
+    drive = (np.asarray(speed_sum, dtype=np.float64) + lead * np.asarray(yaw_sum, dtype=np.float64)
+             + 2.0 * gamma)
+    span = safety_distance + 2.0 * lead
+    root = (drive + np.sqrt(drive**2 + gain * (gain * span**2 + 2.0 * gamma * sigma))) / gain
     return root + 2.0 * np.sqrt(1.0 + lead * lead) * eps + dt * drive
 
 

@@ -11,8 +11,6 @@ import pytest
 
 import marine_env
 from marine_env.safety import (
-    LEAD_SPAN_C_MAX,
-    LEAD_SPAN_SIGMA,
     PAIR,
     BarrierLayout,
     SafetySpec,
@@ -42,22 +40,12 @@ def test_bow_point_barrier_implies_the_paper_pair_barrier_and_is_tight_head_on()
         s[:, 2] = rng.uniform(-np.pi, np.pi, 2)
         if _pair(s, lead) <= 0.0:
             assert _pair(s, SPEC) <= 0.0
-    # bow to bow on the line: the span is d_s + l c_max (boundary where the bow points are so far
-    # apart, the centres 2 l farther)
-    span = 1.0 + LEAD * LEAD_SPAN_C_MAX
+    # bow to bow on the line, d_s + 4 l apart: the bow points are d_s + 2 l apart (boundary)
     s = np.zeros((2, 6))
-    s[1, 0], s[1, 2] = span + 2 * LEAD, np.pi
+    s[1, 0], s[1, 2] = 1.0 + 4 * LEAD, np.pi
     assert _pair(s, lead) == pytest.approx(0.0, abs=1e-12)
     s[:, 2] = np.pi, 0.0  # stern to stern: the centres' distance is what counts
     assert _pair(s, lead) < _pair(s, SPEC)
-    # one heading, side by side or in line: the paper's spacing (plus l sigma), not 2 l more
-    for offset in ((0.0, 1.2), (1.2, 0.0)):
-        s = np.zeros((2, 6))
-        s[1, :2] = offset
-        s[:, 2] = 0.7
-        expected = (1.0 + LEAD * LEAD_SPAN_SIGMA) ** 2 - 1.2**2
-        assert _pair(s, lead) == pytest.approx(expected, abs=1e-12)
-        assert _pair(s, lead) < 0.0 < _pair(s, replace(SPEC, safety_distance=1.0 + 2 * LEAD))
 
 
 @pytest.mark.parametrize("eps", [0.05, 0.2, 0.5])

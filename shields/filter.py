@@ -105,15 +105,13 @@ class SafetyFilter:
         radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
         key = (radius, scenario.fov_half_angle, scenario.safety_distance, scenario.keep_off,
                self.spec.view_decel, self.spec.pair_lead, self.spec.view_munk, self.gain,
-               m.gamma, m.eps, m.dt,
-               m.vessel)
+               m.gamma, m.eps, m.dt, m.vessel)
         if key != self._calibrated_for:
             self.bounds = cached_calibration(
                 scenario.safety_distance, radius, scenario.fov_half_angle, scenario.keep_off,
                 self.spec.view_decel, self.spec.pair_lead, self.spec.view_munk, m.vessel,
-                m.gamma, self.gain,
-                c.sigma, self.domain,
-                c.calibration_samples, c.seed, c.lipschitz_safety, m.eps, m.dt)
+                m.gamma, self.gain, c.sigma, self.domain, c.calibration_samples, c.seed,
+                c.lipschitz_safety, m.eps, m.dt)
             self._calibrated_for = key
 
     def reset(self) -> None:

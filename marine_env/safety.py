@@ -131,6 +131,9 @@ class SafetySpec:
     #: > 0: the shield's pair barrier on bow points ``l`` ahead of the vessels (m,
     #: :func:`barrier_one`); 0: the paper's ``h_ij`` (the env's true-state safety)
     pair_lead: float = 0.0
+    #: True: the current is one field at every vessel (``constant``, ``time_varying``), so the
+    #: shield's pair rows take its worst case on the pair's relative motion (``shields.rd2``)
+    uniform_current: bool = False
 
 
 def configurations(states: np.ndarray, layout: BarrierLayout) -> np.ndarray:

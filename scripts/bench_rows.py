@@ -72,7 +72,7 @@ def kernel_args(env, x: np.ndarray) -> dict:
         "barrier_terms": (rd2._barrier_terms_kernel, (
             x, lay.kind, lay.agent_a, lay.agent_b, poi, *geometry, float(spec.view_decel),
             float(spec.view_munk), float(m.gamma), float(core.gain), float(c.sigma), vp,
-            float(spec.pair_lead))),
+            float(spec.pair_lead), bool(spec.uniform_current))),
         "upper_bound_and_radius": (safety._upper_bound_kernel, (
             x, lay.kind, lay.agent_a, lay.agent_b, poi, *geometry, float(m.eps),
             float(spec.pair_lead))),

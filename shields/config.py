@@ -100,6 +100,18 @@ class ShieldConfig:
       is at most :data:`PAIR_LEAD_MAX_EPS`, the paper's ``h_ij`` above (a heading error of
       0.5 rad steers the yaw coupling; README, "The pair barrier on bow points"); ``0``: the
       paper's ``h_ij``. The env's true-state safety is always the paper's ``h_ij``.
+    - ``pair_backstop`` (with a lead > 0; ``shields.rows_stage``): a pair whose bow-point row is
+      out of its set at ``x_hat`` (``h_hat > 0`` or ``h_bar_hat > 0``) while the paper's row on
+      the centres is inside its own uses the paper's row for that step. Each row keeps its own
+      set, both sets imply ``h_ij <= 0``, and a row is switched to only from inside its set, so
+      a pair the bow points' wider span cannot hold (a crowd, a start closer than the span)
+      keeps the paper's guarantee instead of an elastic recovery; ``False`` (default): the
+      bow-point row everywhere.
+    - ``uniform_current``: the current is one field at every vessel, so a pair's rows take its
+      worst case on the pair's relative motion, where a common drift cancels (``shields.rd2``;
+      sound only for such a current). ``None`` (default): from the env's declared current
+      model (``marine_env.disturbances.UNIFORM_CURRENTS``: ``none``, ``constant``,
+      ``time_varying``; ``field`` and ``adversarial`` push each vessel apart).
     - ``mode`` (``shields.strategy``): ``"centralized"`` (default) solves one joint QP over
       every barrier; ``"decentralized"`` one small QP per agent on the pairs whose ``h_bar`` can
       reach 0 within the step, each pair row split between its two agents
@@ -150,13 +162,15 @@ class ShieldConfig:
     view_decel: float = 0.9
     view_munk: bool = False
     pair_lead: float | None = None
+    pair_backstop: bool = False
+    uniform_current: bool | None = None
     mode: str = "centralized"
     cluster_resolve: bool = True
     cluster_hops: int = 2
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info",
-                     "cluster_resolve", "view_munk"):
+                     "cluster_resolve", "view_munk", "pair_backstop"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
@@ -187,6 +201,9 @@ class ShieldConfig:
         if self.view_barrier not in VIEW_BARRIERS:
             raise ValueError(f"ShieldConfig.view_barrier={self.view_barrier!r}: expected one of "
                              f"{VIEW_BARRIERS}")
+        if self.uniform_current is not None and not isinstance(self.uniform_current, bool):
+            raise ValueError(f"ShieldConfig.uniform_current={self.uniform_current!r}: expected "
+                             "None (from the env's current model) or a bool")
         if self.pair_lead is not None and not (is_real(self.pair_lead)
                                                and 0 <= self.pair_lead <= 5):
             raise ValueError(f"ShieldConfig.pair_lead={self.pair_lead!r}: expected None (auto) "
@@ -245,6 +262,8 @@ def parse_options(items: list[str]) -> dict:
             if text.lower() not in ("true", "false"):
                 raise ValueError(f"shield option {item!r}: expected true or false")
             out[name] = text.lower() == "true"
+        elif default is None and text.lower() in ("true", "false", "none"):  # bool | None
+            out[name] = None if text.lower() == "none" else text.lower() == "true"
         elif isinstance(default, (int, float)) or default is None:
             try:
                 out[name] = int(text) if isinstance(default, int) else float(text)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from marine_env.disturbances import UNIFORM_CURRENTS
 from marine_env.safety import BarrierLayout
 from marine_env.scenarios import Scenario
 from marine_env.vessel import VesselParams
@@ -42,12 +43,14 @@ class FilterModel:
     dt: float
     layout: BarrierLayout
     action_scale: np.ndarray  # tau_max
+    #: the declared current model is one field at every vessel (``UNIFORM_CURRENTS``)
+    uniform_current: bool = False
 
     @classmethod
     def from_env(cls, env) -> FilterModel:
         """The read-only model exposed by ``marine_env.MarineVehiclesEnv``."""
         return cls(env.scenario, env.vessel, env.gamma, env.eps, env.dt, env.layout,
-                   env.action_scale)
+                   env.action_scale, env.config.current in UNIFORM_CURRENTS)
 
 
 class SafetyFilter:
@@ -59,6 +62,7 @@ class SafetyFilter:
         self.domain = SafetyDomain.for_vessel(model.vessel)
         self.bounds: LipschitzBounds | None = None
         self._calibrated_for = None
+        self._plain_bounds: LipschitzBounds | None = None
         self.set_model(model)
 
     # -- model and constants ------------------------------------------------------------------
@@ -72,7 +76,9 @@ class SafetyFilter:
         self.spec = replace(model.scenario.safety,  # what the rows use (shields.rd2)
                             view_decel=decel if braking else 0.0,
                             view_munk=munk if braking and c.view_munk else 0.0,
-                            pair_lead=c.lead_for(model.eps))
+                            pair_lead=c.lead_for(model.eps),
+                            uniform_current=(model.uniform_current if c.uniform_current is None
+                                             else c.uniform_current))
         self.strategy = make_strategy(model, c, self.gain)  # shields.strategy: by config.mode
         self.layout = model.layout  # the barriers of the last step (decentralized: its pairs)
         self.structure, self.elastic_structure = self.strategy.structures(
@@ -105,14 +111,24 @@ class SafetyFilter:
         radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
         key = (radius, scenario.fov_half_angle, scenario.safety_distance, scenario.keep_off,
                self.spec.view_decel, self.spec.pair_lead, self.spec.view_munk, self.gain,
-               m.gamma, m.eps, m.dt, m.vessel)
+               m.gamma, m.eps, m.dt, m.vessel, self.spec.uniform_current)
         if key != self._calibrated_for:
-            self.bounds = cached_calibration(
-                scenario.safety_distance, radius, scenario.fov_half_angle, scenario.keep_off,
-                self.spec.view_decel, self.spec.pair_lead, self.spec.view_munk, m.vessel,
-                m.gamma, self.gain, c.sigma, self.domain, c.calibration_samples, c.seed,
-                c.lipschitz_safety, m.eps, m.dt)
+            self.bounds = self._calibration(self.spec.pair_lead)
+            self._plain_bounds = (self._calibration(0.0) if self.spec.pair_lead > 0.0
+                                  and c.pair_backstop else None)
             self._calibrated_for = key
+        # shields.rows_stage: the paper's pair row beside the bow points' (this scenario's spec)
+        self.backstop = (None if self._plain_bounds is None else
+                         (replace(self.spec, pair_lead=0.0), self._plain_bounds))
+
+    def _calibration(self, pair_lead: float) -> LipschitzBounds:
+        m, c, scenario = self.model, self.config, self.model.scenario
+        radius = 5.0 * np.ceil(scenario.fov_radius / 5.0)
+        return cached_calibration(
+            scenario.safety_distance, radius, scenario.fov_half_angle, scenario.keep_off,
+            self.spec.view_decel, pair_lead, self.spec.view_munk, m.vessel, m.gamma, self.gain,
+            c.sigma, self.domain, c.calibration_samples, c.seed, c.lipschitz_safety, m.eps,
+            m.dt, self.spec.uniform_current)
 
     def reset(self) -> None:
         """Forget solver state (warm starts), so that a seed replays bit for bit."""
@@ -153,7 +169,7 @@ class SafetyFilter:
             stage = self._rows_stage = RowsStage(
                 self.spec, layout, m.vessel, m.gamma, self.gain, c.sigma, m.eps, m.dt,
                 self.domain, self.bounds, c.margin == "full", c.sampled_data,
-                (a[0], a[2], a[3], a[4]))
+                (a[0], a[2], a[3], a[4]), self.backstop)
         return stage
 
     def rows_of(self, stage_out: tuple) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:

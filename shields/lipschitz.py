@@ -301,10 +301,12 @@ def cached_calibration(safety_distance: float, fov_radius: float, fov_half_angle
                        keep_off: float, view_decel: float, pair_lead: float,
                        view_munk: float, vessel: VesselParams, gamma: float,
                        gain: float, sigma: float, domain: SafetyDomain, n: int, seed: int,
-                       safety: float, eps: float, dt: float) -> LipschitzBounds:
+                       safety: float, eps: float, dt: float, uniform_current: bool = False
+                       ) -> LipschitzBounds:
     """:func:`calibrate` memoized on everything the constants depend on."""
     spec = SafetySpec(goals=np.zeros((1, 2)), poi=np.zeros((1, 2)), fov_radius=fov_radius,
                       fov_half_angle=fov_half_angle, safety_distance=safety_distance,
                       goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0, keep_off=keep_off,
-                      view_decel=view_decel, pair_lead=pair_lead, view_munk=view_munk)
+                      view_decel=view_decel, pair_lead=pair_lead, view_munk=view_munk,
+                      uniform_current=uniform_current)
     return calibrate(spec, vessel, gamma, gain, sigma, domain, n, seed, safety, eps, dt)

@@ -6,7 +6,11 @@ For a barrier ``h(q)`` of one or two agents' configurations (``marine_env.safety
     h_bar = L_f h + gamma * sum_a sqrt(|dh/dp_a|^2 + sigma^2) + k h,
 
 so ``h_bar <= 0`` gives ``h_dot <= -k h`` for every current ``|w| <= gamma`` (the smoothing
-``sigma`` only enlarges the term and keeps ``h_bar`` C^1 where ``dh/dp`` vanishes). The second
+``sigma`` only enlarges the term and keeps ``h_bar`` C^1 where ``dh/dp`` vanishes). Where the
+current is one field for every vessel (``SafetySpec.uniform_current``: ``constant``,
+``time_varying``) a pair sees ``(dh/dp_a + dh/dp_b) . w``, so its term is ``gamma sqrt(|dh/dp_a +
+dh/dp_b|^2 + sigma^2)`` (``gamma sigma`` for ``h`` of ``p_a - p_b``: a common drift does not move
+the pair together) and the second level's ``gamma |dh_bar/dp_a + dh_bar/dp_b|``. The second
 level is the robust CBF condition on ``h_bar`` (paper eq. C3/C4), whose disturbance term
 ``gamma * sum_a |dh_bar/dp_a|`` is computed here.
 
@@ -99,13 +103,13 @@ def barrier_terms(states: np.ndarray, spec: SafetySpec, layout: BarrierLayout,
         layout.agent_b, np.ascontiguousarray(spec.poi), float(spec.safety_distance),
         float(spec.fov_radius), float(spec.fov_half_angle), float(spec.keep_off),
         float(spec.view_decel), float(spec.view_munk), float(gamma), float(gain), float(sigma),
-        pack_vessel(vessel), float(spec.pair_lead))
+        pack_vessel(vessel), float(spec.pair_lead), bool(spec.uniform_current))
     return BarrierTerms(*out)
 
 
 @njit(cache=True)
 def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel,
-                          munk, gamma, gain, sigma, vp, lead):
+                          munk, gamma, gain, sigma, vp, lead, common):
     n, k = states.shape[0], kind.shape[0]
     f = np.empty((n, 6))
     derivative_kernel(states, np.zeros((n, 2)), np.zeros((n, 2)), vp, f)  # drift f(X)
@@ -145,14 +149,20 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
         # the rotation of q_dot with psi: d p_dot / d psi = (-y_dot, x_dot)
         d_q[2] += -grad[0] * qdot[1] + grad[1] * qdot[0]
         d_q[5] += -grad[3] * qdot[4] + grad[4] * qdot[3]
-        # robust first-level term gamma * sqrt(|dh/dp_a|^2 + sigma^2) (+ slot b)
-        norm_a = np.sqrt(grad[0] ** 2 + grad[1] ** 2 + sigma * sigma)
-        norm_b = np.sqrt(grad[3] ** 2 + grad[4] ** 2 + sigma * sigma) if two else 0.0
-        for i in range(6):
-            d_q[i] += gamma * (hess[i, 0] * grad[0] + hess[i, 1] * grad[1]) / norm_a
-            if two:
-                d_q[i] += gamma * (hess[i, 3] * grad[3] + hess[i, 4] * grad[4]) / norm_b
-            d_q[i] += gain * grad[i]
+        if two and common:  # one current for both: gamma sqrt(|dh/dp_a + dh/dp_b|^2 + sigma^2)
+            jx, jy = grad[0] + grad[3], grad[1] + grad[4]
+            norm_a, norm_b = np.sqrt(jx * jx + jy * jy + sigma * sigma), 0.0
+            for i in range(6):
+                d_q[i] += gamma * (jx * (hess[i, 0] + hess[i, 3])
+                                   + jy * (hess[i, 1] + hess[i, 4])) / norm_a + gain * grad[i]
+        else:  # robust first-level term gamma * sqrt(|dh/dp_a|^2 + sigma^2) (+ slot b)
+            norm_a = np.sqrt(grad[0] ** 2 + grad[1] ** 2 + sigma * sigma)
+            norm_b = np.sqrt(grad[3] ** 2 + grad[4] ** 2 + sigma * sigma) if two else 0.0
+            for i in range(6):
+                d_q[i] += gamma * (hess[i, 0] * grad[0] + hess[i, 1] * grad[1]) / norm_a
+                if two:
+                    d_q[i] += gamma * (hess[i, 3] * grad[3] + hess[i, 4] * grad[4]) / norm_b
+                d_q[i] += gain * grad[i]
         h_bar[m] = lf_h + gamma * (norm_a + norm_b) + gain * h[m]
         for i in range(3):
             grad_bar[m, i], grad_bar[m, 3 + i] = d_q[i], d_nu[i]
@@ -164,8 +174,12 @@ def _barrier_terms_kernel(states, kind, agent_a, agent_b, poi, d_s, radius, alph
         lf[m] = acc
         lg[m, 0], lg[m, 1] = grad_bar[m, 3] / vp[0], grad_bar[m, 5] / vp[2]
         lg[m, 2], lg[m, 3] = grad_bar[m, 9] / vp[0], grad_bar[m, 11] / vp[2]
-        push[m] = gamma * (np.sqrt(grad_bar[m, 0] ** 2 + grad_bar[m, 1] ** 2)
-                           + np.sqrt(grad_bar[m, 6] ** 2 + grad_bar[m, 7] ** 2))
+        if two and common:
+            push[m] = gamma * np.hypot(grad_bar[m, 0] + grad_bar[m, 6],
+                                       grad_bar[m, 1] + grad_bar[m, 7])
+        else:
+            push[m] = gamma * (np.sqrt(grad_bar[m, 0] ** 2 + grad_bar[m, 1] ** 2)
+                               + np.sqrt(grad_bar[m, 6] ** 2 + grad_bar[m, 7] ** 2))
         norm[m] = np.sqrt(np.sum(grad_bar[m, :6] ** 2)) + np.sqrt(np.sum(grad_bar[m, 6:] ** 2))
     return h, h_bar, grad_bar, lf, lg, push, norm
 

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from marine_env.physics import pack_vessel
-from marine_env.safety import BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
+from marine_env.safety import PAIR, BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
 from shields.clf import _clf_rows
 from shields.lipschitz import LipschitzBounds, SafetyDomain, _reach_kernel
 from shields.margins import row_margins
@@ -33,27 +33,41 @@ REACH_SAFETY = 1.5
 
 
 class RowsStage:
-    """The packed inputs of one model and layout (cached by the filter), called per step."""
+    """The packed inputs of one model and layout (cached by the filter), called per step.
+
+    ``backstop``: the spec and constants of the paper's pair row (``pair_lead = 0``) where
+    ``spec`` has bow points (``ShieldConfig.pair_backstop``): a pair whose bow-point row is out
+    of its set at ``x_hat`` (``h_hat > 0`` or ``h_bar_hat > 0``) and whose paper row is inside
+    its own takes the paper row's columns for that step (:meth:`packs`).
+    """
 
     def __init__(self, spec: SafetySpec, layout: BarrierLayout, vessel, gamma: float,
                  gain: float, sigma: float, eps: float, dt: float, domain: SafetyDomain,
                  bounds: LipschitzBounds, full: bool, sampled_data: bool,
-                 clf_constants: tuple[float, float, float, float]) -> None:
+                 clf_constants: tuple[float, float, float, float],
+                 backstop: tuple[SafetySpec, LipschitzBounds] | None = None) -> None:
         """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row."""
         self.layout, self.bounds = layout, bounds
-        scalars = np.array([  # one array: each argument of a compiled call costs its dispatch
-            spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
-            spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
-            spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants, spec.pair_lead,
-            spec.view_munk],
-            dtype=np.float64)
-        self.args = (
-            layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
-            pack_vessel(vessel), np.asarray(vessel.tau_max, dtype=np.float64),
-            domain.speed_bounds, np.asarray(bounds.speed_edges, dtype=np.float64),
-            bounds.tables, bounds.finite_bins,
-            np.ascontiguousarray(spec.goals, dtype=np.float64), scalars, bool(full),
-            bool(sampled_data))
+
+        def pack(spec: SafetySpec, bounds: LipschitzBounds) -> tuple:
+            scalars = np.array([  # one array: each argument of a compiled call costs its dispatch
+                spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
+                spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
+                spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants,
+                spec.pair_lead, spec.view_munk, float(spec.uniform_current)],
+                dtype=np.float64)
+            return (
+                layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
+                pack_vessel(vessel), np.asarray(vessel.tau_max, dtype=np.float64),
+                domain.speed_bounds, np.asarray(bounds.speed_edges, dtype=np.float64),
+                bounds.tables, bounds.finite_bins,
+                np.ascontiguousarray(spec.goals, dtype=np.float64), scalars, bool(full),
+                bool(sampled_data))
+
+        self.args = pack(spec, bounds)
+        use = backstop is not None and spec.pair_lead > 0.0 and layout.n_pairs > 0
+        self.backstop_args = pack(*backstop) if use else None
+        self.pairs = np.flatnonzero(layout.kind == PAIR) if use else None
 
     def __call__(self, x_hat: np.ndarray):
         """``(BarrierTerms, ClfTerms, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin,
@@ -62,8 +76,24 @@ class RowsStage:
 
     def packs(self, x_hat: np.ndarray) -> tuple:
         """The six packed arrays of :func:`_rows_kernel` at ``x_hat`` (every array a compiled
-        call returns is boxed apart: the vectors are rows of a few)."""
-        return _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
+        call returns is boxed apart: the vectors are rows of a few); with a backstop, the
+        switched pairs' barrier columns are the paper row's (class docstring)."""
+        x = np.ascontiguousarray(x_hat, dtype=np.float64)
+        packs = _rows_kernel(x, *self.args)
+        if self.backstop_args is None:
+            return packs
+        per_barrier = packs[0]
+        pairs = self.pairs
+        out = pairs[(per_barrier[6, pairs] > 0.0) | (per_barrier[10, pairs] > 0.0)]
+        if not len(out):
+            return packs
+        plain = _rows_kernel(x, *self.backstop_args)
+        switch = out[(plain[0][6, out] <= 0.0) & (plain[0][10, out] <= 0.0)]
+        if len(switch):
+            per_barrier[:, switch] = plain[0][:, switch]
+            packs[1][switch] = plain[1][switch]  # grad_h_bar
+            packs[2][switch] = plain[2][switch]  # L_g h_bar
+        return packs
 
     @staticmethod
     def split(packs: tuple):
@@ -86,14 +116,14 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     right-hand side and V_hat; grad_v (N, 6);
     per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
     (d_s, radius, alpha, keep, decel, gamma, gain, sigma, eps, dt, reach_safety, bin_width, c1,
-     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk) = (
+     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk, common) = (
         scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5], scalars[6],
         scalars[7], scalars[8], scalars[9], scalars[10], scalars[11], scalars[12], scalars[13],
         scalars[14], scalars[15], scalars[16], scalars[17], scalars[18], scalars[19],
-        scalars[20])
+        scalars[20], scalars[21] > 0.0)
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
         x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, munk, gamma, gain, sigma,
-        vp, lead)
+        vp, lead, common)
     h_hat, dist = _upper_bound_kernel(x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep,
                                       eps, lead)
     level = _reach_kernel(x, eps, dt, vp, tau_max, speed_bounds, reach_safety)

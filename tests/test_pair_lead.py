@@ -92,3 +92,61 @@ def test_shield_with_bow_points_judges_safety_on_the_paper_barrier():
     x = base._states
     expected = 1.0 - np.hypot(*(x[0, :2] - x[1, :2])) ** 2
     assert infos["vessel_0"]["h_ij_max"] == pytest.approx(expected, abs=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["centralized", "decentralized"])
+def test_backstop_takes_the_paper_row_only_where_the_bow_points_are_out_and_it_is_in(mode):
+    """``pair_backstop``: each pair's columns are the bow-point row's, except where that row is
+    out of its set at x_hat and the paper's row is inside its own: there the paper row's."""
+    def shield(**options):
+        env = Shield(marine_env.parallel_env(n_agents=4, scenario="random", current="adversarial",
+                                             gamma=0.5, noise="uniform", eps=0.1),
+                     mode=mode, **options)
+        env.reset(seed=41)
+        return env.core
+    core, bow = shield(pair_backstop=True), shield(pair_backstop=False)
+    paper = shield(pair_lead=0.0)
+    assert core.spec.pair_lead == LEAD and paper.spec.pair_lead == 0.0
+    rng = np.random.default_rng(7)
+    counts = {"bow": 0, "paper": 0, "both out": 0}
+    for _ in range(60):
+        x = core.model.scenario.initial_states.copy()
+        x[1:, :2] = x[0, :2] + rng.uniform(-3.5, 3.5, size=(3, 2))  # crowd agent 0
+        x[:, 2] = rng.uniform(-np.pi, np.pi, 4)
+        x[:, 3:] = rng.uniform(-0.3, 0.3, size=(4, 3))
+        lay = core.strategy.layout(x)
+        assert bow.strategy.layout(x).n_pairs == lay.n_pairs
+        got = core.rows(x, lay)
+        ref_bow, ref_paper = bow.rows(x, lay), paper.rows(x, lay)
+        for k in np.flatnonzero(lay.kind == PAIR):
+            out = ref_bow[0].h_bar_hat[k] > 0 or ref_bow[3]["h_hat"][k] > 0
+            inside = ref_paper[0].h_bar_hat[k] <= 0 and ref_paper[3]["h_hat"][k] <= 0
+            ref = ref_paper if out and inside else ref_bow
+            counts["paper" if out and inside else "both out" if out else "bow"] += 1
+            for value, expected in ((got[0].cbf_rhs, ref[0].cbf_rhs),
+                                    (got[0].h_bar_hat, ref[0].h_bar_hat),
+                                    (got[0].cbf_lg, ref[0].cbf_lg),
+                                    (got[3]["h_hat"], ref[3]["h_hat"]),
+                                    (got[3]["certified_margin"], ref[3]["certified_margin"])):
+                np.testing.assert_array_equal(value[k], expected[k])
+        np.testing.assert_array_equal(got[0].cbf_rhs[lay.kind != PAIR],
+                                      ref_bow[0].cbf_rhs[lay.kind != PAIR])
+    assert min(counts.values()) > 0, counts  # all three cases met
+
+
+def test_backstop_switched_pair_starts_inside_the_paper_row_on_a_dense_start():
+    """A dense random start (N = 16) puts pairs inside the paper's set but within the bow
+    points' wider span; the backstop gives them the paper's row, so the first QP needs no
+    elastic relaxation where the bow-point rows alone do."""
+    def first(**options):
+        env = Shield(marine_env.parallel_env(n_agents=16, scenario="random", gamma=0.5,
+                                             current="adversarial"), **options)
+        env.reset(seed=20003)
+        lay = env.core.layout
+        _, report = env.filter(np.zeros((16, 2)))
+        pairs = lay.kind == PAIR
+        return report, int(np.sum((report.h_bar_hat > 0) & pairs))
+    with_backstop, out_with = first(pair_backstop=True)
+    without, out_without = first(pair_backstop=False)
+    assert out_without > 0 and out_with < out_without
+    assert with_backstop.fallback == "none"

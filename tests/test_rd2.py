@@ -109,15 +109,18 @@ def test_view_barrier_across_the_angle_wrap():
         np.testing.assert_allclose(fd[1, 0, :3], grad[1, :3], atol=1e-6)
 
 
-@pytest.mark.parametrize("decel,lead,munk", [(0.0, 0.0, 0.0), (0.98, 0.0, 0.0),
-                                             (0.98, 0.6, 0.0), (0.98, 0.0, 1.37)])
+@pytest.mark.parametrize("decel,lead,munk,uniform", [
+    (0.0, 0.0, 0.0, False), (0.98, 0.0, 0.0, False), (0.98, 0.6, 0.0, False),
+    (0.98, 0.0, 1.37, False), (0.0, 0.0, 0.0, True), (0.98, 0.6, 0.0, True)])
 @pytest.mark.parametrize("seed", range(40))
-def test_h_bar_gradient_and_lie_derivatives(seed, decel, lead, munk):
+def test_h_bar_gradient_and_lie_derivatives(seed, decel, lead, munk, uniform):
     """``decel``: the paper's first level or the braking view barrier; ``lead``: the paper's
-    ``h_ij`` or the bow-point pair barrier; ``munk``: the braking deceleration's Munk share."""
+    ``h_ij`` or the bow-point pair barrier; ``munk``: the braking deceleration's Munk share;
+    ``uniform``: one current for every vessel (the pair rows' common-drift terms)."""
     rng = np.random.default_rng(100 + seed)
     n = 3
-    spec = replace(make_spec(n, rng), view_decel=decel, pair_lead=lead, view_munk=munk)
+    spec = replace(make_spec(n, rng), view_decel=decel, pair_lead=lead, view_munk=munk,
+                   uniform_current=uniform)
     layout = BarrierLayout(n)
     states = random_states(n, rng, spec)
     gamma, gain, sigma = rng.uniform(0, 0.6), rng.uniform(0.5, 3), 1e-2
@@ -143,12 +146,52 @@ def test_h_bar_gradient_and_lie_derivatives(seed, decel, lead, munk):
                 d[agents[k], col] = STEP * gain_j
                 fd = (h_bar(states + d)[k] - h_bar(states - d)[k]) / (2 * STEP)
                 assert terms.lg_h_bar[k, 2 * slot + j] == pytest.approx(fd, abs=2e-5, rel=1e-5)
-    # the current's worst case is gamma * sum_a |d h_bar / d p_a|
-    expected = gamma * (np.linalg.norm(joint[np.arange(layout.n_barriers), layout.agent_a, :2],
-                                       axis=1)
-                        + layout.has_b * np.linalg.norm(
-                            joint[np.arange(layout.n_barriers), layout.agent_b, :2], axis=1))
+    # the current's worst case is gamma * sum_a |d h_bar / d p_a|; one current for both
+    # vessels of a pair: gamma * |d h_bar / d p_a + d h_bar / d p_b|
+    rows = np.arange(layout.n_barriers)
+    g_a = joint[rows, layout.agent_a, :2]
+    g_b = layout.has_b[:, None] * joint[rows, layout.agent_b, :2]
+    expected = gamma * (np.linalg.norm(g_a, axis=1) + np.linalg.norm(g_b, axis=1))
+    if uniform:
+        expected = np.where(layout.has_b, gamma * np.linalg.norm(g_a + g_b, axis=1), expected)
     np.testing.assert_allclose(terms.push_h_bar, expected, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("lead", [0.0, 0.6])
+def test_uniform_current_pair_first_level_bounds_every_common_drift(lead):
+    """With one current ``w`` at both vessels, ``h_dot + k h <= h_bar`` for every ``|w| <=
+    gamma``, tight to ``gamma sigma`` (a common drift does not move the pair together); the
+    independent-current term is larger by about ``2 gamma |dh/dp|``. At corners: the current
+    along the pair's line and the vessels at speed toward each other."""
+    rng = np.random.default_rng(3)
+    spec = replace(make_spec(2, rng), pair_lead=lead)
+    common = replace(spec, uniform_current=True)
+    layout = BarrierLayout(2)
+    pair = np.flatnonzero(layout.has_b)[0]
+    gamma, gain, sigma = 0.5, 1.0, 1e-2
+    for _ in range(200):
+        states = random_states(2, rng, spec)
+        states[1, :2] = states[0, :2] + rng.uniform(-3, 3, 2)
+        if rng.uniform() < 0.5:  # head-on at full speed
+            line = states[1, :2] - states[0, :2]
+            states[0, 2] = np.arctan2(line[1], line[0])
+            states[1, 2] = states[0, 2] + np.pi
+            states[:, 3] = 1.4
+        h_bar = barrier_terms(states, common, layout, DEFAULT_VESSEL, gamma, gain, sigma).h_bar
+        wide = barrier_terms(states, spec, layout, DEFAULT_VESSEL, gamma, gain, sigma).h_bar
+        h, grad, _ = barrier_geometry(states, spec, layout)
+        q_grad = grad[pair]
+        for angle in np.linspace(-np.pi, np.pi, 16, endpoint=False):
+            w = gamma * np.array([np.cos(angle), np.sin(angle)])
+            p_dot = np.stack([states[:, 3] * np.cos(states[:, 2]) - states[:, 4]
+                              * np.sin(states[:, 2]) + w[0],
+                              states[:, 3] * np.sin(states[:, 2]) + states[:, 4]
+                              * np.cos(states[:, 2]) + w[1]], axis=1)
+            q_dot = np.array([*p_dot[0], states[0, 5], *p_dot[1], states[1, 5]])
+            assert q_grad @ q_dot + gain * h[pair] <= h_bar[pair] + 1e-9
+        assert h_bar[pair] <= q_grad @ (q_dot - np.r_[w, 0, w, 0]) + gain * h[pair] \
+            + gamma * sigma + 1e-9
+        assert wide[pair] >= h_bar[pair] + gamma * (2 * np.linalg.norm(q_grad[:2]) - sigma) - 1e-9
 
 
 @pytest.mark.parametrize("seed", range(40))

@@ -21,8 +21,10 @@ from shields.rd2 import barrier_terms, clf_terms
     {"mode": "decentralized"},
 ])
 def test_fused_rows_equal_the_kernels_one_by_one(options):
+    """(The pair backstop's switch is tested in ``tests/test_pair_lead.py``.)"""
     env = Shield(marine_env.parallel_env(n_agents=4, scenario="random", current="adversarial",
-                                         gamma=0.5, noise="uniform", eps=0.2), **options)
+                                         gamma=0.5, noise="uniform", eps=0.2),
+                 pair_backstop=False, **options)
     env.reset(seed=31)
     core = env.core
     m, c, spec = core.model, core.config, core.spec

@@ -2,7 +2,8 @@
 
     python -m scripts.baseline --out results/baseline
 
-Cases (scenario "paper", the shield with a zero proposal, i.e. the paper's min-norm QP):
+Cases (scenario "paper", the shield with a zero proposal, i.e. the paper's min-norm QP, on the
+paper's pair barrier ``h_ij`` by default, ``--pair-lead``):
 ``nominal`` (gamma = eps = 0), ``see`` (estimation error eps = 0.5, uniform), ``see_ad`` (eps =
 gamma = 0.5, time-varying current). Writes paths.png, V_M.png, h_M.png, tau_u.png, tau_r.png and
 summary.json; safety is read from the env's true-state info (every sub-step).
@@ -219,8 +220,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     parser.add_argument("--clf-row", default="sampled", choices=("sampled", "paper"),
                         help="ShieldConfig.clf_row (paper: the continuous-time FxT-CLF row)")
+    parser.add_argument("--pair-lead", type=float, default=0.0,
+                        help="ShieldConfig.pair_lead (m; default 0: the paper's h_ij, as in its "
+                             "case study; -1: the shield's default, bow points at eps <= 0.25)")
     args = parser.parse_args(argv)
-    options = {"nonnegative_gains": not args.free_slacks, "clf_row": args.clf_row}
+    options = {"nonnegative_gains": not args.free_slacks, "clf_row": args.clf_row,
+               "pair_lead": None if args.pair_lead < 0 else args.pair_lead}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {}

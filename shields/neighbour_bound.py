@@ -29,6 +29,12 @@ eps-ball, so a pair whose estimated bow points are farther apart than ``D*(S', d
 sqrt(1 + l^2) eps + dt (S' + 2 gamma)`` is dropped. The radius is in ``|Delta_hat|`` (the bow
 points' distance, direction-aware), not in the centres' ``D``: the candidates come from the
 spatial index at that radius plus ``2 l`` (``|Delta| <= D + 2 l``), which it then filters.
+
+Two of the shield's options leave the bound as it is, and sound: under a uniform current
+(``ShieldConfig.uniform_current``) the pair rows' current term is smaller than the ``2 gamma``
+used here, which only keeps more pairs; the pair backstop (``ShieldConfig.pair_backstop``)
+swaps a kept pair's row for the paper's, and a dropped pair's bow-point ``h_bar`` stays below 0
+over the step, so it would keep its bow-point row anyway.
 """
 
 from __future__ import annotations

@@ -87,12 +87,14 @@ class RowsStage:
         out = pairs[(per_barrier[6, pairs] > 0.0) | (per_barrier[10, pairs] > 0.0)]
         if not len(out):
             return packs
-        plain = _rows_kernel(x, *self.backstop_args)
-        switch = out[(plain[0][6, out] <= 0.0) & (plain[0][10, out] <= 0.0)]
-        if len(switch):
-            per_barrier[:, switch] = plain[0][:, switch]
-            packs[1][switch] = plain[1][switch]  # grad_h_bar
-            packs[2][switch] = plain[2][switch]  # L_g h_bar
+        kind, agent_a, agent_b, *rest = self.backstop_args  # the paper row of those pairs only
+        plain = _rows_kernel(x, kind[out], agent_a[out], agent_b[out], *rest)
+        inside = (plain[0][6] <= 0.0) & (plain[0][10] <= 0.0)
+        if inside.any():
+            switch = out[inside]
+            per_barrier[:, switch] = plain[0][:, inside]
+            packs[1][switch] = plain[1][inside]  # grad_h_bar
+            packs[2][switch] = plain[2][inside]  # L_g h_bar
         return packs
 
     @staticmethod

@@ -41,7 +41,10 @@ class ShieldConfig:
       in the paper; then a row whose ``h_bar_hat > 0`` lets ``h_bar`` grow).
     - ``gain_max_dt``: ``delta_k <= gain_max_dt / dt`` (the sampled-data bound under which the
       decay ``(1 - delta dt)`` stays non-negative; ``shields.qp``); ``recovery_gain``: the least
-      ``delta_k`` where ``h_bar_hat > 0`` (pull back into the set; 0 turns it off).
+      ``delta_k`` where ``h_bar_hat > 0`` (pull back into the set; 0 turns it off);
+      ``gain_centre > 0``: each gain's cost is centred on the least gain that meets its row for
+      every input in the box, capped at ``gain_centre`` (``shields.qp.centre_gains``), so a row
+      far from its boundary prices no input; 0 (default): centred at 0, as in the paper.
     - ``mu``: FxT exponent, ``gamma_1 = 1 + 1/mu``, ``gamma_2 = 1 - 1/mu``,
       ``alpha_1 = alpha_2 = mu pi / (2 T_bar)``.
     - Cost ``1/2 w_a |a - a_prop|^2 + 1/2 w_1 delta_1^2 + q delta_1 + 1/2 w_k delta_k^2`` on the
@@ -134,6 +137,7 @@ class ShieldConfig:
     nonnegative_gains: bool = True
     gain_max_dt: float = 1.0
     recovery_gain: float = 1.0
+    gain_centre: float = 0.0
     cbf_gain: float = 1.0
     mu: float = 2.0
     action_weight: float = 1.0
@@ -179,6 +183,7 @@ class ShieldConfig:
             _positive(name, getattr(self, name))
         _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
         _positive("recovery_gain", self.recovery_gain, allow_zero=True)
+        _positive("gain_centre", self.gain_centre, allow_zero=True)
         priority = self.elastic_priority
         if (not isinstance(priority, (tuple, list)) or len(priority) != 4
                 or not all(is_real(p) and p > 0 for p in priority)):

@@ -32,7 +32,7 @@ from numba import njit
 from shields.certificate import clip_and_certify
 from shields.fallback import RELAXED_TOL
 from shields.metrics import REVERSAL_JUMP
-from shields.qp import QPProblem, _check, _fill, cost_and_bounds
+from shields.qp import QPProblem, _check, _fill, centre_gains, cost_and_bounds
 from shields.report import _reversal
 from shields.sessions import DaqpSession, _dense_data
 from shields.solver import SolveResult, _checked, _finite4, daqp_answer, resolve_solver
@@ -93,6 +93,9 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
             m.action_scale, layout.has_b, clf, cbf_gain, q, lb, values, h, p_diag, ub, rows, cols,
             *session.buffers):
         return None  # NaN or inf in the QP data: nothing touched, the staged path says so
+    if core.weights.gain_centre > 0.0:
+        centre_gains(q, cbf_start, lg, per_barrier[5], per_barrier[6], m.action_scale,
+                     layout.has_b, float(core.weights.cbf_slack), float(core.weights.gain_centre))
     start = clock()
     assembly = start - t1
     answer = daqp_answer(problem, session, start, loaded=True)

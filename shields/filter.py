@@ -87,7 +87,7 @@ class SafetyFilter:
                                c.cbf_slack_weight, c.cbf_gain, c.nonnegative_gains,
                                c.elastic_weight, c.elastic_linear, c.elastic_priority,
                                c.elastic_clf_priority, c.gain_max_dt / model.dt,
-                               c.recovery_gain)
+                               c.recovery_gain, c.gain_centre)
         self._rows_stage = None  # shields.rows_stage, packed per layout and calibration
         self.fast_path_static = (None, None)  # shields.fast_path._constants, per structure
         g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.clf.fixed_time_clf_rows)

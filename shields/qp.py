@@ -121,6 +121,7 @@ class Weights:
     elastic_clf_priority: float = 1.0  # of the CLF rows
     gain_max: float = np.inf  # delta_k <= gain_max (sampled data: 1/dt, shields.config)
     recovery_gain: float = 0.0  # delta_k >= recovery_gain where h_bar_hat > 0
+    gain_centre: float = 0.0  # > 0: the gain's cost centred on its box gain, capped (centre_gains)
 
 
 def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
@@ -140,6 +141,9 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
           rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
           tau_max, s.layout.has_b, s.clf, s.slack_gain, float(w.cbf_gain), s.elastic,
           q, lb, values, h)
+    if s.slack_gain and w.gain_centre > 0.0:
+        centre_gains(q, s.cbf_slice.start, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat, tau_max,
+                     s.layout.has_b, float(w.cbf_slack), float(w.gain_centre))
     if s.n_cut_rows:
         if rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts:
             raise ValueError(f"QPStructure.clf_cuts={s.clf_cuts}: the rows carry no sampled CLF "
@@ -227,6 +231,25 @@ def _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, cl
         h[offset:offset + k] = cbf_rhs - cbf_gain * h_bar_hat
     if elastic:  # G z - e <= h
         values[at:at + offset + k] = -1.0
+
+
+@njit(cache=True)
+def centre_gains(q, cbf_start, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, weight, cap):
+    """Centre each slack gain's cost ``1/2 w_k (delta_k - c_k)^2`` (the linear term ``-w_k c_k``
+    into ``q``) on ``c_k = min(delta_box, cap)``, ``delta_box`` the least gain that meets the
+    row for every input in the box (``ShieldConfig.gain_centre``). With the cost centred at 0 a
+    row far from its boundary still bounds ``delta_k`` from below and so prices the inputs in
+    its ``L_g h_bar`` (README, "Why the baseline left the bow points"); centred on
+    ``delta_box`` it prices none while ``delta_box <= cap``."""
+    for m in range(cbf_lg.shape[0]):
+        if h_bar_hat[m] >= 0.0:
+            continue
+        worst = abs(cbf_lg[m, 0]) * tau_max[0] + abs(cbf_lg[m, 1]) * tau_max[1]
+        if has_b[m]:
+            worst += abs(cbf_lg[m, 2]) * tau_max[0] + abs(cbf_lg[m, 3]) * tau_max[1]
+        box = (worst - cbf_rhs[m]) / -h_bar_hat[m]
+        if box > 0.0:
+            q[cbf_start + m] -= weight * min(box, cap)
 
 
 @njit(cache=True)

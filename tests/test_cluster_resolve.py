@@ -197,11 +197,9 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     elastic QP's on the same rows (the step's pairs in joint form), solved apart by piqp."""
     model, x_hat = _crowd(seed=seed)
     # equal elastic priorities: with the view rows' default 1e4 the objective nears 1e8 and the
-    # two solvers' stopping tolerances alone part the answers by up to 4e-3 (measured); the
-    # bow-point rows throughout (no backstop), the crowd whose gains' tolerance was measured
+    # two solvers' stopping tolerances alone part the answers by up to 4e-3 (measured)
     core = SafetyFilter(model, ShieldConfig(mode="decentralized", seed=seed,
-                                            elastic_priority=(1.0, 1.0, 1.0, 1.0),
-                                            pair_backstop=False))
+                                            elastic_priority=(1.0, 1.0, 1.0, 1.0)))
     plan = core.strategy
     layout = plan.layout(x_hat)
     assert layout.n_pairs >= 5

@@ -13,6 +13,7 @@ MARGINS = ("paper", "full")
 FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
 VIEW_BARRIERS = ("braking", "paper")
+VIEW_MARGINS = ("local", "table")
 MODES = ("centralized", "decentralized")  # shields.strategy
 #: ``pair_lead=None``: the bow points' lead (m) and the largest ``eps`` it is used at (README,
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
@@ -92,9 +93,15 @@ class ShieldConfig:
       faster than its yaw moment can stop it before ``|e| = alpha`` (README, "The view barrier").
     - ``view_munk``: with the braking view barrier, the deceleration falls with the Munk
       moment ``(m11 - m22) u v`` that braking the yaw rate may have to work against (to the
-      share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.25; ``shields.rd2``), so
-      the view row sees ``tau_u`` and can slow a fast, sliding vessel down; off: a constant
-      deceleration.
+      share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.5; ``shields.rd2``), so
+      the view row sees ``tau_u`` and can slow a fast, sliding vessel down (default, since
+      stop 8, with the local margin below); off: a constant deceleration.
+    - ``view_margin`` (with the braking view barrier, ``margin="paper"``): the view rows'
+      sampled-data margin. ``"local"`` (default): the row's largest change over the headings
+      and speeds the step can reach from ``x_hat`` (accelerations times ``lipschitz_safety``;
+      ``shields.margins.view_step_change``), capped by the table's; ``"table"``: the speed
+      cell's tabulated ``1/2 M dt`` (``shields.lipschitz``), which the Munk row makes steep at
+      the cell's fast, turning corners. ``margin="full"`` (certification) takes the table's.
     - ``pair_lead`` (``marine_env.safety._lead_pair``): the shield's pair rows keep points
       ``pair_lead`` metres ahead of the bows ``d_s + 2 pair_lead`` apart, which implies the
       paper's ``h_ij <= 0`` and puts ``tau_r`` in the row's first level: two vessels bow to bow
@@ -164,7 +171,8 @@ class ShieldConfig:
     clf_grid: int = 5
     view_barrier: str = "braking"
     view_decel: float = 0.9
-    view_munk: bool = False
+    view_munk: bool = True
+    view_margin: str = "local"
     pair_lead: float | None = None
     pair_backstop: bool = False
     uniform_current: bool | None = None
@@ -203,6 +211,9 @@ class ShieldConfig:
             _positive("clf_horizon", self.clf_horizon)
         if not _is_int(self.clf_grid) or self.clf_grid < 2:
             raise ValueError(f"ShieldConfig.clf_grid={self.clf_grid!r}: expected an integer >= 2")
+        if self.view_margin not in VIEW_MARGINS:
+            raise ValueError(f"ShieldConfig.view_margin={self.view_margin!r}: expected one of "
+                             f"{VIEW_MARGINS}")
         if self.view_barrier not in VIEW_BARRIERS:
             raise ValueError(f"ShieldConfig.view_barrier={self.view_barrier!r}: expected one of "
                              f"{VIEW_BARRIERS}")

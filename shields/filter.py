@@ -169,7 +169,8 @@ class SafetyFilter:
             stage = self._rows_stage = RowsStage(
                 self.spec, layout, m.vessel, m.gamma, self.gain, c.sigma, m.eps, m.dt,
                 self.domain, self.bounds, c.margin == "full", c.sampled_data,
-                (a[0], a[2], a[3], a[4]), self.backstop)
+                (a[0], a[2], a[3], a[4]), self.backstop,
+                c.lipschitz_safety if c.view_margin == "local" else 0.0)
         return stage
 
     def rows_of(self, stage_out: tuple) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:

@@ -7,6 +7,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from marine_env.physics import derivative_kernel
+from marine_env.safety import ANGLE
+from shields.rd2 import _braking_view
+
 
 @njit(cache=True)
 def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, finite_bins, bin_width,
@@ -56,3 +60,67 @@ def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, finite_b
         h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else 0.0)
         rhs[m] = -lf[m] - push[m] - margin[m]
     return rhs, h_bar_hat, certified, s, margin
+
+
+
+@njit(cache=True)
+def _view_row(state, zero, poi, alpha, gamma, decel, munk, vp, f, grad):
+    """The braking view row ``r(X, tau) = r0 + a_u tau_u + a_r tau_r`` at ``state`` (1, 6)
+    (``r0 = L_f h_bar + gamma |dh_bar/dp|``, ``a = L_g h_bar``): ``(r0, a_u, a_r)``; ``zero``,
+    ``f`` and ``grad`` are work arrays."""
+    derivative_kernel(state, zero, zero, vp, f)
+    _, lf, push, _ = _braking_view(state[0], poi, alpha, gamma, decel, munk, f[0], grad)
+    return lf + push, grad[3] / vp[0], grad[5] / vp[2]
+
+
+@njit(cache=True)
+def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety):
+    """Local sampled-data margin of one agent's braking view row (``ShieldConfig.view_margin
+    = "local"``): the row's largest change ``|r(X', tau) - r(x, tau)|`` over the corners
+    ``X'`` of the box of headings and speeds that the step can reach from ``x`` and inputs
+    ``tau`` on a 3 x 3 grid of the box (``r`` is affine in ``tau``, so each corner is one
+    evaluation). The box: ``|nu_c' - nu_c| <= safety dt a_c`` with ``a_c`` the drift's
+    ``|nu_c_dot|`` at ``x`` plus the input's reach (as ``shields.lipschitz.reach_level``), and
+    ``|psi' - psi| <= dt (|r| + that of r)``. It bounds the row's mean excess over a held step
+    where ``1/2 M dt`` takes the speed cell's steepest corner; ``tests/test_view_margin.py``
+    checks it against held steps of the true dynamics under the current at corner-biased
+    states."""
+    state, zero = np.empty((1, 6)), np.zeros((1, 2))
+    f, grad = np.empty((1, 6)), np.empty(6)
+    state[0, :] = x
+    r0, a_u, a_r = _view_row(state, zero, poi, alpha, gamma, decel, munk, vp, f, grad)
+    reach = np.empty(3)  # f holds the drift at x
+    for c in range(3):
+        reach[c] = abs(f[0, 3 + c])
+    reach[0] += tau_max[0] / vp[0]
+    reach[2] += tau_max[1] / vp[2]
+    for c in range(3):
+        reach[c] *= safety * dt
+    d_psi = dt * (abs(x[5]) + reach[2])
+    worst = 0.0
+    for k in range(16):
+        state[0, 2] = x[2] + (d_psi if k & 1 else -d_psi)
+        for c in range(3):
+            state[0, 3 + c] = x[3 + c] + (reach[c] if (k >> (c + 1)) & 1 else -reach[c])
+        q0, q_u, q_r = _view_row(state, zero, poi, alpha, gamma, decel, munk, vp, f, grad)
+        d0, d_u, d_r = q0 - r0, (q_u - a_u) * tau_max[0], (q_r - a_r) * tau_max[1]
+        worst = max(worst, abs(d0) + abs(d_u) + abs(d_r))  # the 3 x 3 grid's largest
+    return worst
+
+
+@njit(cache=True)
+def local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
+                       safety, eps, rhs, margin, certified):
+    """In place: each braking view row's QP margin lowered to :func:`view_step_change` where
+    that is below the table's, its right-hand side raised by the difference; at ``eps = 0``
+    (``x_hat`` is the state, the box is the step's) the certified margin likewise."""
+    for m in range(kind.shape[0]):
+        if kind[m] == ANGLE:
+            a = agent_a[m]
+            local = view_step_change(x[a], poi[a], alpha, gamma, decel, munk, vp, tau_max, dt,
+                                     safety)
+            if local < margin[m]:
+                rhs[m] += margin[m] - local
+                margin[m] = local
+            if eps == 0.0 and local < certified[m]:
+                certified[m] = local

@@ -19,7 +19,7 @@ from marine_env.physics import pack_vessel
 from marine_env.safety import PAIR, BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
 from shields.clf import _clf_rows
 from shields.lipschitz import LipschitzBounds, SafetyDomain, _reach_kernel
-from shields.margins import row_margins
+from shields.margins import local_view_margins, row_margins
 from shields.rd2 import (
     BarrierTerms,
     ClfTerms,
@@ -45,8 +45,12 @@ class RowsStage:
                  gain: float, sigma: float, eps: float, dt: float, domain: SafetyDomain,
                  bounds: LipschitzBounds, full: bool, sampled_data: bool,
                  clf_constants: tuple[float, float, float, float],
-                 backstop: tuple[SafetySpec, LipschitzBounds] | None = None) -> None:
-        """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row."""
+                 backstop: tuple[SafetySpec, LipschitzBounds] | None = None,
+                 view_local: float = 0.0) -> None:
+        """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row;
+        ``view_local > 0``: the braking view rows' sampled-data margin is their largest change
+        over the step's reachable box (``shields.margins.view_step_change``, accelerations
+        times ``view_local``) where that is below the table's."""
         self.layout, self.bounds = layout, bounds
 
         def pack(spec: SafetySpec, bounds: LipschitzBounds) -> tuple:
@@ -54,7 +58,7 @@ class RowsStage:
                 spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
                 spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
                 spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants,
-                spec.pair_lead, spec.view_munk, float(spec.uniform_current)],
+                spec.pair_lead, spec.view_munk, float(spec.uniform_current), view_local],
                 dtype=np.float64)
             return (
                 layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
@@ -118,11 +122,11 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     right-hand side and V_hat; grad_v (N, 6);
     per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
     (d_s, radius, alpha, keep, decel, gamma, gain, sigma, eps, dt, reach_safety, bin_width, c1,
-     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk, common) = (
+     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk, common, view_local) = (
         scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5], scalars[6],
         scalars[7], scalars[8], scalars[9], scalars[10], scalars[11], scalars[12], scalars[13],
         scalars[14], scalars[15], scalars[16], scalars[17], scalars[18], scalars[19],
-        scalars[20], scalars[21] > 0.0)
+        scalars[20], scalars[21] > 0.0, scalars[22])
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
         x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, munk, gamma, gain, sigma,
         vp, lead, common)
@@ -135,6 +139,9 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     rhs, h_bar_hat, certified, s, margin = row_margins(
         h_bar, lf, push, norm, kind, dist, cell, tables, finite_bins, bin_width, eps, dt, full,
         sampled_data)
+    if view_local > 0.0 and decel > 0.0 and sampled_data and not full:
+        local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
+                           view_local, eps, rhs, margin, certified)
     v, grad_v = _clf_kernel(x, goals, c1, c2, rho0_sq)
     lf_v, lg_v, push_v, norm_v = _clf_lie(x, grad_v, vp, gamma)
     lg2, nu, damping = _clf_second_order(x, grad_v, goals, c1, c2, rho0_sq, vp)

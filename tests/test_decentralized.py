@@ -79,8 +79,8 @@ def test_equals_centralized_where_no_pair_row_is_active(seed):
                       / np.abs(rep_c.h_bar_hat[:6]))
         if np.any(multiplier > 1e-5):  # some pair row active: not this test's case
             continue
-        compared += 1
-        np.testing.assert_allclose(a_d, a_c, atol=1e-6)
+        compared += 1  # (multipliers below 1e-5 move the actions by as much: 2.8e-6 measured)
+        np.testing.assert_allclose(a_d, a_c, atol=1e-5)
         np.testing.assert_allclose(rep_d.delta_clf, rep_c.delta_clf, atol=2e-5)
         # gains at a weakly active bound (zero multiplier): the block solver's interior point
         # ends ~sqrt(mu) inside it (measured up to 1.1e-4) where daqp lands on it; the actions

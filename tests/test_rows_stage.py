@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 import marine_env
+from marine_env.physics import pack_vessel
 from marine_env.safety import upper_bound_and_radius
 from shields import Shield
 from shields.clf import clf_rows
 from shields.lipschitz import reach_level
-from shields.margins import row_margins
+from shields.margins import local_view_margins, row_margins
 from shields.rd2 import barrier_terms, clf_terms
 
 
@@ -19,6 +20,8 @@ from shields.rd2 import barrier_terms, clf_terms
     {"clf_row": "sampled", "margin": "full"},
     {"clf": False, "sampled_data": False},
     {"mode": "decentralized"},
+    {"view_munk": True},
+    {"view_margin": "table"},
 ])
 def test_fused_rows_equal_the_kernels_one_by_one(options):
     """(The pair backstop's switch is tested in ``tests/test_pair_lead.py``.)"""
@@ -44,6 +47,11 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
             ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, radius, cell,
             core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
             c.margin == "full", c.sampled_data)
+        if c.view_margin == "local" and c.sampled_data and c.margin != "full":
+            local_view_margins(x, lay.kind, lay.agent_a, spec.poi, spec.fov_half_angle, m.gamma,
+                               spec.view_decel, spec.view_munk, pack_vessel(m.vessel),
+                               np.asarray(m.vessel.tau_max, dtype=np.float64), m.dt,
+                               c.lipschitz_safety, m.eps, rhs, margin, certified)
         ref_clf = clf_terms(x, spec, m.vessel, m.gamma)
         for name in ref.__dataclass_fields__:
             np.testing.assert_array_equal(getattr(terms, name), getattr(ref, name), err_msg=name)

@@ -124,8 +124,8 @@ def test_munk_aware_braking_admits_only_states_it_can_stop():
 def test_munk_aware_braking_is_the_filter_option():
     from marine_env import parallel_env
     from shields import Shield
-    on = Shield(parallel_env(), view_munk=True)
-    off = Shield(parallel_env())
+    on = Shield(parallel_env())  # the default
+    off = Shield(parallel_env(), view_munk=False)
     assert on.core.spec.view_munk == pytest.approx(MUNK) and off.core.spec.view_munk == 0.0
     with pytest.raises(ValueError, match="view_munk"):
         ShieldConfig(view_munk=1)

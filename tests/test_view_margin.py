@@ -1,0 +1,119 @@
+"""The braking view rows' local sampled-data margin (``shields.margins.view_step_change``)
+bounds the row's excess over held steps of the true dynamics, where it is hardest to bound."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import marine_env
+from marine_env.physics import pack_vessel
+from marine_env.safety import ANGLE
+from marine_env.vessel import DEFAULT_VESSEL, derivative
+from shields import Shield
+from shields.config import ShieldConfig
+from shields.lipschitz import (
+    SPEED_EDGES,
+    SafetyDomain,
+    barrier_radius,
+    calibrate,
+    reach_level,
+    row_value,
+    sample_domain,
+)
+from shields.margins import view_step_change
+
+GAMMA, GAIN, SIGMA, DT, SAFETY = 0.5, 2.0, 1e-2, 0.05, 1.5
+VESSEL = DEFAULT_VESSEL
+DECEL = 0.9 * VESSEL.tau_r_max / VESSEL.m33
+MUNK = abs(VESSEL.m11 - VESSEL.m22) / VESSEL.tau_r_max
+
+
+def local_margins(states, layout, spec) -> np.ndarray:
+    """``view_step_change`` of every view barrier of ``layout`` (nan elsewhere)."""
+    out = np.full(layout.n_barriers, np.nan)
+    vp, tau_max = pack_vessel(VESSEL), np.asarray(VESSEL.tau_max, dtype=np.float64)
+    for m in np.flatnonzero(layout.kind == ANGLE):
+        a = layout.agent_a[m]
+        out[m] = view_step_change(np.ascontiguousarray(states[a]), np.ascontiguousarray(
+            spec.poi[a]), spec.fov_half_angle, GAMMA, spec.view_decel, spec.view_munk, vp,
+            tau_max, DT, SAFETY)
+    return out
+
+
+@pytest.mark.parametrize("munk", [0.0, MUNK], ids=["constant", "munk"])
+def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk):
+    """Fresh states, half of the speed components at the corners of each speed cell (the fast,
+    turning corners are where the Munk row is steepest), inputs on the box's 3 x 3 grid, a
+    current of |w| = gamma in a random direction, 20 RK1 sub-steps: the row's mean change over
+    the step, what the sampled-data margin must cover, is at most the local margin; and for the
+    Munk row it is below the table's ``1/2 M dt`` of the state's speed cell on most states in
+    every cell (what it is for)."""
+    spec = replace(marine_env.parallel_env().scenario.safety, view_decel=DECEL, view_munk=munk)
+    domain = SafetyDomain.for_vessel(VESSEL)
+    rng = np.random.default_rng(4242)
+    bounds = calibrate(spec, VESSEL, GAMMA, GAIN, SIGMA, domain, 2000, 0, SAFETY, 0.0, DT)
+    worst, below = 0.0, []
+    for edge in SPEED_EDGES:
+        states, layout, sampled = sample_domain(spec, domain.scaled(edge), 400, rng,
+                                                corner_fraction=0.5)
+        view = layout.kind == ANGLE
+        n = states.shape[0]
+        tau = VESSEL.tau_max * rng.choice([-1.0, 0.0, 1.0], size=(n, 2))
+        angle = rng.uniform(-np.pi, np.pi, n)
+        current = GAMMA * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        args = (sampled, layout, VESSEL, GAMMA, GAIN, SIGMA)
+        r0 = row_value(states, tau, *args)
+        x, mean = states.copy(), np.zeros(layout.n_barriers)
+        for _ in range(20):
+            x = x + DT / 20 * derivative(x, tau, current, VESSEL)
+            mean += np.abs(row_value(x, tau, *args) - r0) / 20
+        margin = local_margins(states, layout, sampled)
+        worst = max(worst, float(np.max(mean[view] / margin[view])))
+        cell = bounds.speed_cell(reach_level(states, 0.0, DT, VESSEL, domain), clamp=True)
+        _, _, rate = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout),
+                                        cell[layout.agent_a])
+        finite = view & np.isfinite(rate)
+        below.append(float(np.mean(margin[finite] < 0.5 * rate[finite] * DT)))
+    print(f"worst mean excess / local margin: {worst:.3f}; share below the table: {below}")
+    assert worst <= 1.0, worst
+    if munk:  # the constant row's table is cheap at slow speeds; the stage takes the lower
+        assert min(below) > 0.5, below
+
+
+def test_local_margin_is_capped_by_the_table_and_only_lowers_it():
+    """The rows stage: with ``view_margin="local"`` each view row's QP margin is the local one
+    where that is lower and the table's otherwise, its right-hand side moved by the difference;
+    the other rows and ``"table"`` are untouched."""
+    def rows(view_margin):
+        env = Shield(marine_env.parallel_env(n_agents=6, scenario="random", current="constant",
+                                             gamma=GAMMA, noise="uniform", eps=0.1),
+                     view_munk=True, view_margin=view_margin)
+        env.reset(seed=12)
+        x = env.unwrapped.state().reshape(-1, 6).copy()
+        x[:, 3:6] += np.random.default_rng(1).uniform(-0.6, 0.6, size=(6, 3))  # moving vessels
+        core = env.core
+        out = core.rows_stage(core.layout)(x)
+        return core, x, out[2], out[6]  # cbf_rhs, qp_margin
+    core, x, rhs_local, local = rows("local")
+    _, _, rhs_table, table = rows("table")
+    view = core.layout.kind == ANGLE
+    assert np.array_equal(local[~view], table[~view])
+    assert np.array_equal(rhs_local[~view], rhs_table[~view])
+    spec = core.spec
+    vp, tau_max = pack_vessel(core.model.vessel), np.asarray(core.model.vessel.tau_max, float)
+    for m in np.flatnonzero(view):
+        a = core.layout.agent_a[m]
+        own = view_step_change(x[a], spec.poi[a], spec.fov_half_angle, core.model.gamma,
+                               spec.view_decel, spec.view_munk, vp, tau_max, core.model.dt,
+                               core.config.lipschitz_safety)
+        assert local[m] == pytest.approx(min(own, table[m]))
+        assert rhs_local[m] == pytest.approx(rhs_table[m] + table[m] - local[m])
+    assert np.all(local[view] < table[view])  # moving vessels: the Munk table is steep
+
+
+def test_view_margin_config_is_validated():
+    with pytest.raises(ValueError, match="view_margin='cell'.*local"):
+        ShieldConfig(view_margin="cell")

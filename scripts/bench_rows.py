@@ -82,6 +82,12 @@ def kernel_args(env, x: np.ndarray) -> dict:
             terms.h_bar, terms.lf_h_bar, terms.push_h_bar, terms.grad_norm, lay.kind, radius,
             cell, core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps,
             m.dt, c.margin == "full", c.sampled_data)),
+        "local_view_margins": (margins.local_view_margins, (
+            x, lay.kind, lay.agent_a, poi, float(spec.fov_half_angle), float(m.gamma),
+            float(spec.view_decel), float(spec.view_munk), vp,
+            np.asarray(m.vessel.tau_max, dtype=np.float64), float(m.dt),
+            float(c.lipschitz_safety), float(m.eps), np.zeros(lay.n_barriers),
+            np.full(lay.n_barriers, np.inf), np.full(lay.n_barriers, np.inf))),
         "clf_geometry": (safety._clf_kernel, (
             x, spec.goals, spec.c1, spec.c2, spec.goal_blend_radius ** 2)),
         "clf_lie": (rd2._clf_lie, (x, grad, vp, float(m.gamma))),
@@ -116,6 +122,7 @@ def python_calls(env, x: np.ndarray) -> dict:
         "speed_cell (numpy)": lambda: np.maximum(*(core.bounds.speed_cell(level, clamp=True)[i]
                                                    for i in (lay.agent_a, lay.agent_b))),
         "row_margins": lambda: a["row_margins"][0](*a["row_margins"][1]),
+        "local_view_margins": lambda: a["local_view_margins"][0](*a["local_view_margins"][1]),
         "clf_terms (geometry, lie, second order)": lambda: rd2.clf_terms(x, spec, m.vessel,
                                                                          m.gamma),
         "fixed_time_clf_rows": lambda: clf_rows.fixed_time_clf_rows(
@@ -197,7 +204,7 @@ def measure(setting: str, n: int, repeat: int, number: int) -> list[dict]:
         out.append({"stage": name, "python_us": best(fn), "compiled_us": compiled})
     work = sum(compiled_only(*a[k], number, repeat) for k in (
         "barrier_terms", "upper_bound_and_radius", "reach_level", "row_margins",
-        "clf_geometry", "clf_lie", "clf_rows"))
+        "clf_geometry", "clf_lie", "clf_rows"))  # (the prototype predates local_view_margins)
     out.append({"stage": "fused prototype (one dispatch)", "python_us": best(fused_prototype(a)),
                 "compiled_us": work})
     return out

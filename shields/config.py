@@ -18,6 +18,7 @@ MODES = ("centralized", "decentralized")  # shields.strategy
 #: ``pair_lead=None``: the bow points' lead (m) and the largest ``eps`` it is used at (README,
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
 PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
+VIEW_MUNK_MAX_EPS = 0.25  # view_munk=None: the Munk-aware view row where eps is at most this
 OWN_SOLVERS = ("auto", "batch")  # shields.solver.resolve_solver, shields.batch_qp
 
 
@@ -94,8 +95,10 @@ class ShieldConfig:
     - ``view_munk``: with the braking view barrier, the deceleration falls with the Munk
       moment ``(m11 - m22) u v`` that braking the yaw rate may have to work against (to the
       share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.5; ``shields.rd2``), so
-      the view row sees ``tau_u`` and can slow a fast, sliding vessel down (default, since
-      stop 8, with the local margin below); off: a constant deceleration.
+      the view row sees ``tau_u`` and can slow a fast, sliding vessel down; ``False``: a
+      constant deceleration; ``None`` (default, stop 8): on where the declared ``eps`` is at
+      most :data:`VIEW_MUNK_MAX_EPS` (its local margin below grows with the estimate's
+      uncertainty in ``u v``; README, "The view rows' margin at the state").
     - ``view_margin`` (with the braking view barrier, ``margin="paper"``): the view rows'
       sampled-data margin. ``"local"`` (default): the row's largest change over the headings
       and speeds the step can reach from ``x_hat`` (accelerations times ``lipschitz_safety``;
@@ -171,7 +174,7 @@ class ShieldConfig:
     clf_grid: int = 5
     view_barrier: str = "braking"
     view_decel: float = 0.9
-    view_munk: bool = True
+    view_munk: bool | None = None
     view_margin: str = "local"
     pair_lead: float | None = None
     pair_backstop: bool = False
@@ -182,7 +185,7 @@ class ShieldConfig:
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info",
-                     "cluster_resolve", "view_munk", "pair_backstop"):
+                     "cluster_resolve", "pair_backstop"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
         for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
@@ -211,6 +214,8 @@ class ShieldConfig:
             _positive("clf_horizon", self.clf_horizon)
         if not _is_int(self.clf_grid) or self.clf_grid < 2:
             raise ValueError(f"ShieldConfig.clf_grid={self.clf_grid!r}: expected an integer >= 2")
+        if self.view_munk is not None and not isinstance(self.view_munk, bool):
+            raise ValueError(f"ShieldConfig.view_munk={self.view_munk!r}: expected a bool or None")
         if self.view_margin not in VIEW_MARGINS:
             raise ValueError(f"ShieldConfig.view_margin={self.view_margin!r}: expected one of "
                              f"{VIEW_MARGINS}")
@@ -258,6 +263,11 @@ class ShieldConfig:
         if self.pair_lead is not None:
             return float(self.pair_lead)
         return PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0
+
+    def munk_for(self, eps: float) -> bool:
+        """Whether the braking view row's deceleration is Munk-aware at the declared ``eps``:
+        ``view_munk``, or with ``None`` where ``eps <= VIEW_MUNK_MAX_EPS``."""
+        return self.view_munk if self.view_munk is not None else eps <= VIEW_MUNK_MAX_EPS
 
     def fxt_gain(self, t_bar: float) -> float:
         """``alpha_1 = alpha_2 = mu pi / (2 T_bar)``: convergence within ``T_bar``."""

@@ -75,7 +75,7 @@ class SafetyFilter:
         munk = abs(vessel.m11 - vessel.m22) / vessel.tau_r_max  # the Munk moment's share
         self.spec = replace(model.scenario.safety,  # what the rows use (shields.rd2)
                             view_decel=decel if braking else 0.0,
-                            view_munk=munk if braking and c.view_munk else 0.0,
+                            view_munk=munk if braking and c.munk_for(model.eps) else 0.0,
                             pair_lead=c.lead_for(model.eps),
                             uniform_current=(model.uniform_current if c.uniform_current is None
                                              else c.uniform_current))

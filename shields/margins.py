@@ -74,17 +74,19 @@ def _view_row(state, zero, poi, alpha, gamma, decel, munk, vp, f, grad):
 
 
 @njit(cache=True)
-def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety):
-    """Local sampled-data margin of one agent's braking view row (``ShieldConfig.view_margin
-    = "local"``): the row's largest change ``|r(X', tau) - r(x, tau)|`` over the corners
-    ``X'`` of the box of headings and speeds that the step can reach from ``x`` and inputs
-    ``tau`` on a 3 x 3 grid of the box (``r`` is affine in ``tau``, so each corner is one
-    evaluation). The box: ``|nu_c' - nu_c| <= safety dt a_c`` with ``a_c`` the drift's
-    ``|nu_c_dot|`` at ``x`` plus the input's reach (as ``shields.lipschitz.reach_level``), and
-    ``|psi' - psi| <= dt (|r| + that of r)``. It bounds the row's mean excess over a held step
-    where ``1/2 M dt`` takes the speed cell's steepest corner; ``tests/test_view_margin.py``
-    checks it against held steps of the true dynamics under the current at corner-biased
-    states."""
+def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety, eps):
+    """Local margin of one agent's braking view row (``ShieldConfig.view_margin="local"``):
+    the row's largest change ``|r(X', tau) - r(x, tau)|`` over the corners ``X'`` of the box of
+    headings and speeds that the true state can hold within the step, for inputs ``tau`` on a
+    3 x 3 grid of the box (``r`` is affine in ``tau``: one evaluation per corner). The box
+    around the estimate ``x``: ``|nu_c' - nu_c| <= eps + safety dt a_c`` with ``a_c`` the
+    drift's ``|nu_c_dot|`` at ``x`` plus the input's reach (as ``shields.lipschitz.
+    reach_level``), and ``|psi' - psi| <= eps (1 + 1/rho') + dt (|r| + the reach of r)``, the
+    heading error and the bearing's from a position error at ``rho' = max(rho - eps, 0.5)``
+    from the point. It bounds the true row's mean excess over a held step where
+    ``1/2 M dt`` takes the speed cell's steepest corner (and ``l_row eps`` the domain's worst
+    gradient); ``tests/test_view_margin.py`` checks it against held steps of the true dynamics
+    under the current, from corner-biased states and points of their eps-balls."""
     state, zero = np.empty((1, 6)), np.zeros((1, 2))
     f, grad = np.empty((1, 6)), np.empty(6)
     state[0, :] = x
@@ -96,7 +98,10 @@ def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety)
     reach[2] += tau_max[1] / vp[2]
     for c in range(3):
         reach[c] *= safety * dt
-    d_psi = dt * (abs(x[5]) + reach[2])
+    rho = max(np.hypot(poi[0] - x[0], poi[1] - x[1]) - eps, 0.5)
+    d_psi = dt * (abs(x[5]) + reach[2]) + eps * (1.0 + 1.0 / rho)
+    for c in range(3):
+        reach[c] += eps
     worst = 0.0
     for k in range(16):
         state[0, 2] = x[2] + (d_psi if k & 1 else -d_psi)
@@ -111,16 +116,16 @@ def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety)
 @njit(cache=True)
 def local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
                        safety, eps, rhs, margin, certified):
-    """In place: each braking view row's QP margin lowered to :func:`view_step_change` where
-    that is below the table's, its right-hand side raised by the difference; at ``eps = 0``
-    (``x_hat`` is the state, the box is the step's) the certified margin likewise."""
+    """In place: each braking view row's QP margin and certified margin lowered to
+    :func:`view_step_change` where that is below them (the QP's right-hand side raised by the
+    difference): the box holds every state the true state can reach within the step."""
     for m in range(kind.shape[0]):
         if kind[m] == ANGLE:
             a = agent_a[m]
             local = view_step_change(x[a], poi[a], alpha, gamma, decel, munk, vp, tau_max, dt,
-                                     safety)
+                                     safety, eps)
             if local < margin[m]:
                 rhs[m] += margin[m] - local
                 margin[m] = local
-            if eps == 0.0 and local < certified[m]:
+            if local < certified[m]:
                 certified[m] = local

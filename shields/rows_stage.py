@@ -139,7 +139,7 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     rhs, h_bar_hat, certified, s, margin = row_margins(
         h_bar, lf, push, norm, kind, dist, cell, tables, finite_bins, bin_width, eps, dt, full,
         sampled_data)
-    if view_local > 0.0 and decel > 0.0 and sampled_data and not full:
+    if view_local > 0.0 and decel > 0.0 and sampled_data:
         local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
                            view_local, eps, rhs, margin, certified)
     v, grad_v = _clf_kernel(x, goals, c1, c2, rho0_sq)

@@ -47,7 +47,7 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
             ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, radius, cell,
             core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
             c.margin == "full", c.sampled_data)
-        if c.view_margin == "local" and c.sampled_data and c.margin != "full":
+        if c.view_margin == "local" and c.sampled_data:
             local_view_margins(x, lay.kind, lay.agent_a, spec.poi, spec.fov_half_angle, m.gamma,
                                spec.view_decel, spec.view_munk, pack_vessel(m.vessel),
                                np.asarray(m.vessel.tau_max, dtype=np.float64), m.dt,

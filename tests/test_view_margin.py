@@ -31,7 +31,7 @@ DECEL = 0.9 * VESSEL.tau_r_max / VESSEL.m33
 MUNK = abs(VESSEL.m11 - VESSEL.m22) / VESSEL.tau_r_max
 
 
-def local_margins(states, layout, spec) -> np.ndarray:
+def local_margins(states, layout, spec, eps: float = 0.0) -> np.ndarray:
     """``view_step_change`` of every view barrier of ``layout`` (nan elsewhere)."""
     out = np.full(layout.n_barriers, np.nan)
     vp, tau_max = pack_vessel(VESSEL), np.asarray(VESSEL.tau_max, dtype=np.float64)
@@ -39,18 +39,20 @@ def local_margins(states, layout, spec) -> np.ndarray:
         a = layout.agent_a[m]
         out[m] = view_step_change(np.ascontiguousarray(states[a]), np.ascontiguousarray(
             spec.poi[a]), spec.fov_half_angle, GAMMA, spec.view_decel, spec.view_munk, vp,
-            tau_max, DT, SAFETY)
+            tau_max, DT, SAFETY, eps)
     return out
 
 
 @pytest.mark.parametrize("munk", [0.0, MUNK], ids=["constant", "munk"])
-def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk):
-    """Fresh states, half of the speed components at the corners of each speed cell (the fast,
-    turning corners are where the Munk row is steepest), inputs on the box's 3 x 3 grid, a
-    current of |w| = gamma in a random direction, 20 RK1 sub-steps: the row's mean change over
-    the step, what the sampled-data margin must cover, is at most the local margin; and for the
-    Munk row it is below the table's ``1/2 M dt`` of the state's speed cell on most states in
-    every cell (what it is for)."""
+@pytest.mark.parametrize("eps", [0.0, 0.2, 0.5])
+def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk, eps):
+    """Fresh estimates ``x_hat``, half of the speed components at the corners of each speed cell
+    (the fast, turning corners are where the Munk row is steepest), the true state a point of
+    the eps-ball around it (on its surface half of the time), inputs on the box's 3 x 3 grid, a
+    current of |w| = gamma in a random direction, 20 RK1 sub-steps: the true row's mean change
+    over the step from the estimate's, ``r(x(t)) - r(x_hat)``, is at most the local margin at
+    ``x_hat``; and at ``eps = 0`` the Munk row's is below the table's ``1/2 M dt`` of the
+    state's speed cell on most states in every cell (what it is for)."""
     spec = replace(marine_env.parallel_env().scenario.safety, view_decel=DECEL, view_munk=munk)
     domain = SafetyDomain.for_vessel(VESSEL)
     rng = np.random.default_rng(4242)
@@ -66,11 +68,11 @@ def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk):
         current = GAMMA * np.stack([np.cos(angle), np.sin(angle)], axis=1)
         args = (sampled, layout, VESSEL, GAMMA, GAIN, SIGMA)
         r0 = row_value(states, tau, *args)
-        x, mean = states.copy(), np.zeros(layout.n_barriers)
+        x, mean = ball(states, eps, rng), np.zeros(layout.n_barriers)
         for _ in range(20):
             x = x + DT / 20 * derivative(x, tau, current, VESSEL)
             mean += np.abs(row_value(x, tau, *args) - r0) / 20
-        margin = local_margins(states, layout, sampled)
+        margin = local_margins(states, layout, sampled, eps)
         worst = max(worst, float(np.max(mean[view] / margin[view])))
         cell = bounds.speed_cell(reach_level(states, 0.0, DT, VESSEL, domain), clamp=True)
         _, _, rate = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout),
@@ -79,8 +81,17 @@ def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk):
         below.append(float(np.mean(margin[finite] < 0.5 * rate[finite] * DT)))
     print(f"worst mean excess / local margin: {worst:.3f}; share below the table: {below}")
     assert worst <= 1.0, worst
-    if munk:  # the constant row's table is cheap at slow speeds; the stage takes the lower
-        assert min(below) > 0.5, below
+    if munk and eps == 0.0:  # the constant row's table is cheap at slow speeds; the stage
+        assert min(below) > 0.5, below  # takes the lower
+
+
+def ball(states: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
+    """A point of each state's eps-ball (6-D), on its surface half of the time."""
+    direction = rng.standard_normal(states.shape)
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    radius = eps * np.where(rng.uniform(size=(len(states), 1)) < 0.5, 1.0,
+                            rng.uniform(size=(len(states), 1)) ** (1 / 6))
+    return states + radius * direction
 
 
 def test_local_margin_is_capped_by_the_table_and_only_lowers_it():
@@ -108,7 +119,7 @@ def test_local_margin_is_capped_by_the_table_and_only_lowers_it():
         a = core.layout.agent_a[m]
         own = view_step_change(x[a], spec.poi[a], spec.fov_half_angle, core.model.gamma,
                                spec.view_decel, spec.view_munk, vp, tau_max, core.model.dt,
-                               core.config.lipschitz_safety)
+                               core.config.lipschitz_safety, core.model.eps)
         assert local[m] == pytest.approx(min(own, table[m]))
         assert rhs_local[m] == pytest.approx(rhs_table[m] + table[m] - local[m])
     assert np.all(local[view] < table[view])  # moving vessels: the Munk table is steep

@@ -95,10 +95,11 @@ class ShieldConfig:
     - ``view_munk``: with the braking view barrier, the deceleration falls with the Munk
       moment ``(m11 - m22) u v`` that braking the yaw rate may have to work against (to the
       share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.5; ``shields.rd2``), so
-      the view row sees ``tau_u`` and can slow a fast, sliding vessel down; ``False``: a
-      constant deceleration; ``None`` (default, stop 8): on where the declared ``eps`` is at
-      most :data:`VIEW_MUNK_MAX_EPS` (its local margin below grows with the estimate's
-      uncertainty in ``u v``; README, "The view rows' margin at the state").
+      the view row sees ``tau_u`` and can slow a fast, sliding vessel down; ``False``
+      (default): a constant deceleration; ``None``: on where the declared ``eps`` is at most
+      :data:`VIEW_MUNK_MAX_EPS` (its local margin below grows with the estimate's uncertainty
+      in ``u v``). Measured in stop 8 (README, "The view rows' margin at the state"): it closes
+      the dense crowd's view losses, and costs a red-team collision and fallbacks at N = 4.
     - ``view_margin`` (with the braking view barrier, ``margin="paper"``): the view rows'
       sampled-data margin. ``"local"`` (default): the row's largest change over the headings
       and speeds the step can reach from ``x_hat`` (accelerations times ``lipschitz_safety``;
@@ -174,7 +175,7 @@ class ShieldConfig:
     clf_grid: int = 5
     view_barrier: str = "braking"
     view_decel: float = 0.9
-    view_munk: bool | None = None
+    view_munk: bool | None = False
     view_margin: str = "local"
     pair_lead: float | None = None
     pair_backstop: bool = False

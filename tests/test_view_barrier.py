@@ -124,9 +124,9 @@ def test_munk_aware_braking_admits_only_states_it_can_stop():
 def test_munk_aware_braking_is_the_filter_option():
     from marine_env import parallel_env
     from shields import Shield
-    on = Shield(parallel_env(noise="uniform", eps=0.2))  # the default: on at eps <= 0.25
-    off = Shield(parallel_env(), view_munk=False)
-    above = Shield(parallel_env(noise="uniform", eps=0.5))
+    on = Shield(parallel_env(noise="uniform", eps=0.2), view_munk=None)  # on at eps <= 0.25
+    off = Shield(parallel_env())  # the default
+    above = Shield(parallel_env(noise="uniform", eps=0.5), view_munk=None)
     forced = Shield(parallel_env(noise="uniform", eps=0.5), view_munk=True)
     assert on.core.spec.view_munk == pytest.approx(MUNK) and off.core.spec.view_munk == 0.0
     assert above.core.spec.view_munk == 0.0 and forced.core.spec.view_munk == pytest.approx(MUNK)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import ball_samples
 
 import marine_env
 from marine_env.safety import BarrierLayout, barrier_upper_bound, barrier_values
@@ -28,15 +29,6 @@ def setup():
     domain = SafetyDomain.for_vessel(DEFAULT_VESSEL)
     bounds = calibrate(spec, DEFAULT_VESSEL, GAMMA, GAIN, SIGMA, domain, 8000, 0, 1.5, EPS, DT)
     return spec, domain, bounds
-
-
-def ball_samples(states: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
-    """A point of each agent's eps-ball (6-D), on its surface half of the time."""
-    direction = rng.standard_normal(states.shape)
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    radius = eps * np.where(rng.uniform(size=(len(states), 1)) < 0.5, 1.0,
-                            rng.uniform(size=(len(states), 1)) ** (1 / 6))
-    return states + radius * direction
 
 
 def test_value_upper_bound_holds_on_the_ball():

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import ball_samples
 
 import marine_env
 from marine_env.physics import pack_vessel
@@ -68,7 +69,7 @@ def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk, eps):
         current = GAMMA * np.stack([np.cos(angle), np.sin(angle)], axis=1)
         args = (sampled, layout, VESSEL, GAMMA, GAIN, SIGMA)
         r0 = row_value(states, tau, *args)
-        x, mean = ball(states, eps, rng), np.zeros(layout.n_barriers)
+        x, mean = ball_samples(states, eps, rng), np.zeros(layout.n_barriers)
         for _ in range(20):
             x = x + DT / 20 * derivative(x, tau, current, VESSEL)
             mean += np.abs(row_value(x, tau, *args) - r0) / 20
@@ -83,15 +84,6 @@ def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk, eps):
     assert worst <= 1.0, worst
     if munk and eps == 0.0:  # the constant row's table is cheap at slow speeds; the stage
         assert min(below) > 0.5, below  # takes the lower
-
-
-def ball(states: np.ndarray, eps: float, rng: np.random.Generator) -> np.ndarray:
-    """A point of each state's eps-ball (6-D), on its surface half of the time."""
-    direction = rng.standard_normal(states.shape)
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    radius = eps * np.where(rng.uniform(size=(len(states), 1)) < 0.5, 1.0,
-                            rng.uniform(size=(len(states), 1)) ** (1 / 6))
-    return states + radius * direction
 
 
 def test_local_margin_is_capped_by_the_table_and_only_lowers_it():

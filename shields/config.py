@@ -100,12 +100,14 @@ class ShieldConfig:
       :data:`VIEW_MUNK_MAX_EPS` (its local margin below grows with the estimate's uncertainty
       in ``u v``). Measured in stop 8 (README, "The view rows' margin at the state"): it closes
       the dense crowd's view losses, and costs a red-team collision and fallbacks at N = 4.
-    - ``view_margin`` (with the braking view barrier, ``margin="paper"``): the view rows'
-      sampled-data margin. ``"local"`` (default): the row's largest change over the headings
-      and speeds the step can reach from ``x_hat`` (accelerations times ``lipschitz_safety``;
-      ``shields.margins.view_step_change``), capped by the table's; ``"table"``: the speed
-      cell's tabulated ``1/2 M dt`` (``shields.lipschitz``), which the Munk row makes steep at
-      the cell's fast, turning corners. ``margin="full"`` (certification) takes the table's.
+    - ``view_margin`` (with the braking view barrier and ``sampled_data``): the view rows'
+      margin. ``"local"`` (default): the row's largest change over the headings and speeds
+      the true state can hold within the step (its eps-ball around ``x_hat`` widened by the
+      step's reach, accelerations times ``lipschitz_safety``; ``shields.margins.
+      view_step_change``), where that is below the tables' (the QP's, the certificate's, and
+      ``margin="full"``'s ``l_row eps + 1/2 M dt``); ``"table"``: the tables' alone
+      (``shields.lipschitz``), which the Munk row makes steep at a speed cell's fast, turning
+      corners.
     - ``pair_lead`` (``marine_env.safety._lead_pair``): the shield's pair rows keep points
       ``pair_lead`` metres ahead of the bows ``d_s + 2 pair_lead`` apart, which implies the
       paper's ``h_ij <= 0`` and puts ``tau_r`` in the row's first level: two vessels bow to bow

@@ -1,6 +1,7 @@
 """Margins of the robust CBF rows at ``x_hat``: the estimation-error shift of ``h_bar`` and of the
 row (Lipschitz bounds over the eps-ball, ``shields.lipschitz``) and the sampled-data margin for
-holding the control over ``dt``."""
+holding the control over ``dt``; for the braking view rows, a local margin at ``x_hat``
+(:func:`view_step_change`) where it is below the tables'."""
 
 from __future__ import annotations
 
@@ -60,7 +61,6 @@ def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, finite_b
         h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else 0.0)
         rhs[m] = -lf[m] - push[m] - margin[m]
     return rhs, h_bar_hat, certified, s, margin
-
 
 
 @njit(cache=True)

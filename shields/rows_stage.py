@@ -48,9 +48,10 @@ class RowsStage:
                  backstop: tuple[SafetySpec, LipschitzBounds] | None = None,
                  view_local: float = 0.0) -> None:
         """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row;
-        ``view_local > 0``: the braking view rows' sampled-data margin is their largest change
-        over the step's reachable box (``shields.margins.view_step_change``, accelerations
-        times ``view_local``) where that is below the table's."""
+        ``view_local > 0``: the braking view rows' QP and certified margins are their largest
+        change over the box the true state can hold within the step
+        (``shields.margins.view_step_change``, accelerations times ``view_local``) where that
+        is below the tables'."""
         self.layout, self.bounds = layout, bounds
 
         def pack(spec: SafetySpec, bounds: LipschitzBounds) -> tuple:

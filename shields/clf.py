@@ -22,16 +22,22 @@ them with unit Hessian) are propagated exactly under the locally linear drift ``
 damping ``lambda_c = -df_c/dnu_c``: ``dnu_c = phi_c (f_c + g_c tau_c)``,
 ``phi_c = (1 - exp(-lambda_c H)) / lambda_c``, so ``1/2 e_c^2`` changes by
 ``e_c dnu_c + 1/2 dnu_c^2``; every other ``tau`` term of ``V_ddot`` (the motion the thrust causes
-over ``H``: ``lg2_V`` of ``shields.rd2.clf_terms`` less its own-velocity part) enters to second
-order in ``H``::
+over ``H``: ``rest_c``, ``lg2_V`` of ``shields.rd2.clf_terms`` less its own-velocity part) acts
+through that same damped change of ``nu_c``, ``phi_c(t) g_c tau_c`` at time ``t``, so over ``H``
+it adds ``rest_c tau_c int_0^H phi_c(t) dt / H = rest_c tau_c psi_c``,
+``psi_c = (H - phi_c) / (lambda_c H)``::
 
-    L_f V + gamma |dV/dp| + sum_c [(phi_c/H) e_c g_c + (phi_c^2/H) f_c g_c + H/2 rest_c] tau_c
+    L_f V + gamma |dV/dp| + sum_c [(phi_c/H) e_c g_c + (phi_c^2/H) f_c g_c + psi_c rest_c] tau_c
         + sum_c phi_c^2 / (2 H) (g_c tau_c)^2
         <= delta_1 V_hat - alpha_1 max(0, V_hat)^gamma_1 - alpha_2 max(0, V_hat)^gamma_2
 
 (the ``tau``-free part of the change is left as in eq. C2: it shifts the row's level, not its
-dependence on ``tau``; for ``lambda_c H -> 0`` this is the second-order Taylor expansion
-``(L_g V + H/2 lg2_V) tau + H/2 |g tau|^2``). Its best response is the one-horizon deadbeat of
+dependence on ``tau``; for ``lambda_c H -> 0``, ``psi_c -> H/2`` and this is the second-order
+Taylor expansion ``(L_g V + H/2 lg2_V) tau + H/2 |g tau|^2``). Before stop 9 the rest entered
+with the undamped ``H/2``: with the surge damped at 1-1.5 /s that is 3-4 times ``psi_u`` at
+``H = 4 s``, and the row credited a small thrust with the decrease of a large one
+(``tests/test_clf.py``: the median error of the row's ``tau`` part against a simulated held
+input, 8.6 -> 2.3 at ``H = 4 s``). Its best response is the one-horizon deadbeat of
 the velocity errors (``u -> u_d`` over ``H``), never an overshoot, and continuous in the state;
 the ``rest`` terms hold what thrust buys through the motion it causes (``-rho`` along the goal
 bearing, against ``u_d`` falling as the vessel closes in). ``H = dt`` is the held step itself;
@@ -124,8 +130,10 @@ def _sampled(lg_v, lg2_v, drift_nu, damping, rhs, horizon, tau_max, gain, grid):
             lam, f, g = max(damping[i, c], 0.0), drift_nu[i, c], gain[c]
             phi = horizon if lam * horizon < 1e-9 else -np.expm1(-lam * horizon) / lam
             own = (2.0 * f - (lg_v[i, c] / g) * lam) * g  # the own-velocity part of lg2_V
+            # the rest acts through nu_c's change phi_c(t) g tau_c: its mean over H
+            rest = 0.5 * horizon if lam * horizon < 1e-6 else (horizon - phi) / (lam * horizon)
             lg[i, c] = (phi / horizon * lg_v[i, c] + phi * phi / horizon * f * g
-                        + 0.5 * horizon * (lg2_v[i, c] - own))
+                        + rest * (lg2_v[i, c] - own))
             q[i, c] = phi * phi / horizon * (tau_max[c] * g) ** 2
             deadbeat = -lg[i, c] * tau_max[c] / q[i, c]
             pts = np.sort(np.append(grid, min(max(deadbeat, -1.0), 1.0)))

@@ -7,6 +7,7 @@ import pytest
 
 import marine_env
 from agents import ZeroPolicy
+from marine_env.physics import integrate_step, pack_vessel
 from marine_env.safety import clf_geometry
 from marine_env.scenarios import paper
 from marine_env.vessel import DEFAULT_VESSEL as VESSEL
@@ -59,6 +60,44 @@ def test_second_order_terms_match_finite_differences(seed):
         np.testing.assert_allclose(terms.damping_nu[:, c], -rate, rtol=1e-6, atol=1e-8)
 
 
+def _held(x, tau, horizon, dt=0.05):
+    """The true state after holding ``tau`` for ``horizon`` s (no current), the env's RK4."""
+    vp, geo, none = pack_vessel(VESSEL), np.zeros(4 + 2 * len(x)), np.zeros((0, 2), np.int64)
+    for _ in range(int(round(horizon / dt))):
+        x = integrate_step(x, tau, vp, 0, 0.0, 0.0, np.zeros(2), geo, none, 0.0, dt, 2,
+                           np.full(3 * len(x), -np.inf))
+    return x
+
+
+@pytest.mark.parametrize("horizon, bound", [(0.05, 0.01), (1.0, 0.45), (4.0, 3.0)])
+def test_sampled_row_predicts_what_a_held_input_does(horizon, bound):
+    """The row's tau-dependent part (lg tau + 1/2 q a^2) against the true change of V over the
+    horizon with the input held, less the change with no input, over 80 agent samples: the median
+    relative error is small for a short horizon and within ``bound`` at H = 4 s (measured 0.002,
+    0.34, 2.3). The second-order term of the motion the thrust causes is averaged over the damped
+    response ``phi_c(t) g tau``: its undamped Taylor form ``H/2`` overstated it, 0.50 at 1 s and
+    8.6 at 4 s (the surge's damping rate is 1-1.5 /s), so the row credited a small thrust with
+    the decrease of a large one."""
+    rng = np.random.default_rng(5)
+    errors = []
+    for _ in range(20):
+        x = paper().initial_states.copy()
+        x[:, :2] += rng.uniform(-6, 6, (4, 2))
+        x[:, 2] += rng.uniform(-1, 1, 4)
+        x[:, 3] = rng.uniform(0.0, 1.0, 4)
+        x[:, 4:] = rng.uniform(-0.3, 0.3, (4, 2))
+        terms = clf_terms(x, SPEC, VESSEL, 0.0)
+        rows = fixed_time_clf_rows(terms, SPEC.goal_level, 0.0, 0.1, 1.5, 0.5, "sampled", horizon,
+                                   VESSEL.tau_max, VESSEL.input_gain)
+        a = rng.uniform(-1, 1, (4, 2))
+        true = (clf_geometry(_held(x, a * VESSEL.tau_max, horizon), SPEC)[0]
+                - clf_geometry(_held(x, 0 * a, horizon), SPEC)[0]) / horizon
+        predicted = (row_value(rows, terms, a, VESSEL.tau_max)
+                     - row_value(rows, terms, 0 * a, VESSEL.tau_max))
+        errors.append(np.abs(predicted - true) / (np.abs(true) + 1e-3))
+    assert np.median(np.concatenate(errors)) < bound
+
+
 def test_sampled_row_tends_to_the_paper_row_as_the_horizon_vanishes():
     terms = clf_terms(_states(3), SPEC, VESSEL, 0.3)
     args = (SPEC.goal_level, 0.1, 0.1, 1.5, 0.5)
@@ -75,8 +114,11 @@ def test_sampled_row_tends_to_the_paper_row_as_the_horizon_vanishes():
 
 def test_the_qp_answer_meets_the_exact_quadratic_row():
     """The tangent cuts plus their gap margin imply the quadratic row: the applied action meets
-    it with the slack the QP chose, at every step where no fallback acted."""
-    env = Shield(marine_env.parallel_env(current="constant", gamma=0.3, max_time=6.0))
+    it with the slack the QP chose, at every step where no fallback acted. (Before stop 9 this
+    ran the default, the paper's row, and passed only because the sampled row's undamped motion
+    term credited any thrust with a large decrease.)"""
+    env = Shield(marine_env.parallel_env(current="constant", gamma=0.3, max_time=6.0),
+                 clf_row="sampled")
     observations, _ = env.reset(seed=1)
     core, checked = env.core, 0
     while env.agents:

@@ -200,7 +200,8 @@ def resolve_clusters(rows: Rows, layout, proposal: np.ndarray, answer: tuple, co
     structure = QPStructure(joint_layout, config.clf, config.slack_gain, elastic=True,
                             clf_cuts=clf_cuts)
     problem = assemble(joint, proposal[clusters.members], tau_max, structure, weights)
-    solver = resolve_solver(config.solver, structure.n_vars, structure.n_cut_rows > 0, True)
+    solver = resolve_solver(config.solver, structure.n_vars,
+                            structure.n_cut_rows > 0 and structure.elastic, True)
     result = solve(problem, solver, config.residual_tol)
     sizes = ", ".join(map(str, clusters.sizes.tolist()))
     head = f"clusters re-solved ({clusters.n_clusters}, agents {sizes})"

@@ -1,5 +1,5 @@
 """The filter's first solve on the path most steps take at small N under the defaults
-(centralized, the paper's CLF row or no CLF rows (``clf=False``, the RL shield
+(centralized, either CLF row or no CLF rows (``clf=False``, the RL shield
 ``agents.training.RL_SHIELD``), ``solver="auto"`` picking daqp, its session warm): the same
 compiled kernels in the same order as the staged pipeline (``shields.filter``: rows ->
 assembly -> solve -> certificate), in fewer calls and with fewer Python objects per step.
@@ -32,35 +32,41 @@ from numba import njit
 from shields.certificate import clip_and_certify
 from shields.fallback import RELAXED_TOL
 from shields.metrics import REVERSAL_JUMP
-from shields.qp import QPProblem, _check, _fill, centre_gains, cost_and_bounds
+from shields.clf import _sampled
+from shields.qp import QPProblem, _check, _cut_values, _fill, centre_gains, cost_and_bounds
 from shields.report import _reversal
 from shields.sessions import DaqpSession, _dense_data
 from shields.solver import SolveResult, _checked, _finite4, daqp_answer, resolve_solver
 
 _NO_ACTION = np.empty((0, 2))  # the previous action's place when there is none
+_NO_CUTS, _NO_POINTS = np.empty((0, 2)), np.empty((0, 2, 0))  # no sampled CLF row
 
 
 def _constants(core, s):
     """What the path needs of ``s`` and the weights (held per structure by the filter) and the
     daqp session; None
     where the step of ``core`` (``shields.filter.SafetyFilter``) on ``s`` cannot take it:
-    unless centralized, with slack gains (CLF rows or none), no cut rows, daqp picked and its
-    session set up for the structure."""
+    unless centralized, with slack gains (CLF rows of either kind or none), daqp picked and its
+    session set up for the structure. With the sampled CLF row (cut rows) the constants carry
+    its horizon, input scales and tangent grid (``shields.clf.fixed_time_clf_rows``)."""
     static = core.fast_path_static  # (structure, constants or None)
     if static[0] is not s:
         c, w = core.config, core.weights
         ok = (core.strategy.name == "centralized" and s.slack_gain and c.slack_gain
-              and not s.elastic and not s.n_cut_rows
+              and not s.elastic
               and resolve_solver(c.solver, s.n_vars, False,
                                  core.strategy.block_diagonal) == "daqp")
         p_diag, q_base, lb_base, ub = cost_and_bounds(s, w)
         problem = QPProblem(  # its q, lb, G's values and h refilled every step
             p_diag=p_diag, q=np.empty(s.n_vars), g_values=np.empty(s.n_values),
             h=np.empty(s.n_rows), lb=np.empty(s.n_vars), ub=ub, structure=s)
+        args = core._clf_args  # (..., clf_row, horizon, tau_max, input_gain, grid)
+        sampled = (float(args[6]), np.asarray(args[7], dtype=np.float64),
+                   np.asarray(args[8], dtype=np.float64), np.linspace(-1.0, 1.0, args[9]))
         static = core.fast_path_static = s, ((
             p_diag, q_base, lb_base, ub, *s.pattern, float(w.action), float(w.recovery_gain),
-            float(w.cbf_gain), s.cbf_slice.start, s.clf, s.clf_slice, s.cbf_slice, problem)
-            if ok else None)
+            float(w.cbf_gain), s.cbf_slice.start, s.clf, s.clf_slice, s.cbf_slice, problem,
+            s.n_cut_rows > 0, sampled) if ok else None)
     constants, session = static[1], core.daqp_session
     if constants is None or not isinstance(session, DaqpSession) \
             or not session.ready(s, constants[0]):
@@ -79,7 +85,7 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
     if ready is None:
         return None
     ((p_diag, q_base, lb_base, ub, rows, cols, action_weight, recovery_gain, cbf_gain,
-      cbf_start, clf, clf_slice, cbf_slice, problem), session) = ready
+      cbf_start, clf, clf_slice, cbf_slice, problem, cuts, sampled), session) = ready
     q, lb, values, h = problem.q, problem.lb, problem.g_values, problem.h
     clock = time.perf_counter
     m, c = core.model, core.config
@@ -87,11 +93,17 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
     packs = stage.packs(x_hat)
     per_barrier, _, lg, per_agent, _, per_agent_2 = packs
     t1 = clock()
+    if cuts:  # the sampled CLF row (shields.clf): its coefficients and tangent cuts
+        clf_lg, clf_rhs, curvature, points = _sampled(
+            per_agent_2[0], per_agent_2[1], per_agent_2[2], per_agent_2[3], per_agent[5],
+            *sampled)
+    else:
+        clf_lg, clf_rhs, curvature, points = per_agent_2[0], per_agent[5], _NO_CUTS, _NO_POINTS
     if not _assemble_dense(
             q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
-            action_weight, recovery_gain, cbf_start, per_agent, per_agent_2, lg, per_barrier,
-            m.action_scale, layout.has_b, clf, cbf_gain, q, lb, values, h, p_diag, ub, rows, cols,
-            *session.buffers):
+            action_weight, recovery_gain, cbf_start, clf_lg, clf_rhs, per_agent, lg, per_barrier,
+            m.action_scale, layout.has_b, clf, cbf_gain, cuts, curvature, points, q, lb, values,
+            h, p_diag, ub, rows, cols, *session.buffers):
         return None  # NaN or inf in the QP data: nothing touched, the staged path says so
     if core.weights.gain_centre > 0.0:
         centre_gains(q, cbf_start, lg, per_barrier[5], per_barrier[6], m.action_scale,
@@ -121,17 +133,22 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
 
 @njit(cache=True)
 def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start,
-                    per_agent, per_agent_2, cbf_lg, per_barrier, tau_max, has_b, clf, cbf_gain,
-                    q, lb, values, h, p_diag, ub, rows, cols, a, upper, lower):
+                    clf_lg, clf_rhs, per_agent, cbf_lg, per_barrier, tau_max, has_b, clf,
+                    cbf_gain, cuts, curvature, points, q, lb, values, h, p_diag, ub, rows, cols,
+                    a, upper, lower):
     """``shields.qp.assemble``'s fill (slack gains, CLF rows where ``clf``, no elastic
     variables) from the rows stage's packs (``shields.rows_stage._rows_kernel``:
-    ``per_agent_2[0]`` L_g V, ``per_agent[5], [6]`` the CLF rhs and V_hat, ``per_barrier[5],
-    [6]`` the CBF rhs and h_bar_hat), the finite check of ``shields.solver.solve`` and daqp's
-    dense data (``shields.sessions._dense_data``); False (and daqp's data untouched) where the
-    QP is not finite."""
-    _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, per_agent_2[0],
-          per_agent[5], per_agent[6], cbf_lg, per_barrier[5], per_barrier[6], tau_max, has_b,
+    ``per_agent[6]`` V_hat, ``per_barrier[5], [6]`` the CBF rhs and h_bar_hat) and the CLF
+    rows' coefficients and right-hand sides (the paper's row: ``L_g V`` and ``per_agent[5]``;
+    the sampled row: ``shields.clf._sampled``'s, with its tangent cuts where ``cuts``,
+    ``shields.qp._cut_values``), the finite check of ``shields.solver.solve`` and daqp's dense
+    data (``shields.sessions._dense_data``); False (and daqp's data untouched) where the QP is
+    not finite."""
+    _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg,
+          clf_rhs, per_agent[6], cbf_lg, per_barrier[5], per_barrier[6], tau_max, has_b,
           clf, True, cbf_gain, False, q, lb, values, h)
+    if cuts:
+        _cut_values(curvature, points, values, h)
     if not _finite4(p_diag, q, values, h):
         return False
     _dense_data(rows, cols, values, h, lb, ub, a, upper, lower)

@@ -92,7 +92,7 @@ class SafetyFilter:
         self.fast_path_static = (None, None)  # shields.fast_path._constants, per structure
         g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.clf.fixed_time_clf_rows)
         self._clf_args = (self.spec.goal_level, model.eps, c.fxt_gain(model.scenario.t_bar), g1,
-                          g2, c.clf_row, c.clf_horizon or model.dt, model.action_scale,
+                          g2, c.clf_row_for(model.eps), c.clf_horizon or model.dt, model.action_scale,
                           model.vessel.input_gain, c.clf_grid)
         self._calibrate()
         self.reset()
@@ -192,7 +192,8 @@ class SafetyFilter:
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
-        solver = resolve_solver(self.config.solver, structure.n_vars, structure.n_cut_rows > 0,
+        solver = resolve_solver(self.config.solver, structure.n_vars,
+                                structure.n_cut_rows > 0 and structure.elastic,
                                 self.strategy.block_diagonal)
         sessions = self.sessions_of(structure)
         result = solve(problem, solver, self.config.residual_tol, sessions.get(solver), plain)

@@ -47,6 +47,12 @@ from numba import njit
 
 from shields.qp_structure import QPStructure
 
+#: the cost weight of the sampled CLF row's epigraph variables ``t_c`` (``shields.clf``): it
+#: prices ``t_c`` (so a little of the thrust the row asks for) and keeps daqp's dual active set
+#: well posed; measured on the N = 4 Monte-Carlo cell (gamma 0.5, eps 0.2, 2 160 steps): at
+#: 1e-4 the applied action differs from 1e-6's by 8.6e-4 at the 99th percentile (1e-2: 0.13)
+EPIGRAPH_WEIGHT = 1e-4
+
 __all__ = ["QPStructure", "QPProblem", "Rows", "Weights", "assemble", "cost_and_bounds",
            "unpack"]
 
@@ -176,8 +182,8 @@ def _cost_and_bounds(s: QPStructure, w: Weights):
                                    np.asarray(w.elastic_priority)[s.layout.kind]])
         p_diag[s.elastic_slice] = w.elastic * priority
         q[s.elastic_slice] = w.elastic_linear * priority
-    # epigraph variables: a tiny weight keeps the cost strictly convex and t_c on its cuts
-    p_diag[s.clf_aux_slice] = 1e-6
+    # epigraph variables: a small weight keeps the cost strictly convex and t_c on its cuts
+    p_diag[s.clf_aux_slice] = EPIGRAPH_WEIGHT
     lb, ub = np.full(s.n_vars, -np.inf), np.full(s.n_vars, np.inf)
     lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
     lb[s.elastic_slice] = 0.0

@@ -60,19 +60,21 @@ class SolveResult:
 DAQP_MAX_VARS = 100
 
 
-def resolve_solver(name: str, n_vars: int, cuts: bool = False, blocks: bool = False
+def resolve_solver(name: str, n_vars: int, elastic_cuts: bool = False, blocks: bool = False
                    ) -> str:
     """The solver ``name`` stands for on a QP of ``n_vars`` variables (``auto``: ``batch``
     (``shields.batch_qp``) on a QP of independent per-agent ``blocks``, the decentralized
-    mode's; otherwise by size; piqp
-    whenever the QP carries the sampled CLF row's epigraph, whose near-zero cost weights the
-    dual active set does not survive: measured, daqp reported the paper case's elastic QP
-    infeasible on 69 of 800 steps where piqp solved all)."""
+    mode's; otherwise by size; piqp whenever an elastic re-solve carries the sampled CLF row's
+    epigraph: measured, daqp reported the paper case's elastic QP infeasible on 69 of 800 steps
+    where piqp solved all). The plain QP with the epigraph goes to daqp by size: with the
+    epigraph's weight ``EPIGRAPH_WEIGHT`` daqp fails on 1.3% more of its steps than piqp
+    (each then solved again by piqp, ``SafetyFilter.second_opinion``), against 17% at the
+    former 1e-6 (``shields.qp``)."""
     if name != "auto":
         return name
     if blocks:
         return "batch"
-    small = n_vars <= DAQP_MAX_VARS and not cuts
+    small = n_vars <= DAQP_MAX_VARS and not elastic_cuts
     return "daqp" if small and "daqp" in qpsolvers.available_solvers else "piqp"
 
 

@@ -14,6 +14,7 @@ import pytest
 import marine_env
 from marine_env.safety import PAIR, BarrierLayout
 from shields import Shield
+from shields.fast_path import _constants
 from shields.metrics import reversal_flags
 from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.report import StepReport
@@ -163,10 +164,13 @@ def cold_twin(**options) -> Shield:
     return env
 
 
-@pytest.mark.parametrize("options", [{}, {"clf": False, "view_barrier": "braking"}])
+@pytest.mark.parametrize("options", [{}, {"clf_row": "paper"},
+                                     {"clf": False, "view_barrier": "braking"}])
 def test_filter_equals_the_reference_path_on_random_states(options):
     fast, reference = cold_twin(**options), cold_twin(**options)
     fast.reset(seed=0)  # fresh, warm-started sessions
+    fast.filter(np.zeros((4, 2)))
+    assert _constants(fast.core, fast.core.structure) is not None  # the path is taken
     rng, base = np.random.default_rng(11), fast.unwrapped.x_hat
     stages, layout = Counter(), fast.unwrapped.layout
     agents = list(fast.unwrapped.agents)

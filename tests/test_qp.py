@@ -150,7 +150,8 @@ def test_auto_solver_takes_daqp_on_small_qps_and_piqp_on_large_ones():
     assert resolve_solver(small.config.solver, small.structure.n_vars) == "daqp"
     assert resolve_solver(large.config.solver, large.structure.n_vars) == "piqp"
     assert resolve_solver("osqp", 10) == "osqp"
-    assert resolve_solver("auto", 30, cuts=True) == "piqp"  # the sampled CLF row's epigraph
+    assert resolve_solver("auto", 30, elastic_cuts=True) == "piqp"  # elastic, with the epigraph
+    assert resolve_solver("auto", 30) == "daqp"  # the plain QP with the epigraph, by size
 
 
 def test_sampled_clf_row_paper_case_needs_no_fallback():

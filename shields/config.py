@@ -19,9 +19,6 @@ MODES = ("centralized", "decentralized")  # shields.strategy
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
 PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
 VIEW_MUNK_MAX_EPS = 0.25  # view_munk=None: the Munk-aware view row where eps is at most this
-#: ``clf_row=None``: the sampled CLF row where the declared eps is at most this, the paper's above
-#: (README, "Adversarial Monte-Carlo", "Stop 9")
-CLF_SAMPLED_MAX_EPS = 0.25
 OWN_SOLVERS = ("auto", "batch")  # shields.solver.resolve_solver, shields.batch_qp
 
 
@@ -77,17 +74,17 @@ class ShieldConfig:
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
-    - ``clf_row`` (``shields.clf``): ``"paper"``: the paper's continuous-time row, linear in
-      ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq. C2's decrease
-      of ``V`` over ``clf_horizon`` seconds with the input held, its motion term averaged over
-      the input's damped response (``None``: the env's ``dt``, the held step itself);
-      ``clf_grid`` tangent points per input channel (plus the deadbeat one) carry its quadratic
-      term into the QP. ``None`` (default): ``"sampled"`` where the declared ``eps`` is at most
-      :data:`CLF_SAMPLED_MAX_EPS`, ``"paper"`` above. Measured in stop 9 (README, "Adversarial
-      Monte-Carlo"): at eps <= 0.2 the sampled row reaches 93-97% of the agents under the
-      adversarial current with 0 violating episodes and ~1% chatter (paper row: 76-95%, ~80%
-      chatter); at gamma = eps = 0.5 with adversarial noise it violates in 15/100 episodes
-      against the paper row's 10/100, each during an elastic fallback.
+    - ``clf_row`` (``shields.clf``): ``"paper"`` (default): the paper's continuous-time row,
+      linear in ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq.
+      C2's decrease of ``V`` over ``clf_horizon`` seconds with the input held, to second order in
+      every term with ``tau`` (``None``: the env's ``dt``, the held step itself); ``clf_grid``
+      tangent points per input channel (plus the deadbeat one) carry its quadratic term into the
+      QP. It ends the cycle and reaches more in the paper's scenario (README, "The case study
+      over seeds"), but stays opt-in: under the braking view barrier it rarely loses the view
+      (2/100 first violations on h_phi, was 23/50), yet under an adversarial current and noise,
+      gamma = eps = 0.5, it is still less safe: 22/100 violating episodes against 12/100 with
+      the paper's row on the same seeds, every one during an elastic fallback that relaxed pair
+      or keep-off rows in states the paper's row does not visit.
     - ``view_barrier`` (``shields.rd2``): the first level of ``h_phi``. ``"braking"`` (default):
       ``h_bar = phi(e_stop) - phi(alpha_eff)`` on ``e_stop``, the heading error at which the
       vessel would stop turning under a yaw deceleration of ``view_decel`` times
@@ -175,7 +172,7 @@ class ShieldConfig:
     lipschitz_safety: float = 1.5
     seed: int = 0
     timings_in_info: bool = False
-    clf_row: str | None = None
+    clf_row: str = "paper"
     clf_horizon: float | None = 4.0
     clf_grid: int = 5
     view_barrier: str = "braking"
@@ -214,7 +211,7 @@ class ShieldConfig:
             _positive("h_bar_gain", self.h_bar_gain)
         if self.margin not in MARGINS:
             raise ValueError(f"ShieldConfig.margin={self.margin!r}: expected one of {MARGINS}")
-        if self.clf_row is not None and self.clf_row not in CLF_ROWS:
+        if self.clf_row not in CLF_ROWS:
             raise ValueError(f"ShieldConfig.clf_row={self.clf_row!r}: expected one of {CLF_ROWS}")
         if self.clf_horizon is not None:
             _positive("clf_horizon", self.clf_horizon)
@@ -269,13 +266,6 @@ class ShieldConfig:
         if self.pair_lead is not None:
             return float(self.pair_lead)
         return PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0
-
-    def clf_row_for(self, eps: float) -> str:
-        """The CLF row at the declared ``eps``: ``clf_row``, or with ``None`` ``"sampled"`` where
-        ``eps <= CLF_SAMPLED_MAX_EPS`` and ``"paper"`` above."""
-        if self.clf_row is not None:
-            return self.clf_row
-        return "sampled" if eps <= CLF_SAMPLED_MAX_EPS else "paper"
 
     def munk_for(self, eps: float) -> bool:
         """Whether the braking view row's deceleration is Munk-aware at the declared ``eps``:

@@ -164,8 +164,8 @@ def cold_twin(**options) -> Shield:
     return env
 
 
-@pytest.mark.parametrize("options", [{}, {"clf_row": "paper"},
-                                     {"clf": False, "view_barrier": "braking"}])
+@pytest.mark.parametrize("options", [{}, {"clf": False, "view_barrier": "braking"},
+                                     {"clf_row": "sampled"}])
 def test_filter_equals_the_reference_path_on_random_states(options):
     fast, reference = cold_twin(**options), cold_twin(**options)
     fast.reset(seed=0)  # fresh, warm-started sessions

@@ -76,15 +76,15 @@ class ShieldConfig:
       ``fallback``; the certificate is checked on the applied action either way.
     - ``clf_row`` (``shields.clf``): ``"paper"`` (default): the paper's continuous-time row,
       linear in ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq.
-      C2's decrease of ``V`` over ``clf_horizon`` seconds with the input held, to second order in
-      every term with ``tau`` (``None``: the env's ``dt``, the held step itself); ``clf_grid``
-      tangent points per input channel (plus the deadbeat one) carry its quadratic term into the
-      QP. It ends the cycle and reaches more in the paper's scenario (README, "The case study
-      over seeds"), but stays opt-in: under the braking view barrier it rarely loses the view
-      (2/100 first violations on h_phi, was 23/50), yet under an adversarial current and noise,
-      gamma = eps = 0.5, it is still less safe: 22/100 violating episodes against 12/100 with
-      the paper's row on the same seeds, every one during an elastic fallback that relaxed pair
-      or keep-off rows in states the paper's row does not visit.
+      C2's decrease of ``V`` over ``clf_horizon`` seconds with the input held, its motion term
+      averaged over the input's damped response (``None``: the env's ``dt``, the held step
+      itself); ``clf_grid`` tangent points per input channel (plus the deadbeat one) carry its
+      quadratic term into the QP. It ends the cycle and reaches more (README, "The case study
+      over seeds" and "Adversarial Monte-Carlo", "Stop 9": 93-97% of the agents at eps <= 0.2
+      under the adversarial current, 0 violating, against 76-95%), but stays opt-in: it is less
+      safe where the rows' fallbacks decide, every violation during an elastic fallback
+      (gamma = eps = 0.5, adversarial noise: 15/100 violating episodes against 10/100; the
+      dense N = 64 crowd at eps 0.2: 4/10 against 0/10 on the same seeds).
     - ``view_barrier`` (``shields.rd2``): the first level of ``h_phi``. ``"braking"`` (default):
       ``h_bar = phi(e_stop) - phi(alpha_eff)`` on ``e_stop``, the heading error at which the
       vessel would stop turning under a yaw deceleration of ``view_decel`` times

@@ -33,11 +33,8 @@ it adds ``rest_c tau_c int_0^H phi_c(t) dt / H = rest_c tau_c psi_c``,
 
 (the ``tau``-free part of the change is left as in eq. C2: it shifts the row's level, not its
 dependence on ``tau``; for ``lambda_c H -> 0``, ``psi_c -> H/2`` and this is the second-order
-Taylor expansion ``(L_g V + H/2 lg2_V) tau + H/2 |g tau|^2``). Before stop 9 the rest entered
-with the undamped ``H/2``: with the surge damped at 1-1.5 /s that is 3-4 times ``psi_u`` at
-``H = 4 s``, and the row credited a small thrust with the decrease of a large one
-(``tests/test_clf.py``: the median error of the row's ``tau`` part against a simulated held
-input, 8.6 -> 2.3 at ``H = 4 s``). Its best response is the one-horizon deadbeat of
+Taylor expansion ``(L_g V + H/2 lg2_V) tau + H/2 |g tau|^2``; the undamped ``H/2`` overstates
+the rest 3-4 times at ``H = 4 s``, README "The case study over seeds", "Stop 9"). Its best response is the one-horizon deadbeat of
 the velocity errors (``u -> u_d`` over ``H``), never an overshoot, and continuous in the state;
 the ``rest`` terms hold what thrust buys through the motion it causes (``-rho`` along the goal
 bearing, against ``u_d`` falling as the vessel closes in). ``H = dt`` is the held step itself;
@@ -99,11 +96,16 @@ def fixed_time_clf_rows(terms: ClfTerms, goal_level: float, eps: float, alpha: f
     if kind != "sampled":
         raise ValueError(f"clf_row={kind!r}: expected one of {CLF_ROWS}")
     lg, rhs, q, points = _sampled(terms.lg_v, terms.lg2_v, terms.drift_nu, terms.damping_nu,
-                                  rhs, float(horizon),
-                                  np.asarray(tau_max, dtype=np.float64),
-                                  np.asarray(input_gain, dtype=np.float64),
-                                  np.linspace(-1.0, 1.0, n_grid))
+                                  rhs, *sampled_constants(horizon, tau_max, input_gain, n_grid))
     return ClfRows(lg, rhs, v_hat, q, points)
+
+
+def sampled_constants(horizon: float, tau_max, input_gain, n_grid: int) -> tuple:
+    """The step-independent arguments of :func:`_sampled` (``horizon``, ``tau_max``,
+    ``input_gain``, the tangent grid on [-1, 1]); ``shields.fast_path`` holds them per
+    structure."""
+    return (float(horizon), np.asarray(tau_max, dtype=np.float64),
+            np.asarray(input_gain, dtype=np.float64), np.linspace(-1.0, 1.0, n_grid))
 
 
 @njit(cache=True)

@@ -32,7 +32,7 @@ from numba import njit
 from shields.certificate import clip_and_certify
 from shields.fallback import RELAXED_TOL
 from shields.metrics import REVERSAL_JUMP
-from shields.clf import _sampled
+from shields.clf import _sampled, sampled_constants
 from shields.qp import QPProblem, _check, _cut_values, _fill, centre_gains, cost_and_bounds
 from shields.report import _reversal
 from shields.sessions import DaqpSession, _dense_data
@@ -60,9 +60,7 @@ def _constants(core, s):
         problem = QPProblem(  # its q, lb, G's values and h refilled every step
             p_diag=p_diag, q=np.empty(s.n_vars), g_values=np.empty(s.n_values),
             h=np.empty(s.n_rows), lb=np.empty(s.n_vars), ub=ub, structure=s)
-        args = core._clf_args  # (..., clf_row, horizon, tau_max, input_gain, grid)
-        sampled = (float(args[6]), np.asarray(args[7], dtype=np.float64),
-                   np.asarray(args[8], dtype=np.float64), np.linspace(-1.0, 1.0, args[9]))
+        sampled = sampled_constants(*core._clf_args[6:])  # (horizon, tau_max, gain, grid)
         static = core.fast_path_static = s, ((
             p_diag, q_base, lb_base, ub, *s.pattern, float(w.action), float(w.recovery_gain),
             float(w.cbf_gain), s.cbf_slice.start, s.clf, s.clf_slice, s.cbf_slice, problem,

@@ -25,6 +25,7 @@ from agents.setpoint import SetpointConfig, check_action
 from agents.vec_env import _check_features
 from marine_env.validation import is_real
 
+LR_SCHEDULES = ("constant", "linear")
 HELD_OUT_SEED = 10_000  # evaluation seeds start here; training seeds stay below
 # the RL setting: a pure safety filter with the braking view barrier, named in every sidecar
 RL_SHIELD = {"clf": False, "view_barrier": "braking", "view_decel": 0.9}
@@ -47,6 +48,7 @@ class PPOConfig:
     batch_size: int = 256
     n_epochs: int = 10
     learning_rate: float = 3e-4
+    lr_schedule: str = "constant"  # "linear": learning_rate -> 0 over the run
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
@@ -63,6 +65,9 @@ class PPOConfig:
             value = getattr(self, name)
             if not is_real(value) or not 0.0 < value <= 1.0:
                 raise ValueError(f"ppo.{name}={value!r}: expected a number in (0, 1]")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"ppo.lr_schedule={self.lr_schedule!r}: expected one of "
+                             f"{LR_SCHEDULES}")
         if not is_real(self.ent_coef) or self.ent_coef < 0:
             raise ValueError(f"ppo.ent_coef={self.ent_coef!r}: expected a number >= 0")
         if not is_real(self.log_std_init):
@@ -218,7 +223,12 @@ def build_model(config: TrainConfig, venv):
 
     sb3 = require_sb3()
     p = config.ppo
-    hyper = {k: v for k, v in asdict(p).items() if k not in ("log_std_init", "net_arch")}
+    hyper = {k: v for k, v in asdict(p).items()
+             if k not in ("log_std_init", "net_arch", "lr_schedule")}
+    if p.lr_schedule == "linear":
+        from stable_baselines3.common.utils import LinearSchedule
+
+        hyper["learning_rate"] = LinearSchedule(p.learning_rate, 0.0, 1.0)
     policy_kwargs = {"log_std_init": p.log_std_init, "net_arch": list(p.net_arch)}
     return sb3.PPO("MlpPolicy", venv, seed=config.seed, device="cpu", verbose=0,
                    policy_kwargs=policy_kwargs, **hyper)

@@ -42,7 +42,7 @@ def config_of(args, variant: str):
     if args.max_time is not None:
         env["max_time"] = args.max_time
     ppo = PPOConfig(n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-                    learning_rate=args.lr, gamma=args.discount, ent_coef=args.ent_coef,
+                    learning_rate=args.lr, lr_schedule=args.lr_schedule, gamma=args.discount, ent_coef=args.ent_coef,
                     log_std_init=args.log_std_init, net_arch=tuple(args.net_arch))
     lagrangian = (LagrangianConfig(lr=args.lagrangian_lr, limit=args.cost_limit)
                   if variant == "lagrangian" else None)
@@ -101,6 +101,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--n-epochs", type=int, default=10)
     p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--lr-schedule", choices=("constant", "linear"), default="constant",
+                   help="linear: the learning rate falls to 0 over the run")
     p.add_argument("--discount", type=float, default=0.99, help="PPO gamma per decision")
     p.add_argument("--ent-coef", type=float, default=0.0)
     p.add_argument("--log-std-init", type=float, default=-0.5)

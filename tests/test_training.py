@@ -93,6 +93,19 @@ def test_config_rejects_bad_values():
         PPOConfig(gamma=1.5)
     with pytest.raises(ValueError, match="features"):
         TrainConfig(features=("bogus",))
+    with pytest.raises(ValueError, match="lr_schedule"):
+        PPOConfig(lr_schedule="cosine")
+
+
+def test_linear_schedule_takes_the_learning_rate_to_zero():
+    config = tiny(ppo=PPOConfig(n_steps=16, batch_size=32, n_epochs=1, learning_rate=1e-3,
+                                lr_schedule="linear"))
+    venv = build_vec_env(config)
+    model = build_model(config, venv)
+    assert model.lr_schedule(1.0) == pytest.approx(1e-3)   # progress remaining 1: the start
+    assert model.lr_schedule(0.25) == pytest.approx(2.5e-4)
+    assert model.lr_schedule(0.0) == pytest.approx(0.0)
+    assert build_model(tiny(), build_vec_env(tiny())).lr_schedule(0.0) == pytest.approx(3e-4)
 
 
 class _Recorder:

@@ -17,7 +17,8 @@ policy over the agents), with a decision interval and a residual-on-nominal opti
   at every env step from the current observation (no nominal policy inside).
 * **Features** (:func:`policy_features`): the env's observation, optionally extended by
   ``sqrt(2 V_hat)`` (the paper's goal CLF at the estimate ``x_hat``; the env observation does not
-  carry it).
+  carry it) and by the goal's bearing from the bow as ``sin, cos`` (the observation has the goal
+  only as a body-frame vector, whose direction fades into its scale within a metre of the goal).
 
 All agents end together (marine_env truncates them all at ``max_time``); the env is then reset at
 once, the last observation under ``info["terminal_observation"]`` with ``TimeLimit.truncated`` so
@@ -34,7 +35,9 @@ import numpy as np
 
 from agents.simple import NominalPolicy
 
-FEATURES = ("clf",)  # optional observation features appended to the env's observation
+#: optional observation features appended to the env's observation, and their widths
+FEATURE_SIZES = {"clf": 1, "bearing": 2}
+FEATURES = tuple(FEATURE_SIZES)
 
 
 def _check_features(features) -> tuple[str, ...]:
@@ -50,15 +53,28 @@ def policy_features(obs: np.ndarray, env, features: tuple[str, ...]) -> np.ndarr
     """The policy's input (N, obs + extra) from the env's stacked observations ``obs`` (N, obs).
 
     ``"clf"`` appends ``sqrt(2 V(x_hat))`` (paper's case-study V, ``marine_env.safety``), the
-    distance-like goal value the reward shaping uses, computed from the estimate only."""
+    distance-like goal value the reward shaping uses, computed from the estimate only;
+    ``"bearing"`` appends ``sin e, cos e`` of the goal's bearing ``e`` from the bow, from the
+    observation's body-frame goal vector (``marine_env.observations``, columns 0:2)."""
     if not features:
         return obs
-    from marine_env.safety import clf_geometry
+    extra = []
+    for name in features:
+        if name == "clf":
+            from marine_env.safety import clf_geometry
 
-    base = env.unwrapped
-    value, _ = clf_geometry(base.x_hat, base.scenario.safety)
-    extra = np.sqrt(2.0 * np.maximum(value, 0.0))[:, None]
-    return np.concatenate([obs, extra.astype(np.float32)], axis=1)
+            base = env.unwrapped
+            value, _ = clf_geometry(base.x_hat, base.scenario.safety)
+            extra.append(np.sqrt(2.0 * np.maximum(value, 0.0))[:, None])
+        else:
+            bearing = np.arctan2(obs[:, 1], obs[:, 0])
+            extra.append(np.stack([np.sin(bearing), np.cos(bearing)], axis=1))
+    return np.concatenate([obs, *(e.astype(np.float32) for e in extra)], axis=1)
+
+
+def features_size(features: tuple[str, ...]) -> int:
+    """Columns the ``features`` add to the env's observation."""
+    return sum(FEATURE_SIZES[name] for name in features)
 
 
 def combine(actions: np.ndarray, obs: np.ndarray, residual_scale: float | None,
@@ -165,7 +181,7 @@ def vec_env_class():
             # the outermost env is a Shield (its class defines step_joint; an attribute
             # forwarded from a Shield further in would skip the wrappers outside it)
             self._joint_step = callable(getattr(type(env), "step_joint", None))
-            size = space.shape[0] + len(self.features)
+            size = space.shape[0] + features_size(self.features)
             obs_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
             super().__init__(len(agents), obs_space, act)
 

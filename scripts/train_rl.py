@@ -42,8 +42,9 @@ def config_of(args, variant: str):
     if args.max_time is not None:
         env["max_time"] = args.max_time
     ppo = PPOConfig(n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-                    learning_rate=args.lr, lr_schedule=args.lr_schedule, gamma=args.discount, ent_coef=args.ent_coef,
-                    log_std_init=args.log_std_init, net_arch=tuple(args.net_arch))
+                    learning_rate=args.lr, lr_schedule=args.lr_schedule, gamma=args.discount,
+                    ent_coef=args.ent_coef, log_std_init=args.log_std_init,
+                    net_arch=tuple(args.net_arch))
     lagrangian = (LagrangianConfig(lr=args.lagrangian_lr, limit=args.cost_limit)
                   if variant == "lagrangian" else None)
     return TrainConfig(
@@ -81,8 +82,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "rad/s")
     p.add_argument("--decision-interval", type=int, default=5,
                    help="env steps a decision is held (the shield filters every env step)")
-    p.add_argument("--features", nargs="*", default=["clf"], choices=["clf"],
-                   help="extra observation features (clf: sqrt(2 V(x_hat)))")
+    p.add_argument("--features", nargs="*", default=["clf"], choices=["clf", "bearing"],
+                   help="extra observation features (clf: sqrt(2 V(x_hat)); bearing: sin, cos "
+                        "of the goal's bearing from the bow)")
     p.add_argument("--shaping", type=float, default=1.0, help="weight of the potential "
                    "shaping gamma Phi' - Phi, Phi = -sqrt(2V) (0: none)")
     p.add_argument("--goal-shaping", type=float, default=0.0, help="weight of the potential "

@@ -165,6 +165,26 @@ def test_truncation_provides_terminal_observation_and_is_bootstrapped():
                                rtol=1e-5, atol=1e-5)
 
 
+def test_bearing_feature_is_the_goal_bearing_from_the_bow():
+    """``"bearing"`` appends sin, cos of the goal's bearing from the heading (true state: no
+    noise), against the state and goals directly; ``"clf"`` before it, sqrt(2V) >= 0."""
+    from agents.vec_env import policy_features
+
+    env = make_env(n_agents=4, scenario="random")
+    obs, _ = env.reset(seed=3)
+    for _ in range(30):  # move and turn off the line to the goal
+        obs, *_ = env.step({a: np.array([0.6, 0.8]) for a in env.agents})
+    stacked = np.stack([obs[a] for a in env.possible_agents])
+    x = env.unwrapped.state().reshape(-1, 6)
+    goals = env.unwrapped.scenario.goals
+    bearing = np.arctan2(goals[:, 1] - x[:, 1], goals[:, 0] - x[:, 0]) - x[:, 2]
+    out = policy_features(stacked, env, ("clf", "bearing"))
+    assert out.shape == (4, stacked.shape[1] + 3)
+    np.testing.assert_allclose(out[:, -2], np.sin(bearing), atol=1e-5)
+    np.testing.assert_allclose(out[:, -1], np.cos(bearing), atol=1e-5)
+    assert np.all(out[:, -3] > 0) and np.all(np.abs(np.cos(bearing)) < 0.999)
+
+
 def _first_rollout(seed: int):
     config = tiny(seed=seed, shield=False)
     model = build_model(config, build_vec_env(config))
@@ -182,7 +202,7 @@ def test_same_seed_same_first_rollout():
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    config = tiny(shield=True, features=("clf",), residual_scale=0.5)
+    config = tiny(shield=True, features=("clf", "bearing"), residual_scale=0.5)
     return config, train(config, out, progress=False, formats=("csv",)), out
 
 
@@ -197,7 +217,7 @@ def test_save_load_identical_actions_and_vecnormalize_restored(saved):
     np.testing.assert_allclose(meta["obs_normalization"]["var"], stats.obs_rms.var)
     assert stats.obs_rms.count >= result["timesteps"] and not np.allclose(stats.obs_rms.mean, 0)
     assert policy.decision_interval == 5 and policy.residual_scale == 0.5
-    assert policy.features == ("clf",)
+    assert policy.features == ("clf", "bearing")
     env = make_env(shield=True, **TINY)
     observations, _ = env.reset(seed=7)
     for _ in range(7):

@@ -45,7 +45,7 @@ class PPOConfig:
     and rollout)."""
 
     n_steps: int = 256
-    batch_size: int = 256
+    batch_size: int = 512
     n_epochs: int = 10
     learning_rate: float = 3e-4
     lr_schedule: str = "constant"  # "linear": learning_rate -> 0 over the run
@@ -84,13 +84,15 @@ class TrainConfig:
     shield_options: dict = field(default_factory=lambda: dict(RL_SHIELD))
     decision_interval: int = 5
     residual_scale: float | None = None
-    action: str = "torque"  # "velocity": set-points through agents.setpoint's inner loop
+    #: "velocity": set-points through agents.setpoint's inner loop; "torque": the normalized tau;
+    #: None: velocity, or torque for a residual (which acts on tau)
+    action: str | None = None
     setpoint: SetpointConfig = field(default_factory=SetpointConfig)  # used by "velocity"
-    features: tuple[str, ...] = ("clf",)
+    features: tuple[str, ...] = ("clf", "bearing")
     norm_obs: bool = True
     norm_reward: bool = True
     shaping: float = 1.0
-    goal_shaping: float = 0.0
+    goal_shaping: float = 2.0
     intervention: float = 0.1
     objective: str = "task"  # "violate": a learned red team (agents.redteam_reward)
     lagrangian: LagrangianConfig | None = None
@@ -101,7 +103,7 @@ class TrainConfig:
     eval_every: int = 200_000  # simulated agent-steps between held-out evaluations (0: never)
     checkpoint_every: int = 0  # simulated agent-steps between checkpoints (0: never)
     threads: int = 1
-    n_envs: int = 1  # envs (scenarios) per rollout, their agents side by side
+    n_envs: int = 4  # envs (scenarios) per rollout, their agents side by side
     subproc: bool = False  # one worker process per env (else stepped in turn, in process)
 
     def __post_init__(self) -> None:
@@ -111,6 +113,9 @@ class TrainConfig:
         _positive("threads", self.threads, integer=True)
         if self.residual_scale is not None:
             _positive("residual_scale", self.residual_scale)
+        if self.action is None:
+            object.__setattr__(self, "action",
+                               "torque" if self.residual_scale is not None else "velocity")
         check_action(self.action)
         if isinstance(self.setpoint, dict):
             object.__setattr__(self, "setpoint", SetpointConfig(**self.setpoint))

@@ -71,10 +71,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="budget per variant in simulated agent-steps")
     p.add_argument("--residual", type=float, default=None, metavar="SCALE",
                    help="act as clip(nominal + SCALE * a): a residual on NominalPolicy")
-    p.add_argument("--action", choices=["torque", "velocity"], default="torque",
+    p.add_argument("--action", choices=["torque", "velocity"], default=None,
                    help="torque: a is the normalized tau; velocity: a is a surge-speed / "
                         "yaw-rate set-point, an inner loop gives tau every env step "
-                        "(agents.setpoint)")
+                        "(agents.setpoint); default velocity, torque with --residual")
     p.add_argument("--u-max", type=float, default=1.0, help="velocity: top surge set-point, m/s")
     p.add_argument("--u-reverse", type=float, default=0.5,
                    help="velocity: top reverse surge set-point, m/s")
@@ -82,12 +82,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "rad/s")
     p.add_argument("--decision-interval", type=int, default=5,
                    help="env steps a decision is held (the shield filters every env step)")
-    p.add_argument("--features", nargs="*", default=["clf"], choices=["clf", "bearing"],
+    p.add_argument("--features", nargs="*", default=["clf", "bearing"],
+                   choices=["clf", "bearing"],
                    help="extra observation features (clf: sqrt(2 V(x_hat)); bearing: sin, cos "
                         "of the goal's bearing from the bow)")
     p.add_argument("--shaping", type=float, default=1.0, help="weight of the potential "
                    "shaping gamma Phi' - Phi, Phi = -sqrt(2V) (0: none)")
-    p.add_argument("--goal-shaping", type=float, default=0.0, help="weight of the potential "
+    p.add_argument("--goal-shaping", type=float, default=2.0, help="weight of the potential "
                    "term -log(1 + V / V_goal), steep near the goal set")
     p.add_argument("--objective", choices=("task", "violate"), default="task",
                    help="violate: a learned red team, rewarded for driving its true barriers "
@@ -100,7 +101,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--cost-limit", type=float, default=0.0,
                    help="violating agent-steps allowed per agent-episode")
     p.add_argument("--n-steps", type=int, default=256, help="PPO decisions per agent/rollout")
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=int, default=512)
     p.add_argument("--n-epochs", type=int, default=10)
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--lr-schedule", choices=("constant", "linear"), default="constant",
@@ -113,7 +114,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="the shield's view barrier (shields.rd2)")
     p.add_argument("--view-decel", type=float, default=0.9,
                    help="the braking view barrier's share of the yaw authority")
-    p.add_argument("--n-envs", type=int, default=1, help="envs per rollout (their agents side "
+    p.add_argument("--n-envs", type=int, default=4, help="envs per rollout (their agents side "
                    "by side, one shared policy)")
     p.add_argument("--subproc", action="store_true", help="one worker process per env")
     p.add_argument("--seed", type=int, default=0)

@@ -30,8 +30,10 @@ TINY = {"n_agents": 2, "scenario": "crossing", "max_time": 1.0}  # 20 env steps 
 
 
 def tiny(**changes) -> TrainConfig:
+    """One env, torque actions, the ``clf`` feature, no goal shaping (what these tests replay)."""
     base = {"env": TINY, "decision_interval": 5, "sim_steps": 320, "eval_every": 0,
-            "eval_seeds": (10_000,), "ppo": PPOConfig(n_steps=16, batch_size=32, n_epochs=1)}
+            "eval_seeds": (10_000,), "ppo": PPOConfig(n_steps=16, batch_size=32, n_epochs=1),
+            "action": "torque", "features": ("clf",), "goal_shaping": 0.0, "n_envs": 1}
     return TrainConfig(**{**base, **changes})
 
 
@@ -82,6 +84,13 @@ def test_dual_step_rises_with_cost_and_is_projected():
     assert dual_step(2.9, 10.0, config) == 3.0
     with pytest.raises(ValueError, match="lr"):
         LagrangianConfig(lr=-1.0)
+
+
+def test_default_is_the_recipe_and_a_residual_acts_on_torque():
+    config = TrainConfig()
+    assert (config.action, config.goal_shaping, config.features, config.n_envs,
+            config.ppo.batch_size) == ("velocity", 2.0, ("clf", "bearing"), 4, 512)
+    assert TrainConfig(residual_scale=0.5).action == "torque"
 
 
 def test_config_rejects_bad_values():
@@ -286,6 +295,7 @@ def test_short_training_beats_random_on_fixed_seeds(tmp_path):
 
     env = {"n_agents": 2, "scenario": "crossing", "max_time": 20.0}
     config = TrainConfig(env=env, shield=True, sim_steps=60_000, eval_every=0,
+                         action="torque", features=("clf",), goal_shaping=0.0, n_envs=1,
                          ppo=PPOConfig(n_steps=128, batch_size=128))
     train(config, tmp_path, progress=False, formats=("csv",))
     seeds = [10_000, 10_001, 10_002]

@@ -107,8 +107,8 @@ class SB3Policy:
                  features=(), setpoint=None, vessel=None) -> None:
         from agents.setpoint import SetpointConfig
         from agents.simple import NominalPolicy
-        from marine_env.vessel import DEFAULT_VESSEL
         from agents.vec_env import _check_features
+        from marine_env.vessel import DEFAULT_VESSEL
 
         if isinstance(decision_interval, bool) or int(decision_interval) != decision_interval \
                 or decision_interval < 1:

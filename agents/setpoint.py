@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from marine_env.validation import is_real
-from marine_env.vessel import R, STATE_DIM, U, V, VesselParams, drift
+from marine_env.vessel import STATE_DIM, R, U, V, VesselParams, drift
 
 #: the policy's action parameterizations (``TrainConfig.action``)
 ACTIONS = ("torque", "velocity")

@@ -11,7 +11,7 @@ import pytest
 
 import marine_env
 from agents.setpoint import SetpointConfig, SetpointLoop, check_action
-from marine_env.vessel import R, STATE_DIM, U
+from marine_env.vessel import STATE_DIM, R, U
 
 HAS_SB3 = importlib.util.find_spec("stable_baselines3") is not None
 

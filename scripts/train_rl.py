@@ -63,6 +63,16 @@ def config_of(args, variant: str):
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    """The command line; the defaults of the run's settings are the config dataclasses' own
+    (:class:`agents.training.TrainConfig`, ``PPOConfig``, ``SetpointConfig``,
+    ``LagrangianConfig``, ``RL_SHIELD``); only the budget, evaluation and checkpoint cadence
+    differ (a full run's, not a library call's)."""
+    from agents.lagrangian import LagrangianConfig
+    from agents.setpoint import ACTIONS, SetpointConfig
+    from agents.training import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig
+    from agents.vec_env import FEATURES
+
+    t, o, sp, lag = TrainConfig(), PPOConfig(), SetpointConfig(), LagrangianConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("results/rl"))
@@ -71,53 +81,57 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="budget per variant in simulated agent-steps")
     p.add_argument("--residual", type=float, default=None, metavar="SCALE",
                    help="act as clip(nominal + SCALE * a): a residual on NominalPolicy")
-    p.add_argument("--action", choices=["torque", "velocity"], default=None,
+    p.add_argument("--action", choices=ACTIONS, default=None,
                    help="torque: a is the normalized tau; velocity: a is a surge-speed / "
                         "yaw-rate set-point, an inner loop gives tau every env step "
                         "(agents.setpoint); default velocity, torque with --residual")
-    p.add_argument("--u-max", type=float, default=1.0, help="velocity: top surge set-point, m/s")
-    p.add_argument("--u-reverse", type=float, default=0.5,
+    p.add_argument("--u-max", type=float, default=sp.u_max,
+                   help="velocity: top surge set-point, m/s")
+    p.add_argument("--u-reverse", type=float, default=sp.u_reverse,
                    help="velocity: top reverse surge set-point, m/s")
-    p.add_argument("--r-max", type=float, default=1.0, help="velocity: top yaw-rate set-point, "
-                   "rad/s")
-    p.add_argument("--decision-interval", type=int, default=5,
+    p.add_argument("--r-max", type=float, default=sp.r_max,
+                   help="velocity: top yaw-rate set-point, rad/s")
+    p.add_argument("--decision-interval", type=int, default=t.decision_interval,
                    help="env steps a decision is held (the shield filters every env step)")
-    p.add_argument("--features", nargs="*", default=["clf", "bearing"],
-                   choices=["clf", "bearing"],
+    p.add_argument("--features", nargs="*", default=list(t.features), choices=FEATURES,
                    help="extra observation features (clf: sqrt(2 V(x_hat)); bearing: sin, cos "
                         "of the goal's bearing from the bow)")
-    p.add_argument("--shaping", type=float, default=1.0, help="weight of the potential "
+    p.add_argument("--shaping", type=float, default=t.shaping, help="weight of the potential "
                    "shaping gamma Phi' - Phi, Phi = -sqrt(2V) (0: none)")
-    p.add_argument("--goal-shaping", type=float, default=2.0, help="weight of the potential "
-                   "term -log(1 + V / V_goal), steep near the goal set")
+    p.add_argument("--goal-shaping", type=float, default=t.goal_shaping,
+                   help="weight of the potential term -log(1 + V / V_goal), steep near the goal "
+                        "set")
     p.add_argument("--objective", choices=("task", "violate"), default="task",
                    help="violate: a learned red team, rewarded for driving its true barriers "
                         "up through the shield (agents.redteam_reward)")
-    p.add_argument("--intervention", type=float, default=0.1,
+    p.add_argument("--intervention", type=float, default=t.intervention,
                    help="penalty per unit of |a_applied - a_proposed| per env step")
-    p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=True)
-    p.add_argument("--norm-reward", action=argparse.BooleanOptionalAction, default=True)
-    p.add_argument("--lagrangian-lr", type=float, default=0.05, help="dual step size")
-    p.add_argument("--cost-limit", type=float, default=0.0,
+    p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=t.norm_obs)
+    p.add_argument("--norm-reward", action=argparse.BooleanOptionalAction,
+                   default=t.norm_reward)
+    p.add_argument("--lagrangian-lr", type=float, default=lag.lr, help="dual step size")
+    p.add_argument("--cost-limit", type=float, default=lag.limit,
                    help="violating agent-steps allowed per agent-episode")
-    p.add_argument("--n-steps", type=int, default=256, help="PPO decisions per agent/rollout")
-    p.add_argument("--batch-size", type=int, default=512)
-    p.add_argument("--n-epochs", type=int, default=10)
-    p.add_argument("--lr", type=float, default=3e-4)
-    p.add_argument("--lr-schedule", choices=("constant", "linear"), default="constant",
+    p.add_argument("--n-steps", type=int, default=o.n_steps,
+                   help="PPO decisions per agent/rollout")
+    p.add_argument("--batch-size", type=int, default=o.batch_size)
+    p.add_argument("--n-epochs", type=int, default=o.n_epochs)
+    p.add_argument("--lr", type=float, default=o.learning_rate)
+    p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=o.lr_schedule,
                    help="linear: the learning rate falls to 0 over the run")
-    p.add_argument("--discount", type=float, default=0.99, help="PPO gamma per decision")
-    p.add_argument("--ent-coef", type=float, default=0.0)
-    p.add_argument("--log-std-init", type=float, default=-0.5)
-    p.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
-    p.add_argument("--view-barrier", choices=["braking", "paper"], default="braking",
+    p.add_argument("--discount", type=float, default=o.gamma, help="PPO gamma per decision")
+    p.add_argument("--ent-coef", type=float, default=o.ent_coef)
+    p.add_argument("--log-std-init", type=float, default=o.log_std_init)
+    p.add_argument("--net-arch", type=int, nargs="+", default=list(o.net_arch))
+    p.add_argument("--view-barrier", choices=["braking", "paper"],
+                   default=RL_SHIELD["view_barrier"],
                    help="the shield's view barrier (shields.rd2)")
-    p.add_argument("--view-decel", type=float, default=0.9,
+    p.add_argument("--view-decel", type=float, default=RL_SHIELD["view_decel"],
                    help="the braking view barrier's share of the yaw authority")
-    p.add_argument("--n-envs", type=int, default=4, help="envs per rollout (their agents side "
-                   "by side, one shared policy)")
+    p.add_argument("--n-envs", type=int, default=t.n_envs,
+                   help="envs per rollout (their agents side by side, one shared policy)")
     p.add_argument("--subproc", action="store_true", help="one worker process per env")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=t.seed)
     p.add_argument("--n-agents", type=int, default=4)
     p.add_argument("--scenario", default="random")
     p.add_argument("--current", default="none")

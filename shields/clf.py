@@ -34,10 +34,11 @@ it adds ``rest_c tau_c int_0^H phi_c(t) dt / H = rest_c tau_c psi_c``,
 (the ``tau``-free part of the change is left as in eq. C2: it shifts the row's level, not its
 dependence on ``tau``; for ``lambda_c H -> 0``, ``psi_c -> H/2`` and this is the second-order
 Taylor expansion ``(L_g V + H/2 lg2_V) tau + H/2 |g tau|^2``; the undamped ``H/2`` overstates
-the rest 3-4 times at ``H = 4 s``, README "The case study over seeds", "Stop 9"). Its best response is the one-horizon deadbeat of
-the velocity errors (``u -> u_d`` over ``H``), never an overshoot, and continuous in the state;
-the ``rest`` terms hold what thrust buys through the motion it causes (``-rho`` along the goal
-bearing, against ``u_d`` falling as the vessel closes in). ``H = dt`` is the held step itself;
+the rest 3-4 times at ``H = 4 s``, README "The case study over seeds", "Stop 9"). Its best
+response is the one-horizon deadbeat of the velocity errors (``u -> u_d`` over ``H``), never an
+overshoot, and continuous in the state; the ``rest`` terms hold what thrust buys through the
+motion it causes (``-rho`` along the goal bearing, against ``u_d`` falling as the vessel closes
+in). ``H = dt`` is the held step itself;
 a longer horizon keeps the estimation error's jitter of ``e_c`` (up to ``eps``) from being
 amplified by ``H / (phi_c^2 g_c tau_max_c)``, the deadbeat gain.
 

@@ -153,7 +153,8 @@ def cluster_rows(rows: Rows, layout, clusters: Clusters, actions: np.ndarray,
     cluster = Rows(clf_lg=rows.clf_lg[members], clf_rhs=rows.clf_rhs[members],
                    v_hat=rows.v_hat[members], cbf_lg=lg, cbf_rhs=rhs, h_bar_hat=rows.h_bar_hat[k],
                    clf_curvature=rows.clf_curvature[members] if sampled else None,
-                   clf_points=rows.clf_points[members] if sampled else None)
+                   clf_points=rows.clf_points[members] if sampled else None,
+                   surge_floor=None if rows.surge_floor is None else rows.surge_floor[members])
     return cluster, ClusterLayout(m, layout.kind[k], owner, second, joint)
 
 

@@ -19,6 +19,10 @@ MODES = ("centralized", "decentralized")  # shields.strategy
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
 PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
 VIEW_MUNK_MAX_EPS = 0.25  # view_munk=None: the Munk-aware view row where eps is at most this
+#: ``reverse_speed=None``: the reverse-speed limit (m/s) and the largest ``eps`` it is used at
+#: (README, "The reverse-speed limit": at ``eps = 0.5`` more rows need the reverse it withholds;
+#: fallbacks 6.8% -> 12.1% in the gamma = eps = 0.5 cell, no fewer violations)
+REVERSE_SPEED, REVERSE_MAX_EPS = 0.5, 0.25
 OWN_SOLVERS = ("auto", "batch")  # shields.solver.resolve_solver, shields.batch_qp
 
 
@@ -141,6 +145,15 @@ class ShieldConfig:
       violating episodes): off 36/40; the seeds alone 14/20 (first 20 seeds); hops 1, 2: 12,
       9 of 40; the whole connected component 8/40 with a slower tail; centralized 10/40
       (README, "Neighbourhood re-solve").
+    - ``reverse_speed`` (m/s), ``reverse_gain`` (1/s): the reverse-speed limit
+      (``shields.speed_limit``, a departure from the paper): the surge input is bounded below so
+      that the estimated ``u`` stays above ``-reverse_speed`` (the first-order barrier
+      ``-u_dot <= k (u + u_rev)``), which keeps a vessel backing out of a crowd away from the
+      fast, sliding reverse in which the Munk moment takes the yaw authority the view row
+      needs; ``0`` turns it off; ``None`` (default): :data:`REVERSE_SPEED` where the declared
+      ``eps`` is at most :data:`REVERSE_MAX_EPS`, off above (its wider margins need more of
+      the reverse the limit withholds: more fallbacks, no fewer violations). With ``v r = 0``
+      it does not bind at ``u >= -0.1 m/s`` (default gain).
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -185,6 +198,8 @@ class ShieldConfig:
     mode: str = "centralized"
     cluster_resolve: bool = True
     cluster_hops: int = 2
+    reverse_speed: float | None = None
+    reverse_gain: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info",
@@ -198,6 +213,9 @@ class ShieldConfig:
         _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
         _positive("recovery_gain", self.recovery_gain, allow_zero=True)
         _positive("gain_centre", self.gain_centre, allow_zero=True)
+        if self.reverse_speed is not None:
+            _positive("reverse_speed", self.reverse_speed, allow_zero=True)
+        _positive("reverse_gain", self.reverse_gain)
         priority = self.elastic_priority
         if (not isinstance(priority, (tuple, list)) or len(priority) != 4
                 or not all(is_real(p) and p > 0 for p in priority)):
@@ -271,6 +289,13 @@ class ShieldConfig:
         """Whether the braking view row's deceleration is Munk-aware at the declared ``eps``:
         ``view_munk``, or with ``None`` where ``eps <= VIEW_MUNK_MAX_EPS``."""
         return self.view_munk if self.view_munk is not None else eps <= VIEW_MUNK_MAX_EPS
+
+    def reverse_for(self, eps: float) -> float:
+        """The reverse-speed limit (m/s, 0: off) at the declared ``eps``: ``reverse_speed``, or
+        with ``None`` :data:`REVERSE_SPEED` where ``eps <= REVERSE_MAX_EPS`` and 0 above."""
+        if self.reverse_speed is not None:
+            return float(self.reverse_speed)
+        return REVERSE_SPEED if eps <= REVERSE_MAX_EPS else 0.0
 
     def fxt_gain(self, t_bar: float) -> float:
         """``alpha_1 = alpha_2 = mu pi / (2 T_bar)``: convergence within ``T_bar``."""

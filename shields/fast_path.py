@@ -137,14 +137,15 @@ def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf
     """``shields.qp.assemble``'s fill (slack gains, CLF rows where ``clf``, no elastic
     variables) from the rows stage's packs (``shields.rows_stage._rows_kernel``:
     ``per_agent[6]`` V_hat, ``per_barrier[5], [6]`` the CBF rhs and h_bar_hat) and the CLF
-    rows' coefficients and right-hand sides (the paper's row: ``L_g V`` and ``per_agent[5]``;
+    rows' coefficients and right-hand sides, the surge floor ``per_agent[7]``
+    (``shields.speed_limit``) (the paper's row: ``L_g V`` and ``per_agent[5]``;
     the sampled row: ``shields.clf._sampled``'s, with its tangent cuts where ``cuts``,
     ``shields.qp._cut_values``), the finite check of ``shields.solver.solve`` and daqp's dense
     data (``shields.sessions._dense_data``); False (and daqp's data untouched) where the QP is
     not finite."""
     _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg,
           clf_rhs, per_agent[6], cbf_lg, per_barrier[5], per_barrier[6], tau_max, has_b,
-          clf, True, cbf_gain, False, q, lb, values, h)
+          clf, True, cbf_gain, False, per_agent[7], q, lb, values, h)
     if cuts:
         _cut_values(curvature, points, values, h)
     if not _finite4(p_diag, q, values, h):

@@ -170,17 +170,18 @@ class SafetyFilter:
                 self.spec, layout, m.vessel, m.gamma, self.gain, c.sigma, m.eps, m.dt,
                 self.domain, self.bounds, c.margin == "full", c.sampled_data,
                 (a[0], a[2], a[3], a[4]), self.backstop,
-                c.lipschitz_safety if c.view_margin == "local" else 0.0)
+                c.lipschitz_safety if c.view_margin == "local" else 0.0,
+                (c.reverse_for(m.eps), c.reverse_gain))
         return stage
 
     def rows_of(self, stage_out: tuple) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
         """:meth:`rows` from the rows stage's result (``RowsStage.__call__``)."""
         (terms, clf, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat,
-         level, paper_rows) = stage_out
+         level, paper_rows, floor) = stage_out
         goal = fixed_time_clf_rows(clf, *self._clf_args, paper_rows=paper_rows)
         rows = Rows(clf_lg=goal.lg, clf_rhs=goal.rhs, v_hat=goal.v_hat, cbf_lg=terms.lg_h_bar,
                     cbf_rhs=cbf_rhs, h_bar_hat=h_bar_hat, clf_curvature=goal.curvature,
-                    clf_points=goal.points)
+                    clf_points=goal.points, surge_floor=floor)
         extra = {"certified_margin": certified_margin, "s": s, "qp_margin": qp_margin,
                  "h_hat": h_hat, "in_domain": level <= 1.0}
         return rows, terms, clf, extra

@@ -52,6 +52,7 @@ from shields.qp_structure import QPStructure
 #: well posed; measured on the N = 4 Monte-Carlo cell (gamma 0.5, eps 0.2, 2 160 steps): at
 #: 1e-4 the applied action differs from 1e-6's by 8.6e-4 at the 99th percentile (1e-2: 0.13)
 EPIGRAPH_WEIGHT = 1e-4
+_NO_FLOOR = np.empty(0)  # Rows.surge_floor None: the box's own lower bounds
 
 __all__ = ["QPStructure", "QPProblem", "Rows", "Weights", "assemble", "cost_and_bounds",
            "unpack"]
@@ -109,6 +110,7 @@ class Rows:
     h_bar_hat: np.ndarray  # (K,)
     clf_curvature: np.ndarray | None = None  # (N, 2) sampled CLF row (shields.clf)
     clf_points: np.ndarray | None = None  # (N, 2, C) its tangent points
+    surge_floor: np.ndarray | None = None  # (N,) least a_u (shields.speed_limit); None: -1
 
 
 @dataclass(frozen=True)
@@ -146,7 +148,7 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
           float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0, s.cbf_slice.start,
           rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
           tau_max, s.layout.has_b, s.clf, s.slack_gain, float(w.cbf_gain), s.elastic,
-          q, lb, values, h)
+          _NO_FLOOR if rows.surge_floor is None else rows.surge_floor, q, lb, values, h)
     if s.slack_gain and w.gain_centre > 0.0:
         centre_gains(q, s.cbf_slice.start, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat, tau_max,
                      s.layout.has_b, float(w.cbf_slack), float(w.gain_centre))
@@ -198,13 +200,16 @@ def _cost_and_bounds(s: QPStructure, w: Weights):
 @njit(cache=True)
 def _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg, clf_rhs,
           v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf, slack_gain, cbf_gain, elastic,
-          q, lb, values, h):
+          surge_floor, q, lb, values, h):
     """The step's part of the QP, into ``q``, ``lb``, ``values`` (non-zeros of G in
     ``QPStructure.pattern`` order, the cut rows' after) and ``h``: the linear cost
     ``-w_a a_prop`` of the actions, ``delta_k >= recovery_gain`` where ``h_bar_hat > 0``, the
-    CLF rows (eq. C2) and the CBF rows (eq. C3/C4) of the module docstring."""
+    CLF rows (eq. C2) and the CBF rows (eq. C3/C4) of the module docstring; ``surge_floor``
+    (N,) raises the surge inputs' lower bounds (``shields.speed_limit``; empty: none)."""
     q[:] = q_base
     lb[:] = lb_base
+    for i in range(surge_floor.shape[0]):
+        lb[2 * i] = max(lb[2 * i], surge_floor[i])
     for i in range(proposal.shape[0]):
         q[i] = -action_weight * proposal[i]
     n, k = clf_lg.shape[0], cbf_lg.shape[0]

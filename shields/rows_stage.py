@@ -27,6 +27,7 @@ from shields.rd2 import (
     _clf_lie,
     _clf_second_order,
 )
+from shields.speed_limit import surge_floor
 
 #: ``shields.lipschitz.reach_level``'s default safety factor on a step's accelerations.
 REACH_SAFETY = 1.5
@@ -46,12 +47,13 @@ class RowsStage:
                  bounds: LipschitzBounds, full: bool, sampled_data: bool,
                  clf_constants: tuple[float, float, float, float],
                  backstop: tuple[SafetySpec, LipschitzBounds] | None = None,
-                 view_local: float = 0.0) -> None:
+                 view_local: float = 0.0, reverse: tuple[float, float] = (0.0, 0.0)) -> None:
         """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row;
         ``view_local > 0``: the braking view rows' QP and certified margins are their largest
         change over the box the true state can hold within the step
         (``shields.margins.view_step_change``, accelerations times ``view_local``) where that
-        is below the tables'."""
+        is below the tables'; ``reverse``: ``(u_rev, k)`` of the reverse-speed limit
+        (``shields.speed_limit``; ``u_rev = 0``: off)."""
         self.layout, self.bounds = layout, bounds
 
         def pack(spec: SafetySpec, bounds: LipschitzBounds) -> tuple:
@@ -59,7 +61,8 @@ class RowsStage:
                 spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
                 spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
                 spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants,
-                spec.pair_lead, spec.view_munk, float(spec.uniform_current), view_local],
+                spec.pair_lead, spec.view_munk, float(spec.uniform_current), view_local,
+                *reverse],
                 dtype=np.float64)
             return (
                 layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
@@ -107,11 +110,12 @@ class RowsStage:
         """The result of :meth:`__call__` from :meth:`packs`' arrays (row views)."""
         per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2 = packs
         h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s, margin, h_hat = per_barrier
-        v, lf_v, push_v, norm_v, level, clf_rhs, v_hat = per_agent
+        v, lf_v, push_v, norm_v, level, clf_rhs, v_hat, floor = per_agent
         lg_v, lg2, nu, damping = per_agent_2
         terms = BarrierTerms(h, h_bar, grad_bar, lf, lg, push, norm)
         clf = ClfTerms(v, grad_v, lf_v, lg_v, push_v, norm_v, lg2, nu, damping)
-        return terms, clf, rhs, h_bar_hat, certified, s, margin, h_hat, level, (clf_rhs, v_hat)
+        return (terms, clf, rhs, h_bar_hat, certified, s, margin, h_hat, level, (clf_rhs, v_hat),
+                floor)
 
 
 @njit(cache=True)
@@ -119,15 +123,16 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
                  finite_bins, goals, scalars, full, sampled_data):
     """Every kernel of the stage; returns ``(per_barrier (11, K): h, h_bar, L_f h_bar, push,
     grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat; grad_h_bar (K, 12);
-    L_g h_bar (K, 4); per_agent (7, N): V, L_f V, push_v, |dV/dX|, reach level, the CLF row's
-    right-hand side and V_hat; grad_v (N, 6);
+    L_g h_bar (K, 4); per_agent (8, N): V, L_f V, push_v, |dV/dX|, reach level, the CLF row's
+    right-hand side, V_hat and the surge input's floor (``shields.speed_limit``); grad_v (N, 6);
     per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
     (d_s, radius, alpha, keep, decel, gamma, gain, sigma, eps, dt, reach_safety, bin_width, c1,
-     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk, common, view_local) = (
+     c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk, common, view_local, reverse,
+     reverse_gain) = (
         scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5], scalars[6],
         scalars[7], scalars[8], scalars[9], scalars[10], scalars[11], scalars[12], scalars[13],
         scalars[14], scalars[15], scalars[16], scalars[17], scalars[18], scalars[19],
-        scalars[20], scalars[21] > 0.0, scalars[22])
+        scalars[20], scalars[21] > 0.0, scalars[22], scalars[23], scalars[24])
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
         x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, munk, gamma, gain, sigma,
         vp, lead, common)
@@ -151,9 +156,10 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
                                   margin, h_hat)):
         per_barrier[row] = values
     clf_rhs, v_hat = _clf_rows(v, lf_v, push_v, norm_v, goal_level, eps, clf_alpha, g1, g2)
-    per_agent = np.empty((7, v.shape[0]))
+    per_agent = np.empty((8, v.shape[0]))
     for row, values in enumerate((v, lf_v, push_v, norm_v, level, clf_rhs, v_hat)):
         per_agent[row] = values
+    surge_floor(x, vp, tau_max[0], reverse, reverse_gain, per_agent[7])
     per_agent_2 = np.empty((4, v.shape[0], 2))
     for row, values in enumerate((lg_v, lg2, nu, damping)):
         per_agent_2[row] = values

@@ -150,10 +150,15 @@ class ShieldConfig:
       that the estimated ``u`` stays above ``-reverse_speed`` (the first-order barrier
       ``-u_dot <= k (u + u_rev)``), which keeps a vessel backing out of a crowd away from the
       fast, sliding reverse in which the Munk moment takes the yaw authority the view row
-      needs; ``0`` turns it off; ``None`` (default): :data:`REVERSE_SPEED` where the declared
-      ``eps`` is at most :data:`REVERSE_MAX_EPS`, off above (its wider margins need more of
-      the reverse the limit withholds: more fallbacks, no fewer violations). With ``v r = 0``
-      it does not bind at ``u >= -0.1 m/s`` (default gain).
+      needs; ``0`` (default): off; ``None``: :data:`REVERSE_SPEED` where the declared ``eps``
+      is at most :data:`REVERSE_MAX_EPS`, off above (its wider margins need more of the
+      reverse the limit withholds: more fallbacks, no fewer violations). With ``v r = 0`` it
+      does not bind at ``u >= -0.1 m/s`` (default gain). Opt-in (stop 11): it closes the dense
+      crowds' view losses under the adversarial current, but at 0.5 m/s it is no more than
+      the declared current, and under the paper's time-varying current (gamma 0.5, eps 0) a
+      vessel facing its point of interest cannot back off the keep-off disc against it (N =
+      64: 14/20 violating episodes, all ``h_c``, against 2/20; README, "The reverse-speed
+      limit").
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -198,7 +203,7 @@ class ShieldConfig:
     mode: str = "centralized"
     cluster_resolve: bool = True
     cluster_hops: int = 2
-    reverse_speed: float | None = None
+    reverse_speed: float | None = 0.0
     reverse_gain: float = 10.0
 
     def __post_init__(self) -> None:

@@ -71,8 +71,9 @@ def test_a_vessel_told_to_reverse_at_full_thrust_is_held_near_the_limit(limit):
         assert slowest < -1.0
 
 
-def test_the_default_limit_is_keyed_on_the_declared_eps_and_bad_values_are_named():
-    auto = ShieldConfig()
+def test_the_limit_is_off_by_default_keyed_on_eps_with_none_and_bad_values_are_named():
+    assert ShieldConfig().reverse_for(0.0) == 0.0  # opt-in (README, "The reverse-speed limit")
+    auto = ShieldConfig(reverse_speed=None)
     assert auto.reverse_for(0.0) == auto.reverse_for(0.25) == 0.5
     assert auto.reverse_for(0.5) == 0.0  # off where the rows' eps margins need reversing
     assert ShieldConfig(reverse_speed=0.8).reverse_for(0.5) == 0.8

@@ -19,10 +19,11 @@ MODES = ("centralized", "decentralized")  # shields.strategy
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
 PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
 VIEW_MUNK_MAX_EPS = 0.25  # view_munk=None: the Munk-aware view row where eps is at most this
-#: ``reverse_speed=None``: the reverse-speed limit (m/s) and the largest ``eps`` it is used at
-#: (README, "The reverse-speed limit": at ``eps = 0.5`` more rows need the reverse it withholds;
-#: fallbacks 6.8% -> 12.1% in the gamma = eps = 0.5 cell, no fewer violations)
-REVERSE_SPEED, REVERSE_MAX_EPS = 0.5, 0.25
+#: ``reverse_speed=None`` (the default): the reverse-speed limit (m/s) and the largest ``eps`` it
+#: is used at (README, "The reverse-speed limit": 1.0 m/s, twice the declared current, so a vessel
+#: can still back off its keep-off disc against it; at ``eps = 0.5`` more rows need the reverse
+#: it withholds: at 0.5 m/s fallbacks 6.8% -> 12.1% in the gamma = eps = 0.5 cell)
+REVERSE_SPEED, REVERSE_MAX_EPS = 1.0, 0.25
 OWN_SOLVERS = ("auto", "batch")  # shields.solver.resolve_solver, shields.batch_qp
 
 
@@ -150,15 +151,14 @@ class ShieldConfig:
       that the estimated ``u`` stays above ``-reverse_speed`` (the first-order barrier
       ``-u_dot <= k (u + u_rev)``), which keeps a vessel backing out of a crowd away from the
       fast, sliding reverse in which the Munk moment takes the yaw authority the view row
-      needs; ``0`` (default): off; ``None``: :data:`REVERSE_SPEED` where the declared ``eps``
+      needs; ``None`` (default): :data:`REVERSE_SPEED` (1.0 m/s) where the declared ``eps``
       is at most :data:`REVERSE_MAX_EPS`, off above (its wider margins need more of the
-      reverse the limit withholds: more fallbacks, no fewer violations). With ``v r = 0`` it
-      does not bind at ``u >= -0.1 m/s`` (default gain). Opt-in (stop 11): it closes the dense
-      crowds' view losses under the adversarial current, but at 0.5 m/s it is no more than
-      the declared current, and under the paper's time-varying current (gamma 0.5, eps 0) a
-      vessel facing its point of interest cannot back off the keep-off disc against it (N =
-      64: 14/20 violating episodes, all ``h_c``, against 2/20; README, "The reverse-speed
-      limit").
+      reverse the limit withholds: more fallbacks, no fewer violations); ``0``: off. With
+      ``v r = 0`` it does not bind at ``u >= -0.1 m/s`` (default gain). At 0.5 m/s (stop 11)
+      it was no more than the declared current, and under the paper's time-varying current
+      (gamma 0.5, eps 0) a vessel facing its point of interest could not back off the keep-off
+      disc against it (N = 64: 14/20 violating episodes, all ``h_c``, against 2/20 off and
+      2/20 at 1.0 m/s; README, "The reverse-speed limit").
     - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
       bit; they are always in ``Shield.last_report.timings``).
     """
@@ -203,7 +203,7 @@ class ShieldConfig:
     mode: str = "centralized"
     cluster_resolve: bool = True
     cluster_hops: int = 2
-    reverse_speed: float | None = 0.0
+    reverse_speed: float | None = None
     reverse_gain: float = 10.0
 
     def __post_init__(self) -> None:

@@ -53,7 +53,7 @@ def test_the_floor_leaves_full_reverse_thrust_from_any_forward_speed_without_cou
     assert np.all(floor(states, speed=0.0) == -1.0)
 
 
-@pytest.mark.parametrize("limit", [0.5, 0.0])
+@pytest.mark.parametrize("limit", [1.0, 0.5, 0.0])
 def test_a_vessel_told_to_reverse_at_full_thrust_is_held_near_the_limit(limit):
     """Full-reverse proposals through the pure filter (seed 7, no current, no noise): the true
     surge speed stays within 0.05 m/s of ``-u_rev`` at every step with the limit; without it the
@@ -71,11 +71,12 @@ def test_a_vessel_told_to_reverse_at_full_thrust_is_held_near_the_limit(limit):
         assert slowest < -1.0
 
 
-def test_the_limit_is_off_by_default_keyed_on_eps_with_none_and_bad_values_are_named():
-    assert ShieldConfig().reverse_for(0.0) == 0.0  # opt-in (README, "The reverse-speed limit")
-    auto = ShieldConfig(reverse_speed=None)
-    assert auto.reverse_for(0.0) == auto.reverse_for(0.25) == 0.5
+def test_the_limit_is_keyed_on_eps_by_default_and_bad_values_are_named():
+    auto = ShieldConfig()  # reverse_speed=None (README, "The reverse-speed limit")
+    assert auto.reverse_speed is None
+    assert auto.reverse_for(0.0) == auto.reverse_for(0.25) == 1.0
     assert auto.reverse_for(0.5) == 0.0  # off where the rows' eps margins need reversing
+    assert ShieldConfig(reverse_speed=0.0).reverse_for(0.0) == 0.0
     assert ShieldConfig(reverse_speed=0.8).reverse_for(0.5) == 0.8
     for bad in ({"reverse_speed": -0.1}, {"reverse_speed": float("nan")}, {"reverse_gain": 0.0},
                 {"reverse_speed": "fast"}):

@@ -126,7 +126,7 @@ def python_calls(env, x: np.ndarray) -> dict:
         "clf_terms (geometry, lie, second order)": lambda: rd2.clf_terms(x, spec, m.vessel,
                                                                          m.gamma),
         "fixed_time_clf_rows": lambda: clf_rows.fixed_time_clf_rows(
-            clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar), g1, g2, c.clf_row,
+            clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar), g1, g2, c.clf_row_for(m.eps),
             c.clf_horizon or m.dt, m.action_scale, m.vessel.input_gain, c.clf_grid),
         "rows() as a whole": lambda: core.rows(x, lay),
     }

@@ -19,6 +19,9 @@ MODES = ("centralized", "decentralized")  # shields.strategy
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
 PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
 VIEW_MUNK_MAX_EPS = 0.25  # view_munk=None: the Munk-aware view row where eps is at most this
+#: ``clf_row=None``: the sampled CLF row where the declared eps is at most this, the paper's above
+#: (README, "Adversarial Monte-Carlo", "Stop 12")
+CLF_SAMPLED_MAX_EPS = 0.25
 #: ``reverse_speed=None`` (the default): the reverse-speed limit (m/s) and the largest ``eps`` it
 #: is used at (README, "The reverse-speed limit": 1.0 m/s, twice the declared current, so a vessel
 #: can still back off its keep-off disc against it; at ``eps = 0.5`` more rows need the reverse
@@ -79,17 +82,18 @@ class ShieldConfig:
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
-    - ``clf_row`` (``shields.clf``): ``"paper"`` (default): the paper's continuous-time row,
-      linear in ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq.
-      C2's decrease of ``V`` over ``clf_horizon`` seconds with the input held, its motion term
+    - ``clf_row`` (``shields.clf``): ``"paper"``: the paper's continuous-time row, linear in
+      ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq. C2's
+      decrease of ``V`` over ``clf_horizon`` seconds with the input held, its motion term
       averaged over the input's damped response (``None``: the env's ``dt``, the held step
       itself); ``clf_grid`` tangent points per input channel (plus the deadbeat one) carry its
-      quadratic term into the QP. It ends the cycle and reaches more (README, "The case study
-      over seeds" and "Adversarial Monte-Carlo", "Stop 9": 93-97% of the agents at eps <= 0.2
-      under the adversarial current, 0 violating, against 76-95%), but stays opt-in: it is less
-      safe where the rows' fallbacks decide, every violation during an elastic fallback
-      (gamma = eps = 0.5, adversarial noise: 15/100 violating episodes against 10/100; the
-      dense N = 64 crowd at eps 0.2: 4/10 against 0/10 on the same seeds).
+      quadratic term into the QP. ``None`` (default, stop 12): ``"sampled"`` where the declared
+      ``eps`` is at most :data:`CLF_SAMPLED_MAX_EPS`, ``"paper"`` above. At eps <= 0.2 under
+      the adversarial current the sampled row reaches 93-97% of the agents with 0 violating
+      episodes and ~1% chatter (paper row: 76-95%, ~80% chatter), and with the reverse-speed
+      limit it holds the dense crowds and the certified cell as the paper's row does; at
+      gamma = eps = 0.5 it violates in 15/100 episodes against the paper row's 10/100, each
+      during an elastic fallback (README, "Adversarial Monte-Carlo", "Stop 9" and "Stop 12").
     - ``view_barrier`` (``shields.rd2``): the first level of ``h_phi``. ``"braking"`` (default):
       ``h_bar = phi(e_stop) - phi(alpha_eff)`` on ``e_stop``, the heading error at which the
       vessel would stop turning under a yaw deceleration of ``view_decel`` times
@@ -190,7 +194,7 @@ class ShieldConfig:
     lipschitz_safety: float = 1.5
     seed: int = 0
     timings_in_info: bool = False
-    clf_row: str = "paper"
+    clf_row: str | None = None
     clf_horizon: float | None = 4.0
     clf_grid: int = 5
     view_barrier: str = "braking"
@@ -234,7 +238,7 @@ class ShieldConfig:
             _positive("h_bar_gain", self.h_bar_gain)
         if self.margin not in MARGINS:
             raise ValueError(f"ShieldConfig.margin={self.margin!r}: expected one of {MARGINS}")
-        if self.clf_row not in CLF_ROWS:
+        if self.clf_row is not None and self.clf_row not in CLF_ROWS:
             raise ValueError(f"ShieldConfig.clf_row={self.clf_row!r}: expected one of {CLF_ROWS}")
         if self.clf_horizon is not None:
             _positive("clf_horizon", self.clf_horizon)
@@ -289,6 +293,13 @@ class ShieldConfig:
         if self.pair_lead is not None:
             return float(self.pair_lead)
         return PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0
+
+    def clf_row_for(self, eps: float) -> str:
+        """The CLF row at the declared ``eps``: ``clf_row``, or with ``None`` ``"sampled"`` where
+        ``eps <= CLF_SAMPLED_MAX_EPS`` and ``"paper"`` above."""
+        if self.clf_row is not None:
+            return self.clf_row
+        return "sampled" if eps <= CLF_SAMPLED_MAX_EPS else "paper"
 
     def munk_for(self, eps: float) -> bool:
         """Whether the braking view row's deceleration is Munk-aware at the declared ``eps``:

@@ -158,6 +158,31 @@ def test_sampled_row_ends_the_limit_cycle_of_the_paper_row():
     assert chatter["sampled"] < 0.05
 
 
+@pytest.mark.parametrize("mode", ["centralized", "decentralized"])
+def test_the_default_row_is_sampled_up_to_eps_0_25_and_the_papers_above(mode):
+    """``clf_row=None`` (the default) keys the row on the declared ``eps``: the QP carries the
+    sampled row's tangent cuts and its right-hand side at eps <= 0.25, none of them above."""
+    assert ShieldConfig().clf_row is None
+    assert ShieldConfig().clf_row_for(0.25) == "sampled"
+    assert ShieldConfig().clf_row_for(0.3) == "paper"
+    assert ShieldConfig(clf_row="paper").clf_row_for(0.0) == "paper"
+    for eps, row in ((0.0, "sampled"), (0.2, "sampled"), (0.5, "paper")):
+        env = Shield(marine_env.parallel_env(eps=eps, noise="uniform" if eps else "none"),
+                     mode=mode)
+        env.reset(seed=3)
+        core = env.core
+        assert core._clf_args[5] == row
+        assert (core.structure.n_cut_rows > 0) == (row == "sampled")
+        forced = Shield(marine_env.parallel_env(eps=eps, noise="uniform" if eps else "none"),
+                        mode=mode, clf_row=row)
+        forced.reset(seed=3)
+        for _ in range(5):
+            actions = {a: np.zeros(2) for a in env.agents}
+            env.step(actions)
+            forced.step(actions)
+            np.testing.assert_array_equal(env.last_report.applied, forced.last_report.applied)
+
+
 @pytest.mark.parametrize("options", [{"clf_row": "linear"}, {"clf_horizon": 0.0},
                                      {"clf_horizon": np.nan}, {"clf_grid": 1},
                                      {"clf_grid": 2.5}, {"clf_grid": True}])

@@ -113,7 +113,8 @@ def main(args, argv) -> int:
                      "pairs": int(s.env.core.layout.n_pairs)} for key, s, p in cases}
     judged = targets(results)
     result = {**head, "method": {"timer": "time.perf_counter_ns around each env.step",
-                                 "env": timing.ENV_NOTE, "total_wall_s": wall},
+                                 "env": timing.ENV_NOTE, "total_wall_s": wall,
+                                 "clf_row": args.clf_row},
               "results": {f"{n} {mode}": r for (n, mode), r in results.items()},
               "targets": judged,
               "versions": timing.versions("numba", "pettingzoo", "piqp", "daqp", "scipy")}

@@ -56,7 +56,7 @@ class StepCase(timing.Case):
                  mode: str = "centralized") -> None:
         super().__init__(f"{kind} N={n}" + (f" {mode}" if kind == "shield" else ""), steps,
                          warmup)
-        self.mode = mode
+        self.mode, self.clf_row = mode, getattr(args, "clf_row", "paper")
         self.kind, self.n, self.seed, self.policy_name = kind, n, args.seed, args.policy
         self.keep = keep  # how many solved QPs (x_hat, proposal, solution) to keep for cvxpy
         self.qps: list[tuple] = []
@@ -68,7 +68,8 @@ class StepCase(timing.Case):
 
         env = timing.make_env(self.n, self.warmup + self.steps)
         # the cvxpy mirror (CvxpyCase) writes the paper's linear CLF row
-        self.env = (shields.Shield(env, clf_row="paper", mode=self.mode)
+        row = {"default": None}.get(self.clf_row, self.clf_row)  # None: ShieldConfig's own
+        self.env = (shields.Shield(env, clf_row=row, mode=self.mode)
                     if self.kind == "shield" else env)
         self.obs, _ = self.env.reset(seed=self.seed)
         self.policy = (agents.RandomPolicy(self.seed) if self.policy_name == "random"
@@ -327,9 +328,15 @@ def main(argv: list[str] | None = None) -> int:
                    help="proposals: agents.RandomPolicy(seed) (default) or agents.NominalPolicy()")
     p.add_argument("--mode", nargs="+", choices=("centralized", "decentralized"),
                    help="sweep N for these shield strategies instead (scripts.bench_modes)")
+    p.add_argument("--clf-row", choices=("paper", "sampled", "default"), default="paper",
+                   help="ShieldConfig.clf_row of the shielded env (default paper: the cvxpy "
+                        "mirror writes the paper's row; sampled or default only with --mode)")
     p.add_argument("--max-centralized", type=int, default=64,
                    help="with --mode: largest N run centralized (default 64)")
     args = timing.parse(p, argv, min_n=2)
+    if args.clf_row != "paper" and not args.mode:
+        p.error(f"--clf-row {args.clf_row}: only with --mode (the cvxpy mirror writes the "
+                "paper's row)")
     if args.mode:
         from scripts import bench_modes
 

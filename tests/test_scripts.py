@@ -46,6 +46,16 @@ def test_benchmarks_quick(tmp_path):
     assert report and (tmp_path / "shield" / "bench_shield.png").exists()
 
 
+def test_bench_modes_times_the_row_it_is_told_and_refuses_it_beside_cvxpy(tmp_path):
+    out = tmp_path / "modes"
+    assert bench_shield.main(["--out", str(out), "--quick", "--no-progress", "--mode",
+                              "decentralized", "--n-agents", "4", "--clf-row", "sampled"]) == 0
+    report = json.loads((out / "bench_shield_modes.json").read_text())
+    assert report["method"]["clf_row"] == "sampled"
+    with pytest.raises(SystemExit):
+        bench_shield.main(["--out", str(out), "--quick", "--no-progress", "--clf-row", "sampled"])
+
+
 def test_adversarial_runs_the_shipped_policy_behind_the_pure_filter(tmp_path):
     pytest.importorskip("stable_baselines3")
     cells = adversarial.main(["--out", str(tmp_path), "--episodes", "1", "--eps", "0",

@@ -320,23 +320,25 @@ class ShieldConfig:
 
 def parse_options(items: list[str]) -> dict:
     """``["name=value", ...]`` (a CLI's ``--shield`` strings) -> ShieldConfig options, each value
-    read as its field's default type (bool: true/false); validated by building the config."""
-    defaults, out = ShieldConfig(), {}
+    read as its field's annotated type (bool: true/false; ``none`` where the field takes None);
+    validated by building the config."""
+    out = {}
     for item in items:
         name, sep, text = item.partition("=")
         if not sep or name not in ShieldConfig.__dataclass_fields__:
             raise ValueError(f"shield option {item!r}: expected name=value with a ShieldConfig "
                              f"field name ({', '.join(ShieldConfig.__dataclass_fields__)})")
-        default = getattr(defaults, name)
-        if isinstance(default, bool):
+        kinds = {k.strip() for k in str(ShieldConfig.__dataclass_fields__[name].type).split("|")}
+        if "None" in kinds and text.lower() == "none":
+            out[name] = None
+        elif "bool" in kinds:
             if text.lower() not in ("true", "false"):
-                raise ValueError(f"shield option {item!r}: expected true or false")
+                raise ValueError(f"shield option {item!r}: expected true or false"
+                                 + (" or none" if "None" in kinds else ""))
             out[name] = text.lower() == "true"
-        elif default is None and text.lower() in ("true", "false", "none"):  # bool | None
-            out[name] = None if text.lower() == "none" else text.lower() == "true"
-        elif isinstance(default, (int, float)) or default is None:
+        elif kinds & {"int", "float"}:
             try:
-                out[name] = int(text) if isinstance(default, int) else float(text)
+                out[name] = int(text) if "float" not in kinds else float(text)
             except ValueError:
                 raise ValueError(f"shield option {item!r}: expected a number") from None
         else:

@@ -198,7 +198,7 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     model, x_hat = _crowd(seed=seed)
     # equal elastic priorities: with the view rows' default 1e4 the objective nears 1e8 and the
     # two solvers' stopping tolerances alone part the answers by up to 4e-3 (measured)
-    core = SafetyFilter(model, ShieldConfig(mode="decentralized", seed=seed,
+    core = SafetyFilter(model, ShieldConfig(mode="decentralized", seed=seed, clf_row="paper",
                                             elastic_priority=(1.0, 1.0, 1.0, 1.0)))
     plan = core.strategy
     layout = plan.layout(x_hat)

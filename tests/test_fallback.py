@@ -42,8 +42,9 @@ def infeasible_for_agent_0(x_hat: np.ndarray) -> np.ndarray:
     return x
 
 
-def test_elastic_fallback_relaxes_only_the_rows_that_must_give():
-    env, x_hat = far_pair(slack_gain=False)
+@pytest.mark.parametrize("row, accuracy", [("paper", 5e-4), ("sampled", 1e-2)])
+def test_elastic_fallback_relaxes_only_the_rows_that_must_give(row, accuracy):
+    env, x_hat = far_pair(slack_gain=False, clf_row=row)
     proposal = np.array([[0.2, -0.1], [0.4, 0.3]])
     _, feasible = env.filter(proposal, x_hat=x_hat)
     assert feasible.fallback == "none"
@@ -54,10 +55,11 @@ def test_elastic_fallback_relaxes_only_the_rows_that_must_give():
     assert relaxed and all(name.endswith("[0]") for name in relaxed), relaxed
     assert report.fallback_agents(env.unwrapped.layout).tolist() == [True, False]
     # the feasible agent keeps the QP's answer (its rows and cost do not involve agent 0)
-    # equal within the solver's accuracy (the sampled CLF row's epigraph variables carry a 1e-6
-    # weight, which limits it to ~1e-4); agent 0 changes by far more
-    np.testing.assert_allclose(applied[1], feasible.applied[1], atol=5e-4)
-    assert not np.allclose(applied[0], feasible.applied[0], atol=1e-3)
+    # equal within the solver's accuracy: the sampled CLF row's epigraph variables (weight 1e-4,
+    # the elastic re-solve on piqp, the plain QP on daqp) part them by 4.1e-3 (measured); agent 0
+    # changes by far more
+    np.testing.assert_allclose(applied[1], feasible.applied[1], atol=accuracy)
+    assert not np.allclose(applied[0], feasible.applied[0], atol=5 * accuracy)
 
 
 def test_elastic_amount_is_the_least_relaxation():

@@ -56,7 +56,14 @@ def test_parse_options_reads_field_types_and_names_bad_input():
 
     assert parse_options(["mu=3", "clf_grid=7", "clf=false", "clf_row=sampled"]) == {
         "mu": 3.0, "clf_grid": 7, "clf": False, "clf_row": "sampled"}
+    # fields that take None: their annotated type, or none
+    assert parse_options(["clf_row=none", "reverse_speed=1", "reverse_speed=none",
+                          "view_munk=true", "clf_horizon=none", "pair_lead=0.5"]) == {
+        "clf_row": None, "reverse_speed": None, "view_munk": True, "clf_horizon": None,
+        "pair_lead": 0.5}
     for bad, match in (("nosuch=1", "field name"), ("mu", "name=value"), ("mu=fast", "number"),
-                       ("clf=yes", "true or false"), ("mu=0.5", "mu > 1")):
+                       ("clf=yes", "true or false"), ("mu=0.5", "mu > 1"),
+                       ("view_munk=maybe", "true or false or none"),
+                       ("reverse_speed=fast", "number"), ("clf_row=linear", "clf_row")):
         with pytest.raises(ValueError, match=match):
             parse_options([bad])

@@ -92,8 +92,8 @@ class SafetyFilter:
         self.fast_path_static = (None, None)  # shields.fast_path._constants, per structure
         g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.clf.fixed_time_clf_rows)
         self._clf_args = (self.spec.goal_level, model.eps, c.fxt_gain(model.scenario.t_bar), g1,
-                          g2, c.clf_row_for(model.eps), c.clf_horizon or model.dt, model.action_scale,
-                          model.vessel.input_gain, c.clf_grid)
+                          g2, c.clf_row_for(model.eps), c.clf_horizon or model.dt,
+                          model.action_scale, model.vessel.input_gain, c.clf_grid)
         self._calibrate()
         self.reset()
 

@@ -68,5 +68,5 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         clf_rhs, v_hat = clf_rows(ref_clf, spec.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
                                   g1, g2)
         np.testing.assert_array_equal(rows.v_hat, v_hat)
-        if c.clf_row_for(m.eps) == "paper":  # the sampled row moves its right-hand side (shields.clf)
+        if c.clf_row_for(m.eps) == "paper":  # the sampled row moves its right-hand side
             np.testing.assert_array_equal(rows.clf_rhs, clf_rhs)

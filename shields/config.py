@@ -301,6 +301,11 @@ class ShieldConfig:
             return self.clf_row
         return "sampled" if eps <= CLF_SAMPLED_MAX_EPS else "paper"
 
+    def clf_cuts_for(self, eps: float) -> int:
+        """Tangent cuts per input channel of the CLF row at the declared ``eps`` (0: the paper's
+        row, which has none)."""
+        return self.clf_grid + 1 if self.clf_row_for(eps) == "sampled" else 0
+
     def munk_for(self, eps: float) -> bool:
         """Whether the braking view row's deceleration is Munk-aware at the declared ``eps``:
         ``view_munk``, or with ``None`` where ``eps <= VIEW_MUNK_MAX_EPS``."""

@@ -169,7 +169,7 @@ class Decentralized:
 
     def __init__(self, model, config, gain: float) -> None:
         self.model, self.config, self.gain = model, config, gain
-        self._cuts = config.clf_grid + 1 if config.clf_row_for(model.eps) == "sampled" else 0
+        self._cuts = config.clf_cuts_for(model.eps)
         self._last: tuple | None = None  # (pairs, layout, structures): reused while unchanged
         self._share: np.ndarray | None = None  # the last qp_rows' split, for unpack
         self._moved: np.ndarray | None = None  # shortfalls moved to partners (half rows)

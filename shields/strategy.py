@@ -38,7 +38,7 @@ class Centralized:
 
     def __init__(self, model, config, gain: float) -> None:
         self.model = model
-        cuts = config.clf_grid + 1 if config.clf_row_for(model.eps) == "sampled" else 0
+        cuts = config.clf_cuts_for(model.eps)
         self._structures = tuple(
             QPStructure(model.layout, config.clf, config.slack_gain, elastic=elastic,
                         clf_cuts=cuts) for elastic in (False, True))

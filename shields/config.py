@@ -19,8 +19,9 @@ MODES = ("centralized", "decentralized")  # shields.strategy
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
 PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
 VIEW_MUNK_MAX_EPS = 0.25  # view_munk=None: the Munk-aware view row where eps is at most this
-#: ``clf_row=None``: the sampled CLF row where the declared eps is at most this, the paper's above
-#: (README, "Adversarial Monte-Carlo", "Stop 12")
+#: ``clf_row=None``: the sampled CLF row in centralized mode where the declared eps is at most
+#: this, the paper's above and in decentralized mode (README, "Adversarial Monte-Carlo", "Stop 12"
+#: and "Stop 13")
 CLF_SAMPLED_MAX_EPS = 0.25
 #: ``reverse_speed=None`` (the default): the reverse-speed limit (m/s) and the largest ``eps`` it
 #: is used at (README, "The reverse-speed limit": 1.0 m/s, twice the declared current, so a vessel
@@ -87,8 +88,11 @@ class ShieldConfig:
       decrease of ``V`` over ``clf_horizon`` seconds with the input held, its motion term
       averaged over the input's damped response (``None``: the env's ``dt``, the held step
       itself); ``clf_grid`` tangent points per input channel (plus the deadbeat one) carry its
-      quadratic term into the QP. ``None`` (default, stop 12): ``"sampled"`` where the declared
-      ``eps`` is at most :data:`CLF_SAMPLED_MAX_EPS`, ``"paper"`` above. At eps <= 0.2 under
+      quadratic term into the QP. ``None`` (default, stops 12-13): ``"sampled"`` in centralized
+      mode where the declared ``eps`` is at most :data:`CLF_SAMPLED_MAX_EPS`, ``"paper"`` above
+      and in decentralized mode, where the paper's row holds the dense crowds that the sampled
+      one did not (N = 64: 0/20 against 1/20 violating episodes) at 1.5-1.9x less step time
+      (README, "Stop 13"). At eps <= 0.2 under
       the adversarial current the sampled row reaches 93-97% of the agents with 0 violating
       episodes and ~1% chatter (paper row: 76-95%, ~80% chatter), and with the reverse-speed
       limit it holds the dense crowds and the certified cell as the paper's row does; at
@@ -295,11 +299,12 @@ class ShieldConfig:
         return PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0
 
     def clf_row_for(self, eps: float) -> str:
-        """The CLF row at the declared ``eps``: ``clf_row``, or with ``None`` ``"sampled"`` where
-        ``eps <= CLF_SAMPLED_MAX_EPS`` and ``"paper"`` above."""
+        """The CLF row at the declared ``eps``: ``clf_row``, or with ``None`` ``"sampled"`` in
+        centralized mode where ``eps <= CLF_SAMPLED_MAX_EPS``, else ``"paper"``."""
         if self.clf_row is not None:
             return self.clf_row
-        return "sampled" if eps <= CLF_SAMPLED_MAX_EPS else "paper"
+        sampled = self.mode == "centralized" and eps <= CLF_SAMPLED_MAX_EPS
+        return "sampled" if sampled else "paper"
 
     def clf_cuts_for(self, eps: float) -> int:
         """Tangent cuts per input channel of the CLF row at the declared ``eps`` (0: the paper's

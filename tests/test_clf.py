@@ -159,14 +159,18 @@ def test_sampled_row_ends_the_limit_cycle_of_the_paper_row():
 
 
 @pytest.mark.parametrize("mode", ["centralized", "decentralized"])
-def test_the_default_row_is_sampled_up_to_eps_0_25_and_the_papers_above(mode):
-    """``clf_row=None`` (the default) keys the row on the declared ``eps``: the QP carries the
-    sampled row's tangent cuts and its right-hand side at eps <= 0.25, none of them above."""
+def test_the_default_row_is_sampled_up_to_eps_0_25_centralized_and_the_papers_else(mode):
+    """``clf_row=None`` (the default) keys the row on the declared ``eps`` and the mode: the QP
+    carries the sampled row's tangent cuts and its right-hand side at eps <= 0.25 in
+    centralized mode, none of them above or in decentralized mode."""
     assert ShieldConfig().clf_row is None
     assert ShieldConfig().clf_row_for(0.25) == "sampled"
     assert ShieldConfig().clf_row_for(0.3) == "paper"
+    assert ShieldConfig(mode="decentralized").clf_row_for(0.0) == "paper"
     assert ShieldConfig(clf_row="paper").clf_row_for(0.0) == "paper"
-    for eps, row in ((0.0, "sampled"), (0.2, "sampled"), (0.5, "paper")):
+    assert ShieldConfig(mode="decentralized", clf_row="sampled").clf_row_for(0.2) == "sampled"
+    low = "sampled" if mode == "centralized" else "paper"
+    for eps, row in ((0.0, low), (0.2, low), (0.5, "paper")):
         env = Shield(marine_env.parallel_env(eps=eps, noise="uniform" if eps else "none"),
                      mode=mode)
         env.reset(seed=3)
@@ -181,6 +185,10 @@ def test_the_default_row_is_sampled_up_to_eps_0_25_and_the_papers_above(mode):
             env.step(actions)
             forced.step(actions)
             np.testing.assert_array_equal(env.last_report.applied, forced.last_report.applied)
+    sampled = Shield(marine_env.parallel_env(eps=0.2, noise="uniform"), mode=mode,
+                     clf_row="sampled")  # forced, in either mode
+    sampled.reset(seed=3)
+    assert sampled.core._clf_args[5] == "sampled" and sampled.core.structure.n_cut_rows > 0
 
 
 @pytest.mark.parametrize("options", [{"clf_row": "linear"}, {"clf_horizon": 0.0},

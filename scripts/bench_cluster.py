@@ -4,10 +4,12 @@
 Dense cell: N vessels in the random scenario, random proposals, an adversarial current and
 uniform noise; the decentralized shield with the re-solve on and off, episodes alternated on
 the same seeds (``agents.step_timings``), one setting per ``--hops`` (``cluster_hops``; a
-value >= N takes each seed's whole connected component). Per setting: the filter time on every step, on the
-fallback steps and on the re-solved steps, and the re-solve's own time there.
+value >= N takes each seed's whole connected component) and ``--cluster-solvers``
+(``cluster_solver``). Per setting: the filter time on every step, on the fallback steps and on
+the re-solved steps, and the re-solve's own time there.
 
     python -m scripts.bench_cluster --out results/s5_cluster/bench_cluster
+    python -m scripts.bench_cluster --n-agents 16 --eps 0.2 --cluster-solvers batch piqp
 
 Writes ``<out>/bench_cluster.json`` and ``<out>/bench_cluster.png``.
 """
@@ -22,10 +24,14 @@ from scripts import timing
 OFF = "re-solve off"
 
 
-def settings(hops: list[int]) -> dict[str, dict]:
-    """Shield options per setting name: the re-solve off, then on with each ``hops``."""
+def settings(hops: list[int], solvers: tuple[str, ...] = ("auto",)) -> dict[str, dict]:
+    """Shield options per setting name: the re-solve off, then on with each ``hops`` and each
+    of the re-solve's ``solvers`` (``cluster_solver``; named in the setting unless only auto)."""
+    def name(h, solver):
+        return f"hops {h}" if tuple(solvers) == ("auto",) else f"hops {h} {solver}"
     return {OFF: {"cluster_resolve": False},
-            **{f"hops {h}": {"cluster_resolve": True, "cluster_hops": h} for h in hops}}
+            **{name(h, s): {"cluster_resolve": True, "cluster_hops": h, "cluster_solver": s}
+               for h in hops for s in solvers}}
 ROWS = ("filter_all", "filter_fallback", "filter_clustered", "cluster_clustered")
 
 
@@ -73,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-time", type=float, default=20.0)
     parser.add_argument("--hops", type=int, nargs="+", default=[1],
                         help="cluster_hops of the settings with the re-solve on")
+    parser.add_argument("--cluster-solvers", nargs="+", default=["auto"],
+                        help="ShieldConfig.cluster_solver of the settings with the re-solve on "
+                             "(e.g. auto batch piqp: the block solver against piqp)")
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(strict=False)  # no targets to judge (scripts.timing.finish)
     args = parser.parse_args(argv)
@@ -90,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     envs = {name: Shield(marine_env.parallel_env(
         n_agents=args.n_agents, scenario="random", current=args.current, gamma=args.gamma,
         noise="uniform" if args.eps > 0 else "none", eps=args.eps, max_time=args.max_time),
-        mode="decentralized", **options) for name, options in settings(args.hops).items()}
+        mode="decentralized", **options)
+        for name, options in settings(args.hops, tuple(args.cluster_solvers)).items()}
     records = {name: [] for name in envs}
     start = time.perf_counter()
     runs = [(seed, name) for seed in range(args.seed, args.seed + args.episodes)

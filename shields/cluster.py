@@ -42,6 +42,13 @@ from shields.fallback import RELAXED_TOL
 from shields.qp import QPStructure, Rows, Weights, assemble, unpack
 from shields.solver import resolve_solver, solve
 
+#: The compiled block solver (``shields.batch_qp``, dense per block) takes the clusters while
+#: the largest has at most this many agents; above, the joint QP's size picks
+#: (``shields.solver.resolve_solver``: piqp, sparse, on every crowd measured): a cluster's dense
+#: IPM grows as its agents cubed. Measured (``scripts.bench_cluster --solvers``; random proposals, adversarial
+#: current 0.5, eps 0.2, median re-solve, README "Neighbourhood re-solve", "Stop 13").
+CLUSTER_BATCH_MAX_AGENTS = 32
+
 
 @dataclass(frozen=True, eq=False)
 class ClusterLayout:
@@ -201,8 +208,11 @@ def resolve_clusters(rows: Rows, layout, proposal: np.ndarray, answer: tuple, co
     structure = QPStructure(joint_layout, config.clf, config.slack_gain, elastic=True,
                             clf_cuts=clf_cuts)
     problem = assemble(joint, proposal[clusters.members], tau_max, structure, weights)
-    solver = resolve_solver(config.solver, structure.n_vars,
-                            structure.n_cut_rows > 0 and structure.elastic, True)
+    solver = config.cluster_solver
+    if solver == "auto":
+        solver = resolve_solver(config.solver, structure.n_vars,
+                                structure.n_cut_rows > 0 and structure.elastic,
+                                blocks=int(clusters.sizes.max()) <= CLUSTER_BATCH_MAX_AGENTS)
     result = solve(problem, solver, config.residual_tol)
     sizes = ", ".join(map(str, clusters.sizes.tolist()))
     head = f"clusters re-solved ({clusters.n_clusters}, agents {sizes})"
@@ -231,5 +241,5 @@ def resolve_clusters(rows: Rows, layout, proposal: np.ndarray, answer: tuple, co
                           result.solver_time)
 
 
-__all__ = ["ClusterLayout", "Clusters", "ClusterOutcome", "clusters_of", "cluster_rows",
-           "resolve_clusters", "weighted_relaxation"]
+__all__ = ["CLUSTER_BATCH_MAX_AGENTS", "ClusterLayout", "Clusters", "ClusterOutcome",
+           "clusters_of", "cluster_rows", "resolve_clusters", "weighted_relaxation"]

@@ -153,7 +153,10 @@ class ShieldConfig:
       2 hops, measured (random N = 64, adversarial current 0.5, eps 0, seeds 20000-20039,
       violating episodes): off 36/40; the seeds alone 14/20 (first 20 seeds); hops 1, 2: 12,
       9 of 40; the whole connected component 8/40 with a slower tail; centralized 10/40
-      (README, "Neighbourhood re-solve").
+      (README, "Neighbourhood re-solve"). ``cluster_solver``: ``"auto"`` (the compiled block
+      solver while the largest cluster has at most ``shields.cluster.CLUSTER_BATCH_MAX_AGENTS``
+      agents, above it the joint QP's size picks: piqp on large ones), ``"batch"`` or an
+      installed qpsolvers solver name.
     - ``reverse_speed`` (m/s), ``reverse_gain`` (1/s): the reverse-speed limit
       (``shields.speed_limit``, a departure from the paper): the surge input is bounded below so
       that the estimated ``u`` stays above ``-reverse_speed`` (the first-order barrier
@@ -211,6 +214,7 @@ class ShieldConfig:
     mode: str = "centralized"
     cluster_resolve: bool = True
     cluster_hops: int = 2
+    cluster_solver: str = "auto"
     reverse_speed: float | None = None
     reverse_gain: float = 10.0
 
@@ -271,10 +275,12 @@ class ShieldConfig:
         if self.fallback not in FALLBACKS:
             raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
                              f"expected one of {FALLBACKS}")
-        if not isinstance(self.solver, str) or (
-                self.solver not in OWN_SOLVERS and self.solver not in qpsolvers.available_solvers):
-            raise ValueError(f"ShieldConfig.solver={self.solver!r}: expected one of {OWN_SOLVERS}"
-                             f" or the installed solvers {sorted(qpsolvers.available_solvers)}")
+        for name in ("solver", "cluster_solver"):
+            value = getattr(self, name)
+            if not isinstance(value, str) or (
+                    value not in OWN_SOLVERS and value not in qpsolvers.available_solvers):
+                raise ValueError(f"ShieldConfig.{name}={value!r}: expected one of {OWN_SOLVERS}"
+                                 f" or the installed solvers {sorted(qpsolvers.available_solvers)}")
         for name, low in (("calibration_samples", 100), ("seed", 0), ("cluster_hops", 0)):
             value = getattr(self, name)
             if not _is_int(value) or value < low:

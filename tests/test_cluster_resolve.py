@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import marine_env
-from shields import FilterModel, SafetyFilter, ShieldConfig
+from shields import FilterModel, SafetyFilter, ShieldConfig, cluster
 from shields.cluster import cluster_rows, clusters_of
 from shields.decentralized import HalfRowLayout, NeighbourLayout
 from shields.fallback import RELAXED_TOL
@@ -28,6 +28,8 @@ def test_options_are_validated():
         ShieldConfig(cluster_resolve=1)
     with pytest.raises(ValueError, match="cluster_hops=-1"):
         ShieldConfig(cluster_hops=-1)
+    with pytest.raises(ValueError, match="cluster_solver='cplex'.*installed solvers"):
+        ShieldConfig(cluster_solver="cplex")
 
 
 def _components(members, pairs):
@@ -224,6 +226,39 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     # Munk-aware view rows put tau_u in every view row, stop 8): the gain's cost, 0.1 delta^2,
     # is flat against the elastic terms' 1e3
     np.testing.assert_allclose(gains, gains_c, atol=3e-2)
+
+
+@pytest.mark.parametrize("option, limit, expected", [("auto", 32, "batch"), ("auto", 5, "daqp"),
+                                                     ("piqp", 32, "piqp"), ("batch", 5, "batch")])
+def test_the_re_solve_takes_the_block_solver_up_to_its_cluster_size_and_piqp_above(
+        monkeypatch, option, limit, expected):
+    """``cluster_solver="auto"``: the compiled block solver while the largest cluster has at
+    most ``CLUSTER_BATCH_MAX_AGENTS`` agents (here one cluster of 6), above it the joint QP's
+    size picks (``shields.solver.resolve_solver``: daqp for these 6, piqp for large ones); a
+    named solver is used as named; the answers agree."""
+    model, x_hat = _crowd(seed=3)
+    calls, real = [], cluster.solve
+    monkeypatch.setattr(cluster, "solve", lambda problem, solver, tol: calls.append(solver)
+                        or real(problem, solver, tol))
+    monkeypatch.setattr(cluster, "CLUSTER_BATCH_MAX_AGENTS", limit)
+    answers = []
+    for solver in (option, "piqp" if expected == "batch" else "batch"):
+        core = SafetyFilter(model, ShieldConfig(  # equal priorities: as in the test above
+            mode="decentralized", clf_row="paper", cluster_solver=solver,
+            elastic_priority=(1.0, 1.0, 1.0, 1.0)))
+        layout = core.strategy.layout(x_hat)
+        rows = core.rows(x_hat, layout)[0]
+        n, k = layout.n_agents, layout.n_barriers
+        elastic = np.zeros(n + k)
+        elastic[n + layout.n_pairs:] = 1e3  # every agent seeded: one cluster of all 6
+        answer = (np.zeros((n, 2)), np.zeros(n), np.zeros(k), elastic)
+        proposal = np.random.default_rng(3).uniform(-1, 1, size=(n, 2))
+        outcome = core.strategy.resolve(rows, layout, proposal, answer, core.weights)
+        assert "agents 6)" in outcome.message
+        answers.append(outcome.answer)
+    assert calls[0] == expected and calls[1] != expected
+    np.testing.assert_allclose(answers[0][0], answers[1][0], atol=1e-5)
+    np.testing.assert_allclose(answers[0][3], answers[1][3], atol=1e-6)
 
 
 @pytest.mark.parametrize("clf_row", ["paper", "sampled"])

@@ -45,8 +45,8 @@ from shields.solver import resolve_solver, solve
 #: The compiled block solver (``shields.batch_qp``, dense per block) takes the clusters while
 #: the largest has at most this many agents; above, the joint QP's size picks
 #: (``shields.solver.resolve_solver``: piqp, sparse, on every crowd measured): a cluster's dense
-#: IPM grows as its agents cubed. Measured (``scripts.bench_cluster --solvers``; random proposals, adversarial
-#: current 0.5, eps 0.2, median re-solve, README "Neighbourhood re-solve", "Stop 13").
+#: IPM grows as its agents cubed. Measured by ``scripts.bench_cluster --cluster-solvers batch
+#: piqp`` (README, "Neighbourhood re-solve", "Stop 13").
 CLUSTER_BATCH_MAX_AGENTS = 32
 
 

@@ -47,7 +47,7 @@ from shields.solver import resolve_solver, solve
 #: (``shields.solver.resolve_solver``: piqp, sparse, on every crowd measured): a cluster's dense
 #: IPM grows as its agents cubed. Measured by ``scripts.bench_cluster --cluster-solvers batch
 #: piqp`` (README, "Neighbourhood re-solve", "Stop 13").
-CLUSTER_BATCH_MAX_AGENTS = 32
+CLUSTER_BATCH_MAX_AGENTS = 16
 
 
 @dataclass(frozen=True, eq=False)

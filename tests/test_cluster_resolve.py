@@ -228,8 +228,8 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     np.testing.assert_allclose(gains, gains_c, atol=3e-2)
 
 
-@pytest.mark.parametrize("option, limit, expected", [("auto", 32, "batch"), ("auto", 5, "daqp"),
-                                                     ("piqp", 32, "piqp"), ("batch", 5, "batch")])
+@pytest.mark.parametrize("option, limit, expected", [("auto", 16, "batch"), ("auto", 5, "daqp"),
+                                                     ("piqp", 16, "piqp"), ("batch", 5, "batch")])
 def test_the_re_solve_takes_the_block_solver_up_to_its_cluster_size_and_piqp_above(
         monkeypatch, option, limit, expected):
     """``cluster_solver="auto"``: the compiled block solver while the largest cluster has at

@@ -56,6 +56,10 @@ class RewardConfig:
 @dataclass(frozen=True)
 class EnvConfig:
     """Arguments of :func:`marine_env.parallel_env`; see the env's docstring for their meaning.
+    ``start_gap`` (m, the random scenario's): the least distance between starts, ``None`` for
+    ``marine_env.scenarios.start_gap`` (the env's own barriers at rest); a larger gap keeps the
+    starts inside a shield's robust sets (``shields.robust_start_gap``), the square growing with
+    it so that the density relative to the gap stays the default's.
 
     Numbers may be Python or numpy scalars (stored as Python ``int``/``float``); bools are not
     numbers here. The episode length is ``max_time`` (s) or ``max_cycles`` (env steps, the name
@@ -77,6 +81,7 @@ class EnvConfig:
     render_mode: str | None = None
     n_neighbors: int = 3
     h_bar_gain: float | None = None
+    start_gap: float | None = None
     reward: RewardConfig = field(default_factory=RewardConfig)
     eps_weights: tuple = EPS_WEIGHTS  # per-component scale of noise="weighted"
 
@@ -100,6 +105,8 @@ class EnvConfig:
                                  " give one episode length, not both")
         if self.h_bar_gain is not None:
             _number(self, "h_bar_gain", 0.0, 1e3, low_open=True)
+        if self.start_gap is not None:
+            _number(self, "start_gap", 0.0, 100.0, low_open=True)
         _number(self, "n_neighbors", 0, 64, integer=True)
         if not isinstance(self.vessel, VesselParams):
             _choice(self, "vessel", VESSELS)

@@ -87,7 +87,7 @@ class MarineVehiclesEnv(ParallelEnv):
     ## Arguments
     See :class:`marine_env.config.EnvConfig` (``n_agents, scenario, current, gamma, noise, eps,
     dt, substeps, t_bar, max_time, max_cycles, vessel, render_mode, n_neighbors, h_bar_gain,
-    reward``).
+    start_gap, reward``).
 
     ## For a shield (read-only)
     ``scenario`` (geometry, T_bar, arena), ``vessel`` (parameters, input bounds), ``gamma``,
@@ -202,7 +202,7 @@ class MarineVehiclesEnv(ParallelEnv):
     def _build_scenario(self) -> Scenario:
         cfg = self.config
         scenario = make_scenario(cfg.scenario, cfg.n_agents, self._np_random, self.vessel,
-                                 self.gamma, cfg.h_bar_gain)
+                                 self.gamma, cfg.h_bar_gain, cfg.start_gap)
         if cfg.t_bar is not None:
             scenario = replace(scenario, t_bar=float(cfg.t_bar))
         return scenario

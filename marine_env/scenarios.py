@@ -194,7 +194,7 @@ def circle_swap(n_agents: int = 64, np_random: np.random.Generator | None = None
 
 def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
            vessel: VesselParams | None = None, gamma: float = 0.5, h_bar_gain: float = 1.0,
-           max_tries: int = 200, **_) -> Scenario:
+           max_tries: int = 200, min_gap: float | None = None, **_) -> Scenario:
     """N agents with random starts and goals; every start strictly inside every safe set.
 
     Agents are placed one by one (random sequential placement) in a square of half-width
@@ -205,12 +205,16 @@ def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
     under ``gamma``), a goal 6-12 m away (reachable in ``t_bar`` at half the vessel's top speed)
     and at least ``3 d_s`` from the other goals, the point of interest 4 m beyond the goal. The
     whole draw is then checked: ``h < 0`` and ``h_bar < 0`` for every barrier at the start.
+    ``min_gap`` (``EnvConfig.start_gap``) replaces ``start_gap`` where it is larger, and the
+    square's half-width grows to ``2.5 sqrt(N) min_gap / start_gap``.
     """
     rng = np_random if np_random is not None else np.random.default_rng(0)
     vessel = vessel if vessel is not None else VesselParams()
-    half = max(8.0 + 1.5 * np.sqrt(n_agents), 2.5 * np.sqrt(n_agents))
     d_s = 1.0
     gap = start_gap(gamma, h_bar_gain, d_s)
+    spread = 1.0 if min_gap is None else max(1.0, min_gap / gap)
+    gap *= spread
+    half = max(8.0 + 1.5 * np.sqrt(n_agents), 2.5 * spread * np.sqrt(n_agents))
     speed = 0.5 * vessel.terminal_speeds()[0]
     for _ in range(max_tries):
         starts, goals = np.empty((n_agents, 2)), np.empty((n_agents, 2))
@@ -247,13 +251,16 @@ RANDOMIZED = ("random", "circle", "circle_swap")
 
 
 def make_scenario(name: str, n_agents: int, np_random: np.random.Generator,
-                  vessel: VesselParams, gamma: float, h_bar_gain: float | None = None
-                  ) -> Scenario:
-    """Build scenario ``name``; ``h_bar_gain`` overrides the scenario's default gain."""
+                  vessel: VesselParams, gamma: float, h_bar_gain: float | None = None,
+                  start_gap: float | None = None) -> Scenario:
+    """Build scenario ``name``; ``h_bar_gain`` overrides the scenario's default gain,
+    ``start_gap`` the random scenario's least distance between starts (where larger)."""
     if name not in SCENARIOS:
         raise ValueError(f"scenario={name!r}: expected one of {sorted(SCENARIOS)}")
     own_gain = name in ("random", "circle_swap")  # their geometry depends on the gain
     kwargs = {"h_bar_gain": h_bar_gain} if h_bar_gain is not None and own_gain else {}
+    if start_gap is not None and name == "random":
+        kwargs["min_gap"] = start_gap
     scenario = SCENARIOS[name](n_agents=n_agents, np_random=np_random, vessel=vessel,
                                gamma=gamma, **kwargs)
     if h_bar_gain is not None and not own_gain:

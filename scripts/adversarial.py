@@ -26,9 +26,11 @@ import marine_env
 from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
 from shields import Shield
-from shields.config import CLF_ROWS, FALLBACKS, MODES, parse_options
+from shields.config import CLF_ROWS, FALLBACKS, MODES, ShieldConfig, parse_options
+from shields.start_gap import robust_start_gap
 
-COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "episodes",
+COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "start_gap",
+           "episodes",
            "violating_episodes", "first_violation_by_barrier", "first_violation_during_fallback",
            "unflagged_violations",
            "worst_true_h", "fallback_rate",
@@ -38,13 +40,19 @@ COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", 
 
 def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, episodes: int,
              seed: int, shield_options: dict, n_agents: int = 4, max_time: float | None = None,
-             progress: bool = True, scenario: str = "random", model: str | None = None) -> dict:
-    """One cell of the grid: its summary (``agents.rollout.summarize``) and episodes."""
+             progress: bool = True, scenario: str = "random", model: str | None = None,
+             start_gap: float | str | None = None) -> dict:
+    """One cell of the grid: its summary (``agents.rollout.summarize``) and episodes.
+    ``start_gap``: the env's (m), or ``"robust"`` for ``shields.start_gap.robust_start_gap``
+    of the cell's ``gamma``, ``eps`` and current."""
+    if start_gap == "robust":
+        start_gap = robust_start_gap(gamma, eps, current, ShieldConfig(**shield_options))
+
     def make_env():
         return Shield(marine_env.parallel_env(
             n_agents=n_agents, scenario=scenario, current=current if gamma > 0 else "none",
-            gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time),
-            **shield_options)
+            gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time,
+            start_gap=start_gap), **shield_options)
 
     make_policy = policy_factory(policy, model if policy == "ppo" else None)  # rl extra
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
@@ -54,8 +62,17 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
             "clf": shield_options.get("clf", True),
             "clf_row": shield_options.get("clf_row", "default"),
             "current": current,
-            "gamma": gamma, "noise": noise, "eps": eps, **summary,
+            "gamma": gamma, "noise": noise, "eps": eps, "start_gap": start_gap, **summary,
             "per_episode": [r.as_dict() for r in rows]}
+
+
+def _gap(text: str) -> float | str:
+    if text == "robust":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a distance (m) or robust") from None
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -94,6 +111,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--scenario", default="random",
                         help="scenario (random: a new one per seed; paper: the case study)")
     parser.add_argument("--max-time", type=float, default=None, help="episode length (s)")
+    parser.add_argument("--start-gap", default=None, type=_gap,
+                        help="the random scenario's least start distance (m; EnvConfig."
+                             "start_gap), or robust: inside the shield's robust pair sets")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -107,7 +127,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         options["clf_row"] = args.clf_row
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,
                       {**options, "mode": mode}, args.n_agents, args.max_time,
-                      not args.no_progress, args.scenario, args.model)
+                      not args.no_progress, args.scenario, args.model, args.start_gap)
              for mode, policy, gamma, eps in itertools.product(args.mode, args.policy,
                                                                args.gamma, args.eps)]
     (out / "adversarial.json").write_text(json.dumps(cells, indent=1, default=float))

@@ -82,6 +82,35 @@ def test_random_is_seeded():
     assert not np.array_equal(a.goals, c.goals)
 
 
+@pytest.mark.parametrize("n", (4, 64))
+def test_the_start_gap_option_spaces_the_random_starts_and_leaves_the_default_alone(n):
+    """``EnvConfig.start_gap``: every pair of starts at least that far apart, the square grown
+    by ``start_gap / default gap``; ``None`` or a gap below the default's draws the default
+    scenario bit for bit."""
+    from marine_env.scenarios import start_gap
+
+    def starts(gap, seed=5):
+        env = marine_env.parallel_env(n_agents=n, scenario="random", gamma=0.5, start_gap=gap)
+        env.reset(seed=seed)
+        return env.scenario
+
+    default = starts(None)
+    np.testing.assert_array_equal(starts(1.0).initial_states, default.initial_states)
+    wide = starts(5.4)
+    d = np.linalg.norm(wide.initial_states[:, None, :2] - wide.initial_states[None, :, :2],
+                       axis=2)[np.triu_indices(n, 1)]
+    assert d.min() >= 5.4
+    default_gap = start_gap(0.5, 1.0)
+    d0 = np.linalg.norm(default.initial_states[:, None, :2] - default.initial_states[None, :, :2],
+                        axis=2)[np.triu_indices(n, 1)]
+    assert d0.min() >= default_gap
+    if n == 64:  # denser; the square's half-width 2.5 sqrt(N) grows by the ratio of the gaps
+        assert d0.min() < 5.4
+        assert wide.arena - 6.0 == pytest.approx((default.arena - 6.0) * 5.4 / default_gap)
+    with pytest.raises(ValueError, match="start_gap=-1"):
+        marine_env.parallel_env(scenario="random", start_gap=-1.0)
+
+
 def _segments_intersect(p1, p2, q1, q2) -> bool:
     def cross(o, a, b):
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])

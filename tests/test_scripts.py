@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
+import marine_env
 from scripts import adversarial, baseline, bench_env, bench_shield, dt_sweep
 
 
@@ -63,6 +65,25 @@ def test_adversarial_runs_the_shipped_policy_behind_the_pure_filter(tmp_path):
                               "--no-progress"])
     assert cells[0]["policy"] == "ppo" and cells[0]["episodes"] == 1
     assert cells[0]["mean_intervention"] >= 0.0
+
+
+def test_adversarial_start_gap_robust_is_the_shields_and_reaches_the_env(tmp_path, capsys):
+    """``--start-gap robust``: ``shields.start_gap.robust_start_gap`` of the cell, recorded in
+    the cell; the scenario's starts at least that far apart; a bad value is refused."""
+    from shields.start_gap import robust_start_gap
+
+    cells = adversarial.main(["--out", str(tmp_path), "--episodes", "1", "--eps", "0.1",
+                              "--gamma", "0.5", "--noise", "uniform", "--n-agents", "8",
+                              "--max-time", "0.5", "--no-progress", "--start-gap", "robust"])
+    gap = robust_start_gap(0.5, 0.1, "adversarial")
+    assert cells[0]["start_gap"] == pytest.approx(gap)
+    env = marine_env.parallel_env(n_agents=8, scenario="random", gamma=0.5, start_gap=gap)
+    env.reset(seed=20000)
+    x = env.scenario.initial_states[:, :2]
+    assert np.linalg.norm(x[:, None] - x[None], axis=2)[np.triu_indices(8, 1)].min() >= gap
+    with pytest.raises(SystemExit):
+        adversarial.main(["--out", str(tmp_path), "--start-gap", "wide"])
+    assert "expected a distance (m) or robust" in capsys.readouterr().err
 
 
 def test_adversarial_passes_shield_options_and_rejects_bad_ones(tmp_path, monkeypatch, capsys):

@@ -30,8 +30,7 @@ def pair_values(distance: float, headings: np.ndarray, core: SafetyFilter) -> np
         x = np.zeros((2, 6))
         x[1, 0] = distance
         x[:, 2] = psi_a, psi_b
-        stage = core.rows_stage(core.strategy.layout(x))(x)
-        h_bar_hat, h_hat = stage[3], stage[7]
+        _, _, _, h_bar_hat, _, _, _, h_hat, *_ = core.rows_stage(core.strategy.layout(x))(x)
         out[k] = max(h_hat[0], h_bar_hat[0])  # the pair row comes first
     return out
 

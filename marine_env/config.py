@@ -107,6 +107,9 @@ class EnvConfig:
             _number(self, "h_bar_gain", 0.0, 1e3, low_open=True)
         if self.start_gap is not None:
             _number(self, "start_gap", 0.0, 100.0, low_open=True)
+            if self.scenario != "random":
+                raise ValueError(f"start_gap={self.start_gap!r} with scenario="
+                                 f"{self.scenario!r}: only the random scenario takes a gap")
         _number(self, "n_neighbors", 0, 64, integer=True)
         if not isinstance(self.vessel, VesselParams):
             _choice(self, "vessel", VESSELS)

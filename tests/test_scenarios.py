@@ -109,6 +109,8 @@ def test_the_start_gap_option_spaces_the_random_starts_and_leaves_the_default_al
         assert wide.arena - 6.0 == pytest.approx((default.arena - 6.0) * 5.4 / default_gap)
     with pytest.raises(ValueError, match="start_gap=-1"):
         marine_env.parallel_env(scenario="random", start_gap=-1.0)
+    with pytest.raises(ValueError, match="only the random scenario takes a gap"):
+        marine_env.parallel_env(scenario="circle_swap", n_agents=8, start_gap=5.0)
 
 
 def _segments_intersect(p1, p2, q1, q2) -> bool:

@@ -58,8 +58,8 @@ class EnvConfig:
     """Arguments of :func:`marine_env.parallel_env`; see the env's docstring for their meaning.
     ``start_gap`` (m, the random scenario's): the least distance between starts, ``None`` for
     ``marine_env.scenarios.start_gap`` (the env's own barriers at rest); a larger gap keeps the
-    starts inside a shield's robust sets (``shields.robust_start_gap``), the square growing with
-    it so that the density relative to the gap stays the default's.
+    starts inside a shield's robust sets (``shields.start_gap.robust_start_gap``), the square
+    growing with it so that the density relative to the gap stays the default's.
 
     Numbers may be Python or numpy scalars (stored as Python ``int``/``float``); bools are not
     numbers here. The episode length is ``max_time`` (s) or ``max_cycles`` (env steps, the name

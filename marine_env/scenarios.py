@@ -211,10 +211,9 @@ def random(n_agents: int = 4, np_random: np.random.Generator | None = None,
     rng = np_random if np_random is not None else np.random.default_rng(0)
     vessel = vessel if vessel is not None else VesselParams()
     d_s = 1.0
-    gap = start_gap(gamma, h_bar_gain, d_s)
-    spread = 1.0 if min_gap is None else max(1.0, min_gap / gap)
-    gap *= spread
-    half = max(8.0 + 1.5 * np.sqrt(n_agents), 2.5 * spread * np.sqrt(n_agents))
+    base = start_gap(gamma, h_bar_gain, d_s)
+    gap = base if min_gap is None else max(base, min_gap)
+    half = max(8.0 + 1.5 * np.sqrt(n_agents), 2.5 * (gap / base) * np.sqrt(n_agents))
     speed = 0.5 * vessel.terminal_speeds()[0]
     for _ in range(max_tries):
         starts, goals = np.empty((n_agents, 2)), np.empty((n_agents, 2))

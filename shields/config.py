@@ -90,9 +90,9 @@ class ShieldConfig:
       itself); ``clf_grid`` tangent points per input channel (plus the deadbeat one) carry its
       quadratic term into the QP. ``None`` (default, stops 12-13): ``"sampled"`` in centralized
       mode where the declared ``eps`` is at most :data:`CLF_SAMPLED_MAX_EPS`, ``"paper"`` above
-      and in decentralized mode, where the paper's row holds the dense crowds that the sampled
-      one did not (N = 64: 0/20 against 1/20 violating episodes) at 1.5-1.9x less step time
-      (README, "Stop 13"). At eps <= 0.2 under
+      and in decentralized mode, where the two rows hold the dense crowds alike (N = 64: 1/20
+      each, the same seed) and the paper's takes 1.5-1.9x less step time (README, "Stop 13").
+      At eps <= 0.2 under
       the adversarial current the sampled row reaches 93-97% of the agents with 0 violating
       episodes and ~1% chatter (paper row: 76-95%, ~80% chatter), and with the reverse-speed
       limit it holds the dense crowds and the certified cell as the paper's row does; at

@@ -15,6 +15,8 @@ estimate's own error.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 import marine_env
@@ -49,7 +51,11 @@ def robust_start_gap(gamma: float, eps: float, current: str = "adversarial",
                                   current=current if gamma > 0 else "none",
                                   noise="uniform" if eps > 0 else "none")
     env.reset(seed=0)
-    core = SafetyFilter(FilterModel.from_env(env), config or ShieldConfig())
+    # the pair row's values do not depend on the mode; the centralized layout always holds it
+    # (a decentralized one drops a pair its neighbour bound proves inactive, and row 0 would
+    # then be another barrier)
+    core = SafetyFilter(FilterModel.from_env(env),
+                        replace(config or ShieldConfig(), mode="centralized"))
     grid = np.linspace(-np.pi, np.pi, n_headings, endpoint=False)
     headings = np.array([(a, b) for a in grid for b in grid] + [(0.0, np.pi)])
     low, high = 0.5, 40.0

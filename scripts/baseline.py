@@ -32,13 +32,15 @@ STYLES = {"nominal": "-", "see": "--", "see_ad": ":"}
 
 
 def run_case(env_kwargs: dict, seed: int = 0, max_time: float | None = None,
-             shield_options: dict | None = None, progress: bool = True) -> dict:
-    """One episode of the pure-QP controller; returns per-step arrays and the shield reports."""
+             shield_options: dict | None = None, progress: bool = True, policy=None) -> dict:
+    """One episode of the pure-QP controller (``policy=None``: the zero proposal; else
+    ``policy(env) -> Policy``, e.g. ``ApproachPlanner.for_env``); returns per-step arrays and the
+    shield reports."""
     env = Shield(marine_env.parallel_env(scenario="paper", max_time=max_time, **env_kwargs),
                  **(shield_options or {}))
     observations, _ = env.reset(seed=seed)
     base = env.unwrapped
-    policy = ZeroPolicy()
+    policy = ZeroPolicy() if policy is None else policy(env)
     record = {key: [] for key in ("t", "V", "h_max", "h_ij", "h_R", "h_phi", "nearest", "tau",
                                   "delta_clf", "status", "fallback", "fallback_agents",
                                   "certified", "solve_time", "solver_time")}

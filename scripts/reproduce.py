@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from agents.approach import ApproachPlanner
 from scripts.baseline import CASES, LABELS, run_case
 from shields import metrics
 from shields.config import CLF_ROWS, parse_options
@@ -43,10 +44,12 @@ HEATMAPS = {"all_reached": "seeds with all agents in by $\\bar T$",
 
 
 def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
-            max_time: float | None) -> dict:
-    """One episode's summary (``shields.metrics.episode_summary``)."""
+            max_time: float | None, policy: str = "zero") -> dict:
+    """One episode's summary (``shields.metrics.episode_summary``) with the proposal
+    ``policy`` (:data:`PROPOSALS`)."""
     run = run_case(env_kwargs, seed=seed, max_time=max_time, progress=False,
-                   shield_options={**shield_options, "clf_row": clf_row})
+                   shield_options={**shield_options, "clf_row": clf_row},
+                   policy=PROPOSALS[policy])
     env = run["env"]
     summary = metrics.episode_summary(run["V"], run["t"], run["tau"] / env.action_scale,
                                       run["h_max"], env.scenario.goal_level, env.t_bar,
@@ -55,6 +58,10 @@ def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
     summary["misses"] = metrics.miss_geometry(run["states"][at_t_bar], env.scenario.goals,
                                               env.scenario.poi, summary["reached"])
     return summary
+
+
+#: The proposal in front of the shield: none (the paper's pure QP) or the approach planner.
+PROPOSALS = {"zero": None, "approach": ApproachPlanner.for_env}
 
 
 def grid_setting(current: str, gamma: float, eps: float) -> dict:
@@ -90,7 +97,8 @@ def run_study(args) -> dict:
         options = {**args.shield_options, **options}
         summaries = []
         for seed in seeds:
-            summaries.append(episode(env_kwargs, seed, row, options, args.max_time))
+            summaries.append(episode(env_kwargs, seed, row, options, args.max_time,
+                                     args.policy))
             bar.update()
         results[table][key] = {"aggregate": metrics.aggregate(summaries),
                                "episodes": summaries, "env": env_kwargs}
@@ -195,6 +203,10 @@ def main(argv: list[str] | None = None) -> dict:
                              "(default: its default horizon only)")
     parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
                         help="ShieldConfig options for every episode, e.g. clf_slack_linear=100")
+    parser.add_argument("--policy", default="zero", choices=list(PROPOSALS),
+                        help="the proposal: zero (the paper's pure QP) or the approach planner "
+                             "(agents.approach; with --shield clf=False the planner alone "
+                             "converges)")
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--gammas", nargs="+", type=float, default=list(GAMMAS))
     parser.add_argument("--epss", nargs="+", type=float, default=list(EPSS))
@@ -221,7 +233,7 @@ def main(argv: list[str] | None = None) -> dict:
     results = run_study(args)
     study = {
         "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
-        "max_time": args.max_time, "horizons": args.horizons,
+        "max_time": args.max_time, "horizons": args.horizons, "policy": args.policy,
         "shield_options": args.shield_options,
         "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
                   for k, v in results["cases"].items()],

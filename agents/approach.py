@@ -1,0 +1,216 @@
+"""A planning proposal for the goal task under a current (issue 7): an observer of each vessel's
+state and of the current, and a sampling planner over approach manoeuvres.
+
+The pure-QP controller (:class:`agents.ZeroPolicy` under the shield) is greedy over one step: it
+stalls beside its goal when a cross current pushes it off the line and its bow is held on the
+point of interest (sway is unactuated), the CLF-CBF deadlock the paper leaves out of scope (its
+remark after Theorem 1). :class:`ApproachPlanner` plans over seconds instead:
+
+- *Observer* (:class:`Observer`): per vessel a model-based predictor (the vessel model driven by
+  the input the shield applied) corrected toward the estimate ``x_hat``; per axis a steady
+  Kalman filter of ``(position, current)`` with the current a random walk, its measurement noise
+  ``eps / sqrt(8)`` (the RMS per component of the env's ``uniform`` error), so that the current
+  is read from where the vessel goes against where its water velocity takes it.
+- *Planner* (:mod:`agents.approach_plan`): every step each vessel's candidate manoeuvres (steer
+  to an aim point around the goal and brake, then drift; or drift now) are rolled out under the
+  estimated current and scored on the paper's ``V`` and time, keeping the bow in the view cone.
+
+The shield in front of it keeps every barrier; the planner only proposes. Use with the shield's
+CLF rows off (``Shield(env, clf=False)``: the planner is the convergence layer) or on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.approach_plan import candidates, plan
+from agents.base import stack
+from marine_env.physics import derivative_kernel, pack_vessel
+from marine_env.vessel import DEFAULT_VESSEL, VesselParams
+
+
+def _wrap(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner settings (validated). ``cone=None``: ``max(0.15, 0.8 - eps)`` rad, the bow's
+    allowed offset from the point of interest, narrowed by the estimation error that the
+    shield's robust view rows take off the paper's +-60 degree cone."""
+
+    radii: tuple = (0.6, 1.2, 2.0, 3.0)  # m, aim-point circles around the goal
+    directions: int = 8
+    caps: tuple = (0.6, 1.0, 1.4)  # m/s, speed caps of the steering candidates
+    horizon: float = 5.0  # s
+    step: float = 0.2  # s, rollout step
+    time_weight: float = 0.05  # per s
+    brake: float = 0.2  # m/s^2, the braking profile's deceleration
+    release: float = 0.3  # m: within this of its aim point a candidate drifts
+    cone: float | None = None  # rad
+    fov_margin: float = 0.1  # rad inside the view half-angle before the rollout is penalized
+    keep_off_margin: float = 0.3  # m outside the keep-off disc
+    hysteresis: float = 0.02
+    heading_gain: float = 1.5  # 1/s^2
+    yaw_damping: float = 2.5  # 1/s
+    surge_gain: float = 1.5  # 1/s
+    reverse_speed: float = 0.6  # m/s astern at most
+    current_walk: float | None = None  # m/s per step, the current's random walk (None: by eps)
+    position_walk: float = 0.005  # m per step, the position model's error
+    velocity_gain: float = 0.2  # observer gain on heading and velocities (1 at eps = 0)
+
+    def __post_init__(self) -> None:
+        positive = ("horizon", "step", "brake", "release", "heading_gain", "yaw_damping",
+                    "surge_gain", "reverse_speed", "position_walk")
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"PlannerConfig.{name}={value!r}: expected a finite value > 0")
+        for name in ("time_weight", "fov_margin", "keep_off_margin", "hysteresis"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"PlannerConfig.{name}={value!r}: expected a finite value >= 0")
+        if self.step > self.horizon:
+            raise ValueError(f"PlannerConfig.step={self.step!r}: expected <= horizon "
+                             f"({self.horizon!r})")
+        if not (isinstance(self.directions, int) and self.directions >= 1):
+            raise ValueError(f"PlannerConfig.directions={self.directions!r}: expected an int >= 1")
+        for name in ("radii", "caps"):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if values.ndim != 1 or values.size == 0 or not np.all(values > 0):
+                raise ValueError(f"PlannerConfig.{name}={getattr(self, name)!r}: expected a "
+                                 f"non-empty tuple of values > 0")
+        if self.cone is not None and not (0 < self.cone < np.pi):
+            raise ValueError(f"PlannerConfig.cone={self.cone!r}: expected None or in (0, pi)")
+        if self.current_walk is not None and not self.current_walk > 0:
+            raise ValueError(f"PlannerConfig.current_walk={self.current_walk!r}: expected None "
+                             f"or > 0")
+        if not 0 < self.velocity_gain <= 1:
+            raise ValueError(f"PlannerConfig.velocity_gain={self.velocity_gain!r}: expected a "
+                             f"value in (0, 1]")
+
+
+class Observer:
+    """Goal-relative state and current of every vessel from the observations (module
+    docstring). ``update(obs, tau)`` takes the stacked observations and the input applied on
+    the last step (N, 2) in N and N m; ``state`` (N, 6), ``current`` (N, 2), ``poi`` (N, 2)."""
+
+    def __init__(self, dt: float, eps: float, vessel: VesselParams, config: PlannerConfig):
+        self.dt, self.eps, self.config = float(dt), float(eps), config
+        self.vp = pack_vessel(vessel)
+        walk = config.current_walk if config.current_walk is not None else (
+            0.03 if eps == 0 else 0.01)  # tuned on seeds 0-9 (README, issue 7 stop 14)
+        self.noise = max(eps / np.sqrt(8.0), 1e-3)
+        self.q = np.diag([config.position_walk ** 2, walk ** 2])
+        self.state = None
+
+    @staticmethod
+    def measure(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Goal-relative state (N, 6) and point of interest (N, 2) in the world frame from the
+        observation layout of ``marine_env.observations``."""
+        sin, cos = obs[:, 2], obs[:, 3]
+        psi = np.arctan2(sin, cos)
+        bx, by = obs[:, 0], obs[:, 1]
+        x, y = -(cos * bx - sin * by), -(sin * bx + cos * by)
+        poi = np.stack([x + obs[:, 7] * np.cos(psi + obs[:, 8]),
+                        y + obs[:, 7] * np.sin(psi + obs[:, 8])], axis=1)
+        return np.stack([x, y, psi, obs[:, 4], obs[:, 5], obs[:, 6]], axis=1), poi
+
+    def reset(self, obs: np.ndarray) -> None:
+        self.state, self.poi = self.measure(obs)
+        self.current = np.zeros((len(obs), 2))
+        self.count = 1
+        self.cov = np.diag([max(self.eps, 1e-3) ** 2, 0.3 ** 2])
+
+    def update(self, obs: np.ndarray, tau: np.ndarray) -> None:
+        z, poi = self.measure(obs)
+        rate = np.empty_like(self.state)
+        derivative_kernel(self.state, np.ascontiguousarray(tau, dtype=np.float64),
+                          self.current, self.vp, rate)
+        predicted = self.state + self.dt * rate
+        innovation = z - predicted
+        innovation[:, 2] = _wrap(innovation[:, 2])
+        transition = np.array([[1.0, self.dt], [0.0, 1.0]])
+        cov = transition @ self.cov @ transition.T + self.q
+        gain = cov[:, 0] / (cov[0, 0] + self.noise ** 2)
+        self.cov = cov - np.outer(gain, cov[0])
+        k = 1.0 if self.eps == 0 else self.config.velocity_gain
+        predicted += np.array([gain[0], gain[0], k, k, k, k]) * innovation
+        predicted[:, 2] = _wrap(predicted[:, 2])
+        self.state = predicted
+        self.current = self.current + gain[1] * innovation[:, :2]
+        self.count += 1
+        self.poi = self.poi + (poi - self.poi) / self.count  # fixed: its running mean
+
+
+class ApproachPlanner:
+    """The planning proposal (module docstring). Build it for an env with :meth:`for_env`
+    (its ``dt``, ``eps``, vessel and goal ``V``); ``predict(observations, env)`` reads the
+    input the shield applied on the last step from ``env.last_report`` when ``env`` is a
+    :class:`shields.Shield` (else its own last proposal). A new episode is detected from the
+    observation's time-to-``T_bar`` rising (or call :meth:`reset`)."""
+
+    def __init__(self, dt: float = 0.05, eps: float = 0.0, vessel: VesselParams = DEFAULT_VESSEL,
+                 c1: float = 0.3, c2: float = 0.5, goal_blend_radius: float = 0.5,
+                 fov_half_angle: float = np.pi / 3, keep_off: float = 2.0,
+                 config: PlannerConfig | None = None):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"ApproachPlanner: dt={dt!r}, expected a finite value > 0")
+        if not (np.isfinite(eps) and eps >= 0):
+            raise ValueError(f"ApproachPlanner: eps={eps!r}, expected a finite value >= 0")
+        self.config = config if config is not None else PlannerConfig()
+        cfg = self.config
+        self.eps, self.vessel = float(eps), vessel
+        self.observer = Observer(dt, eps, vessel, cfg)
+        self.vp = np.concatenate([pack_vessel(vessel), vessel.tau_max])
+        self.gains = np.array([cfg.heading_gain, cfg.yaw_damping, cfg.surge_gain,
+                               cfg.reverse_speed])
+        self.cone = cfg.cone if cfg.cone is not None else max(0.15, 0.8 - eps)
+        self.fov = fov_half_angle - cfg.fov_margin
+        self.keep_off = keep_off + cfg.keep_off_margin if keep_off > 0 else 0.0
+        self.clf = (float(c1), float(c2), float(goal_blend_radius) ** 2)
+        self.cand = candidates(cfg.radii, cfg.directions, cfg.caps)
+        self.reset()
+
+    @classmethod
+    def for_env(cls, env, config: PlannerConfig | None = None) -> ApproachPlanner:
+        base = env.unwrapped
+        scenario = base.scenario
+        return cls(dt=base.dt, eps=base.eps, vessel=base.vessel, c1=scenario.c1, c2=scenario.c2,
+                   goal_blend_radius=scenario.goal_blend_radius,
+                   fov_half_angle=scenario.fov_half_angle, keep_off=scenario.keep_off,
+                   config=config)
+
+    def reset(self) -> None:
+        self._time_left = np.inf
+        self._tau = None
+        self.best = None
+        self.score = None
+
+    def _applied(self, env) -> np.ndarray:
+        report = getattr(env, "last_report", None)
+        if report is not None:
+            return np.asarray(report.applied, dtype=np.float64) * self.vessel.tau_max
+        return self._tau
+
+    def predict(self, observations: dict, env=None) -> dict[str, np.ndarray]:
+        agents, obs = stack(observations)
+        obs = obs.astype(np.float64)
+        time_left = float(obs[0, -1])
+        if self._tau is None or time_left > self._time_left + 1e-9 or len(obs) != len(self._tau):
+            self.observer.reset(obs)
+            self.best = np.full(len(obs), -1, dtype=np.int64)
+        else:
+            self.observer.update(obs, self._applied(env))
+        self._time_left = time_left
+        ob, cfg = self.observer, self.config
+        self.best, tau, self.score = plan(
+            np.ascontiguousarray(ob.state), np.ascontiguousarray(ob.current),
+            np.ascontiguousarray(ob.poi), self.cand, self.vp, self.gains, self.cone, self.fov,
+            self.keep_off, cfg.brake, cfg.release, cfg.horizon, cfg.step, cfg.time_weight,
+            *self.clf, self.best, cfg.hysteresis)
+        actions = np.clip(tau / self.vessel.tau_max, -1.0, 1.0)
+        self._tau = actions * self.vessel.tau_max
+        return {a: actions[i].astype(np.float32) for i, a in enumerate(agents)}

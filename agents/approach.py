@@ -37,9 +37,10 @@ def _wrap(a):
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """Planner settings (validated). ``cone=None``: ``max(0.15, 0.8 - eps)`` rad, the bow's
-    allowed offset from the point of interest, narrowed by the estimation error that the
-    shield's robust view rows take off the paper's +-60 degree cone."""
+    """Planner settings (validated). ``cone=None``: ``max(0.15, 0.8 - 1.2 eps)`` rad, the bow's
+    allowed offset from the point of interest, narrowed with the estimation error: at
+    ``eps = 0.5`` the shield's robust view rows fall back when the estimate's heading redraws
+    past their cone (0.2 rad halved those fallbacks against 0.6 on seeds 0-4)."""
 
     radii: tuple = (0.6, 1.2, 2.0, 3.0)  # m, aim-point circles around the goal
     directions: int = 8
@@ -167,7 +168,7 @@ class ApproachPlanner:
         self.vp = np.concatenate([pack_vessel(vessel), vessel.tau_max])
         self.gains = np.array([cfg.heading_gain, cfg.yaw_damping, cfg.surge_gain,
                                cfg.reverse_speed])
-        self.cone = cfg.cone if cfg.cone is not None else max(0.15, 0.8 - eps)
+        self.cone = cfg.cone if cfg.cone is not None else max(0.15, 0.8 - 1.2 * eps)
         self.fov = fov_half_angle - cfg.fov_margin
         self.keep_off = keep_off + cfg.keep_off_margin if keep_off > 0 else 0.0
         self.clf = (float(c1), float(c2), float(goal_blend_radius) ** 2)

@@ -1,5 +1,6 @@
 """agents: anything that proposes a joint action (``predict(observations, env) -> actions``)."""
 
+from agents.approach import ApproachPlanner, PlannerConfig
 from agents.base import Policy
 from agents.simple import NominalPolicy, RandomPolicy, ZeroPolicy
 
@@ -15,4 +16,5 @@ def load_policy(path, **kwargs):
     return load(path, **kwargs)
 
 
-__all__ = ["POLICIES", "NominalPolicy", "Policy", "RandomPolicy", "ZeroPolicy", "load_policy"]
+__all__ = ["POLICIES", "ApproachPlanner", "NominalPolicy", "PlannerConfig", "Policy", "RandomPolicy",
+           "ZeroPolicy", "load_policy"]

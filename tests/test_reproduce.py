@@ -67,3 +67,22 @@ def test_parse_options_reads_field_types_and_names_bad_input():
                        ("reverse_speed=fast", "number"), ("clf_row=linear", "clf_row")):
         with pytest.raises(ValueError, match=match):
             parse_options([bad])
+
+
+def test_the_approach_policy_proposes_in_every_episode(tmp_path, monkeypatch):
+    seen = []
+    real = reproduce.run_case
+
+    def spy(env_kwargs, **kwargs):
+        seen.append(kwargs["policy"])
+        return real(env_kwargs, **kwargs)
+
+    monkeypatch.setattr(reproduce, "run_case", spy)
+    study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
+                            "--cases", "see", "--rows", "paper", "--policy", "approach",
+                            "--shield", "clf=false"])
+    assert seen == [reproduce.PROPOSALS["approach"]] * 2 and study["policy"] == "approach"
+    episode = study["cases"][0]["episodes"][0]
+    assert 0.0 <= episode["chatter"] <= 1.0 and not episode["violation"]
+    with pytest.raises(SystemExit):
+        reproduce.main(["--quick", "--out", str(tmp_path), "--policy", "nosuch"])

@@ -1,0 +1,111 @@
+"""agents.approach: the observer reads the current, the guidance goes astern when the wanted
+water velocity is behind the bow, and the planner brings the paper's vessels into their goal
+sets under a current behind the shield's barriers (issue 7). Seeds 7xx: not in any figure."""
+
+import numpy as np
+import pytest
+
+import marine_env
+from agents.approach import ApproachPlanner, Observer, PlannerConfig
+from agents.approach_plan import DRIFT, STEER, candidates, guide
+from marine_env.physics import pack_vessel
+from marine_env.vessel import DEFAULT_VESSEL
+from shields import Shield, metrics
+
+VP = np.concatenate([pack_vessel(DEFAULT_VESSEL), DEFAULT_VESSEL.tau_max])
+GAINS = np.array([1.5, 2.5, 1.5, 0.6])
+
+
+def _current_error(eps: float, seconds: float, seed: int) -> float:
+    """|current estimate - true current| of every vessel after ``seconds`` of the planner
+    driving the paper's scenario under a constant current of 0.3 m/s (no shield)."""
+    env = marine_env.parallel_env(scenario="paper", current="constant", gamma=0.3, eps=eps,
+                                  noise="uniform" if eps > 0 else "none")
+    observations, _ = env.reset(seed=seed)
+    planner = ApproachPlanner.for_env(env)
+    for _ in range(int(round(seconds / env.dt))):
+        observations, *_ = env.step(planner.predict(observations, env))
+    states = env.state().reshape(-1, 6)
+    true = env._current(env._step_count * env.dt, states)
+    return float(np.abs(planner.observer.current - true).max())
+
+
+def test_the_observer_reads_a_constant_current_exactly_and_within_a_fifth_of_it_at_eps_half():
+    assert _current_error(0.0, 6.0, seed=701) < 0.02
+    assert _current_error(0.5, 12.0, seed=702) < 0.1
+
+
+def test_the_observer_recovers_the_goal_relative_state_from_the_observation():
+    env = marine_env.parallel_env(scenario="paper")
+    observations, _ = env.reset(seed=703)
+    obs = np.stack([observations[a] for a in env.possible_agents]).astype(float)
+    state, poi = Observer.measure(obs)
+    true = env.state().reshape(-1, 6)
+    np.testing.assert_allclose(state[:, :2], true[:, :2] - env.scenario.goals, atol=1e-5)
+    np.testing.assert_allclose(state[:, 2:], true[:, 2:], atol=1e-5)
+    np.testing.assert_allclose(poi, env.scenario.poi - env.scenario.goals, atol=1e-4)
+
+
+def test_guidance_goes_astern_for_a_wanted_velocity_behind_the_bow_and_holds_the_cone():
+    rest = np.zeros(6)  # at the goal, bow east, point of interest 4 m east
+    poi, still = np.array([4.0, 0.0]), np.zeros(2)
+    tau_u, tau_r = guide(rest, -2.0, 0.0, False, 1.0, still, poi, 0.3, 0.2, VP, GAINS)
+    assert tau_u < 0 and abs(tau_r) < 1e-9  # astern, bow kept on the point of interest
+    tau_u, tau_r = guide(rest, 2.0, 0.0, False, 1.0, still, poi, 0.3, 0.2, VP, GAINS)
+    assert tau_u > 0
+    # an aim point due north: the heading is clipped to the cone's edge (a left turn), not 90 deg
+    tau_u, tau_r = guide(rest, 0.0, 2.0, False, 1.0, still, poi, 0.3, 0.2, VP, GAINS)
+    assert tau_r > 0
+    assert tau_r == pytest.approx(DEFAULT_VESSEL.m33 * 1.5 * 0.3)
+    # drifting: zero water speed held, the bow on the point of interest
+    assert guide(rest, 0.0, 2.0, True, 1.0, still, poi, 0.3, 0.2, VP, GAINS) == (0.0, 0.0)
+
+
+def test_candidates_are_drift_then_goal_and_rings_per_cap():
+    cand = candidates((0.5, 1.0), 4, (0.6, 1.2))
+    assert cand.shape == (1 + 2 * (1 + 2 * 4), 4)
+    assert tuple(cand[0]) == (0.0, 0.0, 0.0, DRIFT)
+    assert np.all(cand[1:, 3] == STEER) and set(cand[1:, 2]) == {0.6, 1.2}
+    np.testing.assert_allclose(np.hypot(cand[2:6, 0], cand[2:6, 1]), 0.5)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"horizon": 0.0}, "horizon"), ({"step": 9.0}, "step"), ({"radii": ()}, "radii"),
+    ({"caps": (0.5, -1.0)}, "caps"), ({"cone": 4.0}, "cone"), ({"directions": 0}, "directions"),
+    ({"velocity_gain": 1.5}, "velocity_gain"), ({"time_weight": -1.0}, "time_weight")])
+def test_planner_config_names_bad_values(bad, match):
+    with pytest.raises(ValueError, match=match):
+        PlannerConfig(**bad)
+
+
+def test_planner_refuses_a_bad_eps():
+    with pytest.raises(ValueError, match="eps=-0.1"):
+        ApproachPlanner(eps=-0.1)
+
+
+def _shielded_episode(policy: str, gamma: float, eps: float, seed: int) -> dict:
+    env = Shield(marine_env.parallel_env(scenario="paper", current="time_varying", gamma=gamma,
+                                         eps=eps, noise="uniform" if eps > 0 else "none"),
+                 clf=policy == "zero", cbf_slack_weight=0.01)
+    observations, _ = env.reset(seed=seed)
+    base = env.unwrapped
+    planner = ApproachPlanner.for_env(env) if policy == "approach" else None
+    v, t, actions, h_max = [], [], [], []
+    while env.agents:
+        proposal = (planner.predict(observations, env) if planner is not None else
+                    {a: np.zeros(2, np.float32) for a in observations})
+        observations, _, _, _, infos = env.step(proposal)
+        rows = [infos[a] for a in base.possible_agents]
+        v.append([i["V"] for i in rows])
+        t.append(rows[0]["t"])
+        actions.append([i["shield"]["applied"] for i in rows])
+        h_max.append([i["h_max"] for i in rows])
+    return metrics.episode_summary(v, t, actions, h_max, base.scenario.goal_level, base.t_bar)
+
+
+def test_the_planner_brings_three_of_four_in_by_t_bar_under_a_current_without_chatter():
+    """gamma = 0.3, eps = 0, time-varying current (the pure QP: 1/10 seeds all in, README)."""
+    planned = _shielded_episode("approach", 0.3, 0.0, seed=704)
+    assert planned["fraction_reached"] >= 0.75
+    assert not planned["violation"]
+    assert planned["chatter"] <= 0.05  # issue 7's target

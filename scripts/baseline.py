@@ -5,7 +5,9 @@
 Cases (scenario "paper", the shield with a zero proposal, i.e. the paper's min-norm QP, on the
 paper's pair barrier ``h_ij`` by default, ``--pair-lead``):
 ``nominal`` (gamma = eps = 0), ``see`` (estimation error eps = 0.5, uniform), ``see_ad`` (eps =
-gamma = 0.5, time-varying current). Writes paths.png, V_M.png, h_M.png, tau_u.png, tau_r.png and
+gamma = 0.5, time-varying current; ``--gamma`` sets its bound). ``--policy approach`` puts the
+approach planner (``agents.approach``) in front of the shield's barrier rows instead (no CLF
+rows, ``cbf_slack_weight`` 0.01: :data:`PLANNER_SHIELD`). Writes paths.png, V_M.png, h_M.png, tau_u.png, tau_r.png and
 summary.json; safety is read from the env's true-state info (every sub-step).
 """
 
@@ -27,6 +29,8 @@ CASES = {
     "see": {"eps": 0.5, "noise": "uniform"},
     "see_ad": {"eps": 0.5, "noise": "uniform", "gamma": 0.5, "current": "time_varying"},
 }
+#: The shield behind the approach planner: its barrier rows only, their slack gains cheap.
+PLANNER_SHIELD = {"clf": False, "cbf_slack_weight": 0.01}
 LABELS = {"nominal": "nominal", "see": "SEE", "see_ad": "SEE + AD"}
 STYLES = {"nominal": "-", "see": "--", "see_ad": ":"}
 
@@ -104,7 +108,8 @@ def summarize(run: dict) -> dict:
         "max_abs_tau": {"tau_u": float(tau[..., 0].max()), "tau_r": float(tau[..., 1].max())},
         "tau_bounds": {"tau_u": float(tau_max[0]), "tau_r": float(tau_max[1])},
         "inputs_within_bounds": bool(np.all(tau <= tau_max * (1 + 1e-9))),
-        "max_delta_1": float(np.nanmax(d1)),
+        "gamma": env.gamma, "eps": env.eps,
+        "max_delta_1": float(np.nanmax(d1)) if np.isfinite(d1).any() else None,  # no CLF rows
         "fraction_delta_1_positive": float(np.mean(d1 > 0)),
         "qp_failures": failures,
         "fallbacks": int(np.sum(run["fallback"])),
@@ -220,20 +225,34 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--free-slacks", action="store_true",
                         help="the paper's slack gains free in sign (default: delta_k >= 0)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
+    parser.add_argument("--policy", default="zero", choices=("zero", "approach"),
+                        help="zero: the paper's pure QP; approach: the approach planner in front "
+                             "of the barrier rows (PLANNER_SHIELD)")
+    parser.add_argument("--gamma", type=float, default=0.5,
+                        help="the current bound of the SEE + AD case (m/s)")
     parser.add_argument("--clf-row", default="sampled", choices=("sampled", "paper"),
                         help="ShieldConfig.clf_row (paper: the continuous-time FxT-CLF row)")
     parser.add_argument("--pair-lead", type=float, default=0.0,
                         help="ShieldConfig.pair_lead (m; default 0: the paper's h_ij, as in its "
                              "case study; -1: the shield's default, bow points at eps <= 0.25)")
     args = parser.parse_args(argv)
+    if not (np.isfinite(args.gamma) and args.gamma > 0):
+        parser.error(f"--gamma={args.gamma}: expected a current bound > 0 (m/s)")
     options = {"nonnegative_gains": not args.free_slacks, "clf_row": args.clf_row,
                "pair_lead": None if args.pair_lead < 0 else args.pair_lead}
+    policy = None
+    if args.policy == "approach":
+        from agents.approach import ApproachPlanner
+
+        options, policy = {**options, **PLANNER_SHIELD}, ApproachPlanner.for_env
+    cases = {**CASES, "see_ad": {**CASES["see_ad"], "gamma": args.gamma}}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = {}
     for name in tqdm(args.cases, desc="cases", disable=args.no_progress):
-        runs[name] = run_case(CASES[name], seed=args.seed, max_time=args.max_time,
-                              shield_options=options, progress=not args.no_progress)
+        runs[name] = run_case(cases[name], seed=args.seed, max_time=args.max_time,
+                              shield_options=options, progress=not args.no_progress,
+                              policy=policy)
     summary = {name: summarize(run) for name, run in runs.items()}
     summary_path = out / "summary.json"
     summary_path.write_text(json.dumps(summary, indent=2))

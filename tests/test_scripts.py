@@ -27,6 +27,17 @@ def test_baseline_writes_the_papers_figures_and_summary(tmp_path):
     assert entry["steps"] == 60
 
 
+def test_baseline_runs_the_approach_planner_at_a_chosen_current(tmp_path):
+    summary = baseline.main(["--out", str(tmp_path), "--max-time", "3", "--cases", "see_ad",
+                             "--policy", "approach", "--gamma", "0.3", "--no-progress"])
+    entry = json.loads((tmp_path / "summary.json").read_text())["see_ad"]
+    assert entry["gamma"] == 0.3 and entry["eps"] == 0.5 and summary.keys() == {"see_ad"}
+    assert entry["max_delta_1"] is None  # the planner's shield has no CLF rows
+    assert entry["max_true_barrier"] < 0 and entry["inputs_within_bounds"]
+    with pytest.raises(SystemExit):
+        baseline.main(["--out", str(tmp_path), "--gamma", "-1"])
+
+
 def test_dt_sweep_and_adversarial_smoke(tmp_path):
     sweep = dt_sweep.main(["--out", str(tmp_path / "dt"), "--dts", "0.1", "--max-time", "2"])
     assert len(sweep["results"]) == 4  # margin on/off x two settings

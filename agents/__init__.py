@@ -16,5 +16,5 @@ def load_policy(path, **kwargs):
     return load(path, **kwargs)
 
 
-__all__ = ["POLICIES", "ApproachPlanner", "NominalPolicy", "PlannerConfig", "Policy", "RandomPolicy",
-           "ZeroPolicy", "load_policy"]
+__all__ = ["POLICIES", "ApproachPlanner", "NominalPolicy", "PlannerConfig", "Policy",
+           "RandomPolicy", "ZeroPolicy", "load_policy"]

@@ -5,10 +5,10 @@
 Cases (scenario "paper", the shield with a zero proposal, i.e. the paper's min-norm QP, on the
 paper's pair barrier ``h_ij`` by default, ``--pair-lead``):
 ``nominal`` (gamma = eps = 0), ``see`` (estimation error eps = 0.5, uniform), ``see_ad`` (eps =
-gamma = 0.5, time-varying current; ``--gamma`` sets its bound). ``--policy approach`` puts the
-approach planner (``agents.approach``) in front of the shield's barrier rows instead (no CLF
-rows, ``cbf_slack_weight`` 0.01: :data:`PLANNER_SHIELD`). Writes paths.png, V_M.png, h_M.png, tau_u.png, tau_r.png and
-summary.json; safety is read from the env's true-state info (every sub-step).
+gamma = 0.5, time-varying current; ``--gamma`` sets its bound). ``--policy approach`` puts
+the approach planner (``agents.approach``) in front of the shield's barrier rows instead (no CLF
+rows, ``cbf_slack_weight`` 0.01: :data:`PLANNER_SHIELD`). Writes paths.png, V_M.png, h_M.png,
+tau_u.png, tau_r.png and summary.json; safety is read from the env's true-state info (every sub-step).
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ paper's pair barrier ``h_ij`` by default, ``--pair-lead``):
 gamma = 0.5, time-varying current; ``--gamma`` sets its bound). ``--policy approach`` puts
 the approach planner (``agents.approach``) in front of the shield's barrier rows instead (no CLF
 rows, ``cbf_slack_weight`` 0.01: :data:`PLANNER_SHIELD`). Writes paths.png, V_M.png, h_M.png,
-tau_u.png, tau_r.png and summary.json; safety is read from the env's true-state info (every sub-step).
+tau_u.png, tau_r.png and summary.json; safety is read from the env's true-state info (every
+sub-step).
 """
 
 from __future__ import annotations

@@ -15,8 +15,11 @@ remark after Theorem 1). :class:`ApproachPlanner` plans over seconds instead:
   to an aim point around the goal and brake, then drift; or drift now) are rolled out under the
   estimated current and scored on the paper's ``V`` and time, keeping the bow in the view cone.
 
-The shield in front of it keeps every barrier; the planner only proposes. Use with the shield's
-CLF rows off (``Shield(env, clf=False)``: the planner is the convergence layer) or on.
+The shield behind it keeps every barrier; the planner only proposes. Its shield is
+:data:`SHIELD_OPTIONS`: the barrier rows without the CLF rows (the planner is the
+convergence layer; with them the QP pulls toward the paper's one-step rate and reaches less:
+4/10 against 8/10 seeds at gamma 0.3, eps 0, seeds 0-9), their slack gains cheap so that the QP
+does not brake a vessel far from every boundary (README, "Stop 14").
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ from agents.approach_plan import candidates, plan
 from agents.base import stack
 from marine_env.physics import derivative_kernel, pack_vessel
 from marine_env.vessel import DEFAULT_VESSEL, VesselParams
+
+#: ``ShieldConfig`` options for the shield behind the planner (module docstring).
+SHIELD_OPTIONS = {"clf": False, "cbf_slack_weight": 0.01}
 
 
 def _wrap(a):

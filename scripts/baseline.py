@@ -6,10 +6,10 @@ Cases (scenario "paper", the shield with a zero proposal, i.e. the paper's min-n
 paper's pair barrier ``h_ij`` by default, ``--pair-lead``):
 ``nominal`` (gamma = eps = 0), ``see`` (estimation error eps = 0.5, uniform), ``see_ad`` (eps =
 gamma = 0.5, time-varying current; ``--gamma`` sets its bound). ``--policy approach`` puts
-the approach planner (``agents.approach``) in front of the shield's barrier rows instead (no CLF
-rows, ``cbf_slack_weight`` 0.01: :data:`PLANNER_SHIELD`). Writes paths.png, V_M.png, h_M.png,
-tau_u.png, tau_r.png and summary.json; safety is read from the env's true-state info (every
-sub-step).
+the approach planner (``agents.approach``) in front of the shield's barrier rows instead
+(``agents.approach.SHIELD_OPTIONS``: no CLF rows, cheap slack gains). Writes paths.png, V_M.png,
+h_M.png, tau_u.png, tau_r.png and summary.json; safety is read from the env's true-state info
+(every sub-step).
 """
 
 from __future__ import annotations
@@ -30,8 +30,6 @@ CASES = {
     "see": {"eps": 0.5, "noise": "uniform"},
     "see_ad": {"eps": 0.5, "noise": "uniform", "gamma": 0.5, "current": "time_varying"},
 }
-#: The shield behind the approach planner: its barrier rows only, their slack gains cheap.
-PLANNER_SHIELD = {"clf": False, "cbf_slack_weight": 0.01}
 LABELS = {"nominal": "nominal", "see": "SEE", "see_ad": "SEE + AD"}
 STYLES = {"nominal": "-", "see": "--", "see_ad": ":"}
 
@@ -228,7 +226,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     parser.add_argument("--policy", default="zero", choices=("zero", "approach"),
                         help="zero: the paper's pure QP; approach: the approach planner in front "
-                             "of the barrier rows (PLANNER_SHIELD)")
+                             "of the barrier rows (agents.approach.SHIELD_OPTIONS)")
     parser.add_argument("--gamma", type=float, default=0.5,
                         help="the current bound of the SEE + AD case (m/s)")
     parser.add_argument("--clf-row", default="sampled", choices=("sampled", "paper"),
@@ -243,9 +241,9 @@ def main(argv: list[str] | None = None) -> dict:
                "pair_lead": None if args.pair_lead < 0 else args.pair_lead}
     policy = None
     if args.policy == "approach":
-        from agents.approach import ApproachPlanner
+        from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 
-        options, policy = {**options, **PLANNER_SHIELD}, ApproachPlanner.for_env
+        options, policy = {**options, **SHIELD_OPTIONS}, ApproachPlanner.for_env
     cases = {**CASES, "see_ad": {**CASES["see_ad"], "gamma": args.gamma}}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from agents.approach import ApproachPlanner
+from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 from scripts.baseline import CASES, LABELS, run_case
 from shields import metrics
 from shields.config import CLF_ROWS, parse_options
@@ -83,6 +83,9 @@ def variants(rows: list[str], horizons: list[float] | None) -> dict[str, tuple[s
 def run_study(args) -> dict:
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     labels = variants(args.rows, args.horizons)
+    base = SHIELD_OPTIONS if args.policy == "approach" else {}
+    if args.policy == "approach" and not {**base, **args.shield_options}["clf"]:
+        labels = {"approach": ("paper", {})}  # no CLF rows: one variant
     jobs = []  # (table, key, env_kwargs)
     if not args.no_cases:
         jobs += [("cases", (label, case), CASES[case]) for label in labels
@@ -94,7 +97,7 @@ def run_study(args) -> dict:
     bar = tqdm(total=len(jobs) * len(seeds), desc="episodes", disable=args.no_progress)
     for table, key, env_kwargs in jobs:
         row, options = labels[key[0]]
-        options = {**args.shield_options, **options}
+        options = {**base, **args.shield_options, **options}
         summaries = []
         for seed in seeds:
             summaries.append(episode(env_kwargs, seed, row, options, args.max_time,
@@ -205,8 +208,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="ShieldConfig options for every episode, e.g. clf_slack_linear=100")
     parser.add_argument("--policy", default="zero", choices=list(PROPOSALS),
                         help="the proposal: zero (the paper's pure QP) or the approach planner "
-                             "(agents.approach; with --shield clf=False the planner alone "
-                             "converges)")
+                             "(agents.approach; its shield, SHIELD_OPTIONS, unless --shield "
+                             "sets them: without CLF rows, one variant labelled 'approach')")
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--gammas", nargs="+", type=float, default=list(GAMMAS))
     parser.add_argument("--epss", nargs="+", type=float, default=list(EPSS))
@@ -234,7 +237,8 @@ def main(argv: list[str] | None = None) -> dict:
     study = {
         "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
         "max_time": args.max_time, "horizons": args.horizons, "policy": args.policy,
-        "shield_options": args.shield_options,
+        "shield_options": {**(SHIELD_OPTIONS if args.policy == "approach" else {}),
+                           **args.shield_options},
         "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
                   for k, v in results["cases"].items()],
         "grid": [{"clf_row": k[0], "current": k[1], "gamma": k[2], "eps": k[3], **v}

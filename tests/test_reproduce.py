@@ -80,8 +80,10 @@ def test_the_approach_policy_proposes_in_every_episode(tmp_path, monkeypatch):
     monkeypatch.setattr(reproduce, "run_case", spy)
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
                             "--cases", "see", "--rows", "paper", "--policy", "approach",
-                            "--shield", "clf=false"])
+                            "--shield", "cbf_slack_weight=0.05"])
     assert seen == [reproduce.PROPOSALS["approach"]] * 2 and study["policy"] == "approach"
+    assert study["shield_options"] == {"clf": False, "cbf_slack_weight": 0.05}
+    assert [c["clf_row"] for c in study["cases"]] == ["approach"]  # no CLF rows: one variant
     episode = study["cases"][0]["episodes"][0]
     assert 0.0 <= episode["chatter"] <= 1.0 and not episode["violation"]
     with pytest.raises(SystemExit):

@@ -4,7 +4,8 @@ from agents.approach import ApproachPlanner, PlannerConfig
 from agents.base import Policy
 from agents.simple import NominalPolicy, RandomPolicy, ZeroPolicy
 
-POLICIES = {"zero": ZeroPolicy, "nominal": NominalPolicy, "random": RandomPolicy}
+POLICIES = {"zero": ZeroPolicy, "nominal": NominalPolicy, "random": RandomPolicy,
+            "approach": ApproachPlanner}
 
 
 

@@ -153,9 +153,10 @@ class Observer:
 
 
 class ApproachPlanner:
-    """The planning proposal (module docstring). Build it for an env with :meth:`for_env`
-    (its ``dt``, ``eps``, vessel and goal ``V``); ``predict(observations, env)`` reads the
-    input the shield applied on the last step from ``env.last_report`` when ``env`` is a
+    """The planning proposal (module docstring). ``predict(observations, env)`` takes the env's
+    ``dt``, declared ``eps``, vessel and goal ``V`` at each episode's first step when ``env`` is
+    given (the constructor's values otherwise; :meth:`for_env` takes them at once) and reads
+    the input the shield applied on the last step from ``env.last_report`` when ``env`` is a
     :class:`shields.Shield` (else its own last proposal). A new episode is detected from the
     observation's time-to-``T_bar`` rising (or call :meth:`reset`)."""
 
@@ -163,11 +164,16 @@ class ApproachPlanner:
                  c1: float = 0.3, c2: float = 0.5, goal_blend_radius: float = 0.5,
                  fov_half_angle: float = np.pi / 3, keep_off: float = 2.0,
                  config: PlannerConfig | None = None):
+        self.config = config if config is not None else PlannerConfig()
+        self._configure(dt, eps, vessel, c1, c2, goal_blend_radius, fov_half_angle, keep_off)
+        self.cand = candidates(self.config.radii, self.config.directions, self.config.caps)
+        self.reset()
+
+    def _configure(self, dt, eps, vessel, c1, c2, goal_blend_radius, fov_half_angle, keep_off):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"ApproachPlanner: dt={dt!r}, expected a finite value > 0")
         if not (np.isfinite(eps) and eps >= 0):
             raise ValueError(f"ApproachPlanner: eps={eps!r}, expected a finite value >= 0")
-        self.config = config if config is not None else PlannerConfig()
         cfg = self.config
         self.eps, self.vessel = float(eps), vessel
         self.observer = Observer(dt, eps, vessel, cfg)
@@ -178,17 +184,19 @@ class ApproachPlanner:
         self.fov = fov_half_angle - cfg.fov_margin
         self.keep_off = keep_off + cfg.keep_off_margin if keep_off > 0 else 0.0
         self.clf = (float(c1), float(c2), float(goal_blend_radius) ** 2)
-        self.cand = candidates(cfg.radii, cfg.directions, cfg.caps)
-        self.reset()
+
+    def configure_for(self, env) -> None:
+        """Take ``env``'s step, declared ``eps``, vessel and goal ``V`` and view geometry."""
+        base = env.unwrapped
+        scenario = base.scenario
+        self._configure(base.dt, base.eps, base.vessel, scenario.c1, scenario.c2,
+                        scenario.goal_blend_radius, scenario.fov_half_angle, scenario.keep_off)
 
     @classmethod
     def for_env(cls, env, config: PlannerConfig | None = None) -> ApproachPlanner:
-        base = env.unwrapped
-        scenario = base.scenario
-        return cls(dt=base.dt, eps=base.eps, vessel=base.vessel, c1=scenario.c1, c2=scenario.c2,
-                   goal_blend_radius=scenario.goal_blend_radius,
-                   fov_half_angle=scenario.fov_half_angle, keep_off=scenario.keep_off,
-                   config=config)
+        planner = cls(config=config)
+        planner.configure_for(env)
+        return planner
 
     def reset(self) -> None:
         self._time_left = np.inf
@@ -207,6 +215,8 @@ class ApproachPlanner:
         obs = obs.astype(np.float64)
         time_left = float(obs[0, -1])
         if self._tau is None or time_left > self._time_left + 1e-9 or len(obs) != len(self._tau):
+            if env is not None and hasattr(env.unwrapped, "scenario"):
+                self.configure_for(env)  # each episode: the env's own dt, eps and geometry
             self.observer.reset(obs)
             self.best = np.full(len(obs), -1, dtype=np.int64)
         else:

@@ -109,3 +109,16 @@ def test_the_planner_brings_three_of_four_in_by_t_bar_under_a_current_without_ch
     assert planned["fraction_reached"] >= 0.75
     assert not planned["violation"]
     assert planned["chatter"] <= 0.05  # issue 7's target
+
+
+def test_the_planner_takes_the_envs_eps_and_geometry_at_each_episode_and_is_registered():
+    from agents.registry import policy_factory
+
+    planner = policy_factory("approach")(0)
+    assert isinstance(planner, ApproachPlanner) and planner.eps == 0.0
+    env = Shield(marine_env.parallel_env(scenario="circle", eps=0.5, noise="uniform"))
+    observations, _ = env.reset(seed=705)
+    actions = planner.predict(observations, env)
+    assert planner.eps == 0.5 and planner.cone == pytest.approx(0.2)
+    assert set(actions) == set(env.agents)
+    assert all(a.shape == (2,) and np.all(np.abs(a) <= 1) for a in actions.values())

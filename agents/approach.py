@@ -51,6 +51,7 @@ class PlannerConfig:
     radii: tuple = (0.6, 1.2, 2.0, 3.0)  # m, aim-point circles around the goal
     directions: int = 8
     caps: tuple = (0.6, 1.0, 1.4)  # m/s, speed caps of the steering candidates
+    via: bool = False  # each aim point also as a waypoint on to the goal (README, "Stop 14")
     horizon: float = 5.0  # s
     step: float = 0.2  # s, rollout step
     time_weight: float = 0.05  # per s
@@ -166,7 +167,8 @@ class ApproachPlanner:
                  config: PlannerConfig | None = None):
         self.config = config if config is not None else PlannerConfig()
         self._configure(dt, eps, vessel, c1, c2, goal_blend_radius, fov_half_angle, keep_off)
-        self.cand = candidates(self.config.radii, self.config.directions, self.config.caps)
+        self.cand = candidates(self.config.radii, self.config.directions, self.config.caps,
+                               self.config.via)
         self.reset()
 
     def _configure(self, dt, eps, vessel, c1, c2, goal_blend_radius, fov_half_angle, keep_off):

@@ -3,9 +3,10 @@ manoeuvres, each simulated on the vessel model under the estimated current and s
 paper's CLF ``V`` (``marine_env.safety.clf_geometry``).
 
 A candidate is ``(a_x, a_y, cap, mode)`` in the goal's frame (the goal at the origin):
-``mode 0`` steers to the aim point ``a`` with a braking speed profile ``min(cap,
+``STEER`` steers to the aim point ``a`` with a braking speed profile ``min(cap,
 sqrt(2 a_b rho_a))`` and, once within ``release`` of it, drifts (zero water speed, bow on the
-point of interest); ``mode 1`` drifts from the start. Steering keeps the bow within ``cone`` of
+point of interest); ``VIA`` steers to ``a`` and from there to the goal (at most ``VIA_CAP``),
+then drifts; ``DRIFT`` drifts from the start. Steering keeps the bow within ``cone`` of
 the point of interest: the wanted water velocity is met by the heading in the cone closest to it,
 ahead or astern (:func:`guide`). An aim point upstream of the goal lets the current carry a
 vessel in at rest in the water, which is how an underactuated vessel whose bow is held on the
@@ -20,17 +21,23 @@ from numba import njit
 from marine_env.physics import _wrap, derivative_kernel
 from marine_env.safety import _clf_kernel
 
-DRIFT, STEER = 1.0, 0.0
+DRIFT, STEER, VIA = 1.0, 0.0, 2.0
+#: A ``VIA`` candidate's second leg, to the goal, at most this fast (m/s).
+VIA_CAP = 0.6
 
 
-def candidates(radii, directions: int, caps) -> np.ndarray:
+def candidates(radii, directions: int, caps, via: bool = False) -> np.ndarray:
     """(C, 4) candidates: drifting now, then per speed cap the goal itself and the aim points
-    on circles of ``radii`` around it, ``directions`` to a circle."""
+    on circles of ``radii`` around it, ``directions`` to a circle; with ``via`` each aim point
+    also as a waypoint (``VIA``: on to the goal from there, e.g. backing off and coming in
+    again along the bow)."""
     rows = [(0.0, 0.0, 0.0, DRIFT)]
     angles = 2.0 * np.pi * np.arange(directions) / directions
+    modes = (STEER, VIA) if via else (STEER,)
     for cap in caps:
         rows.append((0.0, 0.0, float(cap), STEER))
-        rows += [(r * np.cos(a), r * np.sin(a), float(cap), STEER) for r in radii for a in angles]
+        rows += [(r * np.cos(a), r * np.sin(a), float(cap), m) for m in modes for r in radii
+                 for a in angles]
     return np.array(rows, dtype=np.float64)
 
 
@@ -81,6 +88,8 @@ def plan(states, currents, poi, cand, vp, gains, cone, fov, keep_off, a_brake, r
     origin = np.zeros((count, 2))
     x = np.empty((count, 6))
     drift = np.empty(count, dtype=np.bool_)
+    aim = np.empty((count, 3))  # the current leg's aim point and cap
+    via = np.empty(count, dtype=np.bool_)
     force = np.empty((count, 2))
     rate = np.empty((count, 6))
     for i in range(n):
@@ -89,15 +98,21 @@ def plan(states, currents, poi, cand, vp, gains, cone, fov, keep_off, a_brake, r
         for c in range(count):
             x[c] = states[i]
             drift[c] = cand[c, 3] == DRIFT
+            via[c] = cand[c, 3] == VIA
+            aim[c, 0], aim[c, 1], aim[c, 2] = cand[c, 0], cand[c, 1], cand[c, 2]
         cost = np.full(count, np.inf)
         penalty = np.zeros(count)
         for k in range(steps):
             for c in range(count):
-                if not drift[c] and (x[c, 0] - cand[c, 0]) ** 2 + (x[c, 1] - cand[c, 1]) ** 2 \
+                if not drift[c] and (x[c, 0] - aim[c, 0]) ** 2 + (x[c, 1] - aim[c, 1]) ** 2 \
                         < release * release:
-                    drift[c] = True
-                force[c, 0], force[c, 1] = guide(x[c], cand[c, 0], cand[c, 1], drift[c],
-                                                 cand[c, 2], currents[i], poi[i], cone, a_brake,
+                    if via[c]:  # on to the goal
+                        via[c] = False
+                        aim[c, 0], aim[c, 1], aim[c, 2] = 0.0, 0.0, min(aim[c, 2], VIA_CAP)
+                    else:
+                        drift[c] = True
+                force[c, 0], force[c, 1] = guide(x[c], aim[c, 0], aim[c, 1], drift[c],
+                                                 aim[c, 2], currents[i], poi[i], cone, a_brake,
                                                  vp, gains)
             derivative_kernel(x, force, w, vp, rate)
             x += h * rate
@@ -114,6 +129,10 @@ def plan(states, currents, poi, cand, vp, gains, cone, fov, keep_off, a_brake, r
             total[previous[i]] -= hysteresis
         j = int(np.argmin(total))
         best[i], score[i] = j, total[j]
-        tau[i, 0], tau[i, 1] = guide(states[i], cand[j, 0], cand[j, 1], cand[j, 3] == DRIFT,
-                                     cand[j, 2], currents[i], poi[i], cone, a_brake, vp, gains)
+        ax, ay, cap = cand[j, 0], cand[j, 1], cand[j, 2]
+        if cand[j, 3] == VIA and (states[i, 0] - ax) ** 2 + (states[i, 1] - ay) ** 2 \
+                < release * release:
+            ax, ay, cap = 0.0, 0.0, min(cap, VIA_CAP)  # at the waypoint: on to the goal
+        tau[i, 0], tau[i, 1] = guide(states[i], ax, ay, cand[j, 3] == DRIFT, cap, currents[i],
+                                     poi[i], cone, a_brake, vp, gains)
     return best, tau, score

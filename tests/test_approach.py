@@ -7,7 +7,7 @@ import pytest
 
 import marine_env
 from agents.approach import ApproachPlanner, Observer, PlannerConfig
-from agents.approach_plan import DRIFT, STEER, candidates, guide
+from agents.approach_plan import DRIFT, STEER, VIA, candidates, guide, plan
 from marine_env.physics import pack_vessel
 from marine_env.vessel import DEFAULT_VESSEL
 from shields import Shield, metrics
@@ -62,11 +62,30 @@ def test_guidance_goes_astern_for_a_wanted_velocity_behind_the_bow_and_holds_the
 
 
 def test_candidates_are_drift_then_goal_and_rings_per_cap():
-    cand = candidates((0.5, 1.0), 4, (0.6, 1.2))
+    cand = candidates((0.5, 1.0), 4, (0.6, 1.2), via=False)
     assert cand.shape == (1 + 2 * (1 + 2 * 4), 4)
     assert tuple(cand[0]) == (0.0, 0.0, 0.0, DRIFT)
     assert np.all(cand[1:, 3] == STEER) and set(cand[1:, 2]) == {0.6, 1.2}
     np.testing.assert_allclose(np.hypot(cand[2:6, 0], cand[2:6, 1]), 0.5)
+    with_via = candidates((0.5, 1.0), 4, (0.6, 1.2), via=True)
+    assert with_via.shape == (1 + 2 * (1 + 2 * 2 * 4), 4)
+    assert np.sum(with_via[:, 3] == VIA) == 2 * 2 * 4
+
+
+def test_a_waypoint_candidate_backs_off_and_comes_in_again_in_its_rollout():
+    """At rest 0.3 m beside the goal, bow on the point of interest, no current: drifting
+    stays put (V stays above the set); the plan with waypoints finds a lower V."""
+    state = np.array([[0.0, -0.3, 0.0, 0.0, 0.0, 0.0]])
+    poi = np.array([[4.0, 0.0]])
+    still = np.zeros((1, 2))
+
+    def best_score(via: bool) -> float:
+        cand = candidates((0.6, 1.2, 2.0), 8, (0.6, 1.0), via=via)
+        _, _, score = plan(state, still, poi, cand, VP, GAINS, 0.2, 0.95, 2.3, 0.2, 0.3, 12.0,
+                           0.2, 0.0, 0.3, 0.5, 0.25, np.array([-1]), 0.0)
+        return float(score[0])
+
+    assert best_score(via=True) < best_score(via=False)
 
 
 @pytest.mark.parametrize("bad, match", [

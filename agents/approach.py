@@ -31,14 +31,11 @@ import numpy as np
 from agents.approach_plan import candidates, plan
 from agents.base import stack
 from marine_env.physics import derivative_kernel, pack_vessel
+from marine_env.safety import wrap_angle
 from marine_env.vessel import DEFAULT_VESSEL, VesselParams
 
 #: ``ShieldConfig`` options for the shield behind the planner (module docstring).
 SHIELD_OPTIONS = {"clf": False, "cbf_slack_weight": 0.01}
-
-
-def _wrap(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 @dataclass(frozen=True)
@@ -139,14 +136,14 @@ class Observer:
                           self.current, self.vp, rate)
         predicted = self.state + self.dt * rate
         innovation = z - predicted
-        innovation[:, 2] = _wrap(innovation[:, 2])
+        innovation[:, 2] = wrap_angle(innovation[:, 2])
         transition = np.array([[1.0, self.dt], [0.0, 1.0]])
         cov = transition @ self.cov @ transition.T + self.q
         gain = cov[:, 0] / (cov[0, 0] + self.noise ** 2)
         self.cov = cov - np.outer(gain, cov[0])
         k = 1.0 if self.eps == 0 else self.config.velocity_gain
         predicted += np.array([gain[0], gain[0], k, k, k, k]) * innovation
-        predicted[:, 2] = _wrap(predicted[:, 2])
+        predicted[:, 2] = wrap_angle(predicted[:, 2])
         self.state = predicted
         self.current = self.current + gain[1] * innovation[:, :2]
         self.count += 1

@@ -92,8 +92,8 @@ def plan(states, currents, poi, cand, vp, gains, cone, fov, keep_off, a_brake, r
     via = np.empty(count, dtype=np.bool_)
     force = np.empty((count, 2))
     rate = np.empty((count, 6))
+    w = np.empty((count, 2))
     for i in range(n):
-        w = np.empty((count, 2))
         w[:, 0], w[:, 1] = currents[i, 0], currents[i, 1]
         for c in range(count):
             x[c] = states[i]

@@ -80,11 +80,17 @@ def variants(rows: list[str], horizons: list[float] | None) -> dict[str, tuple[s
     return out
 
 
+def study_shield_options(args) -> dict:
+    """The shield options of every episode: the planner's own (``SHIELD_OPTIONS``) under
+    ``--policy approach``, then ``--shield``."""
+    return {**(SHIELD_OPTIONS if args.policy == "approach" else {}), **args.shield_options}
+
+
 def run_study(args) -> dict:
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     labels = variants(args.rows, args.horizons)
-    base = SHIELD_OPTIONS if args.policy == "approach" else {}
-    if args.policy == "approach" and not {**base, **args.shield_options}["clf"]:
+    shield_options = study_shield_options(args)
+    if args.policy == "approach" and not shield_options.get("clf", True):
         labels = {"approach": ("paper", {})}  # no CLF rows: one variant
     jobs = []  # (table, key, env_kwargs)
     if not args.no_cases:
@@ -97,7 +103,7 @@ def run_study(args) -> dict:
     bar = tqdm(total=len(jobs) * len(seeds), desc="episodes", disable=args.no_progress)
     for table, key, env_kwargs in jobs:
         row, options = labels[key[0]]
-        options = {**base, **args.shield_options, **options}
+        options = {**shield_options, **options}
         summaries = []
         for seed in seeds:
             summaries.append(episode(env_kwargs, seed, row, options, args.max_time,
@@ -237,8 +243,7 @@ def main(argv: list[str] | None = None) -> dict:
     study = {
         "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
         "max_time": args.max_time, "horizons": args.horizons, "policy": args.policy,
-        "shield_options": {**(SHIELD_OPTIONS if args.policy == "approach" else {}),
-                           **args.shield_options},
+        "shield_options": study_shield_options(args),
         "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
                   for k, v in results["cases"].items()],
         "grid": [{"clf_row": k[0], "current": k[1], "gamma": k[2], "eps": k[3], **v}

@@ -34,18 +34,25 @@ def test_grid_setting_has_no_current_without_a_bound():
     assert reproduce.grid_setting("constant", 0.3, 0.0)["noise"] == "none"
 
 
-def test_shield_options_reach_every_episode(tmp_path, monkeypatch):
-    seen = []
+@pytest.fixture
+def run_case_calls(monkeypatch) -> list[dict]:
+    """The keyword arguments of every ``run_case`` call the study makes (the call goes on)."""
+    calls = []
     real = reproduce.run_case
 
     def spy(env_kwargs, **kwargs):
-        seen.append(kwargs["shield_options"])
+        calls.append(kwargs)
         return real(env_kwargs, **kwargs)
 
     monkeypatch.setattr(reproduce, "run_case", spy)
+    return calls
+
+
+def test_shield_options_reach_every_episode(tmp_path, run_case_calls):
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
                             "--cases", "nominal", "--rows", "sampled",
                             "--shield", "clf_slack_linear=100", "sampled_data=false"])
+    seen = [c["shield_options"] for c in run_case_calls]
     assert len(seen) == 2 and all(o == {"clf_slack_linear": 100.0, "sampled_data": False,
                                         "clf_row": "sampled"} for o in seen)
     assert study["shield_options"] == {"clf_slack_linear": 100.0, "sampled_data": False}
@@ -69,18 +76,11 @@ def test_parse_options_reads_field_types_and_names_bad_input():
             parse_options([bad])
 
 
-def test_the_approach_policy_proposes_in_every_episode(tmp_path, monkeypatch):
-    seen = []
-    real = reproduce.run_case
-
-    def spy(env_kwargs, **kwargs):
-        seen.append(kwargs["policy"])
-        return real(env_kwargs, **kwargs)
-
-    monkeypatch.setattr(reproduce, "run_case", spy)
+def test_the_approach_policy_proposes_in_every_episode(tmp_path, run_case_calls):
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
                             "--cases", "see", "--rows", "paper", "--policy", "approach",
                             "--shield", "cbf_slack_weight=0.05"])
+    seen = [c["policy"] for c in run_case_calls]
     assert seen == [reproduce.PROPOSALS["approach"]] * 2 and study["policy"] == "approach"
     assert study["shield_options"] == {"clf": False, "cbf_slack_weight": 0.05}
     assert [c["clf_row"] for c in study["cases"]] == ["approach"]  # no CLF rows: one variant

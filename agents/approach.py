@@ -14,6 +14,12 @@ remark after Theorem 1). :class:`ApproachPlanner` plans over seconds instead:
 - *Planner* (:mod:`agents.approach_plan`): every step each vessel's candidate manoeuvres (steer
   to an aim point around the goal and brake, then drift; or drift now) are rolled out under the
   estimated current and scored on the paper's ``V`` and time, keeping the bow in the view cone.
+- *Station keeping*: once a vessel's estimated ``V`` has been below ``hold_level``, each
+  rollout also pays for the time it spends out of the set after its best step, and hold
+  candidates (steer to a point just short of the goal on the line from the point of interest,
+  and stay there) compete with the rest. Drifting, the entry's last leg, lets a cross current
+  carry a vessel out within seconds; past the goal point its bearing flips behind the bow and
+  ``V`` jumps out of the set (0.005 at rest 0.1 m short of it, 0.197 at 0.1 m past it).
 
 The shield behind it keeps every barrier; the planner only proposes. Its shield is
 :data:`SHIELD_OPTIONS`: the barrier rows without the CLF rows (the planner is the
@@ -31,7 +37,7 @@ import numpy as np
 from agents.approach_plan import candidates, plan
 from agents.base import stack
 from marine_env.physics import derivative_kernel, pack_vessel
-from marine_env.safety import wrap_angle
+from marine_env.safety import _clf_kernel, wrap_angle
 from marine_env.vessel import DEFAULT_VESSEL, VesselParams
 
 #: ``ShieldConfig`` options for the shield behind the planner (module docstring).
@@ -58,6 +64,11 @@ class PlannerConfig:
     fov_margin: float = 0.1  # rad inside the view half-angle before the rollout is penalized
     keep_off_margin: float = 0.3  # m outside the keep-off disc
     hysteresis: float = 0.02
+    hold: tuple = (0.15, 0.3)  # m short of the goal: hold candidates (``approach_plan.HOLD``)
+    hold_level: float = 0.08  # V below which a vessel holds, and the stay term's level
+    hold_weight: float = 1.0  # weight of the stay term (0: score the entry alone, as stop 14)
+    hold_gain: float = 0.5  # 1/s, the hold candidates' speed per metre to their point
+    hold_turn: float = 1.0  # the hold candidates' cost of turning the bow (per rad^2)
     heading_gain: float = 1.5  # 1/s^2
     yaw_damping: float = 2.5  # 1/s
     surge_gain: float = 1.5  # 1/s
@@ -68,12 +79,13 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         positive = ("horizon", "step", "brake", "release", "heading_gain", "yaw_damping",
-                    "surge_gain", "reverse_speed", "position_walk")
+                    "surge_gain", "reverse_speed", "position_walk", "hold_gain")
         for name in positive:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"PlannerConfig.{name}={value!r}: expected a finite value > 0")
-        for name in ("time_weight", "fov_margin", "keep_off_margin", "hysteresis"):
+        for name in ("time_weight", "fov_margin", "keep_off_margin", "hysteresis", "hold_level",
+                     "hold_weight", "hold_turn"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"PlannerConfig.{name}={value!r}: expected a finite value >= 0")
@@ -82,11 +94,13 @@ class PlannerConfig:
                              f"({self.horizon!r})")
         if not (isinstance(self.directions, int) and self.directions >= 1):
             raise ValueError(f"PlannerConfig.directions={self.directions!r}: expected an int >= 1")
-        for name in ("radii", "caps"):
+        for name in ("radii", "caps", "hold"):
             values = np.asarray(getattr(self, name), dtype=float)
-            if values.ndim != 1 or values.size == 0 or not np.all(values > 0):
-                raise ValueError(f"PlannerConfig.{name}={getattr(self, name)!r}: expected a "
-                                 f"non-empty tuple of values > 0")
+            empty = values.size == 0 and name == "hold"
+            if values.ndim != 1 or not (empty or (values.size and np.all(values > 0))):
+                what = "a tuple" if name == "hold" else "a non-empty tuple"
+                raise ValueError(f"PlannerConfig.{name}={getattr(self, name)!r}: expected "
+                                 f"{what} of values > 0")
         if self.cone is not None and not (0 < self.cone < np.pi):
             raise ValueError(f"PlannerConfig.cone={self.cone!r}: expected None or in (0, pi)")
         if self.current_walk is not None and not self.current_walk > 0:
@@ -165,7 +179,7 @@ class ApproachPlanner:
         self.config = config if config is not None else PlannerConfig()
         self._configure(dt, eps, vessel, c1, c2, goal_blend_radius, fov_half_angle, keep_off)
         self.cand = candidates(self.config.radii, self.config.directions, self.config.caps,
-                               self.config.via)
+                               self.config.via, self.config.hold)
         self.reset()
 
     def _configure(self, dt, eps, vessel, c1, c2, goal_blend_radius, fov_half_angle, keep_off):
@@ -178,7 +192,7 @@ class ApproachPlanner:
         self.observer = Observer(dt, eps, vessel, cfg)
         self.vp = np.concatenate([pack_vessel(vessel), vessel.tau_max])
         self.gains = np.array([cfg.heading_gain, cfg.yaw_damping, cfg.surge_gain,
-                               cfg.reverse_speed])
+                               cfg.reverse_speed, cfg.hold_gain, cfg.hold_turn])
         self.cone = cfg.cone if cfg.cone is not None else max(0.15, 0.8 - 1.2 * eps)
         self.fov = fov_half_angle - cfg.fov_margin
         self.keep_off = keep_off + cfg.keep_off_margin if keep_off > 0 else 0.0
@@ -218,15 +232,20 @@ class ApproachPlanner:
                 self.configure_for(env)  # each episode: the env's own dt, eps and geometry
             self.observer.reset(obs)
             self.best = np.full(len(obs), -1, dtype=np.int64)
+            self.entered = np.zeros(len(obs), dtype=bool)
         else:
             self.observer.update(obs, self._applied(env))
         self._time_left = time_left
         ob, cfg = self.observer, self.config
+        value, _ = _clf_kernel(np.ascontiguousarray(ob.state), np.zeros((len(obs), 2)),
+                               *self.clf)
+        self.entered |= value <= cfg.hold_level
+        hold = np.where(self.entered, cfg.hold_weight, 0.0)
         self.best, tau, self.score = plan(
             np.ascontiguousarray(ob.state), np.ascontiguousarray(ob.current),
             np.ascontiguousarray(ob.poi), self.cand, self.vp, self.gains, self.cone, self.fov,
             self.keep_off, cfg.brake, cfg.release, cfg.horizon, cfg.step, cfg.time_weight,
-            *self.clf, self.best, cfg.hysteresis)
+            *self.clf, self.best, cfg.hysteresis, cfg.hold_level, hold)
         actions = np.clip(tau / self.vessel.tau_max, -1.0, 1.0)
         self._tau = actions * self.vessel.tau_max
         return {a: actions[i].astype(np.float32) for i, a in enumerate(agents)}

@@ -7,13 +7,13 @@ import pytest
 
 import marine_env
 from agents.approach import ApproachPlanner, Observer, PlannerConfig
-from agents.approach_plan import DRIFT, STEER, VIA, candidates, guide, plan
+from agents.approach_plan import DRIFT, HOLD, STEER, VIA, _hold_point, candidates, guide, plan
 from marine_env.physics import pack_vessel
 from marine_env.vessel import DEFAULT_VESSEL
 from shields import Shield, metrics
 
 VP = np.concatenate([pack_vessel(DEFAULT_VESSEL), DEFAULT_VESSEL.tau_max])
-GAINS = np.array([1.5, 2.5, 1.5, 0.6])
+GAINS = np.array([1.5, 2.5, 1.5, 0.6, 0.5, 1.0])  # PlannerConfig's defaults
 
 
 def _current_error(eps: float, seconds: float, seed: int) -> float:
@@ -82,16 +82,57 @@ def test_a_waypoint_candidate_backs_off_and_comes_in_again_in_its_rollout():
     def best_score(via: bool) -> float:
         cand = candidates((0.6, 1.2, 2.0), 8, (0.6, 1.0), via=via)
         _, _, score = plan(state, still, poi, cand, VP, GAINS, 0.2, 0.95, 2.3, 0.2, 0.3, 12.0,
-                           0.2, 0.0, 0.3, 0.5, 0.25, np.array([-1]), 0.0)
+                           0.2, 0.0, 0.3, 0.5, 0.25, np.array([-1]), 0.0, 0.08, np.zeros(1))
         return float(score[0])
 
     assert best_score(via=True) < best_score(via=False)
 
 
+def test_hold_candidates_aim_short_of_the_goal_on_the_line_from_the_point_of_interest():
+    cand = candidates((0.5,), 4, (0.6, 1.2), hold=(0.15, 0.3))
+    holds = cand[cand[:, 3] == HOLD]
+    assert holds.shape == (2, 4) and tuple(holds[:, 0]) == (0.15, 0.3)
+    assert set(holds[:, 2]) == {0.6}  # the first cap
+    assert cand.shape[0] == 2 + candidates((0.5,), 4, (0.6, 1.2)).shape[0]
+    np.testing.assert_allclose(_hold_point(0.3, np.array([0.0, 4.0])), (0.0, -0.3), atol=1e-12)
+
+
+def test_hold_guidance_keeps_its_side_of_the_cone_for_a_wanted_velocity_across_the_bearing():
+    """Bow at the cone's left edge, the wanted water velocity just behind abeam (a current
+    setting south-east): the entry guidance flips the bow to the right edge to go astern, the
+    hold guidance keeps it and goes ahead."""
+    cone = 0.8
+    state = np.array([0.0, 0.0, cone, 0.0, 0.0, 0.0])  # at its aim point: g = -w
+    poi, current = np.array([4.0, 0.0]), np.array([0.02, -0.2])
+    _, flip = guide(state, 0.0, 0.0, False, 0.6, current, poi, cone, 0.2, VP, GAINS)
+    tau_u, keep = guide(state, 0.0, 0.0, False, 0.6, current, poi, cone, 0.2, VP, GAINS, True)
+    assert flip < 0 and flip == pytest.approx(-DEFAULT_VESSEL.tau_r_max)  # a 1.6 rad turn
+    assert abs(keep) < 1e-9 and tau_u > 0  # the bow stays, ahead
+
+
+def test_once_in_the_set_the_stay_term_picks_holding_over_drifting_off_in_a_cross_current():
+    """At the hold point, bow on the point of interest, 0.1 m/s setting south: drifting leaves
+    the set within the horizon, holding does not; only the stay term tells them apart."""
+    poi, current = np.array([[4.0, 0.0]]), np.array([[0.0, -0.1]])
+    state = np.array([[-0.15, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    cand = candidates((0.6, 1.2), 8, (0.6, 1.0), hold=(0.15,))
+
+    def chosen(weight: float) -> float:
+        best, _, _ = plan(state, current, poi, cand, VP, GAINS, 0.8, 0.95, 2.3, 0.2, 0.3, 5.0,
+                          0.2, 0.05, 0.3, 0.5, 0.25, np.array([-1]), 0.0, 0.08,
+                          np.array([weight]))
+        return cand[best[0], 3]
+
+    assert chosen(1.0) == HOLD
+    assert chosen(0.0) != HOLD
+
+
 @pytest.mark.parametrize("bad, match", [
     ({"horizon": 0.0}, "horizon"), ({"step": 9.0}, "step"), ({"radii": ()}, "radii"),
     ({"caps": (0.5, -1.0)}, "caps"), ({"cone": 4.0}, "cone"), ({"directions": 0}, "directions"),
-    ({"velocity_gain": 1.5}, "velocity_gain"), ({"time_weight": -1.0}, "time_weight")])
+    ({"velocity_gain": 1.5}, "velocity_gain"), ({"time_weight": -1.0}, "time_weight"),
+    ({"hold": (0.1, -0.2)}, "hold"), ({"hold_weight": -1.0}, "hold_weight"),
+    ({"hold_gain": 0.0}, "hold_gain"), ({"hold_turn": np.nan}, "hold_turn")])
 def test_planner_config_names_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         PlannerConfig(**bad)

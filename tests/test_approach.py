@@ -127,6 +127,22 @@ def test_once_in_the_set_the_stay_term_picks_holding_over_drifting_off_in_a_cros
     assert chosen(0.0) != HOLD
 
 
+def test_the_stay_term_switches_on_per_vessel_once_its_estimated_v_is_below_the_hold_level():
+    from marine_env.observations import observations
+
+    goals = np.array([[0.0, 0.0], [10.0, 0.0]])
+    poi = goals + np.array([4.0, 0.0])
+    x = np.zeros((2, 6))
+    x[0, 0] = -0.15  # at its hold point, at rest, bow on the point of interest (V = 0.012)
+    x[1, 0] = 5.0  # 5 m short of its goal
+    obs = observations(x, goals, poi, 0, 20.0)
+    planner = ApproachPlanner(eps=0.0)
+    planner.predict({"a": obs[0], "b": obs[1]})
+    assert planner.entered.tolist() == [True, False]
+    planner.predict({"a": obs[0], "b": obs[1]})  # next step: stays switched on
+    assert planner.entered.tolist() == [True, False]
+
+
 @pytest.mark.parametrize("bad, match", [
     ({"horizon": 0.0}, "horizon"), ({"step": 9.0}, "step"), ({"radii": ()}, "radii"),
     ({"caps": (0.5, -1.0)}, "caps"), ({"cone": 4.0}, "cone"), ({"directions": 0}, "directions"),

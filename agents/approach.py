@@ -96,9 +96,10 @@ class PlannerConfig:
             raise ValueError(f"PlannerConfig.directions={self.directions!r}: expected an int >= 1")
         for name in ("radii", "caps", "hold"):
             values = np.asarray(getattr(self, name), dtype=float)
-            empty = values.size == 0 and name == "hold"
-            if values.ndim != 1 or not (empty or (values.size and np.all(values > 0))):
-                what = "a tuple" if name == "hold" else "a non-empty tuple"
+            may_be_empty = name == "hold"  # no hold candidates: stop 14's planner
+            if values.ndim != 1 or (values.size == 0 and not may_be_empty) \
+                    or not np.all(values > 0):
+                what = "a tuple" if may_be_empty else "a non-empty tuple"
                 raise ValueError(f"PlannerConfig.{name}={getattr(self, name)!r}: expected "
                                  f"{what} of values > 0")
         if self.cone is not None and not (0 < self.cone < np.pi):

@@ -73,13 +73,13 @@ def guide(s, aim_x, aim_y, drift, cap, w, poi, cone, a_brake, vp, gains, hold=Fa
         profile = gains[4] * rho if hold else np.sqrt(2.0 * a_brake * rho)
         speed = min(cap, profile) / max(rho, 1e-9)
         gx, gy = speed * dx - w[0], speed * dy - w[1]  # the wanted velocity through the water
-        if gx * gx + gy * gy > (1e-6 if hold else 2.5e-3):
+        g2 = gx * gx + gy * gy
+        if g2 > (1e-6 if hold else 2.5e-3):
             ahead = min(max(_wrap(np.arctan2(gy, gx) - bearing), -cone), cone)
             astern = min(max(_wrap(np.arctan2(-gy, -gx) - bearing), -cone), cone)
             p_ahead = gx * np.cos(bearing + ahead) + gy * np.sin(bearing + ahead)
             p_astern = gx * np.cos(bearing + astern) + gy * np.sin(bearing + astern)
             if hold:
-                g2 = gx * gx + gy * gy
                 turn_a, turn_b = _wrap(bearing + ahead - psi), _wrap(bearing + astern - psi)
                 better = (g2 - p_ahead * p_ahead + gains[5] * g2 * turn_a * turn_a
                           <= g2 - p_astern * p_astern + gains[5] * g2 * turn_b * turn_b)
@@ -104,10 +104,9 @@ def plan(states, currents, poi, cand, vp, gains, cone, fov, keep_off, a_brake, r
     Each candidate is rolled out (explicit Euler, step ``h``, to ``horizon``) and scored
     ``min_k (V_k + time_weight t_k)``, plus ``hold_weight`` (N,: per agent) times the mean over
     the rollout of ``V_k``'s excess over ``hold_level`` from that best step on (staying in the
-    set once there),
-    plus ``10 x`` the excess of the bearing to the point of interest over ``fov`` and of
-    ``keep_off`` over its distance, summed over the rollout; the previous choice gets
-    ``hysteresis`` off. Returns (best (N,), tau (N, 2), score (N,))."""
+    set once there), plus ``10 x`` the excess of the bearing to the point of interest over
+    ``fov`` and of ``keep_off`` over its distance, summed over the rollout; the previous choice
+    gets ``hysteresis`` off. Returns (best (N,), tau (N, 2), score (N,))."""
     n, count = states.shape[0], cand.shape[0]
     steps = max(1, int(round(horizon / h)))
     best = np.empty(n, dtype=np.int64)
@@ -133,6 +132,7 @@ def plan(states, currents, poi, cand, vp, gains, cone, fov, keep_off, a_brake, r
             if cand[c, 3] == HOLD:
                 aim[c, 0], aim[c, 1] = _hold_point(cand[c, 0], poi[i])
         cost = np.full(count, np.inf)
+        first[:] = 0  # each candidate's best step
         penalty = np.zeros(count)
         for k in range(steps):
             for c in range(count):

@@ -10,9 +10,9 @@ POLICIES = {"zero": ZeroPolicy, "nominal": NominalPolicy, "random": RandomPolicy
 
 
 def load_policy(path, **kwargs):
-    """A trained policy saved by :mod:`agents.training` (``agents.sb3.load_policy``; needs the
+    """A trained policy saved by :mod:`agents.rl.training` (``agents.rl.sb3.load_policy``; needs the
     ``rl`` extra), e.g. the shipped ``agents/pretrained/ppo_shielded.zip``."""
-    from agents.sb3 import load_policy as load
+    from agents.rl.sb3 import load_policy as load
 
     return load(path, **kwargs)
 

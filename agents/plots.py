@@ -1,4 +1,4 @@
-"""Figures of training runs (``train.json`` of :func:`agents.training.train`): learning curves
+"""Figures of training runs (``train.json`` of :func:`agents.rl.training.train`): learning curves
 and goal reach against cumulative true-state violations."""
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shields.rd2 import barrier_terms
+from shields.rows.rd2 import barrier_terms
 
 
 class RedTeamPolicy:

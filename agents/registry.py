@@ -18,7 +18,7 @@ def trained_policy(path: str | None = None):
     """A saved SB3 policy (default: the shipped one, ``agents/pretrained``), loaded once per
     path: it resets its decision hold per episode, so one object serves every episode."""
     from agents import load_policy
-    from agents.sb3 import PRETRAINED
+    from agents.rl.sb3 import PRETRAINED
 
     return load_policy(PRETRAINED if path is None else path)
 

@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from agents.metrics import reversal_flags
 from marine_env.safety import VIEW_KINDS
-from shields.metrics import reversal_flags
 
 #: Barrier families reported separately (``info`` keys; ``h_ij`` is the largest pair barrier).
 FAMILIES = ("h_ij_max", *VIEW_KINDS)

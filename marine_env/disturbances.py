@@ -13,7 +13,7 @@ from marine_env.safety import BarrierLayout, SafetySpec, barrier_geometry
 from marine_env.vessel import STATE_DIM
 
 CURRENTS = ("none", "constant", "time_varying", "field", "adversarial")
-#: The current models that are one field at every vessel (a common drift; ``shields.rd2``).
+#: The current models that are one field at every vessel (a common drift; ``shields.rows.rd2``).
 UNIFORM_CURRENTS = ("none", "constant", "time_varying")
 NOISES = ("none", "uniform", "weighted", "bias", "adversarial")
 #: Default per-component scale of the ``weighted`` noise (x, y, psi, u, v, r): at eps = 0.5 the

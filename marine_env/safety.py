@@ -12,7 +12,7 @@ Barriers, stacked in this order for ``N`` agents (``K = N(N-1)/2 + 3N``):
 
 Each barrier is a function of a 6-vector configuration ``q = (x_a, y_a, psi_a, x_b, y_b, psi_b)`` of
 at most two agents (``b`` unused for the view barriers). :func:`barrier_geometry` returns its value,
-gradient and Hessian in ``q`` — all a relative-degree-2 construction needs (``shields.rd2``).
+gradient and Hessian in ``q`` — all a relative-degree-2 construction needs (``shields.rows.rd2``).
 """
 
 from __future__ import annotations
@@ -123,16 +123,16 @@ class SafetySpec:
     goal_blend_radius: float  # rho_0: heading terms of V fade in within rho_0 of the goal
     keep_off: float = 0.0  # d_c: keep-off radius around each point of interest
     #: > 0: the shield's braking first level for ``h_phi`` with this yaw deceleration (rad/s^2,
-    #: ``shields.rd2``); 0: the paper's ``h_bar = L_f h + ... + k h`` for every barrier
+    #: ``shields.rows.rd2``); 0: the paper's ``h_bar = L_f h + ... + k h`` for every barrier
     view_decel: float = 0.0
     #: > 0 (with ``view_decel``): the braking deceleration falls with the Munk moment, to the
-    #: fraction ``1 - view_munk |u v|`` of ``view_decel`` (soft floor; ``shields.rd2``)
+    #: fraction ``1 - view_munk |u v|`` of ``view_decel`` (soft floor; ``shields.rows.rd2``)
     view_munk: float = 0.0
     #: > 0: the shield's pair barrier on bow points ``l`` ahead of the vessels (m,
     #: :func:`barrier_one`); 0: the paper's ``h_ij`` (the env's true-state safety)
     pair_lead: float = 0.0
     #: True: the current is one field at every vessel (``constant``, ``time_varying``), so the
-    #: shield's pair rows take its worst case on the pair's relative motion (``shields.rd2``)
+    #: shield's pair rows take its worst case on the pair's relative motion (``shields.rows.rd2``)
     uniform_current: bool = False
 
 
@@ -358,7 +358,8 @@ def first_level_barrier(states: np.ndarray, gamma: float, gain: float, spec: Saf
     """Robust relative-degree-2 barrier ``h_bar = L_f h + gamma sum_a |dh/dp_a| + k h`` (K,).
 
     ``h_bar <= 0`` implies ``h_dot <= -k h`` under any current with ``|w| <= gamma``, so ``h`` stays
-    non-positive (SPEC §3). The shield uses the same quantity with derivatives (``shields.rd2``).
+    non-positive (SPEC §3). The shield uses the same quantity with derivatives
+    (``shields.rows.rd2``).
     """
     h, grad, _ = barrier_geometry(states, spec, layout, hessian=False)
     lf_h = np.einsum("kq,kq->k", grad, kinematic_rates(states, layout))

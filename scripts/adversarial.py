@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--clf-row", default=None, choices=list(CLF_ROWS),
                         help="form of the CLF row (default: ShieldConfig's)")
     parser.add_argument("--mode", nargs="+", default=["centralized"], choices=list(MODES),
-                        help="shield strategies, each on the same seeds (shields.strategy)")
+                        help="shield strategies, each on the same seeds "
+                             "(shields.strategies.centralized)")
     parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
                         help="further ShieldConfig options, e.g. elastic_weight=1e4")
     parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")

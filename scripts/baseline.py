@@ -22,8 +22,8 @@ import numpy as np
 from tqdm import tqdm
 
 import marine_env
-from agents import ZeroPolicy
-from shields import Shield, metrics
+from agents import ZeroPolicy, metrics
+from shields import Shield
 
 CASES = {
     "nominal": {},
@@ -116,7 +116,7 @@ def summarize(run: dict) -> dict:
         "solve_time_us": {"p50": float(np.percentile(solve, 50)),
                           "p99": float(np.percentile(solve, 99))},
         "steps": int(len(run["t"])),
-        # goal semantics and chatter (shields.metrics): first entry by T_bar, time in set after
+        # goal semantics and chatter (agents.metrics): first entry by T_bar, time in set after
         **{key: value for key, value in metrics.episode_summary(
             run["V"], run["t"], run["tau"] / tau_max, run["h_max"], env.scenario.goal_level,
             env.t_bar).items() if key in ("entry_time", "reached", "time_in_set", "chatter")},

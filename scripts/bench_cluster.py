@@ -1,9 +1,9 @@
 """``python -m scripts.bench_cluster``: what the decentralized shield's neighbourhood re-solve
-(``ShieldConfig.cluster_resolve``, ``shields.cluster``) costs on the steps where it runs.
+(``ShieldConfig.cluster_resolve``, ``shields.strategies.cluster``) costs on the steps where it runs.
 
 Dense cell: N vessels in the random scenario, random proposals, an adversarial current and
 uniform noise; the decentralized shield with the re-solve on and off, episodes alternated on
-the same seeds (``agents.step_timings``), one setting per ``--hops`` (``cluster_hops``; a
+the same seeds (``agents.bench.step_timings``), one setting per ``--hops`` (``cluster_hops``; a
 value >= N takes each seed's whole connected component) and ``--cluster-solvers``
 (``cluster_solver``). Per setting: the filter time on every step, on the fallback steps and on
 the re-solved steps, and the re-solve's own time there.
@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from scripts import timing
+from agents.bench import timing
 
 OFF = "re-solve off"
 
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="ShieldConfig.cluster_solver of the settings with the re-solve on "
                              "(e.g. auto batch piqp: the block solver against piqp)")
     parser.add_argument("--no-progress", action="store_true")
-    parser.set_defaults(strict=False)  # no targets to judge (scripts.timing.finish)
+    parser.set_defaults(strict=False)  # no targets to judge (agents.bench.timing.finish)
     args = parser.parse_args(argv)
     head = timing.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
 
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import marine_env
     from agents import RandomPolicy
-    from agents.step_timings import episode_step_timings, split_summary
+    from agents.bench.step_timings import episode_step_timings, split_summary
     from shields import Shield
 
     envs = {name: Shield(marine_env.parallel_env(

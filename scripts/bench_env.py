@@ -5,7 +5,7 @@ Ours: ``marine_env.parallel_env`` at N = 4, 16, 64, 256, 1024 (scenario ``paper`
 ``random`` and ``circle_swap`` otherwise); the pair report's two paths (every pair, or the pairs
 of ``marine_env.reach``; ``--pair-n``) side by side, which sets ``env.FULL_PAIRS_MAX_N``.
 Reference: ``mpe2.simple_spread_v3.parallel_env(continuous_actions=True)`` at N = 3 and 8. All
-step timings share the same interleaved rounds (``scripts.timing``). Actions are drawn
+step timings share the same interleaved rounds (``agents.bench.timing``). Actions are drawn
 beforehand (uniform in each agent's Box), each ``env.step`` is timed alone with
 ``time.perf_counter_ns``, and no episode ends during timing. Reset: ``env.reset(seed)`` of
 ``random`` and ``circle_swap`` over ``--reset-seeds`` seeds from 20000, timed alone.
@@ -30,7 +30,7 @@ from itertools import islice
 
 import numpy as np
 
-from scripts import timing
+from agents.bench import timing
 
 DEFAULTS = {"n_agents": ((4, 16, 64, 256, 1024), (2, 4)), "steps": (3000, 30),
             "min_steps": (200, 30), "warmup": (100, 5), "rounds": (10, 2)}

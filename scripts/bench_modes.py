@@ -18,7 +18,7 @@ Writes ``<out>/bench_shield_modes.json`` and ``<out>/bench_shield_modes.png``.
 
 from __future__ import annotations
 
-from scripts import timing
+from agents.bench import timing
 
 KEYS = ("step", "filter", "rows", "solve", "solver", "info")
 STEP_TARGETS = {64: 3.0, 256: 12.0, 1024: 50.0}  # ms, decentralized shielded step

@@ -4,7 +4,7 @@ Each timed frame is one ``env.step`` (actions drawn beforehand, uniform in the B
 one ``env.render()``; the render call alone is timed with ``time.perf_counter_ns``. The scenario
 is ``paper`` at N = 4 (``random`` otherwise) under the ``time_varying`` current (gamma = 0.3),
 so that the current's field is redrawn every frame too. Cases are timed in interleaved rounds
-(``scripts.timing``); episodes are long enough that none ends during timing.
+(``agents.bench.timing``); episodes are long enough that none ends during timing.
 
 Target: ``frames/s at N = 4 >= 60`` (median render time <= 16.7 ms).
 
@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from scripts import timing
+from agents.bench import timing
 
 DEFAULTS = {"n_agents": ((2, 4, 8, 16), (4,)), "steps": (400, 30), "min_steps": (100, 30),
             "warmup": (20, 5), "rounds": (4, 1)}

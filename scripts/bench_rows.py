@@ -4,8 +4,9 @@ arrays, the wrapper around it) against its compiled work alone (the same kernel 
 loop inside one ``njit`` function), and a prototype that calls the same kernels, unchanged, from
 one compiled function (one dispatch for the whole stage): what fusing the stage would save.
 
-Measurement only: the kernels are those of ``shields.rd2``, ``marine_env.safety``,
-``shields.lipschitz``, ``shields.margins`` and ``shields.clf``, called as ``rows`` calls them
+Measurement only: the kernels are those of ``shields.rows.rd2``, ``marine_env.safety``,
+``shields.rows.lipschitz``, ``shields.rows.margins`` and ``shields.rows.clf``, called as ``rows``
+calls them
 (the paper's CLF row). Usage::
 
     python -m scripts.bench_rows --out results/bench_rows
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from scripts.timing import json_safe, machine, versions
+from agents.bench.timing import json_safe, machine, versions
 
 
 def shield_at(setting: str, n: int):
@@ -33,8 +34,8 @@ def shield_at(setting: str, n: int):
     import agents
     import marine_env
     import shields
-    from agents.training import RL_SHIELD
-    from scripts import timing
+    from agents.bench import timing
+    from agents.rl.training import RL_SHIELD
 
     if setting == "clf":
         env = shields.Shield(timing.make_env(n, 1000), clf_row="paper")
@@ -52,8 +53,8 @@ def kernel_args(env, x: np.ndarray) -> dict:
     """Each stage's kernel and its arguments, as ``SafetyFilter.rows`` passes them."""
     from marine_env import safety
     from marine_env.physics import pack_vessel
-    from shields import clf as clf_rows
-    from shields import lipschitz, margins, rd2
+    from shields.rows import clf as clf_rows
+    from shields.rows import lipschitz, margins, rd2
 
     core = env.core
     m, c, spec, lay = core.model, core.config, core.spec, core.layout
@@ -105,8 +106,8 @@ def kernel_args(env, x: np.ndarray) -> dict:
 def python_calls(env, x: np.ndarray) -> dict:
     """The stages as ``rows`` calls them from Python (wrappers included)."""
     from marine_env import safety
-    from shields import clf as clf_rows
-    from shields import lipschitz, rd2
+    from shields.rows import clf as clf_rows
+    from shields.rows import lipschitz, rd2
 
     core = env.core
     m, c, spec, lay = core.model, core.config, core.spec, core.layout

@@ -2,7 +2,8 @@
 ``Parameter`` formulation of the same QP.
 
 At N = 2, 4, 8, 16, 32, 64 (scenario ``paper`` at N = 4, ``random`` otherwise) three cases per N
-run in the same interleaved rounds (``scripts.timing``; compilation and calibration happen in the
+run in the same interleaved rounds (``agents.bench.timing``; compilation and calibration happen in
+the
 warm-up):
 
 - ``shield``: ``Shield(parallel_env(...))`` stepped with the policy's proposals; per step the
@@ -39,7 +40,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from scripts import timing
+from agents.bench import timing
 
 DEFAULTS = {"n_agents": ((2, 4, 8, 16, 32, 64), (2, 4)), "steps": (2000, 30),
             "min_steps": (100, 30), "warmup": (30, 5), "rounds": (10, 2)}
@@ -121,7 +122,7 @@ class CvxpyCase(timing.Case):
         min 1/2 w_a |a - a_prop|^2 + sum (1/2 w_1 d1^2 + q d1) + sum 1/2 w_k dk^2
         s.t. sum_c clf_lg[i, c] a[i, c] - V_hat[i] d1[i] <= clf_rhs[i]          (per agent)
              cbf_lg[k] . (a[agent_a[k]], a[agent_b[k]]) + h_bar_hat[k] dk[k] <= cbf_rhs[k]
-             -1 <= a <= 1, dk_lb <= dk <= 1/dt (dk_lb: shields.qp's bounds)
+             -1 <= a <= 1, dk_lb <= dk <= 1/dt (dk_lb: shields.solve.qp's bounds)
     """
 
     def __init__(self, shield_case: StepCase, steps: int, warmup: int) -> None:
@@ -134,7 +135,7 @@ class CvxpyCase(timing.Case):
         import scipy.sparse as sp
 
         cp = timing.require_bench("cvxpy")
-        from shields.solver import SOLVER_SETTINGS
+        from shields.solve.solver import SOLVER_SETTINGS
 
         shield = self.shield_case.env
         c, s, lay = shield.config, shield.structure, shield.structure.layout
@@ -166,7 +167,7 @@ class CvxpyCase(timing.Case):
         self.solve_kwargs = {"solver": cp.PIQP, **SOLVER_SETTINGS["piqp"]}
 
     def run(self, count: int, timed: bool) -> None:
-        from shields.qp import assemble
+        from shields.solve.qp import assemble
 
         shield, clock, pool = self.shield_case.env, time.perf_counter_ns, self.shield_case.qps
         tau_max = shield.unwrapped.action_scale
@@ -203,7 +204,7 @@ class CvxpyCase(timing.Case):
                 self.add(name, values)
 
     def gain_lower_bound(self, h_bar_hat: np.ndarray) -> np.ndarray:
-        """``delta_k``'s lower bound as ``shields.qp.assemble`` sets it."""
+        """``delta_k``'s lower bound as ``shields.solve.qp.assemble`` sets it."""
         c, w = self.shield_case.env.config, self.shield_case.env.core.weights
         base = 0.0 if c.nonnegative_gains else -1e9
         return np.where(h_bar_hat > 0.0, max(w.recovery_gain, base), base)

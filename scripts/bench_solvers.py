@@ -1,10 +1,10 @@
 """Which solver ``solver="auto"`` should take by QP size: the shield filter's wall time with daqp
-(a warm-started ``daqp.Model``, ``shields.sessions.DaqpSession``) against piqp (its own sparse
-API, ``shields.sessions.PiqpSession``), the centralized QP, per N.
+(a warm-started ``daqp.Model``, ``shields.solve.sessions.DaqpSession``) against piqp (its own sparse
+API, ``shields.solve.sessions.PiqpSession``), the centralized QP, per N.
 
 Two shield settings: ``clf`` (the paper's CLF row, as ``scripts.bench_shield``) and ``rl`` (the
-training route's pure filter, ``agents.training.RL_SHIELD``). Every (setting, N, solver) case is
-a ``Shield`` stepped with random proposals in the same interleaved rounds (``scripts.timing``);
+training route's pure filter, ``agents.rl.training.RL_SHIELD``). Every (setting, N, solver) case is
+a ``Shield`` stepped with random proposals in the same interleaved rounds (``agents.bench.timing``);
 the figures are the medians of ``report.solve_time`` (the filter) and of the solver's own time.
 
 Usage::
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from scripts import timing
+from agents.bench import timing
 
 DEFAULTS = {"n_agents": ((2, 4, 6, 8, 10), (2, 4)), "steps": (1000, 30), "min_steps": (200, 30),
             "warmup": (30, 5), "rounds": (5, 2)}
@@ -40,7 +40,7 @@ class FilterCase(timing.Case):
     def build(self) -> None:
         import agents
         import shields
-        from agents.training import RL_SHIELD
+        from agents.rl.training import RL_SHIELD
 
         options = {"clf_row": "paper"} if self.setting == "clf" else dict(RL_SHIELD)
         self.env = shields.Shield(timing.make_env(self.n, self.warmup + self.steps),

@@ -2,7 +2,7 @@
 metrics, over the same seeded episodes.
 
 Policies: ``random`` (uniform in the box, reseeded per episode), ``nominal`` (go-to-goal from
-the observation) and, with ``--model PATH``, a trained SB3 model (``agents.sb3``). Modes:
+the observation) and, with ``--model PATH``, a trained SB3 model (``agents.rl.sb3``). Modes:
 ``none`` (the bare env), ``shield`` (``Shield(env)``, the default robust CBF-FxT-CLF QP) and with
 ``--safety-filter`` also ``filter`` (``Shield(env, clf=False)``, the pure safety filter RL
 trains under). Every (policy, mode) runs the same episodes: episode ``k`` is ``reset(seed=seed
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.timing import json_safe, machine, versions
+from agents.bench.timing import json_safe, machine, versions
 
 MODES = {"none": None, "shield": {}, "filter": {"clf": False}}
 MODE_LABELS = {"none": "unshielded", "shield": "Shield(env)", "filter": "Shield(env, clf=False)"}
@@ -100,7 +100,7 @@ def build_policies(names: list[str], model: str | None) -> dict[str, _Reseeded]:
         else:
             raise ValueError(f"unknown policy {name!r}")
     if model is not None:
-        from agents.sb3 import load_policy
+        from agents.rl.sb3 import load_policy
 
         sb3 = load_policy(model)
         out["sb3"] = _Reseeded(lambda seed, p=sb3: p)
@@ -305,7 +305,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="episode k uses reset(seed=seed + k)")
     p.add_argument("--policies", nargs="+", default=["random", "nominal"],
                    choices=["random", "nominal"])
-    p.add_argument("--model", default=None, help="an SB3 model zip (agents.sb3.save_model)")
+    p.add_argument("--model", default=None, help="an SB3 model zip (agents.rl.sb3.save_model)")
     p.add_argument("--safety-filter", action="store_true",
                    help="also run Shield(env, clf=False)")
     p.add_argument("--n-agents", type=int, default=4)

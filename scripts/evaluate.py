@@ -1,5 +1,5 @@
 """Evaluate saved models (and NominalPolicy as a reference) on held-out random scenarios, with
-and without the shield, on true-state metrics. A thin CLI over :mod:`agents.evaluation`.
+and without the shield, on true-state metrics. A thin CLI over :mod:`agents.rl.evaluation`.
 
 Usage::
 
@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from scripts.timing import json_safe, machine, versions
+from agents.bench.timing import json_safe, machine, versions
 
 MODES = ("shield", "none")
 
@@ -83,9 +83,9 @@ def main(argv=None) -> dict:
     import torch
 
     from agents import NominalPolicy
-    from agents.evaluation import evaluate
     from agents.plots import eval_reach_vs_violations
-    from agents.sb3 import load_metadata, load_policy, make_env
+    from agents.rl.evaluation import evaluate
+    from agents.rl.sb3 import load_metadata, load_policy, make_env
 
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -7,10 +7,10 @@ The pure-QP controller (``scripts.baseline.run_case``: scenario "paper", the shi
 proposal) for each CLF row (``ShieldConfig.clf_row``): the cases ``nominal``, ``see`` (eps = 0.5
 uniform) and ``see_ad`` (eps = gamma = 0.5, time-varying current) over ``--seeds`` seeds, and the
 grid of gamma x eps (uniform estimation error) for each current model. Per setting
-(``shields.metrics``): seeds with all four agents in the goal set by T_bar, agents in (mean +-
+(``agents.metrics``): seeds with all four agents in the goal set by T_bar, agents in (mean +-
 std over seeds), entry time, time in the set after entry, worst true h, chatter, fallbacks; per
 current, eps and CLF row the frontier (largest gamma up to which >= 80 % of the seeds had all
-agents in), and where the agents that missed stand at T_bar (``shields.metrics.miss_geometry``:
+agents in), and where the agents that missed stand at T_bar (``agents.metrics.miss_geometry``:
 how many within 1 m of the goal with the goal off the bow). ``--shield NAME=VALUE`` sets any
 ``ShieldConfig`` option for every episode. Writes ``study.json``, ``cases.csv``, ``grid.csv``
 and one heat-map PNG per current model and metric (CLF rows side by side), and prints the
@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from agents import metrics
 from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 from scripts.baseline import CASES, LABELS, run_case
-from shields import metrics
 from shields.config import CLF_ROWS, parse_options
 
 GAMMAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -45,7 +45,7 @@ HEATMAPS = {"all_reached": "seeds with all agents in by $\\bar T$",
 
 def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
             max_time: float | None, policy: str = "zero") -> dict:
-    """One episode's summary (``shields.metrics.episode_summary``) with the proposal
+    """One episode's summary (``agents.metrics.episode_summary``) with the proposal
     ``policy`` (:data:`PROPOSALS`)."""
     run = run_case(env_kwargs, seed=seed, max_time=max_time, progress=False,
                    shield_options={**shield_options, "clf_row": clf_row},

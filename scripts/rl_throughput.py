@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scripts.timing import json_safe, machine, versions
+from agents.bench.timing import json_safe, machine, versions
 
 #: simulated agent-steps of the warm-up's short learn
 WARMUP_SIM_STEPS = 2048
@@ -37,8 +37,8 @@ def warm_up(configs: list, resets: int) -> float:
     """The untimed warm-up of the module docstring; its wall seconds."""
     import time
 
-    from agents.sb3 import make_env
-    from agents.training import measure_throughput
+    from agents.rl.sb3 import make_env
+    from agents.rl.training import measure_throughput
 
     start = time.perf_counter()
     settings = {repr(sorted(c.shield_options.items())): c for c in configs if c.shield}
@@ -70,7 +70,7 @@ def main(argv=None) -> dict:
         p.error(f"--repeats={args.repeats}: expected an integer >= 1")
     from tqdm.auto import tqdm
 
-    from agents.training import TrainConfig, measure_throughput
+    from agents.rl.training import TrainConfig, measure_throughput
 
     configs = []
     for shield in (True, False):

@@ -7,8 +7,8 @@
 Runs as Ray tasks on an embedded local Ray (``--num-cpus``) unless ``--address`` names a cluster
 (whose nodes need this package installed); resumable: finished cells (``<out>/cells``) are
 skipped. Writes ``sweep.csv`` (a row per episode), ``summary.md``, ``sweep.png`` and
-``sweep.json`` (library: ``agents.sweep``, ``agents.sweep_executors``,
-``agents.sweep_report``).
+``sweep.json`` (library: ``agents.sweep.cells``, ``agents.sweep.executors``,
+``agents.sweep.report``).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import argparse
 import json
 from pathlib import Path
 
-from agents.sweep import MODES, POLICY_NAMES, SHIELDS, SweepGrid
-from agents.sweep_executors import EXECUTORS, compare_executors, run_sweep
-from agents.sweep_report import markdown_table, plot_wall_times, table_rows, write_report
+from agents.sweep.cells import MODES, POLICY_NAMES, SHIELDS, SweepGrid
+from agents.sweep.executors import EXECUTORS, compare_executors, run_sweep
+from agents.sweep.report import markdown_table, plot_wall_times, table_rows, write_report
 from marine_env.disturbances import CURRENTS, NOISES
 
 

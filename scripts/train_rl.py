@@ -1,6 +1,6 @@
 """Train PPO (one shared MlpPolicy over the agents, CPU, torch on one thread) on marine_env:
 shielded, unshielded, or unshielded with a Lagrangian safety cost; from scratch or as a
-residual on NominalPolicy. A thin CLI over :func:`agents.training.train`.
+residual on NominalPolicy. A thin CLI over :func:`agents.rl.training.train`.
 
 Usage::
 
@@ -26,16 +26,16 @@ import sys
 import time
 from pathlib import Path
 
-from scripts.timing import json_safe, machine, versions
+from agents.bench.timing import json_safe, machine, versions
 
 VARIANTS = ("shielded", "unshielded", "lagrangian")
 
 
 def config_of(args, variant: str):
-    """The :class:`agents.training.TrainConfig` of ``variant`` under the command line."""
-    from agents.lagrangian import LagrangianConfig
-    from agents.setpoint import SetpointConfig
-    from agents.training import RL_SHIELD, PPOConfig, TrainConfig
+    """The :class:`agents.rl.training.TrainConfig` of ``variant`` under the command line."""
+    from agents.rl.lagrangian import LagrangianConfig
+    from agents.rl.setpoint import SetpointConfig
+    from agents.rl.training import RL_SHIELD, PPOConfig, TrainConfig
 
     env = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
            "gamma": args.gamma, "noise": args.noise, "eps": args.eps}
@@ -64,13 +64,13 @@ def config_of(args, variant: str):
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line; the defaults of the run's settings are the config dataclasses' own
-    (:class:`agents.training.TrainConfig`, ``PPOConfig``, ``SetpointConfig``,
+    (:class:`agents.rl.training.TrainConfig`, ``PPOConfig``, ``SetpointConfig``,
     ``LagrangianConfig``, ``RL_SHIELD``); only the budget, evaluation and checkpoint cadence
     differ (a full run's, not a library call's)."""
-    from agents.lagrangian import LagrangianConfig
-    from agents.setpoint import ACTIONS, SetpointConfig
-    from agents.training import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig
-    from agents.vec_env import FEATURES
+    from agents.rl.lagrangian import LagrangianConfig
+    from agents.rl.setpoint import ACTIONS, SetpointConfig
+    from agents.rl.training import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig
+    from agents.rl.vec_env import FEATURES
 
     t, o, sp, lag = TrainConfig(), PPOConfig(), SetpointConfig(), LagrangianConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
@@ -84,7 +84,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--action", choices=ACTIONS, default=None,
                    help="torque: a is the normalized tau; velocity: a is a surge-speed / "
                         "yaw-rate set-point, an inner loop gives tau every env step "
-                        "(agents.setpoint); default velocity, torque with --residual")
+                        "(agents.rl.setpoint); default velocity, torque with --residual")
     p.add_argument("--u-max", type=float, default=sp.u_max,
                    help="velocity: top surge set-point, m/s")
     p.add_argument("--u-reverse", type=float, default=sp.u_reverse,
@@ -103,7 +103,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "set")
     p.add_argument("--objective", choices=("task", "violate"), default="task",
                    help="violate: a learned red team, rewarded for driving its true barriers "
-                        "up through the shield (agents.redteam_reward)")
+                        "up through the shield (agents.rl.redteam_reward)")
     p.add_argument("--intervention", type=float, default=t.intervention,
                    help="penalty per unit of |a_applied - a_proposed| per env step")
     p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=t.norm_obs)
@@ -125,7 +125,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--net-arch", type=int, nargs="+", default=list(o.net_arch))
     p.add_argument("--view-barrier", choices=["braking", "paper"],
                    default=RL_SHIELD["view_barrier"],
-                   help="the shield's view barrier (shields.rd2)")
+                   help="the shield's view barrier (shields.rows.rd2)")
     p.add_argument("--view-decel", type=float, default=RL_SHIELD["view_decel"],
                    help="the braking view barrier's share of the yaw authority")
     p.add_argument("--n-envs", type=int, default=t.n_envs,
@@ -160,8 +160,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     from agents.plots import learning_curves, reach_vs_violations
-    from agents.sb3 import require_sb3
-    from agents.training import train
+    from agents.rl.sb3 import require_sb3
+    from agents.rl.training import train
 
     try:
         require_sb3()

@@ -4,16 +4,16 @@ Guarantee behind ``certified`` (per step, per agent): the solve succeeded, no fa
 for every barrier of the agent, with ``s = h_bar(x_hat) + l_h_bar eps``:
 
 1. every true state the step can reach (the eps-ball of ``x_hat``, moved by the largest
-   accelerations over ``dt``: ``shields.lipschitz.reach_level <= 1``) lies in the declared
+   accelerations over ``dt``: ``shields.rows.lipschitz.reach_level <= 1``) lies in the declared
    domain, the eps-ball lies in ``{h <= 0}`` (``barrier_upper_bound <= 0``) and ``s <= 0``;
 2. the applied action meets the full robust row
    ``L_f h_bar + L_g h_bar tau + gamma |dh_bar/dp| + l_row eps + 1/2 M dt <= -delta s``
    at ``x_hat`` with ``0 <= delta <= 1/dt`` (``l_row`` bounds the row's change over the eps-ball,
-   ``M`` its rate of change along the motion; ``shields.lipschitz``).
+   ``M`` its rate of change along the motion; ``shields.rows.lipschitz``).
 
 Then for every current ``|w| <= gamma`` and every true state within ``eps`` of ``x_hat``, the true
 ``h_bar`` stays ``<= s (1 - delta t) <= 0`` over the held step, so ``h_dot <= -k h`` and the true
-``h`` stays ``<= 0`` at every instant of the step (``shields.lipschitz`` for the constants). An
+``h`` stays ``<= 0`` at every instant of the step (``shields.rows.lipschitz`` for the constants). An
 uncertified step may still be safe; it carries no guarantee.
 """
 

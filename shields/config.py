@@ -14,7 +14,7 @@ FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
 VIEW_BARRIERS = ("braking", "paper")
 VIEW_MARGINS = ("local", "table")
-MODES = ("centralized", "decentralized")  # shields.strategy
+MODES = ("centralized", "decentralized")  # shields.strategies.centralized
 #: ``pair_lead=None``: the bow points' lead (m) and the largest ``eps`` it is used at (README,
 #: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
 PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
@@ -28,7 +28,7 @@ CLF_SAMPLED_MAX_EPS = 0.25
 #: can still back off its keep-off disc against it; at ``eps = 0.5`` more rows need the reverse
 #: it withholds: at 0.5 m/s fallbacks 6.8% -> 12.1% in the gamma = eps = 0.5 cell)
 REVERSE_SPEED, REVERSE_MAX_EPS = 1.0, 0.25
-OWN_SOLVERS = ("auto", "batch")  # shields.solver.resolve_solver, shields.batch_qp
+OWN_SOLVERS = ("auto", "batch")  # shields.solve.solver.resolve_solver, shields.solve.batch_qp
 
 
 def _is_int(value) -> bool:
@@ -51,10 +51,12 @@ class ShieldConfig:
     - ``nonnegative_gains``: bound the slack gains ``delta_k >= 0`` (``False``: free in sign, as
       in the paper; then a row whose ``h_bar_hat > 0`` lets ``h_bar`` grow).
     - ``gain_max_dt``: ``delta_k <= gain_max_dt / dt`` (the sampled-data bound under which the
-      decay ``(1 - delta dt)`` stays non-negative; ``shields.qp``); ``recovery_gain``: the least
+      decay ``(1 - delta dt)`` stays non-negative; ``shields.solve.qp``); ``recovery_gain``: the
+      least
       ``delta_k`` where ``h_bar_hat > 0`` (pull back into the set; 0 turns it off);
       ``gain_centre > 0``: each gain's cost is centred on the least gain that meets its row for
-      every input in the box, capped at ``gain_centre`` (``shields.qp.centre_gains``), so a row
+      every input in the box, capped at ``gain_centre`` (``shields.solve.qp.centre_gains``), so a
+      row
       far from its boundary prices no input; 0 (default): centred at 0, as in the paper.
     - ``mu``: FxT exponent, ``gamma_1 = 1 + 1/mu``, ``gamma_2 = 1 - 1/mu``,
       ``alpha_1 = alpha_2 = mu pi / (2 T_bar)``.
@@ -64,13 +66,14 @@ class ShieldConfig:
     - ``margin``: ``"paper"`` enforces the paper's rows (current worst case at both levels,
       estimation error as a shift of ``h_bar`` by its local gradient norm times eps);
       ``"full"`` also enforces the Lipschitz margins of the Lie derivatives over the eps-ball, the
-      rows under which ``certified`` holds (``shields.lipschitz``).
+      rows under which ``certified`` holds (``shields.rows.lipschitz``).
     - ``sampled_data``: add the margin for holding the control over ``dt``.
     - ``h_bar_gain``: ``k`` in ``h_bar = L_f h + ... + k h`` (default: the scenario's).
     - ``sigma``: smoothing of ``|dh/dp|`` in ``h_bar``.
     - ``solver``: ``"auto"`` (default: daqp on small QPs, piqp on large ones, the compiled
-      block solver ``"batch"`` (``shields.batch_qp``) on the decentralized mode's per-agent
-      QPs; ``shields.solver.resolve_solver``) or an installed qpsolvers solver name (checked at
+      block solver ``"batch"`` (``shields.solve.batch_qp``) on the decentralized mode's per-agent
+      QPs; ``shields.solve.solver.resolve_solver``) or an installed qpsolvers solver name (checked
+      at
       construction); ``residual_tol`` bounds the accepted constraint residual of its answer
       (checked on every solve).
     - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
@@ -83,7 +86,7 @@ class ShieldConfig:
       ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
       the last resort of every chain. Agents with a relaxed row, or braking, are flagged
       ``fallback``; the certificate is checked on the applied action either way.
-    - ``clf_row`` (``shields.clf``): ``"paper"``: the paper's continuous-time row, linear in
+    - ``clf_row`` (``shields.rows.clf``): ``"paper"``: the paper's continuous-time row, linear in
       ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq. C2's
       decrease of ``V`` over ``clf_horizon`` seconds with the input held, its motion term
       averaged over the input's damped response (``None``: the env's ``dt``, the held step
@@ -98,7 +101,8 @@ class ShieldConfig:
       limit it holds the dense crowds and the certified cell as the paper's row does; at
       gamma = eps = 0.5 it violates in 15/100 episodes against the paper row's 10/100, each
       during an elastic fallback (README, "Adversarial Monte-Carlo", "Stop 9" and "Stop 12").
-    - ``view_barrier`` (``shields.rd2``): the first level of ``h_phi``. ``"braking"`` (default):
+    - ``view_barrier`` (``shields.rows.rd2``): the first level of ``h_phi``. ``"braking"``
+    (default):
       ``h_bar = phi(e_stop) - phi(alpha_eff)`` on ``e_stop``, the heading error at which the
       vessel would stop turning under a yaw deceleration of ``view_decel`` times
       ``tau_r_max / m33``: it bounds the
@@ -107,7 +111,7 @@ class ShieldConfig:
       faster than its yaw moment can stop it before ``|e| = alpha`` (README, "The view barrier").
     - ``view_munk``: with the braking view barrier, the deceleration falls with the Munk
       moment ``(m11 - m22) u v`` that braking the yaw rate may have to work against (to the
-      share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.5; ``shields.rd2``), so
+      share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.5; ``shields.rows.rd2``), so
       the view row sees ``tau_u`` and can slow a fast, sliding vessel down; ``False``
       (default): a constant deceleration; ``None``: on where the declared ``eps`` is at most
       :data:`VIEW_MUNK_MAX_EPS` (its local margin below grows with the estimate's uncertainty
@@ -116,10 +120,10 @@ class ShieldConfig:
     - ``view_margin`` (with the braking view barrier and ``sampled_data``): the view rows'
       margin. ``"local"`` (default): the row's largest change over the headings and speeds
       the true state can hold within the step (its eps-ball around ``x_hat`` widened by the
-      step's reach, accelerations times ``lipschitz_safety``; ``shields.margins.
+      step's reach, accelerations times ``lipschitz_safety``; ``shields.rows.margins.
       view_step_change``), where that is below the tables' (the QP's, the certificate's, and
       ``margin="full"``'s ``l_row eps + 1/2 M dt``); ``"table"``: the tables' alone
-      (``shields.lipschitz``), which the Munk row makes steep at a speed cell's fast, turning
+      (``shields.rows.lipschitz``), which the Munk row makes steep at a speed cell's fast, turning
       corners.
     - ``pair_lead`` (``marine_env.safety._lead_pair``): the shield's pair rows keep points
       ``pair_lead`` metres ahead of the bows ``d_s + 2 pair_lead`` apart, which implies the
@@ -129,7 +133,7 @@ class ShieldConfig:
       is at most :data:`PAIR_LEAD_MAX_EPS`, the paper's ``h_ij`` above (a heading error of
       0.5 rad steers the yaw coupling; README, "The pair barrier on bow points"); ``0``: the
       paper's ``h_ij``. The env's true-state safety is always the paper's ``h_ij``.
-    - ``pair_backstop`` (with a lead > 0; ``shields.rows_stage``): a pair whose bow-point row is
+    - ``pair_backstop`` (with a lead > 0; ``shields.rows.stage``): a pair whose bow-point row is
       out of its set at ``x_hat`` (``h_hat > 0`` or ``h_bar_hat > 0``) while the paper's row on
       the centres is inside its own uses the paper's row for that step. Each row keeps its own
       set, both sets imply ``h_ij <= 0``, and a row is switched to only from inside its set, so
@@ -137,15 +141,16 @@ class ShieldConfig:
       keeps the paper's guarantee instead of an elastic recovery; ``False`` (default): the
       bow-point row everywhere.
     - ``uniform_current``: the current is one field at every vessel, so a pair's rows take its
-      worst case on the pair's relative motion, where a common drift cancels (``shields.rd2``;
+      worst case on the pair's relative motion, where a common drift cancels (``shields.rows.rd2``;
       sound only for such a current). ``None`` (default): from the env's declared current
       model (``marine_env.disturbances.UNIFORM_CURRENTS``: ``none``, ``constant``,
       ``time_varying``; ``field`` and ``adversarial`` push each vessel apart).
-    - ``mode`` (``shields.strategy``): ``"centralized"`` (default) solves one joint QP over
+    - ``mode`` (``shields.strategies.centralized``): ``"centralized"`` (default) solves one joint
+    QP over
       every barrier; ``"decentralized"`` one small QP per agent on the pairs whose ``h_bar`` can
       reach 0 within the step, each pair row split between its two agents
-      (``shields.decentralized``).
-    - ``cluster_resolve`` (decentralized mode; ``shields.cluster``): after the elastic
+      (``shields.strategies.decentralized``).
+    - ``cluster_resolve`` (decentralized mode; ``shields.strategies.cluster``): after the elastic
       fallback, the agents with a relaxed barrier row and their partners within
       ``cluster_hops`` hops over the step's pairs are solved again as joint elastic QPs, one
       per connected cluster (pairs to agents outside keep those agents' actions fixed); a
@@ -154,11 +159,13 @@ class ShieldConfig:
       violating episodes): off 36/40; the seeds alone 14/20 (first 20 seeds); hops 1, 2: 12,
       9 of 40; the whole connected component 8/40 with a slower tail; centralized 10/40
       (README, "Neighbourhood re-solve"). ``cluster_solver``: ``"auto"`` (the compiled block
-      solver while the largest cluster has at most ``shields.cluster.CLUSTER_BATCH_MAX_AGENTS``
+      solver while the largest cluster has at most
+      ``shields.strategies.cluster.CLUSTER_BATCH_MAX_AGENTS``
       agents, above it the joint QP's size picks: piqp on large ones), ``"batch"`` or an
       installed qpsolvers solver name.
     - ``reverse_speed`` (m/s), ``reverse_gain`` (1/s): the reverse-speed limit
-      (``shields.speed_limit``, a departure from the paper): the surge input is bounded below so
+      (``shields.rows.speed_limit``, a departure from the paper): the surge input is bounded below
+      so
       that the estimated ``u`` stays above ``-reverse_speed`` (the first-order barrier
       ``-u_dot <= k (u + u_rev)``), which keeps a vessel backing out of a crowd away from the
       fast, sliding reverse in which the Munk moment takes the yaw authority the view row

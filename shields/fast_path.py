@@ -1,23 +1,23 @@
 """The filter's first solve on the path most steps take at small N under the defaults
 (centralized, either CLF row or no CLF rows (``clf=False``, the RL shield
-``agents.training.RL_SHIELD``), ``solver="auto"`` picking daqp, its session warm): the same
+``agents.rl.training.RL_SHIELD``), ``solver="auto"`` picking daqp, its session warm): the same
 compiled kernels in the same order as the staged pipeline (``shields.filter``: rows ->
 assembly -> solve -> certificate), in fewer calls and with fewer Python objects per step.
 
 - the rows stage's packed arrays (``RowsStage.packs``) are read directly, without the
   ``BarrierTerms``/``ClfTerms``/``Rows`` objects;
-- one compiled call (:func:`_assemble_dense`) fills the QP (``shields.qp._fill``) into a
+- one compiled call (:func:`_assemble_dense`) fills the QP (``shields.solve.qp._fill``) into a
   ``QPProblem`` held per structure (the QP of a step is used within the step only), checks it finite
-  (``shields.solver``) and writes daqp's dense data into the session's buffers
-  (``shields.sessions._dense_data``);
+  (``shields.solve.solver``) and writes daqp's dense data into the session's buffers
+  (``shields.solve.sessions._dense_data``);
 - the warm daqp solve (``DaqpSession.solve_loaded``);
-- one compiled call (:func:`_finish`) checks the answer (``shields.qp._check``: finite, every
+- one compiled call (:func:`_finish`) checks the answer (``shields.solve.qp._check``: finite, every
   row and bound within ``residual_tol``), clips and certifies it
   (``shields.certificate.clip_and_certify``) and flags reversals (``shields.report``).
 
 Where the path does not apply or the QP is not finite, :func:`first_solve` returns None before
 anything changed (the staged pipeline runs the step); where daqp fails or its answer fails the
-check, it returns the staged path's objects and the ``SolveResult`` ``shields.solver.solve``
+check, it returns the staged path's objects and the ``SolveResult`` ``shields.solve.solver.solve``
 gives (the same status and message), and the filter goes on from there (fallbacks, braking).
 ``tests/test_fast_path.py`` checks the reports against the staged pipeline.
 """
@@ -31,12 +31,11 @@ from numba import njit
 
 from shields.certificate import clip_and_certify
 from shields.fallback import RELAXED_TOL
-from shields.metrics import REVERSAL_JUMP
-from shields.clf import _sampled, sampled_constants
-from shields.qp import QPProblem, _check, _cut_values, _fill, centre_gains, cost_and_bounds
-from shields.report import _reversal
-from shields.sessions import DaqpSession, _dense_data
-from shields.solver import SolveResult, _checked, _finite4, daqp_answer, resolve_solver
+from shields.report import REVERSAL_JUMP, _reversal
+from shields.rows.clf import _sampled, sampled_constants
+from shields.solve.qp import QPProblem, _check, _cut_values, _fill, centre_gains, cost_and_bounds
+from shields.solve.sessions import DaqpSession, _dense_data
+from shields.solve.solver import SolveResult, _checked, _finite4, daqp_answer, resolve_solver
 
 _NO_ACTION = np.empty((0, 2))  # the previous action's place when there is none
 _NO_CUTS, _NO_POINTS = np.empty((0, 2)), np.empty((0, 2, 0))  # no sampled CLF row
@@ -48,7 +47,7 @@ def _constants(core, s):
     where the step of ``core`` (``shields.filter.SafetyFilter``) on ``s`` cannot take it:
     unless centralized, with slack gains (CLF rows of either kind or none), daqp picked and its
     session set up for the structure. With the sampled CLF row (cut rows) the constants carry
-    its horizon, input scales and tangent grid (``shields.clf.fixed_time_clf_rows``)."""
+    its horizon, input scales and tangent grid (``shields.rows.clf.fixed_time_clf_rows``)."""
     static = core.fast_path_static  # (structure, constants or None)
     if static[0] is not s:
         c, w = core.config, core.weights
@@ -91,7 +90,7 @@ def first_solve(core, x_hat: np.ndarray, proposal: np.ndarray, layout, s,
     packs = stage.packs(x_hat)
     per_barrier, _, lg, per_agent, _, per_agent_2 = packs
     t1 = clock()
-    if cuts:  # the sampled CLF row (shields.clf): its coefficients and tangent cuts
+    if cuts:  # the sampled CLF row (shields.rows.clf): its coefficients and tangent cuts
         clf_lg, clf_rhs, curvature, points = _sampled(
             per_agent_2[0], per_agent_2[1], per_agent_2[2], per_agent_2[3], per_agent[5],
             *sampled)
@@ -134,14 +133,15 @@ def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf
                     clf_lg, clf_rhs, per_agent, cbf_lg, per_barrier, tau_max, has_b, clf,
                     cbf_gain, cuts, curvature, points, q, lb, values, h, p_diag, ub, rows, cols,
                     a, upper, lower):
-    """``shields.qp.assemble``'s fill (slack gains, CLF rows where ``clf``, no elastic
-    variables) from the rows stage's packs (``shields.rows_stage._rows_kernel``:
+    """``shields.solve.qp.assemble``'s fill (slack gains, CLF rows where ``clf``, no elastic
+    variables) from the rows stage's packs (``shields.rows.stage._rows_kernel``:
     ``per_agent[6]`` V_hat, ``per_barrier[5], [6]`` the CBF rhs and h_bar_hat) and the CLF
     rows' coefficients and right-hand sides, the surge floor ``per_agent[7]``
-    (``shields.speed_limit``) (the paper's row: ``L_g V`` and ``per_agent[5]``;
-    the sampled row: ``shields.clf._sampled``'s, with its tangent cuts where ``cuts``,
-    ``shields.qp._cut_values``), the finite check of ``shields.solver.solve`` and daqp's dense
-    data (``shields.sessions._dense_data``); False (and daqp's data untouched) where the QP is
+    (``shields.rows.speed_limit``) (the paper's row: ``L_g V`` and ``per_agent[5]``;
+    the sampled row: ``shields.rows.clf._sampled``'s, with its tangent cuts where ``cuts``,
+    ``shields.solve.qp._cut_values``), the finite check of ``shields.solve.solver.solve`` and
+    daqp's dense
+    data (``shields.solve.sessions._dense_data``); False (and daqp's data untouched) where the QP is
     not finite."""
     _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg,
           clf_rhs, per_agent[6], cbf_lg, per_barrier[5], per_barrier[6], tau_max, has_b,
@@ -158,8 +158,8 @@ def _assemble_dense(q_base, lb_base, proposal, action_weight, recovery_gain, cbf
 def _finish(z, rows, cols, values, h, lb, ub, residual_tol, cbf_start, n_clf_rows,
             relaxed_tol, per_barrier, lg, per_agent, tau_max, agent_a, agent_b, has_b, dt,
             previous, has_previous, jump):
-    """``shields.solver``'s check of the answer ``z`` (finite, within ``residual_tol`` of
-    every row and bound, relative to ``1 + max |h|``), then ``shields.qp.unpack`` and
+    """``shields.solve.solver``'s check of the answer ``z`` (finite, within ``residual_tol`` of
+    every row and bound, relative to ``1 + max |h|``), then ``shields.solve.qp.unpack`` and
     ``shields.certificate.clip_and_certify`` of it on the rows stage's packs (``per_barrier``
     2, 3, 7, 8, 10: L_f h_bar, push, certified margin, s, h_hat; ``per_agent[4]`` the reach
     level) and the reversal flags against ``previous`` (``shields.report.reversal``, empty

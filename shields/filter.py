@@ -17,18 +17,18 @@ from marine_env.safety import BarrierLayout
 from marine_env.scenarios import Scenario
 from marine_env.vessel import VesselParams
 from shields.certificate import clip_and_certify
-from shields.clf import fixed_time_clf_rows
 from shields.config import ShieldConfig
 from shields.fallback import RELAXED_TOL, braking_action
 from shields.fast_path import first_solve
-from shields.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
-from shields.qp import QPStructure, Rows, Weights, assemble
-from shields.rd2 import BarrierTerms, ClfTerms
 from shields.report import StepReport, reversal
-from shields.rows_stage import RowsStage
-from shields.sessions import SolverSessions
-from shields.solver import SolveResult, resolve_solver, solve
-from shields.strategy import make_strategy
+from shields.rows.clf import fixed_time_clf_rows
+from shields.rows.lipschitz import LipschitzBounds, SafetyDomain, cached_calibration
+from shields.rows.rd2 import BarrierTerms, ClfTerms
+from shields.rows.stage import RowsStage
+from shields.solve.qp import QPStructure, Rows, Weights, assemble
+from shields.solve.sessions import SolverSessions
+from shields.solve.solver import SolveResult, resolve_solver, solve
+from shields.strategies.centralized import make_strategy
 
 
 @dataclass(frozen=True)
@@ -73,13 +73,14 @@ class SafetyFilter:
         vessel, braking = model.vessel, c.view_barrier == "braking"
         decel = c.view_decel * vessel.tau_r_max / vessel.m33
         munk = abs(vessel.m11 - vessel.m22) / vessel.tau_r_max  # the Munk moment's share
-        self.spec = replace(model.scenario.safety,  # what the rows use (shields.rd2)
+        self.spec = replace(model.scenario.safety,  # what the rows use (shields.rows.rd2)
                             view_decel=decel if braking else 0.0,
                             view_munk=munk if braking and c.munk_for(model.eps) else 0.0,
                             pair_lead=c.lead_for(model.eps),
                             uniform_current=(model.uniform_current if c.uniform_current is None
                                              else c.uniform_current))
-        self.strategy = make_strategy(model, c, self.gain)  # shields.strategy: by config.mode
+        self.strategy = make_strategy(model, c, self.gain)  # shields.strategies.centralized: by
+                                                            # config.mode
         self.layout = model.layout  # the barriers of the last step (decentralized: its pairs)
         self.structure, self.elastic_structure = self.strategy.structures(
             self.strategy.layout(model.scenario.initial_states))
@@ -88,9 +89,9 @@ class SafetyFilter:
                                c.elastic_weight, c.elastic_linear, c.elastic_priority,
                                c.elastic_clf_priority, c.gain_max_dt / model.dt,
                                c.recovery_gain, c.gain_centre)
-        self._rows_stage = None  # shields.rows_stage, packed per layout and calibration
+        self._rows_stage = None  # shields.rows.stage, packed per layout and calibration
         self.fast_path_static = (None, None)  # shields.fast_path._constants, per structure
-        g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.clf.fixed_time_clf_rows)
+        g1, g2 = c.fxt_exponents  # the CLF rows' arguments (shields.rows.clf.fixed_time_clf_rows)
         self._clf_args = (self.spec.goal_level, model.eps, c.fxt_gain(model.scenario.t_bar), g1,
                           g2, c.clf_row_for(model.eps), c.clf_horizon or model.dt,
                           model.action_scale, model.vessel.input_gain, c.clf_grid)
@@ -117,7 +118,7 @@ class SafetyFilter:
             self._plain_bounds = (self._calibration(0.0) if self.spec.pair_lead > 0.0
                                   and c.pair_backstop else None)
             self._calibrated_for = key
-        # shields.rows_stage: the paper's pair row beside the bow points' (this scenario's spec)
+        # shields.rows.stage: the paper's pair row beside the bow points' (this scenario's spec)
         self.backstop = (None if self._plain_bounds is None else
                          (replace(self.spec, pair_lead=0.0), self._plain_bounds))
 
@@ -136,7 +137,7 @@ class SafetyFilter:
 
     @property
     def daqp_session(self):
-        """The daqp session of the plain (not elastic) QPs (``shields.sessions``)."""
+        """The daqp session of the plain (not elastic) QPs (``shields.solve.sessions``)."""
         return self._sessions[False].daqp
 
     def sessions_of(self, structure: QPStructure) -> SolverSessions:
@@ -156,9 +157,9 @@ class SafetyFilter:
     def rows(self, x_hat: np.ndarray, layout: BarrierLayout | None = None
              ) -> tuple[Rows, BarrierTerms, ClfTerms, dict]:
         """Terms of every row of ``layout`` (default: the strategy's at ``x_hat``) at ``x_hat``
-        and the margins used (``shields.margins``)."""
+        and the margins used (``shields.rows.margins``)."""
         lay = self.strategy.layout(x_hat) if layout is None else layout
-        return self.rows_of(self.rows_stage(lay)(x_hat))  # shields.rows_stage: one compiled call
+        return self.rows_of(self.rows_stage(lay)(x_hat))  # shields.rows.stage: one compiled call
 
     def rows_stage(self, layout: BarrierLayout) -> RowsStage:
         """The compiled rows stage of ``layout`` (packed again for a new layout or
@@ -189,7 +190,7 @@ class SafetyFilter:
     def _solve(self, rows: Rows, proposal: np.ndarray, structure: QPStructure,
                plain: SolveResult | None = None) -> tuple[SolveResult, float]:
         """Assemble and solve (``plain``: the answer of the same rows without elastic
-        variables, ``shields.solver.solve``); also returns the assembly's wall time."""
+        variables, ``shields.solve.solver.solve``); also returns the assembly's wall time."""
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights)
         assembly = time.perf_counter() - start
@@ -295,7 +296,7 @@ class SafetyFilter:
         """The step's report (``flips``: its ``reversal``); ``clocks``: ``(t0, t1, t2, t3,
         assembly, solver_time)``: start, rows done, solve done, certificate done, the
         assembly's and the solver's time; ``cluster``: the neighbourhood re-solve's wall time
-        (within ``solve``; ``shields.cluster``)."""
+        (within ``solve``; ``shields.strategies.cluster``)."""
         t0, t1, t2, t3, assembly, solver_time = clocks
         return StepReport.of(  # every field, in order
             proposal, applied, d1, dk, h_hat, h_bar_hat, v, v_hat, status, message, stage,

@@ -15,7 +15,10 @@ import numpy as np
 from numba import njit
 
 from marine_env.safety import BarrierLayout
-from shields.metrics import REVERSAL_JUMP
+
+#: An input channel *reverses* when it changes sign by more than this (half the normalized
+#: box ``[-1, 1]``): the chatter metric of ``agents.metrics``.
+REVERSAL_JUMP = 1.0
 
 #: Flat scalar keys added to ``info[agent]``.
 FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
@@ -40,13 +43,13 @@ class StepReport:
     h_bar_hat: np.ndarray  # (K,) h_bar at x_hat shifted by its estimation margin
     v: np.ndarray  # (N,) V at x_hat
     v_hat: np.ndarray  # (N,) V - goal_level + estimation margin (the CLF row's V_hat)
-    status: str  # of the last solve (``shields.solver.SolveResult``)
+    status: str  # of the last solve (``shields.solve.solver.SolveResult``)
     message: str
     fallback: str  # one of STAGES
     elastic: np.ndarray  # (rows,) elastic amount per QP row: CLF rows first, then CBF rows
     n_clf_rows: int
     certified_barrier: np.ndarray  # (K,) bool
-    reversal: np.ndarray | None = None  # (N,) bool: the applied input reversed (shields.metrics)
+    reversal: np.ndarray | None = None  # (N,) bool: the applied input reversed (agents.metrics)
     timings: dict = field(default_factory=dict)  # s: rows, solve, certify, solver, filter, info
 
     @classmethod
@@ -90,7 +93,7 @@ class StepReport:
     def agent_infos(self, agents: list[str], layout: BarrierLayout, timings: bool = False,
                     flat_only: bool = False) -> dict[str, dict]:
         """``info[agent]["shield"]`` dicts and flat keys, per agent (``flat_only``: the flat keys
-        only, for a caller that folds steps, ``agents.vec_env``): :meth:`write_infos` into
+        only, for a caller that folds steps, ``agents.rl.vec_env``): :meth:`write_infos` into
         empty dicts."""
         out = {agent: {} for agent in agents}
         self.write_infos(out, agents, layout, timings, flat_only)
@@ -150,7 +153,7 @@ class StepReport:
 
     def with_reversal(self, previous: np.ndarray) -> StepReport:
         """This report with ``reversal`` set from the ``previous`` step's applied action
-        (``shields.metrics.reversal_flags``, compiled); a shallow copy (``dataclasses.replace``
+        (``agents.metrics.reversal_flags``, compiled); a shallow copy (``dataclasses.replace``
         re-runs the initializer over every field, microseconds per step)."""
         out = object.__new__(StepReport)
         out.__dict__.update(self.__dict__)
@@ -281,14 +284,14 @@ def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:
 
 
 def reversal(previous: np.ndarray, applied: np.ndarray) -> np.ndarray:
-    """(N,) bool: ``shields.metrics.reversal_flags`` of two applied actions, compiled."""
+    """(N,) bool: ``agents.metrics.reversal_flags`` of two applied actions, compiled."""
     return _reversal(np.asarray(previous, dtype=np.float64),
                      np.asarray(applied, dtype=np.float64), REVERSAL_JUMP)
 
 
 @njit(cache=True)
 def _reversal(previous, applied, jump):
-    """``shields.metrics.reversal_flags``: an agent reverses when a channel changes sign
+    """``agents.metrics.reversal_flags``: an agent reverses when a channel changes sign
     (``previous * applied < 0``) by more than ``jump``."""
     if previous.shape != applied.shape:
         raise ValueError("reversal: the previous and the applied action differ in shape")

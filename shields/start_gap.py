@@ -4,7 +4,8 @@ sets (``h_hat <= 0`` and ``h_bar_hat <= 0`` at ``x_hat = x``), for ``EnvConfig.s
 The random scenario spaces its starts by ``marine_env.scenarios.start_gap``: the env's own
 ``h_ij`` (centres ``d_s`` apart) at rest under ``gamma``, without the estimation error. The
 shield's pair row is stricter: on the bow points (``pair_lead``, kept ``d_s + 2 l`` apart), and
-shifted by ``eps |dh/dX|`` at both levels (``shields.rd2``). A start between the two gaps begins
+shifted by ``eps |dh/dX|`` at both levels (``shields.rows.rd2``). A start between the two gaps
+begins
 outside the row's set, where the row asks for a recovery that a vessel at rest cannot make and
 the elastic fallback relaxes it (README, Adversarial Monte-Carlo, "Stop 13": about 170 pairs of
 each N = 256 episode of the dense cell, and its collisions there). :func:`robust_start_gap`

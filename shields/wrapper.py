@@ -28,7 +28,7 @@ class Shield(BaseParallelWrapper):
     """Robust CBF-FxT-CLF QP shield. ``Shield(env, config=None, **options)`` with options as
     :class:`shields.config.ShieldConfig`. ``filter`` and ``rows`` are those of the core
     (:class:`shields.filter.SafetyFilter`), on ``env.unwrapped.x_hat`` by default.
-    ``step_joint`` is ``step`` for a joint action array (``agents.vec_env``)."""
+    ``step_joint`` is ``step`` for a joint action array (``agents.rl.vec_env``)."""
 
     def __init__(self, env, config: ShieldConfig | None = None, **options) -> None:
         super().__init__(env)
@@ -85,7 +85,7 @@ class Shield(BaseParallelWrapper):
 
     def step_joint(self, joint: np.ndarray, flat_info: bool = False):
         """:meth:`step` for the joint action as one ``(N, 2)`` array in agent order (what a
-        vectorized trainer holds, ``agents.vec_env``), without a dict and its per-agent
+        vectorized trainer holds, ``agents.rl.vec_env``), without a dict and its per-agent
         checks: a finite float array of that shape is clipped into the box at once; one with
         NaN or inf goes through :meth:`step` for its error naming the agent. ``flat_info``: only
         the flat ``shield_*`` keys in ``info`` (``shields.report.FLAT_KEYS``), for a caller that

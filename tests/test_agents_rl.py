@@ -11,8 +11,8 @@ import sys
 import numpy as np
 import pytest
 
-import agents.sb3 as sb3_glue
-from agents.sb3 import INSTALL_HINT, require_sb3
+import agents.rl.sb3 as sb3_glue
+from agents.rl.sb3 import INSTALL_HINT, require_sb3
 
 
 def test_missing_sb3_names_the_extra(monkeypatch):
@@ -31,7 +31,7 @@ if HAVE_SB3:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecEnv
 
-    from agents.sb3 import (
+    from agents.rl.sb3 import (
         SB3Policy,
         load_metadata,
         load_model,
@@ -205,7 +205,7 @@ def test_train_rl_and_evaluate_smoke(tmp_path):
 @pytestmark_sb3
 def test_shipped_policy_loads_and_acts():
     import agents
-    from agents.sb3 import PRETRAINED
+    from agents.rl.sb3 import PRETRAINED
 
     meta = load_metadata(PRETRAINED)
     assert meta["shield"] is True and meta["shield_options"]["clf"] is False

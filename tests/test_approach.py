@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 import marine_env
+from agents import metrics
 from agents.approach import ApproachPlanner, Observer, PlannerConfig
 from agents.approach_plan import DRIFT, HOLD, STEER, VIA, _hold_point, candidates, guide, plan
 from marine_env.physics import pack_vessel
 from marine_env.vessel import DEFAULT_VESSEL
-from shields import Shield, metrics
+from shields import Shield
 
 VP = np.concatenate([pack_vessel(DEFAULT_VESSEL), DEFAULT_VESSEL.tau_max])
 GAINS = np.array([1.5, 2.5, 1.5, 0.6, 0.5, 1.0])  # PlannerConfig's defaults

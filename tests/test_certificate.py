@@ -8,8 +8,8 @@ import pytest
 import marine_env
 from marine_env.vessel import DEFAULT_VESSEL, derivative
 from shields.certificate import certificate
-from shields.lipschitz import SPEED_EDGES, SafetyDomain, reach_level
-from shields.margins import row_margins
+from shields.rows.lipschitz import SPEED_EDGES, SafetyDomain, reach_level
+from shields.rows.margins import row_margins
 
 ONE = np.array([0])
 

@@ -1,4 +1,4 @@
-"""shields.clf and the CLF parts of shields.rd2: the sampled-data FxT-CLF row (issue 7)."""
+"""shields.rows.clf and the CLF parts of shields.rows.rd2: the sampled-data FxT-CLF row."""
 
 from dataclasses import replace
 
@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 import marine_env
-from agents import ZeroPolicy
+from agents import ZeroPolicy, metrics
 from marine_env.physics import integrate_step, pack_vessel
 from marine_env.safety import clf_geometry
 from marine_env.scenarios import paper
 from marine_env.vessel import DEFAULT_VESSEL as VESSEL
 from marine_env.vessel import drift, input_matrix
-from shields import Shield, metrics
-from shields.clf import clf_rows, fixed_time_clf_rows, row_value
+from shields import Shield
 from shields.config import ShieldConfig
-from shields.rd2 import clf_terms
+from shields.rows.clf import clf_rows, fixed_time_clf_rows, row_value
+from shields.rows.rd2 import clf_terms
 
 SPEC = paper().safety
 

@@ -1,4 +1,5 @@
-"""The decentralized strategy's neighbourhood re-solve (``shields.cluster``): clusters over the
+"""The decentralized strategy's neighbourhood re-solve (``shields.strategies.cluster``): clusters
+over the
 step's pairs, a relaxed agent rescued by its partners' joint QP, agents outside kept bit for
 bit, a cluster of every agent equal to the joint elastic QP, a worse answer refused."""
 
@@ -8,12 +9,13 @@ import numpy as np
 import pytest
 
 import marine_env
-from shields import FilterModel, SafetyFilter, ShieldConfig, cluster
-from shields.cluster import cluster_rows, clusters_of
-from shields.decentralized import HalfRowLayout, NeighbourLayout
+from shields import FilterModel, SafetyFilter, ShieldConfig
 from shields.fallback import RELAXED_TOL
-from shields.qp import QPStructure, Rows, assemble, unpack
-from shields.solver import solve
+from shields.solve.qp import QPStructure, Rows, assemble, unpack
+from shields.solve.solver import solve
+from shields.strategies import cluster
+from shields.strategies.cluster import cluster_rows, clusters_of
+from shields.strategies.decentralized import HalfRowLayout, NeighbourLayout
 
 
 def _model(n: int, seed: int = 0) -> FilterModel:
@@ -234,7 +236,7 @@ def test_the_re_solve_takes_the_block_solver_up_to_its_cluster_size_and_piqp_abo
         monkeypatch, option, limit, expected):
     """``cluster_solver="auto"``: the compiled block solver while the largest cluster has at
     most ``CLUSTER_BATCH_MAX_AGENTS`` agents (here one cluster of 6), above it the joint QP's
-    size picks (``shields.solver.resolve_solver``: daqp for these 6, piqp for large ones); a
+    size picks (``shields.solve.solver.resolve_solver``: daqp for these 6, piqp for large ones); a
     named solver is used as named; the answers agree."""
     model, x_hat = _crowd(seed=3)
     calls, real = [], cluster.solve

@@ -16,9 +16,9 @@ from agents import RandomPolicy
 from marine_env.safety import BarrierLayout, SafetySpec, first_level_barrier
 from marine_env.vessel import VesselParams, rk4_step
 from shields import FilterModel, SafetyFilter, Shield, ShieldConfig
-from shields.decentralized import NeighbourLayout, split_budget, split_weights
-from shields.lipschitz import SafetyDomain
-from shields.neighbour_bound import (
+from shields.rows.lipschitz import SafetyDomain
+from shields.strategies.decentralized import NeighbourLayout, split_budget, split_weights
+from shields.strategies.neighbour_bound import (
     active_pairs,
     bow_gap,
     pair_radius,

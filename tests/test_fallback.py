@@ -14,8 +14,8 @@ import marine_env
 from agents import RandomPolicy
 from marine_env.safety import BarrierLayout
 from shields import Shield, ShieldConfig
-from shields.qp import QPStructure, Rows, Weights, assemble, unpack
-from shields.solver import solve
+from shields.solve.qp import QPStructure, Rows, Weights, assemble, unpack
+from shields.solve.solver import solve
 
 
 def far_pair(**options) -> tuple[Shield, np.ndarray]:

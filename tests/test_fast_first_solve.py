@@ -13,7 +13,7 @@ from test_fast_path import perturbed, same_info
 
 import marine_env
 import shields.filter as filter_module
-from agents.training import RL_SHIELD
+from agents.rl.training import RL_SHIELD
 from shields import Shield, StepReport, fast_path
 
 FIELDS = ("proposed", "applied", "delta_clf", "delta_cbf", "h_hat", "h_bar_hat", "v", "v_hat",

@@ -1,5 +1,6 @@
 """The fast small-N centralized path equals the reference path: the assembly against the QP of
-``shields.qp``'s docstring written out densely, the warm-started daqp session against daqp from
+``shields.solve.qp``'s docstring written out densely, the warm-started daqp session against daqp
+from
 scratch (statuses included), the filter against the same filter solving every QP from scratch
 (on random states, infeasible ones and the elastic fallback included), the compiled info against
 a per-agent reference, ``Shield.step_joint`` and the vec env against the dict path."""
@@ -12,19 +13,20 @@ import numpy as np
 import pytest
 
 import marine_env
+from agents.metrics import reversal_flags
 from marine_env.safety import PAIR, BarrierLayout
 from shields import Shield
 from shields.fast_path import _constants
-from shields.metrics import reversal_flags
-from shields.qp import QPStructure, Rows, Weights, assemble
 from shields.report import StepReport
-from shields.sessions import DaqpSession, daqp_direct
-from shields.solver import solve
+from shields.solve.qp import QPStructure, Rows, Weights, assemble
+from shields.solve.sessions import DaqpSession, daqp_direct
+from shields.solve.solver import solve
 
 
 # -- assembly ---------------------------------------------------------------------------------
 def dense_reference(rows: Rows, proposal, tau_max, s: QPStructure, w: Weights):
-    """``G, h, q, lb`` of the QP written row by row from the module docstring of shields.qp."""
+    """``G, h, q, lb`` of the QP written row by row from the module docstring of
+    shields.solve.qp."""
     lay, n = s.layout, s.n_agents
     g, h = np.zeros((s.n_rows, s.n_vars)), np.zeros(s.n_rows)
     q, lb = np.zeros(s.n_vars), np.full(s.n_vars, -np.inf)
@@ -160,7 +162,7 @@ def cold_twin(**options) -> Shield:
                                          current="constant"), **options)
     env.reset(seed=0)
     for sessions in env.core._sessions.values():
-        sessions.daqp = None  # SolverSessions.get("daqp") -> None: shields.solver.daqp_direct
+        sessions.daqp = None  # SolverSessions.get("daqp") -> None: shields.solve.solver.daqp_direct
     return env
 
 
@@ -343,7 +345,7 @@ def test_vec_env_over_a_shield_steps_as_the_dict_path():
     pytest.importorskip("stable_baselines3")
     from pettingzoo.utils import BaseParallelWrapper
 
-    from agents.vec_env import vec_env_class
+    from agents.rl.vec_env import vec_env_class
 
     class Plain(BaseParallelWrapper):
         """A wrapper outside the shield: the vec env cannot take step_joint."""

@@ -1,4 +1,5 @@
-"""``ShieldConfig.gain_centre`` (``shields.qp.centre_gains``): a slack gain's cost centred on the
+"""``ShieldConfig.gain_centre`` (``shields.solve.qp.centre_gains``): a slack gain's cost centred on
+the
 least gain that meets its row for every input in the box, so that rows far from their boundary
 price no input."""
 
@@ -10,7 +11,7 @@ import pytest
 import marine_env
 from shields import Shield
 from shields.config import ShieldConfig
-from shields.qp import centre_gains
+from shields.solve.qp import centre_gains
 
 
 def test_centre_meets_the_row_for_every_input_in_the_box_up_to_the_cap():

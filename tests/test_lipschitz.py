@@ -9,7 +9,7 @@ from conftest import ball_samples
 import marine_env
 from marine_env.safety import BarrierLayout, barrier_upper_bound, barrier_values
 from marine_env.vessel import DEFAULT_VESSEL, derivative
-from shields.lipschitz import (
+from shields.rows.lipschitz import (
     SPEED_EDGES,
     SafetyDomain,
     barrier_radius,
@@ -18,7 +18,7 @@ from shields.lipschitz import (
     row_value,
     sample_domain,
 )
-from shields.rd2 import barrier_terms
+from shields.rows.rd2 import barrier_terms
 
 GAMMA, GAIN, SIGMA, EPS, DT = 0.5, 2.0, 1e-2, 0.1, 0.05
 

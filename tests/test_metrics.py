@@ -1,9 +1,9 @@
-"""shields.metrics: chatter and goal semantics on constructed sequences."""
+"""agents.metrics: chatter and goal semantics on constructed sequences."""
 
 import numpy as np
 import pytest
 
-from shields import metrics
+from agents import metrics
 
 
 def _one_channel(values):

@@ -8,8 +8,8 @@ import pytest
 import marine_env
 from marine_env.safety import BarrierLayout
 from shields import Shield
-from shields.qp import QPStructure, Rows, Weights, assemble, unpack
-from shields.solver import PiqpSession, solve
+from shields.solve.qp import QPStructure, Rows, Weights, assemble, unpack
+from shields.solve.solver import PiqpSession, solve
 
 
 def one_agent_rows(**overrides) -> Rows:
@@ -113,7 +113,7 @@ def test_nan_estimate_never_crashes_and_brakes():
 
 def test_residual_check_rejects_a_loose_solver_answer(monkeypatch):
     """A solver whose answer violates a row is caught and reported, never applied."""
-    from shields.solver import PiqpSession
+    from shields.solve.solver import PiqpSession
 
     real = PiqpSession.__call__
 
@@ -129,7 +129,7 @@ def test_residual_check_rejects_a_loose_solver_answer(monkeypatch):
 
 
 def test_solver_exception_is_reported(monkeypatch):
-    from shields.solver import PiqpSession
+    from shields.solve.solver import PiqpSession
 
     def broken(self, problem):
         raise RuntimeError("solver crashed")
@@ -143,7 +143,7 @@ def test_solver_exception_is_reported(monkeypatch):
 
 
 def test_auto_solver_takes_daqp_on_small_qps_and_piqp_on_large_ones():
-    from shields.solver import resolve_solver
+    from shields.solve.solver import resolve_solver
 
     small = Shield(marine_env.parallel_env(n_agents=4))
     large = Shield(marine_env.parallel_env(scenario="random", n_agents=16))
@@ -209,12 +209,12 @@ def test_other_solvers_agree_with_piqp():
         np.testing.assert_allclose(applied, reference, atol=1e-4)
 
 
-# -- the compiled block solver (shields.batch_qp) -------------------------------------------
+# -- the compiled block solver (shields.solve.batch_qp) -------------------------------------------
 def _random_block_qp(rng, sizes, infeasible=()):
     """A block-diagonal QP on ``QPProblem``'s fields: per block ``n`` variables, a few rows
     with 2-3 non-zeros each, feasible at a random point inside the box (rows in ``infeasible``
     get a contradicting twin)."""
-    from shields.qp import QPProblem
+    from shields.solve.qp import QPProblem
 
     rows, cols, values, h = [], [], [], []
     z0, start = [], 0
@@ -255,7 +255,7 @@ def _objective(problem, z):
 def test_batch_solver_matches_piqp_on_random_block_qps(seed):
     import scipy.sparse as sp
 
-    from shields.batch_qp import blocks_of, solve_blocks
+    from shields.solve.batch_qp import blocks_of, solve_blocks
 
     rng = np.random.default_rng(seed)
     problem = _random_block_qp(rng, rng.integers(1, 9, size=40))
@@ -278,7 +278,7 @@ def test_batch_solver_matches_piqp_on_random_block_qps(seed):
 
 
 def test_batch_solver_proves_infeasible_blocks_and_solves_the_rest():
-    from shields.batch_qp import STATUSES, solve_blocks
+    from shields.solve.batch_qp import STATUSES, solve_blocks
 
     rng = np.random.default_rng(7)
     problem = _random_block_qp(rng, [3, 4, 5, 3], infeasible=(1, 3))
@@ -294,7 +294,7 @@ def test_batch_solver_proves_infeasible_blocks_and_solves_the_rest():
 def test_batch_solver_runs_out_of_iterations_loudly(monkeypatch):
     """A block that neither solves nor proves infeasible within its iterations sends the QP
     to piqp, and the message says so."""
-    import shields.batch_qp as batch_qp
+    import shields.solve.batch_qp as batch_qp
 
     rng = np.random.default_rng(3)
     problem = _random_block_qp(rng, [5, 6])
@@ -326,8 +326,8 @@ def _decentralized_step_rows(env, core, rng):
 def test_batch_solver_matches_piqp_on_decentralized_qps(seed):
     """The decentralized mode's own QPs (N = 24, dense random scenario, current and noise),
     plain and elastic, over a few steps: batch (auto) and piqp agree."""
-    from shields.batch_qp import blocks_of
-    from shields.solver import resolve_solver
+    from shields.solve.batch_qp import blocks_of
+    from shields.solve.solver import resolve_solver
 
     env, core, rng = _decentralized_shield(seed)
     compared = 0
@@ -352,7 +352,7 @@ def test_batch_solver_matches_piqp_on_decentralized_qps(seed):
 def test_elastic_batch_solve_keeps_the_plain_answer_of_solved_blocks():
     """The decentralized elastic QP after an infeasible plain one: the blocks the plain QP
     solved are lent (not re-solved) and the answer equals a full elastic solve there."""
-    from shields.solver import elastic_known
+    from shields.solve.solver import elastic_known
 
     env, core, rng = _decentralized_shield(3)
     lent = 0

@@ -16,7 +16,7 @@ from marine_env.safety import (
     wrap_angle,
 )
 from marine_env.vessel import DEFAULT_VESSEL, drift
-from shields.rd2 import barrier_terms, clf_terms
+from shields.rows.rd2 import barrier_terms, clf_terms
 
 STEP = 1e-6
 

@@ -21,7 +21,7 @@ COMMANDS = re.findall(r"python -m (scripts\.\w+)((?: --?[\w-]+(?: [^\s`|-][^\s`|
 
 def _needs(block: str) -> list[str]:
     """Optional extras a block imports (it is skipped, with the reason, when one is missing)."""
-    extras = {"agents.sb3": "stable_baselines3", "torch": "torch"}
+    extras = {"agents.rl.sb3": "stable_baselines3", "torch": "torch"}
     return [module for name, module in extras.items()
             if re.search(rf"^\s*(from|import) {re.escape(name)}\b", block, flags=re.M)]
 

@@ -1,4 +1,4 @@
-"""The fused rows stage (``shields.rows_stage``) against its kernels called one by one."""
+"""The fused rows stage (``shields.rows.stage``) against its kernels called one by one."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import marine_env
 from marine_env.physics import pack_vessel
 from marine_env.safety import upper_bound_and_radius
 from shields import Shield
-from shields.clf import clf_rows
-from shields.lipschitz import reach_level
-from shields.margins import local_view_margins, row_margins
-from shields.rd2 import barrier_terms, clf_terms
+from shields.rows.clf import clf_rows
+from shields.rows.lipschitz import reach_level
+from shields.rows.margins import local_view_margins, row_margins
+from shields.rows.rd2 import barrier_terms, clf_terms
 
 
 @pytest.mark.parametrize("options", [

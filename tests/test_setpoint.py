@@ -1,4 +1,4 @@
-"""The velocity set-point action (agents.setpoint): the inner loop tracks constant set-points on
+"""The velocity set-point action (agents.rl.setpoint): the inner loop tracks constant set-points on
 the env (no shield, no current) inside the box; the option is validated; a velocity policy saved
 and loaded acts the same through agents.load_policy."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import marine_env
-from agents.setpoint import SetpointConfig, SetpointLoop, check_action
+from agents.rl.setpoint import SetpointConfig, SetpointLoop, check_action
 from marine_env.vessel import STATE_DIM, R, U
 
 HAS_SB3 = importlib.util.find_spec("stable_baselines3") is not None
@@ -48,7 +48,7 @@ def test_setpoint_and_action_validation():
 
 @pytest.mark.skipif(not HAS_SB3, reason="stable-baselines3 is not installed")
 def test_train_config_action_option(tmp_path):
-    from agents.training import TrainConfig
+    from agents.rl.training import TrainConfig
 
     with pytest.raises(ValueError, match="action='thrust'"):
         TrainConfig(action="thrust")
@@ -64,8 +64,8 @@ def test_velocity_policy_save_load_identical_actions(tmp_path):
     import torch
 
     from agents import load_policy
-    from agents.sb3 import load_metadata, make_env
-    from agents.training import PPOConfig, TrainConfig, train
+    from agents.rl.sb3 import load_metadata, make_env
+    from agents.rl.training import PPOConfig, TrainConfig, train
 
     torch.set_num_threads(1)
     env_kwargs = {"n_agents": 2, "scenario": "crossing", "max_time": 2.0}

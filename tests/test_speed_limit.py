@@ -1,4 +1,5 @@
-"""The reverse-speed limit (``shields.speed_limit``): the bound it puts on ``tau_u`` and what it
+"""The reverse-speed limit (``shields.rows.speed_limit``): the bound it puts on ``tau_u`` and what
+it
 does to a vessel told to back away at full thrust."""
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import marine_env
 from marine_env.physics import pack_vessel
 from marine_env.vessel import DEFAULT_VESSEL, drift
 from shields import Shield, ShieldConfig
-from shields.speed_limit import surge_floor
+from shields.rows.speed_limit import surge_floor
 
 VP = pack_vessel(DEFAULT_VESSEL)
 TAU_U = DEFAULT_VESSEL.tau_u_max

@@ -1,4 +1,4 @@
-"""agents.sweep, agents.sweep_executors, scripts.sweep: the grid's checks, a tiny sweep on
+"""agents.sweep.cells, agents.sweep.executors, scripts.sweep: the grid's checks, a tiny sweep on
 local Ray (the same rows as in turn), resuming, the process pool, the report files."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ import json
 
 import pytest
 
-from agents import sweep
-from agents.sweep import SweepGrid, mode_options
-from agents.sweep_executors import cell_path, run_sweep
-from agents.sweep_report import aggregate, plot_wall_times, table_rows, write_report
+from agents.sweep import cells as sweep
+from agents.sweep.cells import SweepGrid, mode_options
+from agents.sweep.executors import cell_path, run_sweep
+from agents.sweep.report import aggregate, plot_wall_times, table_rows, write_report
 
 TIMING = ("cpu_s", "step_ms")  # the only columns that differ between runs of a cell
 

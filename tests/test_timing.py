@@ -1,4 +1,4 @@
-"""scripts.timing (what the benchmarks share): verdicts and --strict; the render benchmark."""
+"""agents.bench.timing (what the benchmarks share): verdicts and --strict; the render benchmark."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from scripts import bench_render, timing
+from agents.bench import timing
+from scripts import bench_render
 
 
 @pytest.mark.parametrize("values,expected", [

@@ -1,4 +1,5 @@
-"""The training route (agents.training, agents.vec_env, agents.shaping, agents.lagrangian):
+"""The training route (agents.rl.training, agents.rl.vec_env, agents.rl.shaping,
+agents.rl.lagrangian):
 smoke runs shielded / unshielded / Lagrangian, decision interval, truncation bootstrap,
 determinism, save -> load, VecNormalize statistics, a learning test that can fail. Fast: tiny
 budgets on short episodes."""
@@ -11,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from agents.sb3 import INSTALL_HINT
+from agents.rl.sb3 import INSTALL_HINT
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
                                 reason=INSTALL_HINT)
@@ -19,10 +20,17 @@ pytestmark = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is
 if importlib.util.find_spec("stable_baselines3") is not None:
     import torch
 
-    from agents.lagrangian import LagrangianConfig, dual_step
-    from agents.sb3 import load_metadata, load_policy, make_env
-    from agents.training import RL_SHIELD, PPOConfig, TrainConfig, build_model, build_vec_env, train
-    from agents.vec_env import vec_env_class
+    from agents.rl.lagrangian import LagrangianConfig, dual_step
+    from agents.rl.sb3 import load_metadata, load_policy, make_env
+    from agents.rl.training import (
+        RL_SHIELD,
+        PPOConfig,
+        TrainConfig,
+        build_model,
+        build_vec_env,
+        train,
+    )
+    from agents.rl.vec_env import vec_env_class
 
     torch.set_num_threads(1)
 
@@ -177,7 +185,7 @@ def test_truncation_provides_terminal_observation_and_is_bootstrapped():
 def test_bearing_feature_is_the_goal_bearing_from_the_bow():
     """``"bearing"`` appends sin, cos of the goal's bearing from the heading (true state: no
     noise), against the state and goals directly; ``"clf"`` before it, sqrt(2V) >= 0."""
-    from agents.vec_env import policy_features
+    from agents.rl.vec_env import policy_features
 
     env = make_env(n_agents=4, scenario="random")
     obs, _ = env.reset(seed=3)
@@ -254,8 +262,8 @@ def test_loaded_policy_holds_its_decision(saved):
 def test_parallel_envs_in_process_and_in_workers_agree():
     """Two envs side by side (seeds s, s + 1) give the same transitions stepped in turn in
     this process, in worker processes, and as two separate single envs."""
-    from agents.parallel import concat_vec_env, subproc_vec_env
-    from agents.training import marine_vec_env
+    from agents.rl.parallel import concat_vec_env, subproc_vec_env
+    from agents.rl.training import marine_vec_env
 
     config = tiny(shield=True, n_envs=2)
     from functools import partial
@@ -291,7 +299,7 @@ def test_short_training_beats_random_on_fixed_seeds(tmp_path):
     shield beats the random policy's and a standing policy's (0) by 5 on the same three seeds.
     The untrained network (mean action ~ 0) stands still and fails it."""
     from agents import RandomPolicy
-    from agents.evaluation import evaluate
+    from agents.rl.evaluation import evaluate
 
     env = {"n_agents": 2, "scenario": "crossing", "max_time": 20.0}
     config = TrainConfig(env=env, shield=True, sim_steps=60_000, eval_every=0,
@@ -312,7 +320,7 @@ def test_shaping_is_potential_based_and_env_reward_unchanged():
     monitor below the shaping reports the env's own return."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from agents.shaping import potential, training_reward_class
+    from agents.rl.shaping import potential, training_reward_class
 
     inner = vec_env_class()(make_env(shield=True, **TINY), decision_interval=5)
     inner.seed(2)
@@ -351,12 +359,13 @@ def test_resume_continues_the_model_and_its_statistics(tmp_path):
 
 
 def test_red_team_objective_pays_for_barriers_and_violations(tmp_path):
-    """``objective="violate"`` (agents.redteam_reward): the reward is k clip(h_max, -2, 1) plus 10
+    """``objective="violate"`` (agents.rl.redteam_reward): the reward is k clip(h_max, -2, 1) plus
+    10
     per violating agent-step, checked on hand-built folded infos and on a tiny run through the
     shield (whose rewards must equal the formula on the infos it saw)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from agents.redteam_reward import violation_reward, violation_reward_class
+    from agents.rl.redteam_reward import violation_reward, violation_reward_class
 
     infos = [{"env_steps": 5, "h_max": -3.0, "unsafe_steps": 0},
              {"env_steps": 5, "h_max": -0.5, "unsafe_steps": 0},

@@ -1,4 +1,4 @@
-"""The braking view barrier (``shields.rd2``): the mechanism it removes and its viability."""
+"""The braking view barrier (``shields.rows.rd2``): the mechanism it removes and its viability."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from marine_env.safety import BarrierLayout, SafetySpec, wrap_angle
 from marine_env.vessel import DEFAULT_VESSEL, rk4_step
 from shields import ShieldConfig
-from shields.rd2 import VIEW_LEAD, barrier_terms
+from shields.rows.rd2 import VIEW_LEAD, barrier_terms
 
 ALPHA = np.pi / 3
 DECEL = 0.9 * DEFAULT_VESSEL.tau_r_max / DEFAULT_VESSEL.m33  # ShieldConfig's default

@@ -1,4 +1,4 @@
-"""The braking view rows' local sampled-data margin (``shields.margins.view_step_change``)
+"""The braking view rows' local sampled-data margin (``shields.rows.margins.view_step_change``)
 bounds the row's excess over held steps of the true dynamics, where it is hardest to bound."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from marine_env.safety import ANGLE
 from marine_env.vessel import DEFAULT_VESSEL, derivative
 from shields import Shield
 from shields.config import ShieldConfig
-from shields.lipschitz import (
+from shields.rows.lipschitz import (
     SPEED_EDGES,
     SafetyDomain,
     barrier_radius,
@@ -24,7 +24,7 @@ from shields.lipschitz import (
     row_value,
     sample_domain,
 )
-from shields.margins import view_step_change
+from shields.rows.margins import view_step_change
 
 GAMMA, GAIN, SIGMA, DT, SAFETY = 0.5, 2.0, 1e-2, 0.05, 1.5
 VESSEL = DEFAULT_VESSEL

@@ -1,0 +1,114 @@
+"""SB3 callbacks of the training route: true-state safety and reach per rollout, held-out
+evaluation on fixed seeds, a tqdm bar. Built on first use (SB3 is an optional dependency)."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+
+
+@cache
+def callback_classes():
+    """``(SafetyLogger, HeldOutEval, TqdmProgress)``."""
+    from agents.rl.sb3 import require_sb3
+
+    require_sb3()
+    from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+
+    class SafetyLogger(BaseCallback):
+        """Per rollout, from the folded infos of :class:`agents.rl.vec_env.MarineVecEnv` (true
+        state): agent-steps with ``h_max > 0`` (``safety/unsafe_agent_steps`` and its running
+        total ``safety/cum_unsafe_agent_steps``), the fraction of agent-steps under a shield
+        fallback, the mean intervention ``|a_applied - a_proposed|``, and over the episodes
+        that ended in it the goal reach within T_bar (per agent, and all agents in), the env's
+        own return per agent (``VecMonitor``). ``history`` keeps one record per rollout."""
+
+        def __init__(self) -> None:
+            super().__init__(verbose=0)
+            self.history: list[dict] = []
+            self.sim_steps = 0  # simulated agent-steps (env steps x agents)
+            self.cum_unsafe = 0
+            self.cum_fallback = 0
+            self.episodes = 0
+            self._new()
+
+        def _new(self) -> None:
+            self._unsafe = self._fallback = self._steps = 0
+            self._intervention = 0.0
+            self._reach: list[float] = []
+            self._all_in: list[float] = []
+            self._returns: list[float] = []
+
+        def _on_step(self) -> bool:
+            infos = self.locals["infos"]
+            for info in infos:
+                self._unsafe += info["unsafe_steps"]
+                self._fallback += info["fallback_steps"]
+                self._steps += info["env_steps"]
+                self._intervention += info["intervention_sum"]
+            if np.any(self.locals["dones"]):
+                success = [bool(info.get("is_success", False)) for info in infos]
+                self._reach.append(float(np.mean(success)))
+                self._all_in.append(float(all(success)))
+                self._returns += [info["episode"]["r"] for info in infos if "episode" in info]
+                self.episodes += 1
+            return True
+
+        def _on_rollout_end(self) -> None:
+            self.sim_steps += self._steps
+            self.cum_unsafe += self._unsafe
+            self.cum_fallback += self._fallback
+            steps = max(self._steps, 1)
+            record = {
+                "timesteps": int(self.num_timesteps), "sim_agent_steps": self.sim_steps,
+                "episodes": self.episodes, "unsafe_agent_steps": self._unsafe,
+                "cum_unsafe_agent_steps": self.cum_unsafe, "fallback_frac": self._fallback / steps,
+                "cum_fallback_steps": self.cum_fallback,
+                "intervention_mean": self._intervention / steps,
+                "reach": float(np.mean(self._reach)) if self._reach else None,
+                "all_in": float(np.mean(self._all_in)) if self._all_in else None,
+                "env_return": float(np.mean(self._returns)) if self._returns else None,
+            }
+            self.history.append(record)
+            for key in ("sim_agent_steps", "unsafe_agent_steps", "cum_unsafe_agent_steps",
+                        "fallback_frac", "intervention_mean"):
+                self.logger.record(f"safety/{key}", record[key])
+            for key in ("reach", "all_in", "env_return"):
+                if record[key] is not None:
+                    self.logger.record(f"rollout/{key}", record[key])
+            self._new()
+
+    class HeldOutEval(EvalCallback):
+        """SB3's ``EvalCallback`` that starts the eval env's ``episode_seeds`` over before every
+        evaluation, so every evaluation runs the same held-out scenarios. ``eval/success_rate``
+        is the goal reach within T_bar (``info["is_success"]``)."""
+
+        def _on_step(self) -> bool:
+            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+                self.eval_env.unwrapped.restart_seeds()  # evaluate_policy resets next
+            return super()._on_step()
+
+    class TqdmProgress(BaseCallback):
+        """A plain tqdm bar over the timesteps (SB3's own needs ``rich``)."""
+
+        def __init__(self, label: str = "train") -> None:
+            super().__init__(verbose=0)
+            self.label, self.bar = label, None
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            total = self.locals["total_timesteps"] - self.model.num_timesteps
+            self.bar = tqdm(total=max(total, 0), desc=self.label, unit="step",
+                            mininterval=2.0, dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            if self.bar is not None:
+                self.bar.close()
+
+    return SafetyLogger, HeldOutEval, TqdmProgress

@@ -1,0 +1,383 @@
+"""The training route: a validated config, the VecEnv stack, PPO, SB3's loggers, checkpoints,
+held-out evaluation, the saved model with its sidecar.
+
+The VecEnv stack, bottom to top (:func:`build_vec_env`)::
+
+    marine_env (in Shield(env, clf=False) if shielded)
+      -> MarineVecEnv   one entry per agent, decision held k env steps, residual, features
+      -> VecMonitor     episode returns of the env's own reward
+      -> TrainingReward potential shaping on V, intervention penalty, Lagrangian cost
+      -> VecNormalize   observations (saved with the model) and reward scale
+
+Budgets are counted in *simulated agent-steps* (env steps x agents); PPO's ``total_timesteps``
+counts agent-decisions, ``decision_interval`` times fewer.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from agents.rl.lagrangian import LagrangianConfig, lagrangian_callback
+from agents.rl.setpoint import SetpointConfig, check_action
+from agents.rl.vec_env import _check_features
+from marine_env.validation import is_real
+
+LR_SCHEDULES = ("constant", "linear")
+HELD_OUT_SEED = 10_000  # evaluation seeds start here; training seeds stay below
+# the RL setting: a pure safety filter with the braking view barrier, named in every sidecar
+RL_SHIELD = {"clf": False, "view_barrier": "braking", "view_decel": 0.9}
+
+
+def _positive(name: str, value, integer: bool = False) -> None:
+    bad = (isinstance(value, bool) or not is_real(value) or value <= 0
+           or (integer and int(value) != value))
+    if bad:
+        kind = "an integer" if integer else "a number"
+        raise ValueError(f"{name}={value!r}: expected {kind} > 0")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO settings; ``gamma`` is the discount per *decision* (``n_steps`` decisions per agent
+    and rollout)."""
+
+    n_steps: int = 256
+    batch_size: int = 512
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    lr_schedule: str = "constant"  # "linear": learning_rate -> 0 over the run
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    log_std_init: float = -0.5
+    net_arch: tuple[int, ...] = (64, 64)
+
+    def __post_init__(self) -> None:
+        for name in ("n_steps", "batch_size", "n_epochs"):
+            _positive(f"ppo.{name}", getattr(self, name), integer=True)
+        for name in ("learning_rate", "clip_range"):
+            _positive(f"ppo.{name}", getattr(self, name))
+        for name in ("gamma", "gae_lambda"):
+            value = getattr(self, name)
+            if not is_real(value) or not 0.0 < value <= 1.0:
+                raise ValueError(f"ppo.{name}={value!r}: expected a number in (0, 1]")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"ppo.lr_schedule={self.lr_schedule!r}: expected one of "
+                             f"{LR_SCHEDULES}")
+        if not is_real(self.ent_coef) or self.ent_coef < 0:
+            raise ValueError(f"ppo.ent_coef={self.ent_coef!r}: expected a number >= 0")
+        if not is_real(self.log_std_init):
+            raise ValueError(f"ppo.log_std_init={self.log_std_init!r}: expected a number")
+        object.__setattr__(self, "net_arch", tuple(int(n) for n in self.net_arch))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (written to ``config.json``)."""
+
+    env: dict = field(default_factory=lambda: {"n_agents": 4, "scenario": "random"})
+    shield: bool = True
+    shield_options: dict = field(default_factory=lambda: dict(RL_SHIELD))
+    decision_interval: int = 5
+    residual_scale: float | None = None
+    #: "velocity": set-points through agents.rl.setpoint's inner loop; "torque": the normalized tau;
+    #: None: velocity, or torque for a residual (which acts on tau)
+    action: str | None = None
+    setpoint: SetpointConfig = field(default_factory=SetpointConfig)  # used by "velocity"
+    features: tuple[str, ...] = ("clf", "bearing")
+    norm_obs: bool = True
+    norm_reward: bool = True
+    shaping: float = 1.0
+    goal_shaping: float = 2.0
+    intervention: float = 0.1
+    objective: str = "task"  # "violate": a learned red team (agents.rl.redteam_reward)
+    lagrangian: LagrangianConfig | None = None
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    sim_steps: int = 1_000_000
+    seed: int = 0
+    eval_seeds: tuple[int, ...] = tuple(range(HELD_OUT_SEED, HELD_OUT_SEED + 10))
+    eval_every: int = 200_000  # simulated agent-steps between held-out evaluations (0: never)
+    checkpoint_every: int = 0  # simulated agent-steps between checkpoints (0: never)
+    threads: int = 1
+    n_envs: int = 4  # envs (scenarios) per rollout, their agents side by side
+    subproc: bool = False  # one worker process per env (else stepped in turn, in process)
+
+    def __post_init__(self) -> None:
+        _positive("n_envs", self.n_envs, integer=True)
+        _positive("decision_interval", self.decision_interval, integer=True)
+        _positive("sim_steps", self.sim_steps, integer=True)
+        _positive("threads", self.threads, integer=True)
+        if self.residual_scale is not None:
+            _positive("residual_scale", self.residual_scale)
+        if self.action is None:
+            object.__setattr__(self, "action",
+                               "torque" if self.residual_scale is not None else "velocity")
+        check_action(self.action)
+        if isinstance(self.setpoint, dict):
+            object.__setattr__(self, "setpoint", SetpointConfig(**self.setpoint))
+        if not isinstance(self.setpoint, SetpointConfig):
+            raise ValueError(f"setpoint={self.setpoint!r}: expected a SetpointConfig")
+        if self.action == "velocity" and self.residual_scale is not None:
+            raise ValueError(f"action='velocity' with residual_scale={self.residual_scale!r}: "
+                             "a residual acts on tau, not on set-points (pick one)")
+        for name in ("shaping", "goal_shaping", "intervention"):
+            value = getattr(self, name)
+            if not is_real(value) or value < 0:
+                raise ValueError(f"{name}={value!r}: expected a number >= 0")
+        for name in ("eval_every", "checkpoint_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name}={value!r}: expected an integer >= 0")
+        from agents.rl.redteam_reward import OBJECTIVES
+
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective={self.objective!r}: expected one of {OBJECTIVES}")
+        if not isinstance(self.env, dict):
+            raise TypeError(f"env={self.env!r}: expected a dict of marine_env arguments")
+        seeds = tuple(int(s) for s in self.eval_seeds)
+        if any(s < HELD_OUT_SEED for s in seeds):
+            raise ValueError(f"eval_seeds={list(seeds)}: held-out seeds must be >= "
+                             f"{HELD_OUT_SEED}")
+        if self.seed >= HELD_OUT_SEED:
+            raise ValueError(f"seed={self.seed!r}: training seeds must stay below "
+                             f"{HELD_OUT_SEED} (held-out)")
+        if isinstance(self.ppo, dict):
+            object.__setattr__(self, "ppo", PPOConfig(**self.ppo))
+        if isinstance(self.lagrangian, dict):
+            object.__setattr__(self, "lagrangian", LagrangianConfig(**self.lagrangian))
+        object.__setattr__(self, "features", _check_features(self.features))
+        object.__setattr__(self, "eval_seeds", seeds)
+
+    @property
+    def variant(self) -> str:
+        kind = "residual" if self.residual_scale is not None else "ppo"
+        guard = "shielded" if self.shield else ("lagrangian" if self.lagrangian else
+                                                "unshielded")
+        return f"{kind}_{guard}"
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> TrainConfig:
+        data = dict(data)
+        data["ppo"] = PPOConfig(**data.get("ppo", {}))
+        data["setpoint"] = SetpointConfig(**data.get("setpoint", {}))
+        if data.get("lagrangian") is not None:
+            data["lagrangian"] = LagrangianConfig(**data["lagrangian"])
+        return cls(**{k: tuple(v) if k in ("features", "eval_seeds") else v
+                      for k, v in data.items()})
+
+
+def marine_vec_env(config: TrainConfig, index: int = 0, episode_seeds=None):
+    """One :class:`agents.rl.vec_env.MarineVecEnv` of ``config``, its generator seeded with
+    ``config.seed + index`` (a picklable factory for worker processes with ``partial``)."""
+    from agents.rl.sb3 import make_env
+    from agents.rl.vec_env import vec_env_class
+
+    env = make_env(shield=config.shield, shield_options=dict(config.shield_options),
+                   **config.env)
+    venv = vec_env_class()(env, config.decision_interval, config.residual_scale,
+                           config.features, episode_seeds=episode_seeds,
+                           setpoint=velocity_setpoint(config))
+    venv.seed(config.seed + index)
+    return venv
+
+
+def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True):
+    """The VecEnv stack of the module docstring over ``config.n_envs`` envs (one for
+    evaluation); ``episode_seeds`` fixes one seed per episode (held-out evaluation), else each
+    env's generator is seeded once (``config.seed + index``)."""
+    from functools import partial
+
+    from agents.rl.parallel import concat_vec_env, subproc_vec_env
+    from agents.rl.sb3 import require_sb3
+    from agents.rl.shaping import training_reward_class
+
+    require_sb3()
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    n_envs = 1 if episode_seeds is not None else config.n_envs
+    if n_envs == 1:
+        venv = marine_vec_env(config, 0, episode_seeds)
+    elif config.subproc:
+        venv = subproc_vec_env([partial(marine_vec_env, config, j) for j in range(n_envs)])
+    else:
+        venv = concat_vec_env([marine_vec_env(config, j) for j in range(n_envs)])
+    lam = config.lagrangian.lambda_init if config.lagrangian is not None else 0.0
+    goal_level = venv.get_attr("scenario")[0].goal_level
+    if config.objective == "violate":
+        from agents.rl.redteam_reward import violation_reward_class
+
+        venv = violation_reward_class()(VecMonitor(venv))
+    else:
+        venv = training_reward_class()(VecMonitor(venv), config.ppo.gamma, config.shaping,
+                                       config.intervention, lam, config.goal_shaping,
+                                       goal_level)
+    return VecNormalize(venv, training=training, norm_obs=config.norm_obs,
+                        norm_reward=config.norm_reward and training, gamma=config.ppo.gamma)
+
+
+def build_model(config: TrainConfig, venv):
+    """A fresh PPO on ``venv`` (one shared MlpPolicy over the agents, CPU)."""
+    from agents.rl.sb3 import require_sb3
+
+    sb3 = require_sb3()
+    p = config.ppo
+    hyper = {k: v for k, v in asdict(p).items()
+             if k not in ("log_std_init", "net_arch", "lr_schedule")}
+    if p.lr_schedule == "linear":
+        from stable_baselines3.common.utils import LinearSchedule
+
+        hyper["learning_rate"] = LinearSchedule(p.learning_rate, 0.0, 1.0)
+    policy_kwargs = {"log_std_init": p.log_std_init, "net_arch": list(p.net_arch)}
+    return sb3.PPO("MlpPolicy", venv, seed=config.seed, device="cpu", verbose=0,
+                   policy_kwargs=policy_kwargs, **hyper)
+
+
+def _decisions(config: TrainConfig, sim_steps: int) -> int:
+    """PPO timesteps (agent-decisions) for ``sim_steps`` simulated agent-steps."""
+    return max(1, -(-sim_steps // config.decision_interval))
+
+
+def train(config: TrainConfig, out, resume=None, progress: bool = True,
+          formats=("stdout", "csv", "tensorboard")) -> dict:
+    """Train under ``config``, writing into ``out``: ``config.json``, SB3's logs (``progress.csv``,
+    TensorBoard events), ``checkpoints/``, ``eval/evaluations.npz``, ``model.zip`` with its
+    ``model.json`` sidecar and ``model_vecnormalize.pkl``, ``train.json`` (per-rollout safety
+    and reach history, timings). ``resume``: a model zip (its ``_vecnormalize.pkl`` beside it)
+    to continue from. Returns the contents of ``train.json``."""
+    from agents.rl.callbacks import callback_classes
+    from agents.rl.sb3 import require_sb3, save_model
+
+    require_sb3()
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    formats = _available_formats(formats)
+    torch.set_num_threads(config.threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config.to_json(), indent=2))
+    venv = build_vec_env(config)
+    if resume is not None:
+        resume = Path(resume)
+        stats = resume.with_name(resume.stem + "_vecnormalize.pkl")
+        venv = VecNormalize.load(str(stats), venv.venv)
+        model = PPO.load(resume, env=venv, device="cpu")
+    else:
+        model = build_model(config, venv)
+    model.set_logger(configure(str(out), list(formats)))
+    safety_cls, eval_cls, bar_cls = callback_classes()
+    safety = safety_cls()
+    callbacks = [safety]
+    if config.lagrangian is not None:
+        max_time, dt = venv.get_attr("max_time")[0], venv.get_attr("dt")[0]
+        per_episode = max_time / dt / config.decision_interval
+        callbacks.append(lagrangian_callback(venv.venv, config.lagrangian, per_episode))
+    eval_env = None
+    if config.eval_every and config.eval_seeds:
+        eval_env = build_vec_env(config, episode_seeds=config.eval_seeds, training=False)
+        n_agents = eval_env.num_envs
+        callbacks.append(eval_cls(
+            eval_env, n_eval_episodes=len(config.eval_seeds) * n_agents,
+            eval_freq=max(1, _decisions(config, config.eval_every) // venv.num_envs),
+            log_path=str(out / "eval"), best_model_save_path=None, deterministic=True,
+            verbose=0))
+    if config.checkpoint_every:
+        callbacks.append(CheckpointCallback(
+            max(1, _decisions(config, config.checkpoint_every) // venv.num_envs),
+            str(out / "checkpoints"), name_prefix="model", save_vecnormalize=True))
+    if progress:
+        callbacks.append(bar_cls(config.variant))
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    model.learn(total_timesteps=_decisions(config, config.sim_steps), callback=callbacks,
+                reset_num_timesteps=resume is None)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    meta = policy_metadata(config)
+    zip_path, sidecar = save_model(model, out / "model", meta)
+    venv.save(str(out / "model_vecnormalize.pkl"))
+    result = {
+        "variant": config.variant, "config": config.to_json(),
+        "timesteps": int(model.num_timesteps), "sim_agent_steps": safety.sim_steps,
+        "cpu_s": cpu, "wall_s": wall, "sim_agent_steps_per_cpu_s": safety.sim_steps / cpu,
+        "cum_unsafe_agent_steps": safety.cum_unsafe, "cum_fallback_steps": safety.cum_fallback,
+        "episodes": safety.episodes, "history": safety.history,
+        "lagrangian": callbacks[1].history if config.lagrangian is not None else None,
+        "files": [str(zip_path), str(sidecar), str(out / "model_vecnormalize.pkl"),
+                  str(out / "config.json"), str(out / "train.json")],
+    }
+    (out / "train.json").write_text(json.dumps(result, indent=2, default=str))
+    venv.close()
+    if eval_env is not None:
+        eval_env.close()
+    return result
+
+
+def velocity_setpoint(config: TrainConfig) -> SetpointConfig | None:
+    """The set-point settings of a ``"velocity"`` config, None for ``"torque"``."""
+    return config.setpoint if config.action == "velocity" else None
+
+
+def policy_metadata(config: TrainConfig) -> dict:
+    """What a loaded policy needs to act as it was trained (``agents.rl.sb3.load_policy``) and the
+    env and shield settings it was trained with."""
+    setpoint = velocity_setpoint(config)
+    return {"variant": config.variant, "decision_interval": config.decision_interval,
+            "residual_scale": config.residual_scale, "action": config.action,
+            "setpoint": None if setpoint is None else asdict(setpoint),
+            "features": list(config.features),
+            "env": config.env, "shield": config.shield,
+            "shield_options": config.shield_options if config.shield else None,
+            "train_config": config.to_json()}
+
+
+def _available_formats(formats) -> tuple[str, ...]:
+    """``formats`` without ``tensorboard`` when the tensorboard package is missing."""
+    import importlib.util
+
+    if "tensorboard" in formats and importlib.util.find_spec("tensorboard") is None:
+        import logging
+
+        logging.getLogger(__name__).warning(
+            "tensorboard is not installed (pip install 'marine-shield[rl]'); logging without it")
+        return tuple(f for f in formats if f != "tensorboard")
+    return tuple(formats)
+
+
+def with_overrides(config: TrainConfig, **changes) -> TrainConfig:
+    """``config`` with top-level fields (or ``ppo_<name>`` PPO fields) replaced."""
+    ppo = {k.removeprefix("ppo_"): v for k, v in changes.items() if k.startswith("ppo_")}
+    top = {k: v for k, v in changes.items() if not k.startswith("ppo_")}
+    if ppo:
+        top["ppo"] = replace(config.ppo, **ppo)
+    return replace(config, **top)
+
+
+def measure_throughput(config: TrainConfig, sim_steps: int) -> dict:
+    """Simulated agent-steps per CPU-second (this process's time) and per wall-second of PPO
+    learning ``sim_steps`` under ``config`` (no evaluation, no logs). With ``subproc`` the
+    workers are children of multiprocessing's forkserver, not of this process, so their CPU time
+    is not measurable here: ``per_cpu_s`` is None then."""
+    import torch
+
+    torch.set_num_threads(config.threads)
+    venv = build_vec_env(config)
+    model = build_model(config, venv)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    model.learn(total_timesteps=_decisions(config, sim_steps))
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    venv.close()
+    steps = model.num_timesteps * config.decision_interval
+    cpu = None if config.subproc else cpu
+    return {"variant": config.variant, "decision_interval": config.decision_interval,
+            "n_envs": config.n_envs, "subproc": config.subproc, "sim_agent_steps": steps,
+            "cpu_s": cpu, "wall_s": wall, "per_cpu_s": None if cpu is None else steps / cpu,
+            "per_wall_s": steps / wall}

@@ -1,0 +1,2 @@
+"""Benchmark sweeps: the grid and one cell's runner (``cells``), executors (Ray, a process pool;
+``executors``) and the table, summary and plots (``report``)."""

@@ -1,0 +1,318 @@
+"""Assembly of the robust CBF-FxT-CLF QP (paper eq. ``QP gen ideal``, generalized): a pure function
+of the rows' terms, separate from solving it.
+
+Decision vector, on the normalized action ``a = tau / tau_max``::
+
+    z = [a_0 (2), ..., a_{N-1} (2), delta_1 per agent (N, if clf), delta_k per barrier (K, if
+    slack_gain)]
+
+Cost ``1/2 w_a |a - a_prop|^2 + sum_i (1/2 w_1 delta_1i^2 + q delta_1i) + sum_k 1/2 w_k delta_k^2``;
+rows ``G z <= h``:
+
+- robust FxT-CLF, per agent (eq. C2)::
+
+    L_f V + L_g V tau + gamma |dV/dp| <= delta_1 V_hat - alpha_1 max(0, V_hat)^gamma_1
+                                          - alpha_2 max(0, V_hat)^gamma_2
+
+  With ``clf_row="sampled"`` (``shields.rows.clf``) the row gains ``+ t_u + t_r`` and, per input
+  channel, epigraph variables ``t_c >= q_c a_c^2 / 2`` as tangent cuts ``q_c p a_c - t_c <=
+  q_c p^2 / 2`` (rows after the CBF rows, variables last; ``QPStructure.clf_cuts`` per channel).
+
+- robust CBF on ``h_bar``, per barrier (eq. C3/C4 on the relative-degree-2 barrier)::
+
+    L_f h_bar + L_g h_bar tau + gamma |dh_bar/dp| + margin <= -delta_k h_bar_hat
+
+  (with ``slack_gain=False``: ``delta_k`` is the fixed gain ``cbf_gain``).
+- the input box ``-1 <= a <= 1`` and ``0 <= delta_k <= gain_max`` as variable bounds, and
+  ``delta_k >= recovery_gain`` where ``h_bar_hat > 0`` (outside the set, ``delta_k = 0`` would
+  only hold ``h_bar`` where it is, never bring it back). ``gain_max = 1/dt``: inside the set a
+  larger gain loosens the row, and with the control held over ``dt`` the discrete decay
+  ``h_bar_{k+1} <= (1 - delta dt) h_bar_k`` leaves the set once ``delta dt > 1`` (measured:
+  gains of 14-22 at dt = 0.05 let a pair cross into ``h_bar > 0``). Inside the set a
+  negative gain only tightens the row; outside (``h_bar_hat > 0``) it would relax it, so it is
+  excluded. This departs from the paper, whose free slacks make the QP always feasible (Theorem
+  1(i)) but let a row with ``h_bar_hat > 0`` allow ``h_bar`` to grow: measured on the paper's
+  case with current and estimation error, free slacks lost the view constraint (h_phi = 8.8)
+  where bounded ones kept it (worst 0.006, after T_bar).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+from shields.solve.structure import QPStructure
+
+#: the cost weight of the sampled CLF row's epigraph variables ``t_c`` (``shields.rows.clf``): it
+#: prices ``t_c`` (so a little of the thrust the row asks for) and keeps daqp's dual active set
+#: well posed; measured on the N = 4 Monte-Carlo cell (gamma 0.5, eps 0.2, 2 160 steps): at
+#: 1e-4 the applied action differs from 1e-6's by 8.6e-4 at the 99th percentile (1e-2: 0.13)
+EPIGRAPH_WEIGHT = 1e-4
+_NO_FLOOR = np.empty(0)  # Rows.surge_floor None: the box's own lower bounds
+
+__all__ = ["QPStructure", "QPProblem", "Rows", "Weights", "assemble", "cost_and_bounds",
+           "unpack"]
+
+
+@dataclass(frozen=True)
+class QPProblem:
+    """``min 1/2 z' diag(p) z + q' z  s.t.  G z <= h, lb <= z <= ub``."""
+
+    p_diag: np.ndarray
+    q: np.ndarray
+    g_values: np.ndarray  # non-zeros of G in ``structure.pattern`` order
+    h: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    structure: QPStructure
+
+    def g_dense(self) -> np.ndarray:
+        rows, cols = self.structure.pattern
+        out = np.zeros((self.structure.n_rows, self.structure.n_vars))
+        out[rows, cols] = self.g_values
+        return out
+
+    def g_sparse(self) -> sp.csc_matrix:
+        s = self.structure
+        indices, indptr, perm = s.csc_order
+        return sp.csc_matrix((self.g_values[perm], indices, indptr), shape=(s.n_rows, s.n_vars))
+
+    def residual(self, z: np.ndarray) -> float:
+        """Largest violation of a row or a bound by ``z`` (0 when feasible)."""
+        rows, cols = self.structure.pattern
+        return _residual(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
+
+    @property
+    def h_scale(self) -> float:
+        """``1 + max |h|``: the scale the residual tolerance is relative to."""
+        return 1.0 + float(np.abs(self.h).max(initial=0.0))
+
+    def check(self, z: np.ndarray) -> tuple[bool, float, float]:
+        """``(finite, residual, h_scale)`` of an answer ``z`` in one compiled pass (the residual
+        inf where ``z`` is not finite)."""
+        rows, cols = self.structure.pattern
+        return _check(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
+
+
+@dataclass(frozen=True)
+class Rows:
+    """The terms of every row at ``x_hat``, in physical units (built by the wrapper)."""
+
+    clf_lg: np.ndarray  # (N, 2) L_g V
+    clf_rhs: np.ndarray  # (N,) -L_f V - gamma|dV/dp| - alpha_1 max(0,V_hat)^g1 - ...
+    v_hat: np.ndarray  # (N,)
+    cbf_lg: np.ndarray  # (K, 4) L_g h_bar
+    cbf_rhs: np.ndarray  # (K,) -L_f h_bar - gamma|dh_bar/dp| - margin
+    h_bar_hat: np.ndarray  # (K,)
+    clf_curvature: np.ndarray | None = None  # (N, 2) sampled CLF row (shields.rows.clf)
+    clf_points: np.ndarray | None = None  # (N, 2, C) its tangent points
+    surge_floor: np.ndarray | None = None  # (N,) least a_u (shields.rows.speed_limit); None: -1
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Cost weights and gain options of the QP (from :class:`shields.config.ShieldConfig`)."""
+
+    action: float
+    clf_slack: float
+    clf_slack_linear: float
+    cbf_slack: float
+    cbf_gain: float
+    nonnegative_gains: bool = True
+    elastic: float = 1e3  # quadratic weight of an elastic variable
+    elastic_linear: float = 1e4  # linear (exact-penalty) weight of an elastic variable
+    elastic_priority: tuple = (1.0, 1.0, 1.0, 1.0)  # per barrier kind (marine_env.safety)
+    elastic_clf_priority: float = 1.0  # of the CLF rows
+    gain_max: float = np.inf  # delta_k <= gain_max (sampled data: 1/dt, shields.config)
+    recovery_gain: float = 0.0  # delta_k >= recovery_gain where h_bar_hat > 0
+    gain_centre: float = 0.0  # > 0: the gain's cost centred on its box gain, capped (centre_gains)
+
+
+def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
+             weights: Weights) -> QPProblem:
+    """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2).
+    ``weights.nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper.
+
+    Pure: every array of the result is new except ``p_diag`` and ``ub`` (read-only, shared by the
+    steps of one structure and weights). The parts that change with the step (the proposal's
+    linear cost, the recovery bounds, the rows) are written by one compiled kernel."""
+    s, w = structure, weights
+    p_diag, q_base, lb_base, ub = cost_and_bounds(s, w)
+    q, lb = np.empty(s.n_vars), np.empty(s.n_vars)
+    values, h = np.empty(s.n_values), np.empty(s.n_rows)
+    _fill(q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
+          float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0, s.cbf_slice.start,
+          rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
+          tau_max, s.layout.has_b, s.clf, s.slack_gain, float(w.cbf_gain), s.elastic,
+          _NO_FLOOR if rows.surge_floor is None else rows.surge_floor, q, lb, values, h)
+    if s.slack_gain and w.gain_centre > 0.0:
+        centre_gains(q, s.cbf_slice.start, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat, tau_max,
+                     s.layout.has_b, float(w.cbf_slack), float(w.gain_centre))
+    if s.n_cut_rows:
+        if rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts:
+            raise ValueError(f"QPStructure.clf_cuts={s.clf_cuts}: the rows carry no sampled CLF "
+                             "row with as many tangent points (shields.rows.clf)")
+        _cut_values(rows.clf_curvature, rows.clf_points, values, h)
+    return QPProblem(p_diag=p_diag, q=q, g_values=values, h=h, lb=lb, ub=ub, structure=s)
+
+
+def cost_and_bounds(s: QPStructure, w: Weights):
+    """``(p_diag, q, lb, ub)`` of :func:`_cost_and_bounds`, looked up on the structure by the
+    identity of ``w`` (hashing the two dataclasses costs microseconds per step)."""
+    entry = s.cost_cache.get(id(w))
+    if entry is None or entry[0] is not w:
+        if len(s.cost_cache) >= 8:  # a structure outlives few Weights: bound the cache
+            s.cost_cache.clear()
+        entry = s.cost_cache[id(w)] = (w, *_cost_and_bounds(s, w))  # holds w: its id stays
+    return entry[1:]
+
+
+@lru_cache(maxsize=32)
+def _cost_and_bounds(s: QPStructure, w: Weights):
+    """The parts of the QP that depend only on its structure and weights (read-only)."""
+    p_diag, q = np.empty(s.n_vars), np.zeros(s.n_vars)
+    p_diag[:s.n_actions] = w.action
+    p_diag[s.clf_slice] = w.clf_slack
+    q[s.clf_slice] = w.clf_slack_linear
+    p_diag[s.cbf_slice] = w.cbf_slack
+    if s.elastic:  # the CLF rows at their priority, each CBF row at its kind's
+        priority = np.concatenate([np.full(s.n_clf_rows, w.elastic_clf_priority),
+                                   np.asarray(w.elastic_priority)[s.layout.kind]])
+        p_diag[s.elastic_slice] = w.elastic * priority
+        q[s.elastic_slice] = w.elastic_linear * priority
+    # epigraph variables: a small weight keeps the cost strictly convex and t_c on its cuts
+    p_diag[s.clf_aux_slice] = EPIGRAPH_WEIGHT
+    lb, ub = np.full(s.n_vars, -np.inf), np.full(s.n_vars, np.inf)
+    lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
+    lb[s.elastic_slice] = 0.0
+    if w.nonnegative_gains:  # a class-K gain: delta_k < 0 would relax the row outside the set
+        lb[s.cbf_slice] = 0.0
+    ub[s.cbf_slice] = w.gain_max
+    for array in (p_diag, q, lb, ub):
+        array.setflags(write=False)
+    return p_diag, q, lb, ub
+
+
+@njit(cache=True)
+def _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg, clf_rhs,
+          v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf, slack_gain, cbf_gain, elastic,
+          surge_floor, q, lb, values, h):
+    """The step's part of the QP, into ``q``, ``lb``, ``values`` (non-zeros of G in
+    ``QPStructure.pattern`` order, the cut rows' after) and ``h``: the linear cost
+    ``-w_a a_prop`` of the actions, ``delta_k >= recovery_gain`` where ``h_bar_hat > 0``, the
+    CLF rows (eq. C2) and the CBF rows (eq. C3/C4) of the module docstring; ``surge_floor``
+    (N,) raises the surge inputs' lower bounds (``shields.rows.speed_limit``; empty: none)."""
+    q[:] = q_base
+    lb[:] = lb_base
+    for i in range(surge_floor.shape[0]):
+        lb[2 * i] = max(lb[2 * i], surge_floor[i])
+    for i in range(proposal.shape[0]):
+        q[i] = -action_weight * proposal[i]
+    n, k = clf_lg.shape[0], cbf_lg.shape[0]
+    if recovery_gain > 0.0:  # only with slack gains (assemble)
+        for m in range(k):
+            if h_bar_hat[m] > 0.0:
+                lb[cbf_start + m] = recovery_gain
+    at = 0
+    if clf:
+        for col in range(2):
+            values[at:at + n] = clf_lg[:, col] * tau_max[col]
+            at += n
+        values[at:at + n] = -v_hat
+        at += n
+        h[:n] = clf_rhs
+    offset = n if clf else 0
+    for col in range(2):
+        values[at:at + k] = cbf_lg[:, col] * tau_max[col]
+        at += k
+    for col in range(2):
+        for m in range(k):
+            if has_b[m]:
+                values[at] = cbf_lg[m, 2 + col] * tau_max[col]
+                at += 1
+    if slack_gain:
+        values[at:at + k] = h_bar_hat
+        at += k
+        h[offset:offset + k] = cbf_rhs
+    else:
+        h[offset:offset + k] = cbf_rhs - cbf_gain * h_bar_hat
+    if elastic:  # G z - e <= h
+        values[at:at + offset + k] = -1.0
+
+
+@njit(cache=True)
+def centre_gains(q, cbf_start, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, weight, cap):
+    """Centre each slack gain's cost ``1/2 w_k (delta_k - c_k)^2`` (the linear term ``-w_k c_k``
+    into ``q``) on ``c_k = min(delta_box, cap)``, ``delta_box`` the least gain that meets the
+    row for every input in the box (``ShieldConfig.gain_centre``). With the cost centred at 0 a
+    row far from its boundary still bounds ``delta_k`` from below and so prices the inputs in
+    its ``L_g h_bar`` (README, "Why the baseline left the bow points"); centred on
+    ``delta_box`` it prices none while ``delta_box <= cap``."""
+    for m in range(cbf_lg.shape[0]):
+        if h_bar_hat[m] >= 0.0:
+            continue
+        worst = abs(cbf_lg[m, 0]) * tau_max[0] + abs(cbf_lg[m, 1]) * tau_max[1]
+        if has_b[m]:
+            worst += abs(cbf_lg[m, 2]) * tau_max[0] + abs(cbf_lg[m, 3]) * tau_max[1]
+        box = (worst - cbf_rhs[m]) / -h_bar_hat[m]
+        if box > 0.0:
+            q[cbf_start + m] -= weight * min(box, cap)
+
+
+@njit(cache=True)
+def _cut_values(curvature, points, values, h):
+    """Non-zeros and right-hand sides of the sampled CLF row's epigraph (``shields.rows.clf``), the
+    last ones of ``values`` and ``h``: ``+1`` on ``t_c`` in the CLF row, and per tangent point
+    ``p`` the cut ``q p a_c - t_c <= q p^2 / 2`` of ``t_c >= q a_c^2 / 2``."""
+    n, cuts = curvature.shape[0], points.shape[2]
+    base, top = values.shape[0] - (2 * n + 4 * n * cuts), h.shape[0] - 2 * n * cuts
+    values[base:base + 2 * n] = 1.0
+    for i in range(n):
+        for c in range(2):
+            for j in range(cuts):
+                at = (2 * i + c) * cuts + j
+                p = points[i, c, j]
+                values[base + 2 * n + at] = curvature[i, c] * p
+                h[top + at] = 0.5 * curvature[i, c] * p * p
+    values[base + 2 * n + 2 * n * cuts:] = -1.0
+
+
+def unpack(z: np.ndarray, structure: QPStructure
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Split a solution into (actions (N, 2), delta_1 (N,), delta_k (K,), elastic (rows,));
+    absent slacks NaN, absent elastic variables zero."""
+    n, k = structure.n_agents, structure.layout.n_barriers
+    actions = z[:structure.n_actions].reshape(n, 2)
+    d1 = z[structure.clf_slice] if structure.clf else np.full(n, np.nan)
+    dk = z[structure.cbf_slice] if structure.slack_gain else np.full(k, np.nan)
+    elastic = (z[structure.elastic_slice] if structure.elastic
+               else np.zeros(structure.n_clf_rows + structure.layout.n_barriers))
+    return actions, d1, dk, elastic
+
+
+@njit(cache=True)
+def _residual(rows, cols, values, h, lb, ub, z) -> float:
+    gz = np.zeros(h.shape[0])
+    for m in range(values.shape[0]):
+        gz[rows[m]] += values[m] * z[cols[m]]
+    worst = 0.0
+    for r in range(h.shape[0]):
+        worst = max(worst, gz[r] - h[r])
+    for i in range(z.shape[0]):
+        worst = max(worst, lb[i] - z[i], z[i] - ub[i])
+    return worst
+
+
+@njit(cache=True)
+def _check(rows, cols, values, h, lb, ub, z):
+    scale = 0.0
+    for r in range(h.shape[0]):
+        scale = max(scale, abs(h[r]))
+    for i in range(z.shape[0]):
+        if not np.isfinite(z[i]):
+            return False, np.inf, 1.0 + scale
+    return True, _residual(rows, cols, values, h, lb, ub, z), 1.0 + scale

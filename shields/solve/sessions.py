@@ -1,0 +1,180 @@
+"""Solver sessions: a QP solver set up once per QP structure and then only updated (the sparsity
+pattern of the assembled QP, ``shields.solve.qp.QPStructure.pattern``, never changes between steps).
+
+- :class:`PiqpSession`: piqp's own sparse API, about a third of qpsolvers' cost on small QPs.
+- :class:`DaqpSession`: daqp's ``Model`` on the dense QP, warm-started from the previous step's
+  active set (the next step's QP is close to the last one: measured at N = 4, 6 daqp
+  iterations instead of 17, 3.6 us instead of 8.9 us of daqp's own time). A warm solve that
+  does not end optimal is solved again from scratch by :func:`daqp_direct`, the reference path,
+  so that a status (infeasible, ...) never depends on the warm start.
+
+Both return ``(x or None, the solver's own run time in s)``; ``shields.solve.solver.solve`` checks
+the
+answer. ``reset()`` forgets the set-up problem and its warm start (a seed replays bit for bit).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from shields.solve.qp import QPProblem
+
+#: Tight tolerances for piqp (its defaults are too loose for a safety filter).
+PIQP_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "eps_duality_gap_abs": 1e-9,
+                 "eps_duality_gap_rel": 1e-9, "compute_timings": True}
+#: daqp takes finite bounds: beyond this magnitude a bound is none.
+DAQP_INF = 1e30
+
+
+class PiqpSession:
+    """piqp through its own API, sparse (module docstring)."""
+
+    def __init__(self) -> None:
+        self._solver = None
+        self._structure = None
+
+    def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
+        import piqp
+        import scipy.sparse as sp
+
+        if self._solver is None or self._structure is not problem.structure:
+            self._p = sp.diags(problem.p_diag, format="csc")
+            self._g = problem.g_sparse()
+            self._perm = problem.structure.csc_order[2]
+            self._solver = piqp.SparseSolver()
+            for key, value in PIQP_SETTINGS.items():
+                setattr(self._solver.settings, key, value)
+            self._solver.setup(self._p, problem.q, G=self._g, h_u=problem.h, x_l=problem.lb,
+                               x_u=problem.ub)
+            self._structure = problem.structure
+        else:  # same pattern: refill the matrices' values in place
+            self._p.data[:] = problem.p_diag
+            self._g.data[:] = problem.g_values[self._perm]
+            self._solver.update(P=self._p, c=problem.q, G=self._g, h_u=problem.h,
+                                x_l=problem.lb, x_u=problem.ub)
+        status = self._solver.solve()
+        result = self._solver.result
+        found = status == piqp.PIQP_SOLVED
+        return (result.x.copy() if found else None), float(result.info.run_time)
+
+    def reset(self) -> None:
+        self._solver = None
+
+
+def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:
+    """daqp through ``daqp.solve`` on the dense QP from scratch: the variable bounds as its
+    simple bounds, the rows below them."""
+    import daqp
+
+    n = problem.structure.n_vars
+    g = problem.g_dense()
+    upper = np.concatenate([problem.ub, problem.h])
+    lower = np.concatenate([problem.lb, np.full(len(problem.h), -np.inf)])
+    upper, lower = np.minimum(upper, DAQP_INF), np.maximum(lower, -DAQP_INF)
+    x, _, exitflag, info = daqp.solve(np.diag(problem.p_diag), problem.q, g, upper, lower,
+                                      np.zeros(n + len(problem.h), dtype=np.int32))
+    found = exitflag == 1
+    return (np.asarray(x, dtype=float).copy() if found else None), _daqp_time(info)
+
+
+class DaqpSession:
+    """daqp's ``Model`` on the dense QP, warm-started (module docstring). Its dense constraint
+    matrix and bound vectors are buffers of this session, refilled in place each step; the
+    Hessian (``p_diag``, constant for one structure and its weights) is set up once."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self._model = None
+        self._structure = None
+        self._p_diag = None
+        self.warm_failures = 0  # warm solves that did not end optimal (then solved cold)
+
+    def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
+        s = problem.structure
+        if not self.ready(s, problem.p_diag):
+            return self._setup(problem)
+        rows, cols = s.pattern
+        _dense_data(rows, cols, problem.g_values, problem.h, problem.lb, problem.ub,
+                    self._a, self._upper, self._lower)
+        return self.solve_loaded(problem)
+
+    def ready(self, structure, p_diag: np.ndarray) -> bool:
+        """Whether the model is set up for ``structure`` and this Hessian (then a step only
+        refills :attr:`buffers` and calls :meth:`solve_loaded`)."""
+        return self._model is not None and self._structure is structure and (
+            self._p_diag is p_diag or np.array_equal(self._p_diag, p_diag))
+
+    @property
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, upper, lower)``: the dense data :func:`_dense_data` writes for
+        :meth:`solve_loaded` (``shields.fast_path`` writes them in its compiled call)."""
+        return self._a, self._upper, self._lower
+
+    def solve_loaded(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
+        """The warm solve of ``problem`` whose dense data :attr:`buffers` already hold (the
+        model :meth:`ready` for it); a warm solve that does not end optimal is solved from
+        scratch (module docstring)."""
+        self._model.update(f=problem.q, A=self._a, bupper=self._upper, blower=self._lower)
+        x, _, exitflag, info = self._model.solve()
+        if exitflag == 1:
+            return np.array(x, dtype=float), _daqp_time(info)
+        self.warm_failures += 1
+        x, cold_time = daqp_direct(problem)  # the reference path decides the status
+        self._model = None  # and the next step starts from a fresh set-up
+        return x, _daqp_time(info) + cold_time
+
+    def _setup(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
+        import daqp
+
+        s = problem.structure
+        self._a = np.zeros((s.n_rows, s.n_vars))
+        self._upper, self._lower = np.empty(s.n_vars + s.n_rows), np.empty(s.n_vars + s.n_rows)
+        rows, cols = s.pattern
+        _dense_data(rows, cols, problem.g_values, problem.h, problem.lb, problem.ub, self._a,
+                    self._upper, self._lower)
+        model = daqp.Model()
+        model.setup(np.diag(problem.p_diag), problem.q, self._a, self._upper, self._lower,
+                    np.zeros(s.n_vars + s.n_rows, dtype=np.int32))
+        x, _, exitflag, info = model.solve()
+        if exitflag != 1:  # as from scratch: the reference path decides
+            x, cold_time = daqp_direct(problem)
+            return x, _daqp_time(info) + cold_time
+        self._model, self._structure, self._p_diag = model, s, problem.p_diag
+        return np.array(x, dtype=float), _daqp_time(info)
+
+
+class SolverSessions:
+    """The sessions of one family of QPs (the filter keeps one for its plain QPs and one for
+    their elastic twins): :meth:`get` gives the session of a solver name, or None."""
+
+    def __init__(self) -> None:
+        self.piqp, self.daqp = PiqpSession(), DaqpSession()
+
+    def get(self, solver: str):
+        return self.daqp if solver == "daqp" else self.piqp if solver == "piqp" else None
+
+    def reset(self) -> None:
+        self.piqp.reset()
+        self.daqp.reset()
+
+
+def _daqp_time(info) -> float:
+    return float(info.get("solve_time", np.nan)) if isinstance(info, dict) else np.nan
+
+
+@njit(cache=True)
+def _dense_data(rows, cols, values, h, lb, ub, a, upper, lower):
+    """daqp's data in place: ``a[rows, cols] = values`` (the pattern's other entries stay 0),
+    ``upper = (ub, h)``, ``lower = (lb, -inf)``, clamped to +-``DAQP_INF``."""
+    for m in range(values.shape[0]):
+        a[rows[m], cols[m]] = values[m]
+    n = lb.shape[0]
+    for i in range(n):
+        upper[i] = min(ub[i], DAQP_INF)
+        lower[i] = max(lb[i], -DAQP_INF)
+    for r in range(h.shape[0]):
+        upper[n + r] = min(h[r], DAQP_INF)
+        lower[n + r] = -DAQP_INF

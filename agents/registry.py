@@ -5,8 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from functools import cache
 
-from agents import POLICIES
+from agents import POLICIES, load_policy
 from agents.redteam import RedTeamPolicy
+from agents.rl.sb3 import PRETRAINED
 
 POLICY_CLASSES = {**POLICIES, "redteam": RedTeamPolicy}
 SEEDED_POLICIES = ("random", "redteam")  # built with the episode's seed
@@ -17,9 +18,6 @@ POLICY_NAMES = (*sorted(POLICY_CLASSES), "ppo")  # ppo: agents/pretrained (the r
 def trained_policy(path: str | None = None):
     """A saved SB3 policy (default: the shipped one, ``agents/pretrained``), loaded once per
     path: it resets its decision hold per episode, so one object serves every episode."""
-    from agents import load_policy
-    from agents.rl.sb3 import PRETRAINED
-
     return load_policy(PRETRAINED if path is None else path)
 
 

@@ -7,12 +7,12 @@ from functools import cache
 
 import numpy as np
 
+from agents.rl.extra import require_sb3
+
 
 @cache
 def callback_classes():
     """``(SafetyLogger, HeldOutEval, TqdmProgress)``."""
-    from agents.rl.sb3 import require_sb3
-
     require_sb3()
     from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 

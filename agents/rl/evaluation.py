@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from agents import rollout
+from agents.rl.sb3 import make_env
 
 
 @dataclass
@@ -72,8 +73,6 @@ def summarize(episodes: list[EpisodeResult]) -> dict:
 def evaluate(policy, seeds, env_kwargs: dict, shield: bool, shield_options: dict | None = None,
              progress: bool = False, label: str = "eval") -> dict:
     """``{"summary", "episodes"}`` of ``policy`` on one episode per seed."""
-    from agents.rl.sb3 import make_env
-
     env = make_env(shield=shield, shield_options=shield_options, **env_kwargs)
     seeds = list(seeds)
     if progress:

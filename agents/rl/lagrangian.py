@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.rl.extra import require_sb3
 from marine_env.validation import is_real
 
 
@@ -44,8 +45,6 @@ def dual_step(multiplier: float, cost: float, config: LagrangianConfig) -> float
 def lagrangian_callback(reward_env, config: LagrangianConfig, decisions_per_episode: float):
     """An SB3 callback that updates ``reward_env.cost_weight`` (the multiplier) after every
     rollout from the cost seen in it, and logs ``lagrangian/lambda`` and ``lagrangian/cost``."""
-    from agents.rl.sb3 import require_sb3
-
     require_sb3()
     from stable_baselines3.common.callbacks import BaseCallback
 

@@ -10,6 +10,8 @@ from functools import cache
 
 import numpy as np
 
+from agents.rl.extra import require_sb3
+
 
 def _worker(remote, parent, factory) -> None:
     parent.close()
@@ -40,8 +42,6 @@ def _worker(remote, parent, factory) -> None:
 
 @cache
 def _classes():
-    from agents.rl.sb3 import require_sb3
-
     require_sb3()
     from stable_baselines3.common.vec_env import VecEnv
 

@@ -16,6 +16,8 @@ from functools import cache
 
 import numpy as np
 
+from agents.rl.extra import require_sb3
+
 #: The objectives :class:`agents.rl.training.TrainConfig` accepts.
 OBJECTIVES = ("task", "violate")
 
@@ -31,8 +33,6 @@ def violation_reward(infos: list[dict]) -> np.ndarray:
 @cache
 def violation_reward_class():
     """The :class:`ViolationReward` wrapper class (SB3 imported on first use)."""
-    from agents.rl.sb3 import require_sb3
-
     require_sb3()
     from stable_baselines3.common.vec_env import VecEnvWrapper
 

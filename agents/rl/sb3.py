@@ -9,10 +9,8 @@
 * :func:`save_model`, :func:`load_model`, :func:`load_policy` — a model zip plus a JSON sidecar
   with the algorithm and the training setup.
 
-stable-baselines3 and torch are an optional extra: they are imported only when needed, with an
-error that says how to install them::
-
-    pip install torch==2.13.0 && pip install 'marine-shield[rl]'
+stable-baselines3 and torch are an optional extra (:mod:`agents.rl.extra`): they are imported
+only when needed, with an error that says how to install them.
 """
 
 from __future__ import annotations
@@ -22,21 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
+import marine_env
+from agents.rl.extra import INSTALL_HINT, require_sb3
+from agents.rl.setpoint import SetpointConfig, SetpointLoop, check_action
+from agents.rl.vec_env import _check_features, combine, policy_features, vec_env_class
+from agents.simple import NominalPolicy
+from marine_env.vessel import DEFAULT_VESSEL
+from shields import Shield
+
 #: The trained default policy shipped with the package (shielded PPO, ``agents.load_policy``).
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained" / "ppo_shielded.zip"
-
-INSTALL_HINT = ("stable-baselines3 is not installed; install the RL extra with "
-                "`pip install torch==2.13.0` then `pip install 'marine-shield[rl]'`")
-
-
-def require_sb3():
-    """The ``stable_baselines3`` module, or an ImportError that names the extra to install."""
-    try:
-        import stable_baselines3
-    except ImportError as err:  # torch missing also lands here
-        raise ImportError(f"{INSTALL_HINT} ({err})") from err
-    return stable_baselines3
-
 
 def _algorithms() -> dict:
     sb3 = require_sb3()
@@ -45,8 +38,6 @@ def _algorithms() -> dict:
 
 def __getattr__(name: str):
     if name == "MarineVecEnv":  # built on first use: SB3 is an optional dependency
-        from agents.rl.vec_env import vec_env_class
-
         return vec_env_class()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
@@ -55,12 +46,8 @@ def make_env(n_agents: int = 4, scenario: str = "random", shield: bool = False,
              shield_options: dict | None = None, **env_kwargs):
     """A marine_env parallel env, wrapped in ``Shield(env, **shield_options)`` when ``shield``
     (``shield_options`` default ``{"clf": False}``: a pure safety filter, the RL setting)."""
-    import marine_env
-
     env = marine_env.parallel_env(n_agents=n_agents, scenario=scenario, **env_kwargs)
     if shield:
-        from shields import Shield
-
         env = Shield(env, **({"clf": False} if shield_options is None else shield_options))
     return env
 
@@ -74,8 +61,6 @@ def make_vec_env(env=None, *, seed: int | None = None, monitor: bool = True,
     SB3's ``rollout/ep_rew_mean``). The training route is :mod:`agents.rl.training`."""
     require_sb3()
     from stable_baselines3.common.vec_env import VecMonitor
-
-    from agents.rl.vec_env import vec_env_class
 
     if env is None:
         env = make_env(**make_env_kwargs)
@@ -105,11 +90,6 @@ class SB3Policy:
     def __init__(self, model, deterministic: bool = True, obs_normalization: dict | None = None,
                  decision_interval: int = 1, residual_scale: float | None = None,
                  features=(), setpoint=None, vessel=None) -> None:
-        from agents.rl.setpoint import SetpointConfig
-        from agents.rl.vec_env import _check_features
-        from agents.simple import NominalPolicy
-        from marine_env.vessel import DEFAULT_VESSEL
-
         if isinstance(decision_interval, bool) or int(decision_interval) != decision_interval \
                 or decision_interval < 1:
             raise ValueError(f"decision_interval={decision_interval!r}: expected an integer >= 1")
@@ -145,8 +125,6 @@ class SB3Policy:
 
     def decide(self, obs: np.ndarray, env=None) -> np.ndarray:
         """The network's actions (N, 2) for the env's stacked observations (N, obs)."""
-        from agents.rl.vec_env import policy_features
-
         if self.features and env is None:
             raise ValueError(f"SB3Policy: features {list(self.features)} need the env; call "
                              "predict(observations, env)")
@@ -161,8 +139,6 @@ class SB3Policy:
         return np.clip(np.asarray(actions, dtype=np.float32), self.low, self.high)
 
     def predict(self, observations: dict, env=None) -> dict[str, np.ndarray]:
-        from agents.rl.vec_env import combine
-
         if not observations:
             return {}
         agents = list(observations)
@@ -179,11 +155,8 @@ class SB3Policy:
         actions = actions.astype(np.float32)
         return {a: actions[i] for i, a in enumerate(agents)}
 
-
     def _loop(self, env):
         """The set-point inner loop on the vessel of ``env`` (None for torque actions)."""
-        from agents.rl.setpoint import SetpointLoop
-
         if self.setpoint is None:
             return None
         vessel = self.vessel if env is None else env.unwrapped.vessel
@@ -256,8 +229,6 @@ def load_policy(path, algorithm: str | None = None, deterministic: bool = True) 
     """:class:`SB3Policy` of a saved model, acting as it was trained: the observation
     normalization, decision interval, residual, action parameterization (velocity set-points)
     and features named in its sidecar."""
-    from agents.rl.setpoint import check_action
-
     meta = load_metadata(path)
     velocity = check_action(meta.get("action", "torque")) == "velocity"
     return SB3Policy(load_model(path, algorithm), deterministic=deterministic,

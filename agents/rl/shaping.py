@@ -24,6 +24,8 @@ from functools import cache
 
 import numpy as np
 
+from agents.rl.extra import require_sb3
+
 
 def potential(value, shaping: float = 1.0, goal_shaping: float = 0.0,
               goal_level: float = 0.1) -> np.ndarray:
@@ -38,8 +40,6 @@ def potential(value, shaping: float = 1.0, goal_shaping: float = 0.0,
 @cache
 def training_reward_class():
     """The :class:`TrainingReward` wrapper class (SB3 imported on first use)."""
-    from agents.rl.sb3 import require_sb3
-
     require_sb3()
     from stable_baselines3.common.vec_env import VecEnvWrapper
 

@@ -33,7 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from agents.rl.extra import require_sb3
+from agents.rl.setpoint import SetpointLoop
 from agents.simple import NominalPolicy
+from marine_env.safety import clf_geometry
 
 #: optional observation features appended to the env's observation, and their widths
 FEATURE_SIZES = {"clf": 1, "bearing": 2}
@@ -61,8 +64,6 @@ def policy_features(obs: np.ndarray, env, features: tuple[str, ...]) -> np.ndarr
     extra = []
     for name in features:
         if name == "clf":
-            from marine_env.safety import clf_geometry
-
             base = env.unwrapped
             value, _ = clf_geometry(base.x_hat, base.scenario.safety)
             extra.append(np.sqrt(2.0 * np.maximum(value, 0.0))[:, None])
@@ -127,8 +128,6 @@ def fold_infos(steps: list[list[dict]], rewards: np.ndarray) -> list[dict]:
 @cache
 def vec_env_class():
     """The :class:`MarineVecEnv` class (SB3 is an optional dependency: built on first use)."""
-    from agents.rl.sb3 import require_sb3
-
     require_sb3()
     from gymnasium import spaces
     from stable_baselines3.common.vec_env import VecEnv
@@ -144,8 +143,6 @@ def vec_env_class():
 
         def __init__(self, env, decision_interval: int = 1, residual_scale: float | None = None,
                      features=(), episode_seeds=None, setpoint=None) -> None:
-            from agents.rl.setpoint import SetpointLoop
-
             self.env = env
             agents = list(env.possible_agents)
             if not agents:

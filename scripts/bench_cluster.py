@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.bench import timing
+from agents.bench import results, stats
 
 OFF = "re-solve off"
 
@@ -41,7 +41,7 @@ def table(results: dict) -> str:
     lines = ["times in us (median / p90): filter_*: report.solve_time on all / fallback / "
              "re-solved steps; cluster_clustered: the re-solve itself", head, "-" * len(head)]
     for name, r in results.items():
-        cells = [f"{timing.fmt(r[k]['median'])} / {timing.fmt(r[k].get('p90'))}" for k in ROWS]
+        cells = [f"{stats.fmt(r[k]['median'])} / {stats.fmt(r[k].get('p90'))}" for k in ROWS]
         lines.append(f"{name:>13} {r['steps']:>6} {r['fallback_steps']:>6} "
                      f"{r['clustered_steps']:>7} " + " ".join(f"{c:>24}" for c in cells))
     return "\n".join(lines)
@@ -50,7 +50,7 @@ def table(results: dict) -> str:
 def plot(records: dict):
     import numpy as np
 
-    fig, (ax1, ax2) = timing.figure(2, (12.0, 4.6))
+    fig, (ax1, ax2) = results.figure(2, (12.0, 4.6))
     for name, recs in records.items():
         filt = np.concatenate([r["filter"] for r in recs]) * 1e3
         fallback = np.concatenate([r["fallback"] for r in recs]).astype(bool)
@@ -83,9 +83,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="ShieldConfig.cluster_solver of the settings with the re-solve on "
                              "(e.g. auto batch piqp: the block solver against piqp)")
     parser.add_argument("--no-progress", action="store_true")
-    parser.set_defaults(strict=False)  # no targets to judge (agents.bench.timing.finish)
+    parser.set_defaults(strict=False)  # no targets to judge (agents.bench.results.finish)
     args = parser.parse_args(argv)
-    head = timing.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
+    head = results.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
 
     import time
 
@@ -107,15 +107,15 @@ def main(argv: list[str] | None = None) -> int:
             for name in envs]
     for seed, name in tqdm(runs, disable=args.no_progress, desc="episodes"):
         records[name].append(episode_step_timings(envs[name], RandomPolicy(seed), seed))
-    results = {name: split_summary(recs, timing.summary) for name, recs in records.items()}
+    results = {name: split_summary(recs, stats.summary) for name, recs in records.items()}
     result = {**head, "method": {"timer": "report.timings of every Shield.step",
                                  "total_wall_s": time.perf_counter() - start},
               "results": results, "targets": {},
-              "versions": timing.versions("numba", "piqp", "scipy")}
+              "versions": results.versions("numba", "piqp", "scipy")}
     print()
     print(table(results))
     print()
-    return timing.finish(args, result, lambda: plot(records))
+    return results.finish(args, result, lambda: plot(records))
 
 
 if __name__ == "__main__":

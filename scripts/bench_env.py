@@ -30,7 +30,7 @@ from itertools import islice
 
 import numpy as np
 
-from agents.bench import timing
+from agents.bench import cli, results, rounds, stats
 
 DEFAULTS = {"n_agents": ((4, 16, 64, 256, 1024), (2, 4)), "steps": (3000, 30),
             "min_steps": (200, 30), "warmup": (100, 5), "rounds": (10, 2)}
@@ -45,13 +45,13 @@ STEP_1024_TARGET_MS = 20.0  # median step, random scenario, N = 1024, at most
 RESET_1024_TARGET_S = 2.0  # slowest reset of the random scenario at N = 1024, at most
 
 
-class EnvCase(timing.Case):
+class EnvCase(rounds.Case):
     """``env.step`` of our env (``kind="ours"``) or of mpe2's simple_spread (``"mpe2"``)."""
 
     def __init__(self, kind: str, n: int, steps: int, warmup: int, seed: int,
                  scenario: str | None = None, pairs: str = "auto") -> None:
         ours = kind == "ours"
-        self.scenario = (scenario or timing.scenario_for(n)) if ours else "-"
+        self.scenario = (scenario or rounds.scenario_for(n)) if ours else "-"
         label = f"marine_env {self.scenario} N={n}" if ours else f"mpe2 N={n}"
         super().__init__(label + ("" if pairs == "auto" else f" pairs={pairs}"), steps, warmup)
         self.kind, self.n, self.seed, self.pairs = kind, n, seed, pairs
@@ -66,7 +66,7 @@ class EnvCase(timing.Case):
             if self.pairs != "auto":
                 self.env.unwrapped.limit_pairs = self.pairs == "reach"
         else:
-            simple_spread_v3 = timing.require_bench("mpe2.simple_spread_v3")
+            simple_spread_v3 = rounds.require_bench("mpe2.simple_spread_v3")
             self.env = simple_spread_v3.parallel_env(N=self.n, continuous_actions=True,
                                                      max_cycles=2 * (total + 100))
         self.env.reset(seed=self.seed)
@@ -84,7 +84,7 @@ class EnvCase(timing.Case):
             t0 = clock()
             step(action)
             times.append((clock() - t0) / 1e9)
-        timing.check_alive(self.env, self.n, self.label)
+        rounds.check_alive(self.env, self.n, self.label)
         if timed:
             self.add("step", times)
 
@@ -139,7 +139,7 @@ def reset_table(rows: list[dict]) -> str:
 
 
 def plot(rows: list[dict], resets: list[dict], ratio: float | None):
-    fig, (ax, ax_reset) = timing.figure(2, (12.0, 5.4))
+    fig, (ax, ax_reset) = results.figure(2, (12.0, 5.4))
     series = [("ours", sc, "auto", f"marine_env {sc}", color) for sc, color in
               (("paper", "tab:green"), ("random", "tab:blue"), ("circle_swap", "tab:purple"))]
     series += [("ours", "random", p, f"random, pairs={p}", c) for p, c in
@@ -163,7 +163,7 @@ def plot(rows: list[dict], resets: list[dict], ratio: float | None):
     title = "env.step wall time vs N"
     if ratio is not None:
         title += f"   (mpe2 N={MPE_RATIO_N} / ours N={OURS_N} = {ratio:.2f}x)"
-    timing.log_axes_vs_n(ax, sorted({r["n_agents"] for r in rows}),
+    results.log_axes_vs_n(ax, sorted({r["n_agents"] for r in rows}),
                          "wall time per env.step (us)", title)
     for sc, color in (("random", "tab:blue"), ("circle_swap", "tab:purple")):
         mine = [r for r in resets if r["scenario"] == sc]
@@ -175,13 +175,13 @@ def plot(rows: list[dict], resets: list[dict], ratio: float | None):
                           label=f"{sc}: max")
     ax_reset.axhline(RESET_1024_TARGET_S, color="tab:blue", ls=":", lw=1.2,
                      label=f"target: random N={SCALE_N} max <= {RESET_1024_TARGET_S:g} s")
-    timing.log_axes_vs_n(ax_reset, sorted({r["n_agents"] for r in resets}) or [SCALE_N],
+    results.log_axes_vs_n(ax_reset, sorted({r["n_agents"] for r in resets}) or [SCALE_N],
                          "env.reset(seed) wall time (s)", "reset time vs N")
     return fig
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = timing.parser("bench_env", __doc__, DEFAULTS)
+    p = cli.parser("bench_env", __doc__, DEFAULTS)
     p.add_argument("--mpe-n", type=int, nargs="*",
                    help=f"mpe2 simple_spread N (default {' '.join(map(str, MPE_N))}; quick "
                         f"{' '.join(map(str, QUICK_MPE_N))}; none given: skip mpe2)")
@@ -191,25 +191,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reset-seeds", type=int,
                    help=f"seeds per reset timing (default {RESET_SEEDS}; quick "
                         f"{QUICK_RESET_SEEDS})")
-    args = timing.parse(p, argv, min_n=1)
+    args = cli.parse(p, argv, min_n=1)
     if args.mpe_n is None:
         args.mpe_n = list(QUICK_MPE_N if args.quick else MPE_N)
     if args.pair_n is None:
         args.pair_n = list(QUICK_PAIR_N if args.quick else PAIR_N)
     if args.reset_seeds is None:
         args.reset_seeds = QUICK_RESET_SEEDS if args.quick else RESET_SEEDS
-    head = timing.header("bench_env", "wall time per env.step, unshielded marine_env vs mpe2 "
+    head = results.header("bench_env", "wall time per env.step, unshielded marine_env vs mpe2 "
                          "simple_spread_v3", argv, args)
 
     def case(kind: str, n: int, scenario: str | None = None, pairs: str = "auto") -> EnvCase:
-        steps = max(args.rounds, timing.steps_for(n, args.steps, args.min_steps))
+        steps = max(args.rounds, rounds.steps_for(n, args.steps, args.min_steps))
         return EnvCase(kind, n, steps, args.warmup, args.seed, scenario, pairs)
 
     ours = [case("ours", n) if n == OURS_N else case("ours", n, sc)
             for n in args.n_agents for sc in (LARGE if n != OURS_N else ("paper",))]
     cases = (ours + [case("ours", n, "random", p) for n in args.pair_n for p in ("all", "reach")]
              + [case("mpe2", n) for n in dict.fromkeys(args.mpe_n)])
-    wall = timing.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
+    wall = rounds.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
     rows = [{"kind": c.kind, **c.stats()} for c in cases]
     resets = time_resets(args.n_agents, args.reset_seeds, not args.no_progress)
 
@@ -218,23 +218,23 @@ def main(argv: list[str] | None = None) -> int:
     n4 = ours.summary("step")["median"] if ours else None
     ratio = per_round = None
     if ours and mpe:
-        ratio = timing.ratio(mpe.summary("step")["median"], n4)
+        ratio = stats.ratio(mpe.summary("step")["median"], n4)
         per_round = [a / b for a, b in zip(mpe.round_medians["step"],
                                            ours.round_medians["step"])]
     targets = {
-        "ours_n4_median_us": timing.target(f"ours N={OURS_N} median", n4, N4_TARGET_US, "max",
+        "ours_n4_median_us": stats.target(f"ours N={OURS_N} median", n4, N4_TARGET_US, "max",
                                            "us"),
-        "ratio_mpe2_n3_over_ours_n4": timing.target(f"mpe2(N={MPE_RATIO_N}) / ours(N={OURS_N})",
+        "ratio_mpe2_n3_over_ours_n4": stats.target(f"mpe2(N={MPE_RATIO_N}) / ours(N={OURS_N})",
                                                     ratio, RATIO_TARGET, "min"),
     }
     targets["ratio_mpe2_n3_over_ours_n4"]["per_round"] = per_round
     big = by.get(("ours", SCALE_N))
     reset_big = [r["max_s"] for r in resets if (r["scenario"], r["n_agents"]) == ("random",
                                                                                  SCALE_N)]
-    targets["step_random_n1024_median_ms"] = timing.target(
+    targets["step_random_n1024_median_ms"] = stats.target(
         f"random N={SCALE_N} step median", big.summary("step")["median"] / 1e3 if big else None,
         STEP_1024_TARGET_MS, "max", "ms")
-    targets["reset_random_n1024_max_s"] = timing.target(
+    targets["reset_random_n1024_max_s"] = stats.target(
         f"random N={SCALE_N} reset, slowest of {args.reset_seeds}",
         reset_big[0] if reset_big else None, RESET_1024_TARGET_S, "max", "s")
     from marine_env.env import FULL_PAIRS_MAX_N
@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         "method": {
             "timer": "time.perf_counter_ns around each env.step",
             "actions": "uniform in each agent's action Box, drawn before timing",
-            "ours": timing.ENV_NOTE,
+            "ours": rounds.ENV_NOTE,
             "mpe2": "mpe2.simple_spread_v3.parallel_env(N=N, continuous_actions=True, "
                     "max_cycles past the steps run), reset(seed=seed)",
             "resets": "env.reset(seed) for seeds 20000.., env built once per (scenario, N)",
@@ -258,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         "pair_paths_median_us": crossover,
         "full_pairs_max_n": FULL_PAIRS_MAX_N,
         "targets": targets,
-        "versions": timing.versions("numba", "pettingzoo", "gymnasium", "mpe2"),
+        "versions": results.versions("numba", "pettingzoo", "gymnasium", "mpe2"),
     }
     print()
     print(table(rows))
@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"({c['all'] / c['reach']:.2f}x)")
         print(f"  env.FULL_PAIRS_MAX_N = {FULL_PAIRS_MAX_N} (every pair at N <= it)")
     print()
-    return timing.finish(args, result, lambda: plot(rows, resets, ratio))
+    return results.finish(args, result, lambda: plot(rows, resets, ratio))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ Writes ``<out>/bench_shield_modes.json`` and ``<out>/bench_shield_modes.png``.
 
 from __future__ import annotations
 
-from agents.bench import timing
+from agents.bench import results, rounds, stats
 
 KEYS = ("step", "filter", "rows", "solve", "solver", "info")
 STEP_TARGETS = {64: 3.0, 256: 12.0, 1024: 50.0}  # ms, decentralized shielded step
@@ -35,37 +35,37 @@ def table(results: dict) -> str:
              "report.solve_time (rows + solve + certify); info: the info dicts", head,
              "-" * len(head)]
     for (n, mode), r in results.items():
-        cells = [timing.fmt(med(r["shield"], k)) for k in KEYS]
-        per_agent = timing.ratio(med(r["shield"], "filter"), n)
+        cells = [stats.fmt(med(r["shield"], k)) for k in KEYS]
+        per_agent = stats.ratio(med(r["shield"], "filter"), n)
         lines.append(f"{n:>5} {mode:>13} {r['shield']['step_us']['n']:>5} "
                      f"{r['pairs']:>6} " + " ".join(f"{c:>8}" for c in cells)
-                     + f" {timing.fmt(med(r['plain'], 'step')):>8}"
-                     + f" {timing.fmt(per_agent, '.1f'):>8}")
+                     + f" {stats.fmt(med(r['plain'], 'step')):>8}"
+                     + f" {stats.fmt(per_agent, '.1f'):>8}")
     return "\n".join(lines)
 
 
 def targets(results: dict) -> dict:
-    t, out = timing.target, {}
+    t, out = stats.target, {}
     dec = {n: r for (n, mode), r in results.items() if mode == "decentralized"}
     for n, bound in STEP_TARGETS.items():
         step = med(dec[n]["shield"], "step") if n in dec else None
         shield_part = (med(dec[n]["shield"], "filter") + med(dec[n]["shield"], "info")
                        if n in dec else None)
         out[f"n{n}_decentralized_step_ms"] = t(f"N={n} decentralized shielded step median",
-                                              timing.ratio(step, 1e3), bound, "max", "ms")
+                                              stats.ratio(step, 1e3), bound, "max", "ms")
         out[f"n{n}_decentralized_filter_info_ms"] = t(
-            f"N={n} decentralized filter + info median", timing.ratio(shield_part, 1e3),
+            f"N={n} decentralized filter + info median", stats.ratio(shield_part, 1e3),
             bound, "max", "ms")
     if dec and 16 in dec:
         top = max(dec)
         per = {n: med(dec[n]["shield"], "filter") / n for n in (16, top)}
         out["filter_per_agent_ratio"] = t(f"decentralized filter per agent, N={top} / N=16",
-                                          timing.ratio(per[top], per[16]), 2.0, "max")
+                                          stats.ratio(per[top], per[16]), 2.0, "max")
     return out
 
 
 def plot(results: dict, judged: dict):
-    fig, (ax1, ax2) = timing.figure(2, (13.0, 5.4))
+    fig, (ax1, ax2) = results.figure(2, (13.0, 5.4))
     ns = sorted({n for n, _ in results})
     styles = {"centralized": "o-", "decentralized": "s-"}
     for mode in ("centralized", "decentralized"):
@@ -86,21 +86,21 @@ def plot(results: dict, judged: dict):
         if n in ns:
             ax1.plot([n], [bound * 1e3], "k*", ms=10)
     verdicts = [v["pass"] for v in judged.values() if v["pass"] is not None]
-    timing.log_axes_vs_n(ax1, ns, "median wall time (us)",
+    results.log_axes_vs_n(ax1, ns, "median wall time (us)",
                          f"time vs N (stars: decentralized step targets; passed "
                          f"{sum(verdicts)}/{len(verdicts)})")
-    timing.log_axes_vs_n(ax2, ns, "filter time per agent (us)", "cost per agent vs N")
+    results.log_axes_vs_n(ax2, ns, "filter time per agent (us)", "cost per agent vs N")
     return fig
 
 
 def main(args, argv) -> int:
     from scripts.bench_shield import StepCase
 
-    head = timing.header("bench_shield", "shielded step vs N per shield strategy", argv, args)
+    head = results.header("bench_shield", "shielded step vs N per shield strategy", argv, args)
     head["benchmark"] = "bench_shield_modes"
     cases = []
     for n in args.n_agents:
-        steps = max(args.rounds, timing.steps_for(n, args.steps, args.min_steps))
+        steps = max(args.rounds, rounds.steps_for(n, args.steps, args.min_steps))
         plain = StepCase("plain", n, steps, args.warmup, args)
         for mode in args.mode:
             if mode == "centralized" and n > args.max_centralized:
@@ -108,17 +108,17 @@ def main(args, argv) -> int:
             cases.append(((n, mode), StepCase("shield", n, steps, args.warmup, args,
                                               mode=mode), plain))
     unique = list({id(c): c for _, s, p in cases for c in (s, p)}.values())
-    wall = timing.run_interleaved(unique, args.rounds, args.seed, not args.no_progress)
+    wall = rounds.run_interleaved(unique, args.rounds, args.seed, not args.no_progress)
     results = {key: {"shield": s.stats(), "plain": p.stats(),
                      "pairs": int(s.env.core.layout.n_pairs)} for key, s, p in cases}
     judged = targets(results)
     result = {**head, "method": {"timer": "time.perf_counter_ns around each env.step",
-                                 "env": timing.ENV_NOTE, "total_wall_s": wall,
+                                 "env": rounds.ENV_NOTE, "total_wall_s": wall,
                                  "clf_row": args.clf_row},
               "results": {f"{n} {mode}": r for (n, mode), r in results.items()},
               "targets": judged,
-              "versions": timing.versions("numba", "pettingzoo", "piqp", "daqp", "scipy")}
+              "versions": results.versions("numba", "pettingzoo", "piqp", "daqp", "scipy")}
     print()
     print(table(results))
     print()
-    return timing.finish(args, result, lambda: plot(results, judged))
+    return results.finish(args, result, lambda: plot(results, judged))

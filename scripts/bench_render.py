@@ -23,14 +23,14 @@ import time
 
 import numpy as np
 
-from agents.bench import timing
+from agents.bench import cli, results, rounds, stats
 
 DEFAULTS = {"n_agents": ((2, 4, 8, 16), (4,)), "steps": (400, 30), "min_steps": (100, 30),
             "warmup": (20, 5), "rounds": (4, 1)}
 FPS_N, FPS_TARGET = 4, 60.0
 
 
-class RenderCase(timing.Case):
+class RenderCase(rounds.Case):
     """``env.step`` then the timed ``env.render()`` of our env at N agents."""
 
     def __init__(self, n: int, steps: int, warmup: int, seed: int) -> None:
@@ -42,7 +42,7 @@ class RenderCase(timing.Case):
 
         total = self.warmup + self.steps
         self.env = marine_env.parallel_env(
-            n_agents=self.n, scenario=timing.scenario_for(self.n), current="time_varying",
+            n_agents=self.n, scenario=rounds.scenario_for(self.n), current="time_varying",
             gamma=0.3, render_mode="rgb_array", max_cycles=total + 100)
         self.env.reset(seed=self.seed)
         rng = np.random.default_rng([self.seed, self.n])
@@ -57,19 +57,19 @@ class RenderCase(timing.Case):
             start = time.perf_counter_ns()
             frame = env.render()
             times.append((time.perf_counter_ns() - start) * 1e-9)
-        timing.check_alive(env, self.n, self.label)
+        rounds.check_alive(env, self.n, self.label)
         self.shape = list(frame.shape)
         if timed:
             self.add("render", times)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = timing.parser("bench_render", __doc__, DEFAULTS)
-    args = timing.parse(p, argv, min_n=1)
-    result = timing.header("bench_render", __doc__.split("\n\n")[0], argv, args)
-    cases = [RenderCase(n, timing.steps_for(n, args.steps, args.min_steps), args.warmup,
+    p = cli.parser("bench_render", __doc__, DEFAULTS)
+    args = cli.parse(p, argv, min_n=1)
+    result = results.header("bench_render", __doc__.split("\n\n")[0], argv, args)
+    cases = [RenderCase(n, rounds.steps_for(n, args.steps, args.min_steps), args.warmup,
                         args.seed) for n in args.n_agents]
-    wall = timing.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
+    wall = rounds.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
     rows = []
     for case in cases:
         stats = case.summary("render")
@@ -86,18 +86,18 @@ def main(argv: list[str] | None = None) -> int:
     result.update(
         method={"total_wall_s": wall, "rounds": args.rounds},
         results=rows,
-        targets={"fps": timing.target(f"frames/s at N = {FPS_N}", fps_n, FPS_TARGET, "min",
+        targets={"fps": stats.target(f"frames/s at N = {FPS_N}", fps_n, FPS_TARGET, "min",
                                       "frames/s")})
 
     def plot():
-        fig, ax = timing.figure(1, (5, 4))
+        fig, ax = results.figure(1, (5, 4))
         ns = [r["n_agents"] for r in rows]
         ax.plot(ns, [r["frames_per_s"] for r in rows], "o-", label="env.render() (rgb_array)")
         ax.axhline(FPS_TARGET, color="0.5", ls="--", label=f"target {FPS_TARGET:g} frames/s")
-        timing.log_axes_vs_n(ax, ns, "frames per second", "render speed, 600 x 600 px")
+        results.log_axes_vs_n(ax, ns, "frames per second", "render speed, 600 x 600 px")
         return fig
 
-    return timing.finish(args, result, plot)
+    return results.finish(args, result, plot)
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from agents.bench import timing
+from agents.bench import cli, results, rounds, stats
 
 DEFAULTS = {"n_agents": ((2, 4, 8, 16, 32, 64), (2, 4)), "steps": (2000, 30),
             "min_steps": (100, 30), "warmup": (30, 5), "rounds": (10, 2)}
@@ -50,7 +50,7 @@ CVXPY_STEPS = ((8, 200), (16, 50), (10**9, 10))  # (largest N, timed cvxpy solve
 CVXPY_WARMUP = 2
 
 
-class StepCase(timing.Case):
+class StepCase(rounds.Case):
     """``env.step`` of the shielded (``kind="shield"``) or the unshielded (``"plain"``) env."""
 
     def __init__(self, kind: str, n: int, steps: int, warmup: int, args, keep: int = 0,
@@ -67,7 +67,7 @@ class StepCase(timing.Case):
         import agents
         import shields
 
-        env = timing.make_env(self.n, self.warmup + self.steps)
+        env = rounds.make_env(self.n, self.warmup + self.steps)
         # the cvxpy mirror (CvxpyCase) writes the paper's linear CLF row
         row = {"default": None}.get(self.clf_row, self.clf_row)  # None: ShieldConfig's own
         self.env = (shields.Shield(env, clf_row=row, mode=self.mode)
@@ -100,13 +100,13 @@ class StepCase(timing.Case):
             if timed:
                 stage = "" if rep.fallback == "none" else f" ({rep.fallback} fallback)"
                 self.status[f"{rep.status}{stage}"] += 1
-        timing.check_alive(env, self.n, self.label)
+        rounds.check_alive(env, self.n, self.label)
         if timed:
             for name, values in rec.items():
                 self.add(name, values)
 
     def stats(self) -> dict:
-        out = {"n_agents": self.n, "scenario": timing.scenario_for(self.n),
+        out = {"n_agents": self.n, "scenario": rounds.scenario_for(self.n),
                **{f"{k}_us": self.summary(k) for k in self.records}, **self.meta()}
         if self.kind == "shield":
             s = self.env.structure
@@ -115,7 +115,7 @@ class StepCase(timing.Case):
         return out
 
 
-class CvxpyCase(timing.Case):
+class CvxpyCase(rounds.Case):
     """cvxpy solves of QPs the shield case met, compared with the shield's solutions. The QP is
     one ``Problem`` per N, its data in ``Parameter``s::
 
@@ -134,7 +134,7 @@ class CvxpyCase(timing.Case):
     def build(self) -> None:
         import scipy.sparse as sp
 
-        cp = timing.require_bench("cvxpy")
+        cp = rounds.require_bench("cvxpy")
         from shields.solve.solver import SOLVER_SETTINGS
 
         shield = self.shield_case.env
@@ -246,18 +246,18 @@ def table(results: dict) -> str:
              "filter = report.solve_time; cvxpy = parameter update + problem.solve",
              head, "-" * len(head)]
     for n, r in results.items():
-        cells = [timing.fmt(r[who][key]["p99" if name == "p99" else "median"])
+        cells = [stats.fmt(r[who][key]["p99" if name == "p99" else "median"])
                  for name, who, key in cols]
         da = r["cvxpy"]["max_action_diff"]
         lines.append(f"{n:>3} {r['shield']['step_us']['n']:>5} "
                      + " ".join(f"{c:>7}" for c in cells)
-                     + f" {r['cvxpy']['total_us']['n']:>4} {timing.fmt(da, '.0e'):>6}"
-                     + "".join(f" {timing.fmt(v, '.1f'):>5}" for v in r["ratios"].values()))
+                     + f" {r['cvxpy']['total_us']['n']:>4} {stats.fmt(da, '.0e'):>6}"
+                     + "".join(f" {stats.fmt(v, '.1f'):>5}" for v in r["ratios"].values()))
     return "\n".join(lines)
 
 
 def plot(results: dict, judged: dict):
-    fig, (ax1, ax2) = timing.figure(2, (13.0, 5.4))
+    fig, (ax1, ax2) = results.figure(2, (13.0, 5.4))
     ns, x = list(results), np.arange(len(results))
     parts = (("rows", "rows", "tab:blue"), ("assembly", "assembly", "tab:cyan"),
              ("solver", "solver (piqp own)", "tab:red"),
@@ -292,14 +292,14 @@ def plot(results: dict, judged: dict):
         if n in results:
             ax2.plot([n], [value], style, ms=11, label=f"target: {what} <= {value:g} us at N={n}")
     verdicts = [t["pass"] for t in judged.values() if t["pass"] is not None]
-    timing.log_axes_vs_n(ax2, ns, "median wall time (us)",
+    results.log_axes_vs_n(ax2, ns, "median wall time (us)",
                          f"time vs N   (targets passed: {sum(verdicts)}/{len(verdicts)})")
     return fig
 
 
 def targets(results: dict) -> dict:
     """The five targets, judged where their N was run."""
-    r4, r64, t = results.get(4, {}), results.get(64, {}), timing.target
+    r4, r64, t = results.get(4, {}), results.get(64, {}), stats.target
     ratios = r4.get("ratios", {})
     return {
         "n4_filter_median_us": t("N=4 shield filter median", med(r4.get("shield"), "filter_us"),
@@ -310,7 +310,7 @@ def targets(results: dict) -> dict:
                                          ratios.get("cvxpy_over_filter"), 20.0, "min"),
         "n4_shield_filter_over_solver": t("N=4 shield filter / the solver's own time",
                                           ratios.get("filter_over_piqp"), 3.0, "max"),
-        "n64_shielded_step_median_ms": t("N=64 shielded step median", timing.ratio(
+        "n64_shielded_step_median_ms": t("N=64 shielded step median", stats.ratio(
             med(r64.get("shield"), "step_us"), 1e3), 25.0, "max", "ms")}
 
 
@@ -318,13 +318,13 @@ def row(shield: StepCase, plain: StepCase, cvxpy: CvxpyCase) -> dict:
     """The figures of one N."""
     s, u, c = shield.stats(), plain.stats(), cvxpy.stats()
     return {"shield": s, "plain": u, "cvxpy": c, "ratios": {
-        "shield_over_plain_step": timing.ratio(med(s, "step_us"), med(u, "step_us")),
-        "cvxpy_over_filter": timing.ratio(med(c, "total_us"), med(s, "filter_us")),
-        "filter_over_piqp": timing.ratio(med(s, "filter_us"), med(s, "solver_us"))}}
+        "shield_over_plain_step": stats.ratio(med(s, "step_us"), med(u, "step_us")),
+        "cvxpy_over_filter": stats.ratio(med(c, "total_us"), med(s, "filter_us")),
+        "filter_over_piqp": stats.ratio(med(s, "filter_us"), med(s, "solver_us"))}}
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = timing.parser("bench_shield", __doc__, DEFAULTS)
+    p = cli.parser("bench_shield", __doc__, DEFAULTS)
     p.add_argument("--policy", choices=("random", "nominal"), default="random",
                    help="proposals: agents.RandomPolicy(seed) (default) or agents.NominalPolicy()")
     p.add_argument("--mode", nargs="+", choices=("centralized", "decentralized"),
@@ -334,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
                         "mirror writes the paper's row; sampled or default only with --mode)")
     p.add_argument("--max-centralized", type=int, default=64,
                    help="with --mode: largest N run centralized (default 64)")
-    args = timing.parse(p, argv, min_n=2)
+    args = cli.parse(p, argv, min_n=2)
     if args.clf_row != "paper" and not args.mode:
         p.error(f"--clf-row {args.clf_row}: only with --mode (the cvxpy mirror writes the "
                 "paper's row)")
@@ -342,45 +342,45 @@ def main(argv: list[str] | None = None) -> int:
         from scripts import bench_modes
 
         return bench_modes.main(args, argv)
-    head = timing.header("bench_shield", "wall time of the shielded step (split), the "
+    head = results.header("bench_shield", "wall time of the shielded step (split), the "
                          "unshielded step and a cvxpy Parameter formulation of the same QP",
                          argv, args)
 
     trios = []
     for n in args.n_agents:
-        steps = max(args.rounds, timing.steps_for(n, args.steps, args.min_steps))
+        steps = max(args.rounds, rounds.steps_for(n, args.steps, args.min_steps))
         cv_steps = max(args.rounds, 10 if args.quick else
                        next(cap for top, cap in CVXPY_STEPS if n <= top))
         shield = StepCase("shield", n, steps, args.warmup, args, keep=args.warmup + cv_steps)
         trios.append((shield, StepCase("plain", n, steps, args.warmup, args),
                       CvxpyCase(shield, cv_steps, CVXPY_WARMUP)))
-    wall = timing.run_interleaved([c for trio in trios for c in trio], args.rounds, args.seed,
+    wall = rounds.run_interleaved([c for trio in trios for c in trio], args.rounds, args.seed,
                                   not args.no_progress)
     results = {trio[0].n: row(*trio) for trio in trios}
     result = {
         **head,
         "method": {
             "timer": "time.perf_counter_ns around each env.step / each cvxpy update and solve",
-            "env": timing.ENV_NOTE,
+            "env": rounds.ENV_NOTE,
             "shield": "shields.Shield(env, clf_row='paper'), otherwise default ShieldConfig",
             "shield_config": asdict(trios[0][0].env.config),
             "cvxpy": CvxpyCase.__doc__.strip(),
             "total_wall_s": wall},
         "results": {str(n): r for n, r in results.items()},
         "targets": targets(results),
-        "versions": timing.versions("numba", "pettingzoo", "qpsolvers", "piqp", "cvxpy", "scipy"),
+        "versions": results.versions("numba", "pettingzoo", "qpsolvers", "piqp", "cvxpy", "scipy"),
     }
     print()
     print(table(results))
     print()
     for n, r in results.items():
         cv = r["cvxpy"]
-        diffs = ", ".join(f"{k} {timing.fmt(cv[f'max_{k}'], '.1e')}" for k in CHECKS)
+        diffs = ", ".join(f"{k} {stats.fmt(cv[f'max_{k}'], '.1e')}" for k in CHECKS)
         print(f"N={n:>2}: cvxpy vs shield over {cv['solves_compared']} solves "
               f"({cv['distinct_qps']} distinct QPs, {cv['failed']} failed), max {diffs}; "
               f"shield steps {r['shield']['status_counts']}")
     print()
-    return timing.finish(args, result, lambda: plot(results, result["targets"]))
+    return results.finish(args, result, lambda: plot(results, result["targets"]))
 
 
 if __name__ == "__main__":

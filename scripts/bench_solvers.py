@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from agents.bench import timing
+from agents.bench import cli, results, rounds, stats
 
 DEFAULTS = {"n_agents": ((2, 4, 6, 8, 10), (2, 4)), "steps": (1000, 30), "min_steps": (200, 30),
             "warmup": (30, 5), "rounds": (5, 2)}
@@ -30,7 +30,7 @@ SOLVERS = ("daqp", "piqp")
 SETTINGS = ("clf", "rl")
 
 
-class FilterCase(timing.Case):
+class FilterCase(rounds.Case):
     """``Shield.step`` with ``solver`` forced, timed by the report's own clock."""
 
     def __init__(self, setting: str, n: int, solver: str, steps: int, warmup: int, seed: int):
@@ -43,7 +43,7 @@ class FilterCase(timing.Case):
         from agents.rl.training import RL_SHIELD
 
         options = {"clf_row": "paper"} if self.setting == "clf" else dict(RL_SHIELD)
-        self.env = shields.Shield(timing.make_env(self.n, self.warmup + self.steps),
+        self.env = shields.Shield(rounds.make_env(self.n, self.warmup + self.steps),
                                   solver=self.solver, **options)
         self.obs, _ = self.env.reset(seed=self.seed)
         self.policy = agents.RandomPolicy(self.seed)
@@ -54,7 +54,7 @@ class FilterCase(timing.Case):
             self.obs, *_ = env.step(self.policy.predict(self.obs, env))
             filt.append(env.last_report.solve_time)
             own.append(env.last_report.solver_time)
-        timing.check_alive(env, self.n, self.label)
+        rounds.check_alive(env, self.n, self.label)
         if timed:
             self.add("filter", filt)
             self.add("solver", own)
@@ -71,18 +71,18 @@ def table(results: dict) -> str:
     for setting, by_n in results.items():
         for n, r in by_n.items():
             d, p = r["daqp"], r["piqp"]
-            ratio = timing.ratio(p["filter_us"]["median"], d["filter_us"]["median"])
+            ratio = stats.ratio(p["filter_us"]["median"], d["filter_us"]["median"])
             lines.append(
-                f"{setting:>7} {n:>3} {d['n_vars']:>5} {timing.fmt(d['filter_us']['median']):>7}"
-                f" {timing.fmt(d['solver_us']['median']):>6}"
-                f" {timing.fmt(p['filter_us']['median']):>7}"
-                f" {timing.fmt(p['solver_us']['median']):>6} {timing.fmt(ratio, '.2f'):>9} "
+                f"{setting:>7} {n:>3} {d['n_vars']:>5} {stats.fmt(d['filter_us']['median']):>7}"
+                f" {stats.fmt(d['solver_us']['median']):>6}"
+                f" {stats.fmt(p['filter_us']['median']):>7}"
+                f" {stats.fmt(p['solver_us']['median']):>6} {stats.fmt(ratio, '.2f'):>9} "
                 f"{'daqp' if ratio and ratio > 1 else 'piqp'}")
     return "\n".join(lines)
 
 
 def plot(results: dict):
-    fig, axes = timing.figure(len(results), (6.0 * len(results), 4.6))
+    fig, axes = results.figure(len(results), (6.0 * len(results), 4.6))
     for ax, (setting, by_n) in zip(np.atleast_1d(axes), results.items()):
         ns = list(by_n)
         for solver, style in zip(SOLVERS, ("o-", "s-")):
@@ -90,22 +90,22 @@ def plot(results: dict):
                     label=f"filter, {solver}")
             ax.plot(ns, [by_n[n][solver]["solver_us"]["median"] for n in ns], style[0] + ":",
                     label=f"{solver} own time")
-        timing.log_axes_vs_n(ax, ns, "median wall time (us)", f"{setting}: filter by solver")
+        results.log_axes_vs_n(ax, ns, "median wall time (us)", f"{setting}: filter by solver")
     return fig
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = timing.parser("bench_solvers", __doc__, DEFAULTS)
+    p = cli.parser("bench_solvers", __doc__, DEFAULTS)
     p.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS))
-    args = timing.parse(p, argv, min_n=2)
-    head = timing.header("bench_solvers", "shield filter time by solver (daqp session vs piqp "
+    args = cli.parse(p, argv, min_n=2)
+    head = results.header("bench_solvers", "shield filter time by solver (daqp session vs piqp "
                          "session) and N", argv, args)
     cases = [FilterCase(setting, n, solver,
-                        max(args.rounds, timing.steps_for(n, args.steps, args.min_steps)),
+                        max(args.rounds, rounds.steps_for(n, args.steps, args.min_steps)),
                         args.warmup, args.seed)
              for setting in args.settings for n in args.n_agents for solver in SOLVERS]
     start = time.perf_counter()
-    timing.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
+    rounds.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
     results: dict = {}
     for case in cases:
         results.setdefault(case.setting, {}).setdefault(case.n, {})[case.solver] = case.stats()
@@ -116,9 +116,9 @@ def main(argv: list[str] | None = None) -> int:
                                   for s, by_n in results.items()},
               "targets": {}, "method": {
                   "timer": "report.timings['filter'] and ['solver'] of each Shield.step",
-                  "env": timing.ENV_NOTE, "total_wall_s": time.perf_counter() - start},
-              "versions": timing.versions("daqp", "piqp", "numba")}
-    return timing.finish(args, result, lambda: plot(results))
+                  "env": rounds.ENV_NOTE, "total_wall_s": time.perf_counter() - start},
+              "versions": results.versions("daqp", "piqp", "numba")}
+    return results.finish(args, result, lambda: plot(results))
 
 
 if __name__ == "__main__":

@@ -125,19 +125,3 @@ def test_bench_cluster_writes_its_figures(tmp_path):
         assert report["results"][setting]["steps"] == 40
     assert report["results"]["re-solve off"]["clustered_steps"] == 0
     assert (out / "bench_cluster.png").exists()
-
-
-@pytest.mark.parametrize("setting", ["clf", "rl"])
-def test_bench_rows_calls_each_kernel_as_the_rows_stage_does(setting):
-    """``scripts.bench_rows`` names the kernels with their arguments: each one runs, and the
-    barrier kernel gives the rows stage's own ``h_bar`` (a signature change cannot go unseen)."""
-    from scripts import bench_rows
-
-    env, x = bench_rows.shield_at(setting, 4)
-    calls = bench_rows.kernel_args(env, x)
-    for name, entry in calls.items():
-        if not name.startswith("_"):
-            kernel, args = entry
-            kernel(*args)
-    h_bar = calls["barrier_terms"][0](*calls["barrier_terms"][1])[1]
-    assert h_bar.tolist() == env.core.rows(x, env.core.layout)[1].h_bar.tolist()

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from agents.bench import timing
+from agents.bench import results, stats
 from scripts import bench_render
 
 
@@ -16,9 +16,9 @@ from scripts import bench_render
     ((None, None), True),
 ])
 def test_all_pass_is_a_bool_and_na_is_not_judged(values, expected):
-    targets = {f"t{i}": timing.target(f"t{i}", v, 5.0, "max") for i, v in enumerate(values)}
-    assert timing.all_pass(targets) is expected
-    assert timing.not_judged(targets) == [t["label"] for t in targets.values()
+    targets = {f"t{i}": stats.target(f"t{i}", v, 5.0, "max") for i, v in enumerate(values)}
+    assert stats.all_pass(targets) is expected
+    assert stats.not_judged(targets) == [t["label"] for t in targets.values()
                                           if t["value"] is None]
 
 
@@ -31,10 +31,10 @@ def test_strict_fails_on_any_fail_even_beside_na(tmp_path, strict, values, statu
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    targets = {f"t{i}": timing.target(f"t{i}", v, 5.0, "max") for i, v in enumerate(values)}
+    targets = {f"t{i}": stats.target(f"t{i}", v, 5.0, "max") for i, v in enumerate(values)}
     result = {"benchmark": "demo", "targets": targets, "method": {"total_wall_s": 0.0}}
     args = SimpleNamespace(out=tmp_path, strict=strict)
-    assert timing.finish(args, result, lambda: plt.figure()) == status
+    assert results.finish(args, result, lambda: plt.figure()) == status
     written = json.loads((tmp_path / "demo.json").read_text())
     assert written["all_pass"] is all(v is None or v <= 5.0 for v in values)
     if None in values:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.bench import results, stats
+from agents.bench import output, stats
 
 OFF = "re-solve off"
 
@@ -50,7 +50,7 @@ def table(results: dict) -> str:
 def plot(records: dict):
     import numpy as np
 
-    fig, (ax1, ax2) = results.figure(2, (12.0, 4.6))
+    fig, (ax1, ax2) = output.figure(2, (12.0, 4.6))
     for name, recs in records.items():
         filt = np.concatenate([r["filter"] for r in recs]) * 1e3
         fallback = np.concatenate([r["fallback"] for r in recs]).astype(bool)
@@ -83,9 +83,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="ShieldConfig.cluster_solver of the settings with the re-solve on "
                              "(e.g. auto batch piqp: the block solver against piqp)")
     parser.add_argument("--no-progress", action="store_true")
-    parser.set_defaults(strict=False)  # no targets to judge (agents.bench.results.finish)
+    parser.set_defaults(strict=False)  # no targets to judge (agents.bench.output.finish)
     args = parser.parse_args(argv)
-    head = results.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
+    head = output.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
 
     import time
 
@@ -111,11 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     result = {**head, "method": {"timer": "report.timings of every Shield.step",
                                  "total_wall_s": time.perf_counter() - start},
               "results": results, "targets": {},
-              "versions": results.versions("numba", "piqp", "scipy")}
+              "versions": output.versions("numba", "piqp", "scipy")}
     print()
     print(table(results))
     print()
-    return results.finish(args, result, lambda: plot(records))
+    return output.finish(args, result, lambda: plot(records))
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ Ours: ``marine_env.parallel_env`` at N = 4, 16, 64, 256, 1024 (scenario ``paper`
 ``random`` and ``circle_swap`` otherwise); the pair report's two paths (every pair, or the pairs
 of ``marine_env.reach``; ``--pair-n``) side by side, which sets ``env.FULL_PAIRS_MAX_N``.
 Reference: ``mpe2.simple_spread_v3.parallel_env(continuous_actions=True)`` at N = 3 and 8. All
-step timings share the same interleaved rounds (``agents.bench.timing``). Actions are drawn
+step timings share the same interleaved rounds (``agents.bench.rounds``). Actions are drawn
 beforehand (uniform in each agent's Box), each ``env.step`` is timed alone with
 ``time.perf_counter_ns``, and no episode ends during timing. Reset: ``env.reset(seed)`` of
 ``random`` and ``circle_swap`` over ``--reset-seeds`` seeds from 20000, timed alone.
@@ -30,7 +30,7 @@ from itertools import islice
 
 import numpy as np
 
-from agents.bench import cli, results, rounds, stats
+from agents.bench import cli, output, rounds, stats
 
 DEFAULTS = {"n_agents": ((4, 16, 64, 256, 1024), (2, 4)), "steps": (3000, 30),
             "min_steps": (200, 30), "warmup": (100, 5), "rounds": (10, 2)}
@@ -139,7 +139,7 @@ def reset_table(rows: list[dict]) -> str:
 
 
 def plot(rows: list[dict], resets: list[dict], ratio: float | None):
-    fig, (ax, ax_reset) = results.figure(2, (12.0, 5.4))
+    fig, (ax, ax_reset) = output.figure(2, (12.0, 5.4))
     series = [("ours", sc, "auto", f"marine_env {sc}", color) for sc, color in
               (("paper", "tab:green"), ("random", "tab:blue"), ("circle_swap", "tab:purple"))]
     series += [("ours", "random", p, f"random, pairs={p}", c) for p, c in
@@ -163,7 +163,7 @@ def plot(rows: list[dict], resets: list[dict], ratio: float | None):
     title = "env.step wall time vs N"
     if ratio is not None:
         title += f"   (mpe2 N={MPE_RATIO_N} / ours N={OURS_N} = {ratio:.2f}x)"
-    results.log_axes_vs_n(ax, sorted({r["n_agents"] for r in rows}),
+    output.log_axes_vs_n(ax, sorted({r["n_agents"] for r in rows}),
                          "wall time per env.step (us)", title)
     for sc, color in (("random", "tab:blue"), ("circle_swap", "tab:purple")):
         mine = [r for r in resets if r["scenario"] == sc]
@@ -175,7 +175,7 @@ def plot(rows: list[dict], resets: list[dict], ratio: float | None):
                           label=f"{sc}: max")
     ax_reset.axhline(RESET_1024_TARGET_S, color="tab:blue", ls=":", lw=1.2,
                      label=f"target: random N={SCALE_N} max <= {RESET_1024_TARGET_S:g} s")
-    results.log_axes_vs_n(ax_reset, sorted({r["n_agents"] for r in resets}) or [SCALE_N],
+    output.log_axes_vs_n(ax_reset, sorted({r["n_agents"] for r in resets}) or [SCALE_N],
                          "env.reset(seed) wall time (s)", "reset time vs N")
     return fig
 
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         args.pair_n = list(QUICK_PAIR_N if args.quick else PAIR_N)
     if args.reset_seeds is None:
         args.reset_seeds = QUICK_RESET_SEEDS if args.quick else RESET_SEEDS
-    head = results.header("bench_env", "wall time per env.step, unshielded marine_env vs mpe2 "
+    head = output.header("bench_env", "wall time per env.step, unshielded marine_env vs mpe2 "
                          "simple_spread_v3", argv, args)
 
     def case(kind: str, n: int, scenario: str | None = None, pairs: str = "auto") -> EnvCase:
@@ -258,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         "pair_paths_median_us": crossover,
         "full_pairs_max_n": FULL_PAIRS_MAX_N,
         "targets": targets,
-        "versions": results.versions("numba", "pettingzoo", "gymnasium", "mpe2"),
+        "versions": output.versions("numba", "pettingzoo", "gymnasium", "mpe2"),
     }
     print()
     print(table(rows))
@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"({c['all'] / c['reach']:.2f}x)")
         print(f"  env.FULL_PAIRS_MAX_N = {FULL_PAIRS_MAX_N} (every pair at N <= it)")
     print()
-    return results.finish(args, result, lambda: plot(rows, resets, ratio))
+    return output.finish(args, result, lambda: plot(rows, resets, ratio))
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ Each timed frame is one ``env.step`` (actions drawn beforehand, uniform in the B
 one ``env.render()``; the render call alone is timed with ``time.perf_counter_ns``. The scenario
 is ``paper`` at N = 4 (``random`` otherwise) under the ``time_varying`` current (gamma = 0.3),
 so that the current's field is redrawn every frame too. Cases are timed in interleaved rounds
-(``agents.bench.timing``); episodes are long enough that none ends during timing.
+(``agents.bench.rounds``); episodes are long enough that none ends during timing.
 
 Target: ``frames/s at N = 4 >= 60`` (median render time <= 16.7 ms).
 
@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from agents.bench import cli, results, rounds, stats
+from agents.bench import cli, output, rounds, stats
 
 DEFAULTS = {"n_agents": ((2, 4, 8, 16), (4,)), "steps": (400, 30), "min_steps": (100, 30),
             "warmup": (20, 5), "rounds": (4, 1)}
@@ -66,16 +66,16 @@ class RenderCase(rounds.Case):
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("bench_render", __doc__, DEFAULTS)
     args = cli.parse(p, argv, min_n=1)
-    result = results.header("bench_render", __doc__.split("\n\n")[0], argv, args)
+    result = output.header("bench_render", __doc__.split("\n\n")[0], argv, args)
     cases = [RenderCase(n, rounds.steps_for(n, args.steps, args.min_steps), args.warmup,
                         args.seed) for n in args.n_agents]
     wall = rounds.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
     rows = []
     for case in cases:
-        stats = case.summary("render")
-        fps = None if stats["median"] is None else 1e6 / stats["median"]
+        render = case.summary("render")
+        fps = None if render["median"] is None else 1e6 / render["median"]
         rows.append({"n_agents": case.n, "frame_shape": case.shape, "frames_per_s": fps,
-                     "render_us": stats, **case.meta()})
+                     "render_us": render, **case.meta()})
     print("| N | frame | render median (ms) | p99 (ms) | frames/s |")
     print("|---|---|---|---|---|")
     for r in rows:
@@ -90,14 +90,14 @@ def main(argv: list[str] | None = None) -> int:
                                       "frames/s")})
 
     def plot():
-        fig, ax = results.figure(1, (5, 4))
+        fig, ax = output.figure(1, (5, 4))
         ns = [r["n_agents"] for r in rows]
         ax.plot(ns, [r["frames_per_s"] for r in rows], "o-", label="env.render() (rgb_array)")
         ax.axhline(FPS_TARGET, color="0.5", ls="--", label=f"target {FPS_TARGET:g} frames/s")
-        results.log_axes_vs_n(ax, ns, "frames per second", "render speed, 600 x 600 px")
+        output.log_axes_vs_n(ax, ns, "frames per second", "render speed, 600 x 600 px")
         return fig
 
-    return results.finish(args, result, plot)
+    return output.finish(args, result, plot)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ API, ``shields.solve.sessions.PiqpSession``), the centralized QP, per N.
 
 Two shield settings: ``clf`` (the paper's CLF row, as ``scripts.bench_shield``) and ``rl`` (the
 training route's pure filter, ``agents.rl.training.RL_SHIELD``). Every (setting, N, solver) case is
-a ``Shield`` stepped with random proposals in the same interleaved rounds (``agents.bench.timing``);
+a ``Shield`` stepped with random proposals in the same interleaved rounds (``agents.bench.rounds``);
 the figures are the medians of ``report.solve_time`` (the filter) and of the solver's own time.
 
 Usage::
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from agents.bench import cli, results, rounds, stats
+from agents.bench import cli, output, rounds, stats
 
 DEFAULTS = {"n_agents": ((2, 4, 6, 8, 10), (2, 4)), "steps": (1000, 30), "min_steps": (200, 30),
             "warmup": (30, 5), "rounds": (5, 2)}
@@ -82,7 +82,7 @@ def table(results: dict) -> str:
 
 
 def plot(results: dict):
-    fig, axes = results.figure(len(results), (6.0 * len(results), 4.6))
+    fig, axes = output.figure(len(results), (6.0 * len(results), 4.6))
     for ax, (setting, by_n) in zip(np.atleast_1d(axes), results.items()):
         ns = list(by_n)
         for solver, style in zip(SOLVERS, ("o-", "s-")):
@@ -90,7 +90,7 @@ def plot(results: dict):
                     label=f"filter, {solver}")
             ax.plot(ns, [by_n[n][solver]["solver_us"]["median"] for n in ns], style[0] + ":",
                     label=f"{solver} own time")
-        results.log_axes_vs_n(ax, ns, "median wall time (us)", f"{setting}: filter by solver")
+        output.log_axes_vs_n(ax, ns, "median wall time (us)", f"{setting}: filter by solver")
     return fig
 
 
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     p = cli.parser("bench_solvers", __doc__, DEFAULTS)
     p.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS))
     args = cli.parse(p, argv, min_n=2)
-    head = results.header("bench_solvers", "shield filter time by solver (daqp session vs piqp "
+    head = output.header("bench_solvers", "shield filter time by solver (daqp session vs piqp "
                          "session) and N", argv, args)
     cases = [FilterCase(setting, n, solver,
                         max(args.rounds, rounds.steps_for(n, args.steps, args.min_steps)),
@@ -117,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
               "targets": {}, "method": {
                   "timer": "report.timings['filter'] and ['solver'] of each Shield.step",
                   "env": rounds.ENV_NOTE, "total_wall_s": time.perf_counter() - start},
-              "versions": results.versions("daqp", "piqp", "numba")}
-    return results.finish(args, result, lambda: plot(results))
+              "versions": output.versions("daqp", "piqp", "numba")}
+    return output.finish(args, result, lambda: plot(results))
 
 
 if __name__ == "__main__":

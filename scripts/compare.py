@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.bench.results import json_safe, machine, versions
+from agents.bench.output import json_safe, machine, versions
 
 MODES = {"none": None, "shield": {}, "filter": {"clf": False}}
 MODE_LABELS = {"none": "unshielded", "shield": "Shield(env)", "filter": "Shield(env, clf=False)"}

@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from agents.bench.results import json_safe, machine, versions
+from agents.bench.output import json_safe, machine, versions
 
 MODES = ("shield", "none")
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.bench.results import json_safe, machine, versions
+from agents.bench.output import json_safe, machine, versions
 
 #: simulated agent-steps of the warm-up's short learn
 WARMUP_SIM_STEPS = 2048

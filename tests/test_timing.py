@@ -1,4 +1,5 @@
-"""agents.bench.timing (what the benchmarks share): verdicts and --strict; the render benchmark."""
+"""agents.bench.stats and agents.bench.output (what the benchmarks share): verdicts and --strict;
+the render benchmark."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from agents.bench import results, stats
+from agents.bench import output, stats
 from scripts import bench_render
 
 
@@ -34,7 +35,7 @@ def test_strict_fails_on_any_fail_even_beside_na(tmp_path, strict, values, statu
     targets = {f"t{i}": stats.target(f"t{i}", v, 5.0, "max") for i, v in enumerate(values)}
     result = {"benchmark": "demo", "targets": targets, "method": {"total_wall_s": 0.0}}
     args = SimpleNamespace(out=tmp_path, strict=strict)
-    assert results.finish(args, result, lambda: plt.figure()) == status
+    assert output.finish(args, result, lambda: plt.figure()) == status
     written = json.loads((tmp_path / "demo.json").read_text())
     assert written["all_pass"] is all(v is None or v <= 5.0 for v in values)
     if None in values:

@@ -26,7 +26,7 @@ def episode_step_timings(env, policy, seed: int) -> dict[str, np.ndarray]:
 
 
 def split_summary(records: list[dict[str, np.ndarray]], summary) -> dict:
-    """``summary`` (e.g. ``agents.bench.timing.summary``) of the filter time on every step, on the
+    """``summary`` (e.g. ``agents.bench.stats.summary``) of the filter time on every step, on the
     fallback steps and on the re-solved steps, and of the re-solve's own time there; with the
     counts."""
     joined = {key: np.concatenate([r[key] for r in records]) for key in records[0]}

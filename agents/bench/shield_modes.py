@@ -1,11 +1,11 @@
-"""``python -m scripts.bench_shield --mode ...``: the shielded step against N for each shield
-strategy (``ShieldConfig.mode``), with the unshielded env beside it.
+"""The shielded step against N for each shield strategy (``ShieldConfig.mode``), with the
+unshielded env beside it: ``python -m scripts.bench_shield --mode ...`` runs :func:`run`.
 
-Per N and mode, ``bench_shield.StepCase`` times ``env.step`` of ``Shield(env, mode=...)`` (and
-of the bare env), interleaved in rounds; the filter's split comes from ``report.timings``. The
-env's own step is measured separately (``plain``), so the shield's own cost per step is
-``filter + info``. Centralized runs up to ``--max-centralized`` agents (its joint QP grows with
-the N^2 pairs).
+Per N and mode, :class:`agents.bench.shield_cases.StepCase` times ``env.step`` of
+``Shield(env, mode=...)`` (and of the bare env), interleaved in rounds; the filter's split comes
+from ``report.timings``. The env's own step is measured separately (``plain``), so the shield's
+own cost per step is ``filter + info``. Centralized runs up to ``--max-centralized`` agents (its
+joint QP grows with the N^2 pairs).
 
 Targets (medians, decentralized): shielded step N = 64 <= 3 ms, N = 256 <= 12 ms, N = 1024 <=
 50 ms; filter per agent at the largest N within 2x of N = 16.
@@ -18,14 +18,15 @@ Writes ``<out>/bench_shield_modes.json`` and ``<out>/bench_shield_modes.png``.
 
 from __future__ import annotations
 
-from agents.bench import results, rounds, stats
+from agents.bench import output, rounds, stats
+from agents.bench.shield_cases import StepCase
 
 KEYS = ("step", "filter", "rows", "solve", "solver", "info")
 STEP_TARGETS = {64: 3.0, 256: 12.0, 1024: 50.0}  # ms, decentralized shielded step
 
 
-def med(stats: dict, key: str) -> float | None:
-    return stats[f"{key}_us"]["median"] if f"{key}_us" in stats else None
+def med(figures: dict, key: str) -> float | None:
+    return figures[f"{key}_us"]["median"] if f"{key}_us" in figures else None
 
 
 def table(results: dict) -> str:
@@ -65,7 +66,7 @@ def targets(results: dict) -> dict:
 
 
 def plot(results: dict, judged: dict):
-    fig, (ax1, ax2) = results.figure(2, (13.0, 5.4))
+    fig, (ax1, ax2) = output.figure(2, (13.0, 5.4))
     ns = sorted({n for n, _ in results})
     styles = {"centralized": "o-", "decentralized": "s-"}
     for mode in ("centralized", "decentralized"):
@@ -86,17 +87,16 @@ def plot(results: dict, judged: dict):
         if n in ns:
             ax1.plot([n], [bound * 1e3], "k*", ms=10)
     verdicts = [v["pass"] for v in judged.values() if v["pass"] is not None]
-    results.log_axes_vs_n(ax1, ns, "median wall time (us)",
+    output.log_axes_vs_n(ax1, ns, "median wall time (us)",
                          f"time vs N (stars: decentralized step targets; passed "
                          f"{sum(verdicts)}/{len(verdicts)})")
-    results.log_axes_vs_n(ax2, ns, "filter time per agent (us)", "cost per agent vs N")
+    output.log_axes_vs_n(ax2, ns, "filter time per agent (us)", "cost per agent vs N")
     return fig
 
 
-def main(args, argv) -> int:
-    from scripts.bench_shield import StepCase
-
-    head = results.header("bench_shield", "shielded step vs N per shield strategy", argv, args)
+def run(args, argv: list[str] | None) -> int:
+    """The sweep of ``args`` (``scripts.bench_shield``'s, with ``--mode``); the exit status."""
+    head = output.header("bench_shield", "shielded step vs N per shield strategy", argv, args)
     head["benchmark"] = "bench_shield_modes"
     cases = []
     for n in args.n_agents:
@@ -117,8 +117,8 @@ def main(args, argv) -> int:
                                  "clf_row": args.clf_row},
               "results": {f"{n} {mode}": r for (n, mode), r in results.items()},
               "targets": judged,
-              "versions": results.versions("numba", "pettingzoo", "piqp", "daqp", "scipy")}
+              "versions": output.versions("numba", "pettingzoo", "piqp", "daqp", "scipy")}
     print()
     print(table(results))
     print()
-    return results.finish(args, result, lambda: plot(results, judged))
+    return output.finish(args, result, lambda: plot(results, judged))

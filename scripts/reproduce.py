@@ -1,9 +1,9 @@
 """The paper's case study as a study: its three cases over seeds, and a gamma x eps grid.
 
     python -m scripts.reproduce --out results/reproduce            # cases + grid, both CLF rows
-    python -m scripts.reproduce --quick --out /tmp/smoke            # a smoke test (seconds)
+    python -m scripts.reproduce --quick --out results/smoke         # a smoke test (seconds)
 
-The pure-QP controller (``scripts.baseline.run_case``: scenario "paper", the shield with a zero
+The pure-QP controller (``agents.case_study.run_case``: scenario "paper", the shield with a zero
 proposal) for each CLF row (``ShieldConfig.clf_row``): the cases ``nominal``, ``see`` (eps = 0.5
 uniform) and ``see_ad`` (eps = gamma = 0.5, time-varying current) over ``--seeds`` seeds, and the
 grid of gamma x eps (uniform estimation error) for each current model. Per setting
@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from agents import metrics
 from agents.approach import SHIELD_OPTIONS, ApproachPlanner
-from scripts.baseline import CASES, LABELS, run_case
+from agents.case_study import CASES, LABELS, run_case
 from shields.config import CLF_ROWS, parse_options
 
 GAMMAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)

@@ -17,9 +17,17 @@ Writes ``<out>/bench_cluster.json`` and ``<out>/bench_cluster.png``.
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
+import numpy as np
+from tqdm import tqdm
+
+import marine_env
+from agents import RandomPolicy
 from agents.bench import output, stats
+from agents.bench.step_timings import episode_step_timings, split_summary
+from shields import Shield
 
 OFF = "re-solve off"
 
@@ -48,8 +56,6 @@ def table(results: dict) -> str:
 
 
 def plot(records: dict):
-    import numpy as np
-
     fig, (ax1, ax2) = output.figure(2, (12.0, 4.6))
     for name, recs in records.items():
         filt = np.concatenate([r["filter"] for r in recs]) * 1e3
@@ -86,15 +92,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.set_defaults(strict=False)  # no targets to judge (agents.bench.output.finish)
     args = parser.parse_args(argv)
     head = output.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
-
-    import time
-
-    from tqdm import tqdm
-
-    import marine_env
-    from agents import RandomPolicy
-    from agents.bench.step_timings import episode_step_timings, split_summary
-    from shields import Shield
 
     envs = {name: Shield(marine_env.parallel_env(
         n_agents=args.n_agents, scenario="random", current=args.current, gamma=args.gamma,

@@ -29,8 +29,11 @@ import time
 from itertools import islice
 
 import numpy as np
+from tqdm import tqdm
 
+import marine_env
 from agents.bench import cli, output, rounds, stats
+from marine_env.env import FULL_PAIRS_MAX_N
 
 DEFAULTS = {"n_agents": ((4, 16, 64, 256, 1024), (2, 4)), "steps": (3000, 30),
             "min_steps": (200, 30), "warmup": (100, 5), "rounds": (10, 2)}
@@ -59,8 +62,6 @@ class EnvCase(rounds.Case):
     def build(self) -> None:
         total = self.warmup + self.steps
         if self.kind == "ours":
-            import marine_env
-
             self.env = marine_env.parallel_env(n_agents=self.n, scenario=self.scenario,
                                                max_time=0.1 * (total + 100))
             if self.pairs != "auto":
@@ -108,10 +109,6 @@ def table(rows: list[dict]) -> str:
 
 def time_resets(ns: list[int], seeds: int, progress: bool) -> list[dict]:
     """``env.reset(seed)`` of each large scenario at each N over ``seeds`` seeds from 20000."""
-    from tqdm import tqdm
-
-    import marine_env
-
     rows = []
     cells = [(sc, n) for sc in LARGE for n in ns if n > 4]
     with tqdm(total=len(cells) * seeds, unit="reset", disable=not progress,
@@ -237,8 +234,6 @@ def main(argv: list[str] | None = None) -> int:
     targets["reset_random_n1024_max_s"] = stats.target(
         f"random N={SCALE_N} reset, slowest of {args.reset_seeds}",
         reset_big[0] if reset_big else None, RESET_1024_TARGET_S, "max", "s")
-    from marine_env.env import FULL_PAIRS_MAX_N
-
     crossover = [{"n_agents": n, **{p: next(c.summary("step")["median"] for c in cases
                                             if (c.n, c.pairs) == (n, p))
                                     for p in ("all", "reach")}} for n in args.pair_n]

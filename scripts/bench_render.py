@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+import marine_env
 from agents.bench import cli, output, rounds, stats
 
 DEFAULTS = {"n_agents": ((2, 4, 8, 16), (4,)), "steps": (400, 30), "min_steps": (100, 30),
@@ -38,8 +39,6 @@ class RenderCase(rounds.Case):
         self.n, self.seed = n, seed
 
     def build(self) -> None:
-        import marine_env
-
         total = self.warmup + self.steps
         self.env = marine_env.parallel_env(
             n_agents=self.n, scenario=rounds.scenario_for(self.n), current="time_varying",

@@ -22,7 +22,10 @@ import time
 
 import numpy as np
 
+import agents
+import shields
 from agents.bench import cli, output, rounds, stats
+from agents.rl.training import RL_SHIELD
 
 DEFAULTS = {"n_agents": ((2, 4, 6, 8, 10), (2, 4)), "steps": (1000, 30), "min_steps": (200, 30),
             "warmup": (30, 5), "rounds": (5, 2)}
@@ -38,10 +41,6 @@ class FilterCase(rounds.Case):
         self.setting, self.n, self.solver, self.seed = setting, n, solver, seed
 
     def build(self) -> None:
-        import agents
-        import shields
-        from agents.rl.training import RL_SHIELD
-
         options = {"clf_row": "paper"} if self.setting == "clf" else dict(RL_SHIELD)
         self.env = shields.Shield(rounds.make_env(self.n, self.warmup + self.steps),
                                   solver=self.solver, **options)

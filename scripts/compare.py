@@ -21,7 +21,7 @@ Usage::
     python -m scripts.compare --out results/compare                       # 20 episodes
     python -m scripts.compare --model results/rl/ppo_shielded.zip --safety-filter
     python -m scripts.compare --current adversarial --gamma 0.5 --noise uniform --eps 0.2
-    python -m scripts.compare --quick --out /tmp/compare                 # smoke run
+    python -m scripts.compare --quick --out results/smoke               # smoke run
 
 Writes ``<out>/compare.json`` (setup, aggregates, per-episode records), ``<out>/compare.csv``
 (one row per policy and mode) and ``<out>/compare.png`` (bar chart).
@@ -36,44 +36,23 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
+import marine_env
+from agents import NominalPolicy, RandomPolicy
 from agents.bench.output import json_safe, machine, versions
+from agents.comparison import COLUMNS, Episode, aggregate, run_episode
+from agents.rl.sb3 import load_policy
+from marine_env.disturbances import CURRENTS, NOISES
+from marine_env.scenarios import SCENARIOS
+from shields import Shield
 
 MODES = {"none": None, "shield": {}, "filter": {"clf": False}}
 MODE_LABELS = {"none": "unshielded", "shield": "Shield(env)", "filter": "Shield(env, clf=False)"}
-
-
-@dataclass
-class Episode:
-    """True-state and shield metrics of one episode."""
-
-    policy: str
-    mode: str
-    seed: int
-    steps: int = 0
-    wall_s: float = 0.0
-    reset_s: float = 0.0
-    t_bar: float = float("nan")
-    collision: bool = False
-    fov_violation: bool = False
-    worst_h: float = -math.inf
-    min_distance: float = math.inf
-    reach_rate: float = 0.0
-    reach_times: list = field(default_factory=list)
-    mean_return: float = 0.0
-    intervention: float = float("nan")
-    delta_clf_active: float = float("nan")
-    fallback_steps: int = 0
-    certified: float = float("nan")
-    solve_times: list = field(default_factory=list)
-
-    @property
-    def violation(self) -> bool:
-        return self.collision or self.fov_violation
 
 
 # -- policies and envs ----------------------------------------------------------------------
@@ -88,8 +67,6 @@ class _Reseeded:
 
 
 def build_policies(names: list[str], model: str | None) -> dict[str, _Reseeded]:
-    from agents import NominalPolicy, RandomPolicy
-
     out = {}
     for name in names:
         if name == "random":
@@ -100,17 +77,12 @@ def build_policies(names: list[str], model: str | None) -> dict[str, _Reseeded]:
         else:
             raise ValueError(f"unknown policy {name!r}")
     if model is not None:
-        from agents.rl.sb3 import load_policy
-
         sb3 = load_policy(model)
         out["sb3"] = _Reseeded(lambda seed, p=sb3: p)
     return out
 
 
 def build_env(args, mode: str):
-    import marine_env
-    from shields import Shield
-
     kwargs = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
               "gamma": args.gamma, "noise": args.noise, "eps": args.eps}
     if args.max_time is not None:
@@ -118,103 +90,6 @@ def build_env(args, mode: str):
     env = marine_env.parallel_env(**kwargs)
     options = MODES[mode]
     return env if options is None else Shield(env, **options)
-
-
-# -- one episode ----------------------------------------------------------------------------
-def run_episode(env, policy, policy_name: str, mode: str, seed: int) -> Episode:
-    record = Episode(policy=policy_name, mode=mode, seed=seed)
-    start = time.perf_counter()
-    observations, _ = env.reset(seed=seed)
-    record.reset_s = time.perf_counter() - start
-    base = env.unwrapped
-    record.t_bar = float(base.t_bar)
-    agents = list(env.agents)
-    returns = dict.fromkeys(agents, 0.0)
-    goal_time = dict.fromkeys(agents)
-    interventions, clf_active, certified = [], [], []
-    shielded = mode != "none"
-    start = time.perf_counter()
-    while env.agents:
-        actions = policy.predict(observations, env)
-        observations, rewards, _, _, infos = env.step(actions)
-        record.steps += 1
-        for agent in agents:
-            info = infos[agent]
-            returns[agent] += rewards[agent]
-            record.collision |= bool(info["collision"])
-            record.fov_violation |= bool(info["fov_violation"])
-            record.worst_h = max(record.worst_h, float(info["h_max"]))
-            record.min_distance = min(record.min_distance, float(info["nearest_distance"]))
-            goal_time[agent] = info["goal_time"]
-            if shielded:
-                sh = info["shield"]
-                interventions.append(sh["intervention"])
-                d_clf = sh["delta"]["clf"]
-                if d_clf == d_clf:  # NaN without CLF rows (or on a fallback)
-                    clf_active.append(d_clf > 1e-9)
-                certified.append(sh["certified"])
-        if shielded:
-            record.solve_times.append(env.last_report.solve_time)
-            record.fallback_steps += int(any(infos[a]["shield"]["fallback"] for a in agents))
-    record.wall_s = time.perf_counter() - start
-    reached = [t for t in goal_time.values() if t is not None and t <= record.t_bar + 1e-9]
-    record.reach_rate = len(reached) / len(agents)
-    record.reach_times = [float(t) for t in reached]
-    record.mean_return = float(np.mean(list(returns.values())))
-    if shielded:
-        record.intervention = float(np.mean(interventions)) if interventions else float("nan")
-        record.delta_clf_active = float(np.mean(clf_active)) if clf_active else float("nan")
-        record.certified = float(np.mean(certified)) if certified else float("nan")
-    return record
-
-
-# -- aggregation ----------------------------------------------------------------------------
-def _mean(values) -> float:
-    values = [v for v in values if v is not None and v == v]
-    return float(np.mean(values)) if values else float("nan")
-
-
-def aggregate(episodes: list[Episode]) -> dict:
-    """One row of the table: rates over episodes, means, pooled percentiles."""
-    first = episodes[0]
-    shielded = first.mode != "none"
-    steps = sum(e.steps for e in episodes)
-    wall = sum(e.wall_s for e in episodes)
-    reach_times = [t for e in episodes for t in e.reach_times]
-    solve = np.array([t for e in episodes for t in e.solve_times], dtype=np.float64)
-    returns = np.array([e.mean_return for e in episodes])
-    row = {
-        "policy": first.policy, "mode": first.mode, "episodes": len(episodes),
-        "collision_rate": _mean([e.collision for e in episodes]),
-        "fov_violation_rate": _mean([e.fov_violation for e in episodes]),
-        "violation_rate": _mean([e.violation for e in episodes]),
-        "worst_h_mean": _mean([e.worst_h for e in episodes]),
-        "worst_h_max": float(max(e.worst_h for e in episodes)),
-        "min_distance": float(min(e.min_distance for e in episodes)),
-        "reach_rate": _mean([e.reach_rate for e in episodes]),
-        "all_reached_rate": _mean([e.reach_rate == 1.0 for e in episodes]),
-        "reach_time_mean": _mean(reach_times),
-        "return_mean": float(returns.mean()),
-        "return_std": float(returns.std()),
-        "intervention_mean": _mean([e.intervention for e in episodes]) if shielded else None,
-        "delta_clf_active_frac": (_mean([e.delta_clf_active for e in episodes])
-                                  if shielded else None),
-        "fallback_steps": int(sum(e.fallback_steps for e in episodes)) if shielded else None,
-        "certified_frac": _mean([e.certified for e in episodes]) if shielded else None,
-        "solve_ms_p50": float(np.percentile(solve, 50) * 1e3) if solve.size else None,
-        "solve_ms_p99": float(np.percentile(solve, 99) * 1e3) if solve.size else None,
-        "steps": int(steps),
-        "steps_per_s": steps / wall if wall > 0 else float("nan"),
-        "reset_s_mean": _mean([e.reset_s for e in episodes]),
-    }
-    return row
-
-
-COLUMNS = ("policy", "mode", "episodes", "collision_rate", "fov_violation_rate",
-           "violation_rate", "worst_h_mean", "worst_h_max", "min_distance", "reach_rate",
-           "all_reached_rate", "reach_time_mean", "return_mean", "return_std",
-           "intervention_mean", "delta_clf_active_frac", "fallback_steps", "certified_frac",
-           "solve_ms_p50", "solve_ms_p99", "steps", "steps_per_s", "reset_s_mean")
 
 
 def _fmt(value, spec: str) -> str:
@@ -295,9 +170,6 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from marine_env.disturbances import CURRENTS, NOISES
-    from marine_env.scenarios import SCENARIOS
-
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
@@ -333,8 +205,6 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     os.environ.setdefault("MPLBACKEND", "Agg")
-    from tqdm.auto import tqdm
-
     if args.model is not None:
         import torch
 

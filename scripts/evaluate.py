@@ -24,7 +24,12 @@ import sys
 import time
 from pathlib import Path
 
+from agents import NominalPolicy
 from agents.bench.output import json_safe, machine, versions
+from agents.plots import eval_reach_vs_violations, learning_curves, reach_vs_violations
+from agents.rl.evaluation import evaluate
+from agents.rl.sb3 import load_metadata, load_policy, make_env
+from marine_env.render import record_episode
 
 MODES = ("shield", "none")
 
@@ -65,8 +70,6 @@ def _env_settings(args, meta: dict) -> tuple[dict, dict]:
 
 
 def _training_figures(train_dirs, out: Path) -> list[Path]:
-    from agents.plots import learning_curves, reach_vs_violations
-
     runs, dirs = {}, {}
     for folder in train_dirs:
         for path in sorted(Path(folder).glob("*/train.json")):
@@ -80,12 +83,7 @@ def _training_figures(train_dirs, out: Path) -> list[Path]:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    import torch
-
-    from agents import NominalPolicy
-    from agents.plots import eval_reach_vs_violations
-    from agents.rl.evaluation import evaluate
-    from agents.rl.sb3 import load_metadata, load_policy, make_env
+    import torch  # the rl extra
 
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -115,8 +113,6 @@ def main(argv=None) -> dict:
     files = [eval_reach_vs_violations(rows, args.out / "eval_reach.png")]
     files += _training_figures(args.train_dirs, args.out)
     if not args.no_gif and args.models:
-        from marine_env.render import record_episode
-
         env_kwargs, shield_options = _env_settings(args, policies[0][2])
         env = make_env(shield=True, shield_options=shield_options, render_mode="rgb_array",
                        **env_kwargs)

@@ -23,11 +23,15 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import time
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from agents.bench.output import json_safe, machine, versions
+from agents.rl.sb3 import make_env
+from agents.rl.training import TrainConfig, measure_throughput
 
 #: simulated agent-steps of the warm-up's short learn
 WARMUP_SIM_STEPS = 2048
@@ -35,11 +39,6 @@ WARMUP_SIM_STEPS = 2048
 
 def warm_up(configs: list, resets: int) -> float:
     """The untimed warm-up of the module docstring; its wall seconds."""
-    import time
-
-    from agents.rl.sb3 import make_env
-    from agents.rl.training import measure_throughput
-
     start = time.perf_counter()
     settings = {repr(sorted(c.shield_options.items())): c for c in configs if c.shield}
     for config in settings.values():
@@ -68,10 +67,6 @@ def main(argv=None) -> dict:
         p.error(f"--warmup-resets={args.warmup_resets}: expected an integer >= 0")
     if args.repeats < 1:
         p.error(f"--repeats={args.repeats}: expected an integer >= 1")
-    from tqdm.auto import tqdm
-
-    from agents.rl.training import TrainConfig, measure_throughput
-
     configs = []
     for shield in (True, False):
         for k in args.intervals:

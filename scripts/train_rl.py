@@ -27,16 +27,18 @@ import time
 from pathlib import Path
 
 from agents.bench.output import json_safe, machine, versions
+from agents.plots import learning_curves, reach_vs_violations
+from agents.rl.extra import require_sb3
+from agents.rl.lagrangian import LagrangianConfig
+from agents.rl.setpoint import ACTIONS, SetpointConfig
+from agents.rl.training import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig, train
+from agents.rl.vec_env import FEATURES
 
 VARIANTS = ("shielded", "unshielded", "lagrangian")
 
 
 def config_of(args, variant: str):
     """The :class:`agents.rl.training.TrainConfig` of ``variant`` under the command line."""
-    from agents.rl.lagrangian import LagrangianConfig
-    from agents.rl.setpoint import SetpointConfig
-    from agents.rl.training import RL_SHIELD, PPOConfig, TrainConfig
-
     env = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
            "gamma": args.gamma, "noise": args.noise, "eps": args.eps}
     if args.max_time is not None:
@@ -67,11 +69,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     (:class:`agents.rl.training.TrainConfig`, ``PPOConfig``, ``SetpointConfig``,
     ``LagrangianConfig``, ``RL_SHIELD``); only the budget, evaluation and checkpoint cadence
     differ (a full run's, not a library call's)."""
-    from agents.rl.lagrangian import LagrangianConfig
-    from agents.rl.setpoint import ACTIONS, SetpointConfig
-    from agents.rl.training import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig
-    from agents.rl.vec_env import FEATURES
-
     t, o, sp, lag = TrainConfig(), PPOConfig(), SetpointConfig(), LagrangianConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -159,10 +156,6 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    from agents.plots import learning_curves, reach_vs_violations
-    from agents.rl.sb3 import require_sb3
-    from agents.rl.training import train
-
     try:
         require_sb3()
         configs = {v: config_of(args, v) for v in args.variants}

@@ -1,4 +1,4 @@
-"""A planning proposal for the goal task under a current (issue 7): an observer of each vessel's
+"""A planning proposal for the goal task under a current: an observer of each vessel's
 state and of the current, and a sampling planner over approach manoeuvres.
 
 The pure-QP controller (:class:`agents.ZeroPolicy` under the shield) is greedy over one step: it
@@ -25,7 +25,7 @@ The shield behind it keeps every barrier; the planner only proposes. Its shield 
 :data:`SHIELD_OPTIONS`: the barrier rows without the CLF rows (the planner is the
 convergence layer; with them the QP pulls toward the paper's one-step rate and reaches less:
 4/10 against 8/10 seeds at gamma 0.3, eps 0, seeds 0-9), their slack gains cheap so that the QP
-does not brake a vessel far from every boundary (README, "Stop 14").
+does not brake a vessel far from every boundary.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class PlannerConfig:
     radii: tuple = (0.6, 1.2, 2.0, 3.0)  # m, aim-point circles around the goal
     directions: int = 8
     caps: tuple = (0.6, 1.0, 1.4)  # m/s, speed caps of the steering candidates
-    via: bool = False  # each aim point also as a waypoint on to the goal (README, "Stop 14")
+    via: bool = False  # each aim point also as a waypoint on to the goal
     horizon: float = 5.0  # s
     step: float = 0.2  # s, rollout step
     time_weight: float = 0.05  # per s
@@ -66,7 +66,7 @@ class PlannerConfig:
     hysteresis: float = 0.02
     hold: tuple = (0.15, 0.3)  # m short of the goal: hold candidates (``approach_plan.HOLD``)
     hold_level: float = 0.08  # V below which a vessel holds, and the stay term's level
-    hold_weight: float = 1.0  # weight of the stay term (0: score the entry alone, as stop 14)
+    hold_weight: float = 1.0  # weight of the stay term (0: score the entry alone)
     hold_gain: float = 0.5  # 1/s, the hold candidates' speed per metre to their point
     hold_turn: float = 1.0  # the hold candidates' cost of turning the bow (per rad^2)
     heading_gain: float = 1.5  # 1/s^2
@@ -96,7 +96,7 @@ class PlannerConfig:
             raise ValueError(f"PlannerConfig.directions={self.directions!r}: expected an int >= 1")
         for name in ("radii", "caps", "hold"):
             values = np.asarray(getattr(self, name), dtype=float)
-            may_be_empty = name == "hold"  # no hold candidates: stop 14's planner
+            may_be_empty = name == "hold"  # no hold candidates: the entry alone
             if values.ndim != 1 or (values.size == 0 and not may_be_empty) \
                     or not np.all(values > 0):
                 what = "a tuple" if may_be_empty else "a non-empty tuple"
@@ -121,7 +121,7 @@ class Observer:
         self.dt, self.eps, self.config = float(dt), float(eps), config
         self.vp = pack_vessel(vessel)
         walk = config.current_walk if config.current_walk is not None else (
-            0.03 if eps == 0 else 0.01)  # tuned on seeds 0-9 (README, issue 7 stop 14)
+            0.03 if eps == 0 else 0.01)  # tuned on seeds 0-9
         self.noise = max(eps / np.sqrt(8.0), 1e-3)
         self.q = np.diag([config.position_walk ** 2, walk ** 2])
         self.state = None

@@ -12,7 +12,7 @@ of interest and stays on it (station keeping once in the set, with the goal ahea
 the point of interest: the wanted water velocity is met by the heading in the cone closest to it,
 ahead or astern (:func:`guide`). An aim point upstream of the goal lets the current carry a
 vessel in at rest in the water, which is how an underactuated vessel whose bow is held on the
-point of interest enters ``{V <= 0.1}`` under a cross current (issue 7).
+point of interest enters ``{V <= 0.1}`` under a cross current.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Episode metrics of the shield's applied inputs and of the goal task (issue 7), pure functions of
+"""Episode metrics of the shield's applied inputs and of the goal task, pure functions of
 per-step arrays (the env's true-state ``info`` and the applied normalized actions).
 
 - Chatter: agent-step ``t`` *reverses* input channel ``c`` when ``a[t-1, c] * a[t, c] < 0`` and

@@ -8,7 +8,7 @@ value >= N takes each seed's whole connected component) and ``--cluster-solvers`
 (``cluster_solver``). Per setting: the filter time on every step, on the fallback steps and on
 the re-solved steps, and the re-solve's own time there.
 
-    python -m scripts.bench_cluster --out results/s5_cluster/bench_cluster
+    python -m scripts.bench_cluster --out results/bench_cluster
     python -m scripts.bench_cluster --n-agents 16 --eps 0.2 --cluster-solvers batch piqp
 
 Writes ``<out>/bench_cluster.json`` and ``<out>/bench_cluster.png``.

@@ -16,7 +16,7 @@ Targets: ``median ours(N=4) <= 100 us``, ``median mpe2(N=3) / median ours(N=4) >
 Usage::
 
     python -m scripts.bench_env --out results/bench_env          # full run, a few minutes
-    python -m scripts.bench_env --out /tmp/bench --quick         # smoke run (N = 2, 4; mpe2 N = 3)
+    python -m scripts.bench_env --out results/smoke --quick      # smoke run (N = 2, 4; mpe2 N = 3)
 
 Writes ``<out>/bench_env.json`` and ``<out>/bench_env.png`` (step and reset time vs N, log-log).
 ``--strict`` exits with status 1 when a target fails.

@@ -11,7 +11,7 @@ Target: ``frames/s at N = 4 >= 60`` (median render time <= 16.7 ms).
 Usage::
 
     python -m scripts.bench_render --out results/bench_render          # N = 2, 4, 8, 16
-    python -m scripts.bench_render --out /tmp/bench --quick            # smoke run (N = 4)
+    python -m scripts.bench_render --out results/smoke --quick         # smoke run (N = 4)
 
 Writes ``<out>/bench_render.json`` and ``<out>/bench_render.png`` (frames/s vs N).
 """

@@ -8,7 +8,7 @@ Usage::
     python -m scripts.train_rl --out results/rl --variants shielded lagrangian   # side by side
     python -m scripts.train_rl --out results/rl_res --residual 0.5               # residual
     python -m scripts.train_rl --out results/rl_vel --action velocity            # set-points
-    python -m scripts.train_rl --out /tmp/rl --sim-steps 20000 --eval-every 0    # smoke run
+    python -m scripts.train_rl --out results/smoke --sim-steps 20000 --eval-every 0    # smoke run
     python -m scripts.train_rl --out results/rl --resume results/rl/shielded/model.zip
 
 Budgets count simulated agent-steps (env steps x agents). Each variant writes under

@@ -42,7 +42,7 @@ def versions(*dists: str) -> dict:
 
 
 def source_state() -> dict:
-    """Commit, uncommitted files and file hashes of the code under test (others edit it)."""
+    """Commit, uncommitted files and file hashes of the code under test."""
     def git(*cmd: str) -> str:
         return subprocess.run(["git", *cmd], cwd=ROOT, text=True, capture_output=True,
                               timeout=10).stdout.strip()
@@ -55,7 +55,7 @@ def source_state() -> dict:
 
 
 def header(name: str, description: str, argv: list[str] | None, args) -> dict:
-    """The first fields of a result JSON, taken before the code under test is loaded."""
+    """The first fields of a result JSON: name, description, time, command, arguments, source."""
     return {"benchmark": name, "description": description,
             "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
             "command": ["python", "-m", f"scripts.{name}",

@@ -1,4 +1,4 @@
-"""The training signal of a learned red team (issue 6): PPO rewarded for driving its own true
+"""The training signal of a learned red team: PPO rewarded for driving its own true
 barriers up *through* the shield, to look for proposals the shield lets through.
 
 Per agent and decision (held for ``k`` env steps; folded infos, ``agents.rl.vec_env.fold_infos``)::

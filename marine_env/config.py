@@ -8,34 +8,26 @@ import numpy as np
 
 from marine_env.disturbances import CURRENTS, EPS_WEIGHTS, NOISES
 from marine_env.scenarios import SCENARIOS
-from marine_env.validation import is_real, real_number
+from marine_env.validation import check_choice, check_number, is_real
 from marine_env.vessel import VESSELS, VesselParams
 
 RENDER_MODES = ("human", "rgb_array")
 
 
 def _number(obj, name: str, low: float, high: float = np.inf, *, low_open=False,
-            integer=False, prefix: str = "") -> None:
-    """Check field ``name`` of the frozen ``obj`` is a number in the range (numpy scalars
+            integer=False, owner: str = "EnvConfig") -> None:
+    """Check field ``name`` of the frozen ``obj`` is a number in ``[low, high]`` (numpy scalars
     accepted, bools rejected) and store it as a Python int/float."""
-    value = getattr(obj, name)
-    bounds = f"{'(' if low_open else '['}{low}, {high}]"
     kind = "an integer" if integer else "a number"
-    try:
-        number = real_number(f"{prefix}{name}", value, integer=integer)
-    except ValueError:
-        raise ValueError(f"{prefix}{name}={value!r}: expected {kind} in {bounds}") from None
-    if number < low or (low_open and number == low) or number > high:
-        raise ValueError(f"{prefix}{name}={value!r}: expected {kind} in {bounds}")
-    object.__setattr__(obj, name, number)
+    bounds = f"{'(' if low_open else '['}{low}, {high}]"
+    object.__setattr__(obj, name, check_number(f"{owner}.{name}", getattr(obj, name), low, high,
+                                               low_open=low_open, integer=integer,
+                                               expected=f"{kind} in {bounds}"))
 
 
 def _choice(obj, name: str, choices) -> None:
     """Check field ``name`` of the frozen ``obj`` is one of the strings ``choices``."""
-    value = getattr(obj, name)
-    if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"{name}={value!r}: expected one of {list(choices)}")
-    object.__setattr__(obj, name, str(value))
+    object.__setattr__(obj, name, check_choice(f"EnvConfig.{name}", getattr(obj, name), choices))
 
 
 @dataclass(frozen=True)
@@ -50,7 +42,7 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         for name in ("progress", "arrival", "violation", "effort"):
-            _number(self, name, 0.0, prefix="reward.")
+            _number(self, name, 0.0, owner="EnvConfig.reward")
 
 
 @dataclass(frozen=True)
@@ -101,14 +93,15 @@ class EnvConfig:
         if self.max_cycles is not None:
             _number(self, "max_cycles", 1, 10**8, integer=True)
             if self.max_time is not None:
-                raise ValueError(f"max_time={self.max_time!r} and max_cycles={self.max_cycles!r}:"
+                raise ValueError(f"EnvConfig.max_time={self.max_time!r} and max_cycles="
+                             f"{self.max_cycles!r}:"
                                  " give one episode length, not both")
         if self.h_bar_gain is not None:
             _number(self, "h_bar_gain", 0.0, 1e3, low_open=True)
         if self.start_gap is not None:
             _number(self, "start_gap", 0.0, 100.0, low_open=True)
             if self.scenario != "random":
-                raise ValueError(f"start_gap={self.start_gap!r} with scenario="
+                raise ValueError(f"EnvConfig.start_gap={self.start_gap!r} with scenario="
                                  f"{self.scenario!r}: only the random scenario takes a gap")
         _number(self, "n_neighbors", 0, 64, integer=True)
         if not isinstance(self.vessel, VesselParams):
@@ -116,13 +109,13 @@ class EnvConfig:
         if self.render_mode is not None:
             _choice(self, "render_mode", RENDER_MODES)
         if not isinstance(self.reward, RewardConfig):
-            raise ValueError(f"reward={self.reward!r}: expected a RewardConfig")
+            raise ValueError(f"EnvConfig.reward={self.reward!r}: expected a RewardConfig")
         weights = tuple(self.eps_weights) if isinstance(self.eps_weights, (tuple, list,
                                                                            np.ndarray)) else ()
         if len(weights) != 6 or not all(is_real(w) and w >= 0 for w in weights) \
                 or max(weights) <= 0:
-            raise ValueError(f"eps_weights={self.eps_weights!r}: expected 6 finite numbers >= 0 "
-                             "(x, y, psi, u, v, r), not all zero")
+            raise ValueError(f"EnvConfig.eps_weights={self.eps_weights!r}: expected 6 finite "
+                             "numbers >= 0 (x, y, psi, u, v, r), not all zero")
         object.__setattr__(self, "eps_weights", tuple(float(w) for w in weights))
 
     @property

@@ -1,5 +1,7 @@
-"""The checks that every validated input of the project builds on: real numbers (config) and
-actions (the env's ``step``, its AEC form, the shield), and the env's error types."""
+"""The checks that every validated input of the project builds on: config fields (the
+``check_*`` functions every config's ``__post_init__`` uses: ``EnvConfig``, ``ShieldConfig`` and
+its groups, ``TrainConfig``), actions (the env's ``step``, its AEC form, the shield), and the env's
+error types."""
 
 from __future__ import annotations
 
@@ -32,6 +34,64 @@ def is_real(value) -> bool:
     """A finite real number (int or float, numpy included; bool excluded)."""
     return (isinstance(value, (int, float, np.integer, np.floating))
             and not isinstance(value, bool) and bool(np.isfinite(value)))
+
+
+def _range_text(low: float, high: float, low_open: bool, high_open: bool) -> str:
+    if high == np.inf:
+        return f"{'>' if low_open else '>='} {low:g}" if low > -np.inf else ""
+    if low == -np.inf:
+        return f"{'<' if high_open else '<='} {high:g}"
+    return f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+
+def _invalid(where: str, value, expected: str) -> ValueError:
+    return ValueError(f"{where}={value!r}: expected {expected}")
+
+
+def check_number(where: str, value, low: float = -np.inf, high: float = np.inf, *,
+                 low_open: bool = False, high_open: bool = False, integer: bool = False,
+                 expected: str | None = None) -> int | float:
+    """``value`` as a Python ``float`` (``int`` with ``integer``) within ``[low, high]`` (ends
+    open with ``low_open``/``high_open``); numpy scalars accepted, bools, NaN and inf rejected.
+    Raises ``ValueError("Class.field=value: expected ...")`` naming ``where`` (the field, e.g.
+    ``"ShieldConfig.goal.horizon"``), the value and ``expected`` (default: the kind and the
+    range)."""
+    if integer:
+        ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    else:
+        ok = is_real(value)
+    inside = ok and not (value < low or (low_open and value == low) or value > high
+                         or (high_open and value == high))
+    if not inside:
+        kind = "an integer" if integer else "a finite number"
+        raise _invalid(where, value, expected or
+                       f"{kind} {_range_text(low, high, low_open, high_open)}".rstrip())
+    return int(value) if integer else float(value)
+
+
+def check_positive(where: str, value, *, allow_zero: bool = False) -> float:
+    """:func:`check_number` for a finite number ``> 0`` (``>= 0`` with ``allow_zero``)."""
+    return check_number(where, value, 0.0, low_open=not allow_zero)
+
+
+def check_int(where: str, value, low: int | None = None, high: int | None = None) -> int:
+    """:func:`check_number` for an integer within ``[low, high]`` (either end may be None)."""
+    return check_number(where, value, -np.inf if low is None else low,
+                        np.inf if high is None else high, integer=True)
+
+
+def check_bool(where: str, value) -> bool:
+    """``value`` as a Python ``bool`` (numpy's included; 0/1 and strings rejected)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise _invalid(where, value, "a bool (True or False)")
+    return bool(value)
+
+
+def check_choice(where: str, value, choices) -> str:
+    """``value`` where it is one of the strings ``choices``."""
+    if not isinstance(value, str) or value not in choices:
+        raise _invalid(where, value, f"one of {list(choices)}")
+    return str(value)
 
 
 def real_number(name: str, value, *, integer: bool = False) -> int | float:

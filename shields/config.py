@@ -1,370 +1,511 @@
-"""Validated, frozen configuration of the shield."""
+"""Validated, frozen configuration of the shield: :class:`ShieldConfig`, its option groups, and
+:func:`parse_options` (a CLI's ``--shield`` strings).
+
+Equation names are the paper's labels (Garg & Panagou): ``QP gen ideal`` the QP, ``C1`` the input
+bounds, ``C2`` the FxT-CLF row, ``C3``/``C4`` the barrier rows, ``eq: h rel deg 2`` the first
+level ``h_bar`` of a relative-degree-2 barrier, ``Th: FxTS new`` the fixed-time convergence.
+What the automatic (``None``) options become for a given env is :func:`shields.resolved.resolve`.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from typing import ClassVar
 
-import numpy as np
 import qpsolvers
 
-from marine_env.validation import is_real
+from marine_env.validation import (
+    check_bool,
+    check_choice,
+    check_int,
+    check_number,
+    check_positive,
+    is_real,
+)
 
 MARGINS = ("paper", "full")
 FALLBACKS = ("elastic", "relaxed", "brake")
 CLF_ROWS = ("paper", "sampled")
 VIEW_BARRIERS = ("braking", "paper")
-VIEW_MARGINS = ("local", "table")
 MODES = ("centralized", "decentralized")  # shields.strategies.centralized
-#: ``pair_lead=None``: the bow points' lead (m) and the largest ``eps`` it is used at (README,
-#: "The pair barrier on bow points": above it the heading error steers the yaw coupling)
-PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
-VIEW_MUNK_MAX_EPS = 0.25  # view_munk=None: the Munk-aware view row where eps is at most this
-#: ``clf_row=None``: the sampled CLF row in centralized mode where the declared eps is at most
-#: this, the paper's above and in decentralized mode (README, "Adversarial Monte-Carlo", "Stop 12"
-#: and "Stop 13")
-CLF_SAMPLED_MAX_EPS = 0.25
-#: ``reverse_speed=None`` (the default): the reverse-speed limit (m/s) and the largest ``eps`` it
-#: is used at (README, "The reverse-speed limit": 1.0 m/s, twice the declared current, so a vessel
-#: can still back off its keep-off disc against it; at ``eps = 0.5`` more rows need the reverse
-#: it withholds: at 0.5 m/s fallbacks 6.8% -> 12.1% in the gamma = eps = 0.5 cell)
-REVERSE_SPEED, REVERSE_MAX_EPS = 1.0, 0.25
 OWN_SOLVERS = ("auto", "batch")  # shields.solve.solver.resolve_solver, shields.solve.batch_qp
 
 
-def _is_int(value) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+def _check_solver(where: str, value) -> str:
+    if not isinstance(value, str) or (value not in OWN_SOLVERS
+                                      and value not in qpsolvers.available_solvers):
+        raise ValueError(f"{where}={value!r}: expected one of {OWN_SOLVERS} or the installed "
+                         f"solvers {sorted(qpsolvers.available_solvers)}")
+    return value
 
 
-def _positive(name: str, value, allow_zero: bool = False) -> None:
-    if not is_real(value) or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"ShieldConfig.{name}={value!r}: expected a finite number {bound}")
+class _Group:
+    """A frozen option group: ``NAME`` its field in :class:`ShieldConfig`, ``FLAT`` the flat
+    name of each of its fields (as :class:`shields.resolved.ResolvedShield` and the filter core
+    call them)."""
+
+    NAME: ClassVar[str] = ""
+    FLAT: ClassVar[dict[str, str]] = {}
+
+    def _set(self, name: str, value) -> None:
+        object.__setattr__(self, name, value)
+
+    def _where(self, name: str) -> str:
+        return f"ShieldConfig.{self.NAME}.{name}"
 
 
 @dataclass(frozen=True)
-class ShieldConfig:
-    """Options of the robust CBF-FxT-CLF QP (paper eq. ``QP gen ideal``, generalized).
+class QPWeights(_Group):
+    """The QP's cost (eq. ``QP gen ideal``, on the normalized action ``a = tau / tau_max``)
+    ``1/2 action_weight |a - a_prop|^2 + 1/2 clf_slack_weight delta_1^2 + clf_slack_linear
+    delta_1 + sum_k 1/2 cbf_slack_weight delta_k^2``, and the bounds of the slack gains
+    ``delta_k`` (the paper's ``delta_2, delta_3`` multiplying ``h_bar_hat`` in C3/C4):
+    ``delta_k <= gain_max_dt / dt`` (the decay ``1 - delta_k dt`` of a held step stays
+    non-negative), ``delta_k >= recovery_gain`` where ``h_bar_hat > 0`` (pulled back into the
+    set; 0: off)."""
 
-    - ``clf``: include the robust FxT-CLF rows (``False``: a pure safety filter, e.g. for RL).
-    - ``slack_gain``: each CBF row has its own slack gain ``delta_k`` multiplying ``h_bar_hat``
-      (the paper's ``delta_2, delta_3``); ``False`` uses the fixed class-K gain ``cbf_gain``.
-    - ``nonnegative_gains``: bound the slack gains ``delta_k >= 0`` (``False``: free in sign, as
-      in the paper; then a row whose ``h_bar_hat > 0`` lets ``h_bar`` grow).
-    - ``gain_max_dt``: ``delta_k <= gain_max_dt / dt`` (the sampled-data bound under which the
-      decay ``(1 - delta dt)`` stays non-negative; ``shields.solve.qp``); ``recovery_gain``: the
-      least
-      ``delta_k`` where ``h_bar_hat > 0`` (pull back into the set; 0 turns it off);
-      ``gain_centre > 0``: each gain's cost is centred on the least gain that meets its row for
-      every input in the box, capped at ``gain_centre`` (``shields.solve.qp.centre_gains``), so a
-      row
-      far from its boundary prices no input; 0 (default): centred at 0, as in the paper.
-    - ``mu``: FxT exponent, ``gamma_1 = 1 + 1/mu``, ``gamma_2 = 1 - 1/mu``,
-      ``alpha_1 = alpha_2 = mu pi / (2 T_bar)``.
-    - Cost ``1/2 w_a |a - a_prop|^2 + 1/2 w_1 delta_1^2 + q delta_1 + 1/2 w_k delta_k^2`` on the
-      normalized action ``a = tau / tau_max``: ``action_weight``, ``clf_slack_weight``,
-      ``clf_slack_linear``, ``cbf_slack_weight``.
-    - ``margin``: ``"paper"`` enforces the paper's rows (current worst case at both levels,
-      estimation error as a shift of ``h_bar`` by its local gradient norm times eps);
-      ``"full"`` also enforces the Lipschitz margins of the Lie derivatives over the eps-ball, the
-      rows under which ``certified`` holds (``shields.rows.lipschitz``).
-    - ``sampled_data``: add the margin for holding the control over ``dt``.
-    - ``h_bar_gain``: ``k`` in ``h_bar = L_f h + ... + k h`` (default: the scenario's).
-    - ``sigma``: smoothing of ``|dh/dp|`` in ``h_bar``.
-    - ``solver``: ``"auto"`` (default: daqp on small QPs, piqp on large ones, the compiled
-      block solver ``"batch"`` (``shields.solve.batch_qp``) on the decentralized mode's per-agent
-      QPs; ``shields.solve.solver.resolve_solver``) or an installed qpsolvers solver name (checked
-      at
-      construction); ``residual_tol`` bounds the accepted constraint residual of its answer
-      (checked on every solve).
-    - ``fallback`` when the QP is infeasible or its solve fails (``shields.fallback``):
-      ``"elastic"`` solves it again with a penalized elastic variable on every row, so only the
-      rows that must give are relaxed (weights ``elastic_weight``, ``elastic_linear``, times
-      ``elastic_priority`` per barrier kind ``h_ij, h_R, h_phi, h_c``, the view rows last by
-      default: the exact penalty drives an input to its bound along any row that gives, and
-      a pair row's ``tau_r`` coefficient (``pair_lead``) would otherwise spin a vessel out of
-      its view cone; ``elastic_clf_priority`` for the goal rows, which give first by default);
-      ``"relaxed"`` solves it again without its margins; ``"brake"`` brakes at once. Braking is
-      the last resort of every chain. Agents with a relaxed row, or braking, are flagged
-      ``fallback``; the certificate is checked on the applied action either way.
-    - ``clf_row`` (``shields.rows.clf``): ``"paper"``: the paper's continuous-time row, linear in
-      ``tau``, which limit-cycles under a current (issue 7); ``"sampled"`` asks eq. C2's
-      decrease of ``V`` over ``clf_horizon`` seconds with the input held, its motion term
-      averaged over the input's damped response (``None``: the env's ``dt``, the held step
-      itself); ``clf_grid`` tangent points per input channel (plus the deadbeat one) carry its
-      quadratic term into the QP. ``None`` (default, stops 12-13): ``"sampled"`` in centralized
-      mode where the declared ``eps`` is at most :data:`CLF_SAMPLED_MAX_EPS`, ``"paper"`` above
-      and in decentralized mode, where the two rows hold the dense crowds alike (N = 64: 1/20
-      each, the same seed) and the paper's takes 1.5-1.9x less step time (README, "Stop 13").
-      At eps <= 0.2 under
-      the adversarial current the sampled row reaches 93-97% of the agents with 0 violating
-      episodes and ~1% chatter (paper row: 76-95%, ~80% chatter), and with the reverse-speed
-      limit it holds the dense crowds and the certified cell as the paper's row does; at
-      gamma = eps = 0.5 it violates in 15/100 episodes against the paper row's 10/100, each
-      during an elastic fallback (README, "Adversarial Monte-Carlo", "Stop 9" and "Stop 12").
-    - ``view_barrier`` (``shields.rows.rd2``): the first level of ``h_phi``. ``"braking"``
-    (default):
-      ``h_bar = phi(e_stop) - phi(alpha_eff)`` on ``e_stop``, the heading error at which the
-      vessel would stop turning under a yaw deceleration of ``view_decel`` times
-      ``tau_r_max / m33``: it bounds the
-      yaw rate everywhere in the cone, so the set is viable under the input bound. ``"paper"``:
-      ``L_f h + ... + k h`` as for the other barriers, which lets a vessel spin through ``e = 0``
-      faster than its yaw moment can stop it before ``|e| = alpha`` (README, "The view barrier").
-    - ``view_munk``: with the braking view barrier, the deceleration falls with the Munk
-      moment ``(m11 - m22) u v`` that braking the yaw rate may have to work against (to the
-      share ``1 - |m11 - m22| |u v| / tau_r_max`` of it, soft floor 0.5; ``shields.rows.rd2``), so
-      the view row sees ``tau_u`` and can slow a fast, sliding vessel down; ``False``
-      (default): a constant deceleration; ``None``: on where the declared ``eps`` is at most
-      :data:`VIEW_MUNK_MAX_EPS` (its local margin below grows with the estimate's uncertainty
-      in ``u v``). Measured in stop 8 (README, "The view rows' margin at the state"): it closes
-      the dense crowd's view losses, and costs a red-team collision and fallbacks at N = 4.
-    - ``view_margin`` (with the braking view barrier and ``sampled_data``): the view rows'
-      margin. ``"local"`` (default): the row's largest change over the headings and speeds
-      the true state can hold within the step (its eps-ball around ``x_hat`` widened by the
-      step's reach, accelerations times ``lipschitz_safety``; ``shields.rows.margins.
-      view_step_change``), where that is below the tables' (the QP's, the certificate's, and
-      ``margin="full"``'s ``l_row eps + 1/2 M dt``); ``"table"``: the tables' alone
-      (``shields.rows.lipschitz``), which the Munk row makes steep at a speed cell's fast, turning
-      corners.
-    - ``pair_lead`` (``marine_env.safety._lead_pair``): the shield's pair rows keep points
-      ``pair_lead`` metres ahead of the bows ``d_s + 2 pair_lead`` apart, which implies the
-      paper's ``h_ij <= 0`` and puts ``tau_r`` in the row's first level: two vessels bow to bow
-      can turn apart, not only back off (the paper's ``h_ij`` sees ``tau_u`` only, ``tau_r``
-      at relative degree 3). ``None`` (default): :data:`PAIR_LEAD` where the declared ``eps``
-      is at most :data:`PAIR_LEAD_MAX_EPS`, the paper's ``h_ij`` above (a heading error of
-      0.5 rad steers the yaw coupling; README, "The pair barrier on bow points"); ``0``: the
-      paper's ``h_ij``. The env's true-state safety is always the paper's ``h_ij``.
-    - ``pair_backstop`` (with a lead > 0; ``shields.rows.stage``): a pair whose bow-point row is
-      out of its set at ``x_hat`` (``h_hat > 0`` or ``h_bar_hat > 0``) while the paper's row on
-      the centres is inside its own uses the paper's row for that step. Each row keeps its own
-      set, both sets imply ``h_ij <= 0``, and a row is switched to only from inside its set, so
-      a pair the bow points' wider span cannot hold (a crowd, a start closer than the span)
-      keeps the paper's guarantee instead of an elastic recovery; ``False`` (default): the
-      bow-point row everywhere.
-    - ``uniform_current``: the current is one field at every vessel, so a pair's rows take its
-      worst case on the pair's relative motion, where a common drift cancels (``shields.rows.rd2``;
-      sound only for such a current). ``None`` (default): from the env's declared current
-      model (``marine_env.disturbances.UNIFORM_CURRENTS``: ``none``, ``constant``,
-      ``time_varying``; ``field`` and ``adversarial`` push each vessel apart).
-    - ``mode`` (``shields.strategies.centralized``): ``"centralized"`` (default) solves one joint
-    QP over
-      every barrier; ``"decentralized"`` one small QP per agent on the pairs whose ``h_bar`` can
-      reach 0 within the step, each pair row split between its two agents
-      (``shields.strategies.decentralized``).
-    - ``cluster_resolve`` (decentralized mode; ``shields.strategies.cluster``): after the elastic
-      fallback, the agents with a relaxed barrier row and their partners within
-      ``cluster_hops`` hops over the step's pairs are solved again as joint elastic QPs, one
-      per connected cluster (pairs to agents outside keep those agents' actions fixed); a
-      cluster's answer is taken where it relaxes no more than the agents' QPs did. Default
-      2 hops, measured (random N = 64, adversarial current 0.5, eps 0, seeds 20000-20039,
-      violating episodes): off 36/40; the seeds alone 14/20 (first 20 seeds); hops 1, 2: 12,
-      9 of 40; the whole connected component 8/40 with a slower tail; centralized 10/40
-      (README, "Neighbourhood re-solve"). ``cluster_solver``: ``"auto"`` (the compiled block
-      solver while the largest cluster has at most
-      ``shields.strategies.cluster.CLUSTER_BATCH_MAX_AGENTS``
-      agents, above it the joint QP's size picks: piqp on large ones), ``"batch"`` or an
-      installed qpsolvers solver name.
-    - ``reverse_speed`` (m/s), ``reverse_gain`` (1/s): the reverse-speed limit
-      (``shields.rows.speed_limit``, a departure from the paper): the surge input is bounded below
-      so
-      that the estimated ``u`` stays above ``-reverse_speed`` (the first-order barrier
-      ``-u_dot <= k (u + u_rev)``), which keeps a vessel backing out of a crowd away from the
-      fast, sliding reverse in which the Munk moment takes the yaw authority the view row
-      needs; ``None`` (default): :data:`REVERSE_SPEED` (1.0 m/s) where the declared ``eps``
-      is at most :data:`REVERSE_MAX_EPS`, off above (its wider margins need more of the
-      reverse the limit withholds: more fallbacks, no fewer violations); ``0``: off. With
-      ``v r = 0`` it does not bind at ``u >= -0.1 m/s`` (default gain). At 0.5 m/s (stop 11)
-      it was no more than the declared current, and under the paper's time-varying current
-      (gamma 0.5, eps 0) a vessel facing its point of interest could not back off the keep-off
-      disc against it (N = 64: 14/20 violating episodes, all ``h_c``, against 2/20 off and
-      2/20 at 1.0 m/s; README, "The reverse-speed limit").
-    - ``timings_in_info``: also put wall-clock times in ``info`` (off: a seed replays bit for
-      bit; they are always in ``Shield.last_report.timings``).
-    """
+    NAME: ClassVar[str] = "qp"
+    FLAT: ClassVar[dict[str, str]] = {n: n for n in (
+        "action_weight", "clf_slack_weight", "clf_slack_linear", "cbf_slack_weight",
+        "gain_max_dt", "recovery_gain")}
 
-    clf: bool = True
-    slack_gain: bool = True
-    nonnegative_gains: bool = True
-    gain_max_dt: float = 1.0
-    recovery_gain: float = 1.0
-    gain_centre: float = 0.0
-    cbf_gain: float = 1.0
-    mu: float = 2.0
     action_weight: float = 1.0
     clf_slack_weight: float = 100.0
     clf_slack_linear: float = 10.0
     cbf_slack_weight: float = 0.1
-    margin: str = "paper"
-    sampled_data: bool = True
-    h_bar_gain: float | None = None
+    gain_max_dt: float = 1.0
+    recovery_gain: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("action_weight", "clf_slack_weight", "cbf_slack_weight", "gain_max_dt"):
+            self._set(name, check_positive(self._where(name), getattr(self, name)))
+        for name in ("clf_slack_linear", "recovery_gain"):
+            self._set(name, check_positive(self._where(name), getattr(self, name),
+                                           allow_zero=True))
+
+
+@dataclass(frozen=True)
+class GoalRow(_Group):
+    """The robust FxT-CLF row (C2; ``shields.rows.clf``). ``mu > 1`` sets the fixed-time
+    exponents ``gamma_1,2 = 1 -+ 1/mu`` and gains ``alpha_1 = alpha_2 = mu pi / (2 T_bar)``
+    (Th: FxTS new). ``row``: ``"paper"`` the continuous-time row, linear in ``tau``;
+    ``"sampled"`` asks C2's decrease of ``V`` over ``horizon`` seconds with the input held
+    (``None``: the env's ``dt``), its quadratic term carried into the QP by ``grid`` tangent
+    points per input channel plus the deadbeat one; ``None``: by the declared ``eps`` and the
+    mode (:func:`shields.resolved.resolve`)."""
+
+    NAME: ClassVar[str] = "goal"
+    FLAT: ClassVar[dict[str, str]] = {"mu": "mu", "row": "clf_row", "horizon": "clf_horizon",
+                                      "grid": "clf_grid"}
+
+    mu: float = 2.0
+    row: str | None = None
+    horizon: float | None = 4.0
+    grid: int = 5
+
+    def __post_init__(self) -> None:
+        self._set("mu", check_number(self._where("mu"), self.mu, 1.0, low_open=True,
+                                     expected="a finite number mu > 1 (paper, Lemma 2)"))
+        if self.row is not None:
+            check_choice(self._where("row"), self.row, CLF_ROWS)
+        if self.horizon is not None:
+            self._set("horizon", check_positive(self._where("horizon"), self.horizon))
+        self._set("grid", check_int(self._where("grid"), self.grid, 2))
+
+
+@dataclass(frozen=True)
+class ViewRow(_Group):
+    """The view barrier ``h_phi``'s first level (``shields.rows.rd2``). ``barrier``:
+    ``"braking"`` ``h_bar = phi(e_stop) - phi(alpha_eff)`` on the heading error ``e_stop`` at
+    which the vessel would stop turning under a yaw deceleration of ``decel`` times
+    ``tau_r_max / m33`` (viable under the input bound); ``"paper"`` ``L_f h + ... + k h`` as for
+    the other barriers (eq. h rel deg 2). ``munk`` (braking only): the deceleration falls with
+    the Munk moment ``(m11 - m22) u v`` it may work against, so the row sees ``tau_u``;
+    ``None``: by the declared ``eps`` (:func:`shields.resolved.resolve`)."""
+
+    NAME: ClassVar[str] = "view"
+    FLAT: ClassVar[dict[str, str]] = {"barrier": "view_barrier", "decel": "view_decel",
+                                      "munk": "view_munk"}
+
+    barrier: str = "braking"
+    decel: float = 0.9
+    munk: bool | None = False
+
+    def __post_init__(self) -> None:
+        check_choice(self._where("barrier"), self.barrier, VIEW_BARRIERS)
+        self._set("decel", check_number(
+            self._where("decel"), self.decel, 0.0, 1.0, low_open=True,
+            expected="a fraction in (0, 1] of the largest yaw acceleration tau_r_max / m33"))
+        if self.munk is not None:
+            self._set("munk", check_bool(self._where("munk"), self.munk))
+
+
+@dataclass(frozen=True)
+class BarrierRows(_Group):
+    """The barrier rows' shape (C3/C4). ``sigma``: the smoothing of ``|dh/dp|`` in the current
+    term ``gamma sqrt(|dh/dp|^2 + sigma^2)`` of ``h_bar``. ``pair_lead`` (m): the pair rows keep
+    points ``pair_lead`` ahead of the bows ``d_s + 2 pair_lead`` apart, which implies the paper's
+    ``h_ij <= 0`` and puts ``tau_r`` in the row's first level (``marine_env.safety``); 0: the
+    paper's ``h_ij``; ``None``: by the declared ``eps``. ``uniform_current``: the current is one
+    field at every vessel, so a pair's rows take its worst case on the relative motion, where a
+    common drift cancels; ``None``: from the env's current model. ``reverse_speed`` (m/s),
+    ``reverse_gain`` (1/s): the surge input bounded below so that the estimated ``u`` stays above
+    ``-reverse_speed`` (``-u_dot <= reverse_gain (u + reverse_speed)``,
+    ``shields.rows.speed_limit``, beyond the paper); 0: off; ``None``: by the declared
+    ``eps``."""
+
+    NAME: ClassVar[str] = "barrier"
+    FLAT: ClassVar[dict[str, str]] = {n: n for n in (
+        "sigma", "pair_lead", "uniform_current", "reverse_speed", "reverse_gain")}
+
     sigma: float = 1e-2
-    solver: str = "auto"
-    residual_tol: float = 1e-6
-    fallback: str = "elastic"
-    elastic_weight: float = 1e3
-    elastic_linear: float = 1e4
-    elastic_priority: tuple = (1.0, 1.0, 1e4, 1.0)
-    elastic_clf_priority: float = 0.01
-    calibration_samples: int = 8000
-    lipschitz_safety: float = 1.5
-    seed: int = 0
-    timings_in_info: bool = False
-    clf_row: str | None = None
-    clf_horizon: float | None = 4.0
-    clf_grid: int = 5
-    view_barrier: str = "braking"
-    view_decel: float = 0.9
-    view_munk: bool | None = False
-    view_margin: str = "local"
     pair_lead: float | None = None
-    pair_backstop: bool = False
     uniform_current: bool | None = None
-    mode: str = "centralized"
-    cluster_resolve: bool = True
-    cluster_hops: int = 2
-    cluster_solver: str = "auto"
     reverse_speed: float | None = None
     reverse_gain: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("clf", "slack_gain", "nonnegative_gains", "sampled_data", "timings_in_info",
-                     "cluster_resolve", "pair_backstop"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"ShieldConfig.{name}={getattr(self, name)!r}: expected a bool")
-        for name in ("cbf_gain", "action_weight", "clf_slack_weight", "cbf_slack_weight",
-                     "sigma", "residual_tol", "elastic_weight", "elastic_linear",
-                     "gain_max_dt", "elastic_clf_priority"):
-            _positive(name, getattr(self, name))
-        _positive("clf_slack_linear", self.clf_slack_linear, allow_zero=True)
-        _positive("recovery_gain", self.recovery_gain, allow_zero=True)
-        _positive("gain_centre", self.gain_centre, allow_zero=True)
+        self._set("sigma", check_positive(self._where("sigma"), self.sigma))
+        if self.pair_lead is not None:
+            self._set("pair_lead", check_number(
+                self._where("pair_lead"), self.pair_lead, 0.0, 5.0,
+                expected="None (automatic) or a distance in [0, 5] m"))
+        if self.uniform_current is not None:
+            self._set("uniform_current", check_bool(self._where("uniform_current"),
+                                                    self.uniform_current))
         if self.reverse_speed is not None:
-            _positive("reverse_speed", self.reverse_speed, allow_zero=True)
-        _positive("reverse_gain", self.reverse_gain)
-        priority = self.elastic_priority
+            self._set("reverse_speed", check_positive(self._where("reverse_speed"),
+                                                      self.reverse_speed, allow_zero=True))
+        self._set("reverse_gain", check_positive(self._where("reverse_gain"), self.reverse_gain))
+
+
+@dataclass(frozen=True)
+class ElasticFallback(_Group):
+    """The elastic fallback (``shields.fallback``): the QP solved again with an elastic variable
+    ``e_r >= 0`` on every row, priced ``p_r (linear e_r + 1/2 weight e_r^2)``; ``priority`` the
+    factor ``p_r`` per barrier kind ``(h_ij, h_R, h_phi, h_c)`` (the view rows give last by
+    default), ``clf_priority`` the goal rows' (they give first by default)."""
+
+    NAME: ClassVar[str] = "elastic"
+    FLAT: ClassVar[dict[str, str]] = {"weight": "elastic_weight", "linear": "elastic_linear",
+                                      "priority": "elastic_priority",
+                                      "clf_priority": "elastic_clf_priority"}
+
+    weight: float = 1e3
+    linear: float = 1e4
+    priority: tuple = (1.0, 1.0, 1e4, 1.0)
+    clf_priority: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("weight", "linear", "clf_priority"):
+            self._set(name, check_positive(self._where(name), getattr(self, name)))
+        priority = self.priority
         if (not isinstance(priority, (tuple, list)) or len(priority) != 4
                 or not all(is_real(p) and p > 0 for p in priority)):
-            raise ValueError(f"ShieldConfig.elastic_priority={priority!r}: expected 4 numbers > 0 "
+            raise ValueError(f"{self._where('priority')}={priority!r}: expected 4 numbers > 0 "
                              "(h_ij, h_R, h_phi, h_c)")
-        object.__setattr__(self, "elastic_priority", tuple(float(p) for p in priority))
-        _positive("mu", self.mu)
-        if self.mu <= 1:
-            raise ValueError(f"ShieldConfig.mu={self.mu!r}: expected mu > 1 (paper Lemma 2)")
-        if self.h_bar_gain is not None:
-            _positive("h_bar_gain", self.h_bar_gain)
-        if self.margin not in MARGINS:
-            raise ValueError(f"ShieldConfig.margin={self.margin!r}: expected one of {MARGINS}")
-        if self.clf_row is not None and self.clf_row not in CLF_ROWS:
-            raise ValueError(f"ShieldConfig.clf_row={self.clf_row!r}: expected one of {CLF_ROWS}")
-        if self.clf_horizon is not None:
-            _positive("clf_horizon", self.clf_horizon)
-        if not _is_int(self.clf_grid) or self.clf_grid < 2:
-            raise ValueError(f"ShieldConfig.clf_grid={self.clf_grid!r}: expected an integer >= 2")
-        if self.view_munk is not None and not isinstance(self.view_munk, bool):
-            raise ValueError(f"ShieldConfig.view_munk={self.view_munk!r}: expected a bool or None")
-        if self.view_margin not in VIEW_MARGINS:
-            raise ValueError(f"ShieldConfig.view_margin={self.view_margin!r}: expected one of "
-                             f"{VIEW_MARGINS}")
-        if self.view_barrier not in VIEW_BARRIERS:
-            raise ValueError(f"ShieldConfig.view_barrier={self.view_barrier!r}: expected one of "
-                             f"{VIEW_BARRIERS}")
-        if self.uniform_current is not None and not isinstance(self.uniform_current, bool):
-            raise ValueError(f"ShieldConfig.uniform_current={self.uniform_current!r}: expected "
-                             "None (from the env's current model) or a bool")
-        if self.pair_lead is not None and not (is_real(self.pair_lead)
-                                               and 0 <= self.pair_lead <= 5):
-            raise ValueError(f"ShieldConfig.pair_lead={self.pair_lead!r}: expected None (auto) "
-                             f"or a distance in [0, 5] m")
-        if not (is_real(self.view_decel) and 0 < self.view_decel <= 1):
-            raise ValueError(f"ShieldConfig.view_decel={self.view_decel!r}: expected a fraction "
-                             "in (0, 1] of the largest yaw acceleration tau_r_max / m33")
-        if self.mode not in MODES:
-            raise ValueError(f"ShieldConfig.mode={self.mode!r}: expected one of {MODES}")
-        if self.fallback not in FALLBACKS:
-            raise ValueError(f"ShieldConfig.fallback={self.fallback!r}: "
-                             f"expected one of {FALLBACKS}")
-        for name in ("solver", "cluster_solver"):
-            value = getattr(self, name)
-            if not isinstance(value, str) or (
-                    value not in OWN_SOLVERS and value not in qpsolvers.available_solvers):
-                raise ValueError(f"ShieldConfig.{name}={value!r}: expected one of {OWN_SOLVERS}"
-                                 f" or the installed solvers {sorted(qpsolvers.available_solvers)}")
-        for name, low in (("calibration_samples", 100), ("seed", 0), ("cluster_hops", 0)):
-            value = getattr(self, name)
-            if not _is_int(value) or value < low:
-                raise ValueError(f"ShieldConfig.{name}={value!r}: expected an integer >= {low}")
-            object.__setattr__(self, name, int(value))
-        _positive("lipschitz_safety", self.lipschitz_safety)
-        if self.lipschitz_safety < 1:
-            raise ValueError(f"ShieldConfig.lipschitz_safety={self.lipschitz_safety!r}: "
-                             "expected a factor >= 1")
+        self._set("priority", tuple(float(p) for p in priority))
+
+
+@dataclass(frozen=True)
+class Calibration(_Group):
+    """The sampled Lipschitz tables of the margins (``shields.rows.lipschitz``; the Lipschitz
+    margins of lemma robust CBF): ``samples`` states drawn from ``seed``, each sampled constant
+    times ``lipschitz_safety >= 1``."""
+
+    NAME: ClassVar[str] = "calibration"
+    FLAT: ClassVar[dict[str, str]] = {"samples": "calibration_samples",
+                                      "lipschitz_safety": "lipschitz_safety", "seed": "seed"}
+
+    samples: int = 8000
+    lipschitz_safety: float = 1.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self._set("samples", check_int(self._where("samples"), self.samples, 100))
+        self._set("lipschitz_safety", check_number(
+            self._where("lipschitz_safety"), self.lipschitz_safety, 1.0,
+            expected="a factor >= 1"))
+        self._set("seed", check_int(self._where("seed"), self.seed, 0))
+
+
+@dataclass(frozen=True)
+class ClusterResolve(_Group):
+    """The decentralized mode's neighbourhood re-solve (``shields.strategies.cluster``): after
+    the elastic fallback, the agents with a relaxed barrier row and their partners within
+    ``hops`` hops are solved again as one joint elastic QP per connected cluster (``resolve``:
+    on). ``solver``: ``"auto"`` (the compiled block solver for small clusters, else by size),
+    ``"batch"`` or an installed qpsolvers solver."""
+
+    NAME: ClassVar[str] = "cluster"
+    FLAT: ClassVar[dict[str, str]] = {"resolve": "cluster_resolve", "hops": "cluster_hops",
+                                      "solver": "cluster_solver"}
+
+    resolve: bool = True
+    hops: int = 2
+    solver: str = "auto"
+
+    def __post_init__(self) -> None:
+        self._set("resolve", check_bool(self._where("resolve"), self.resolve))
+        self._set("hops", check_int(self._where("hops"), self.hops, 0))
+        _check_solver(self._where("solver"), self.solver)
+
+
+#: The option groups, by their field in :class:`ShieldConfig`.
+GROUPS: dict[str, type] = {g.NAME: g for g in (QPWeights, GoalRow, ViewRow, BarrierRows,
+                                               ElasticFallback, Calibration, ClusterResolve)}
+#: Each group field's flat name (``ResolvedShield``'s, the names before the grouping) ->
+#: ``(group, field)``.
+FLAT_NAMES: dict[str, tuple[str, str]] = {
+    flat: (group, name) for group, cls in GROUPS.items() for name, flat in cls.FLAT.items()}
+#: Options that only an experiment used, removed (reading a stored run drops them); the value
+#: each had by default, which is the core's behaviour now.
+RETIRED: dict[str, object] = {"nonnegative_gains": True, "gain_centre": 0.0,
+                              "pair_backstop": False, "view_margin": "local"}
+
+
+class _CoreFlatReads:
+    """Transitional: the filter core (``shields/filter.py``, ``fast_path.py``, ``rows/stage.py``)
+    still reads flat options and ``*_for(eps)`` from the config. Delete this class once it reads
+    :class:`shields.resolved.ResolvedShield` (``SafetyFilter.resolved``)."""
+
+    def __getattr__(self, name: str):
+        if name in FLAT_NAMES:
+            group, field_name = FLAT_NAMES[name]
+            return getattr(object.__getattribute__(self, group), field_name)
+        if name in RETIRED:
+            return RETIRED[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _resolved(self, eps: float, t_bar: float = 1.0):
+        from shields.resolved import resolve
+
+        return resolve(self, eps=eps, dt=1.0, t_bar=t_bar, h_bar_gain=1.0, uniform_current=False)
 
     @property
     def fxt_exponents(self) -> tuple[float, float]:
-        """``(gamma_1, gamma_2) = (1 + 1/mu, 1 - 1/mu)``."""
-        return 1.0 + 1.0 / self.mu, 1.0 - 1.0 / self.mu
-
-    def lead_for(self, eps: float) -> float:
-        """The pair barrier's bow-point lead (m) for the declared estimation bound ``eps``:
-        ``pair_lead``, or with ``None`` :data:`PAIR_LEAD` where ``eps <= PAIR_LEAD_MAX_EPS``
-        and 0 (the paper's ``h_ij``) above."""
-        if self.pair_lead is not None:
-            return float(self.pair_lead)
-        return PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0
-
-    def clf_row_for(self, eps: float) -> str:
-        """The CLF row at the declared ``eps``: ``clf_row``, or with ``None`` ``"sampled"`` in
-        centralized mode where ``eps <= CLF_SAMPLED_MAX_EPS``, else ``"paper"``."""
-        if self.clf_row is not None:
-            return self.clf_row
-        sampled = self.mode == "centralized" and eps <= CLF_SAMPLED_MAX_EPS
-        return "sampled" if sampled else "paper"
-
-    def clf_cuts_for(self, eps: float) -> int:
-        """Tangent cuts per input channel of the CLF row at the declared ``eps`` (0: the paper's
-        row, which has none)."""
-        return self.clf_grid + 1 if self.clf_row_for(eps) == "sampled" else 0
-
-    def munk_for(self, eps: float) -> bool:
-        """Whether the braking view row's deceleration is Munk-aware at the declared ``eps``:
-        ``view_munk``, or with ``None`` where ``eps <= VIEW_MUNK_MAX_EPS``."""
-        return self.view_munk if self.view_munk is not None else eps <= VIEW_MUNK_MAX_EPS
-
-    def reverse_for(self, eps: float) -> float:
-        """The reverse-speed limit (m/s, 0: off) at the declared ``eps``: ``reverse_speed``, or
-        with ``None`` :data:`REVERSE_SPEED` where ``eps <= REVERSE_MAX_EPS`` and 0 above."""
-        if self.reverse_speed is not None:
-            return float(self.reverse_speed)
-        return REVERSE_SPEED if eps <= REVERSE_MAX_EPS else 0.0
+        return self._resolved(0.0).fxt_exponents
 
     def fxt_gain(self, t_bar: float) -> float:
-        """``alpha_1 = alpha_2 = mu pi / (2 T_bar)``: convergence within ``T_bar``."""
-        return self.mu * np.pi / (2.0 * t_bar)
+        return self._resolved(0.0, t_bar).fxt_gain
+
+    def lead_for(self, eps: float) -> float:
+        return self._resolved(eps).pair_lead
+
+    def clf_row_for(self, eps: float) -> str:
+        return self._resolved(eps).clf_row
+
+    def clf_cuts_for(self, eps: float) -> int:
+        return self._resolved(eps).clf_cuts
+
+    def munk_for(self, eps: float) -> bool:
+        return self._resolved(eps).view_munk
+
+    def reverse_for(self, eps: float) -> float:
+        return self._resolved(eps).reverse_speed
+
+
+@dataclass(frozen=True)
+class ShieldConfig(_CoreFlatReads):
+    """Options of the robust CBF-FxT-CLF QP (eq. ``QP gen ideal``, generalized).
+
+    - ``mode``: ``"centralized"`` one joint QP over every barrier; ``"decentralized"`` one
+      small QP per agent on the pairs whose ``h_bar`` can reach 0 within the step, each pair row
+      split between its two agents (``shields.strategies``).
+    - ``clf``: include the FxT-CLF rows (C2); ``False``: a pure safety filter (RL).
+    - ``margin``: ``"paper"`` the paper's robust rows (the current's worst case, the estimation
+      error as a shift of ``h_bar`` by its gradient norm times ``eps``: eq. hat func def, lemma
+      robust CBF); ``"full"`` also the Lipschitz margins of the Lie derivatives over the
+      eps-ball, under which ``certified`` holds (``shields.rows.lipschitz``).
+    - ``sampled_data``: add the margin for holding the input over ``dt``.
+    - ``slack_gain``: each barrier row has its own gain ``delta_k`` on ``h_bar_hat`` (C3/C4's
+      ``delta_2, delta_3``); ``False``: the fixed class-K gain ``cbf_gain``.
+    - ``h_bar_gain``: ``k`` in ``h_bar = L_f h + ... + k h`` (eq. h rel deg 2); ``None``: the
+      scenario's.
+    - ``solver``: ``"auto"`` (by the QP's size and shape, ``shields.solve.solver``),
+      ``"batch"`` (the compiled block solver) or an installed qpsolvers solver;
+      ``residual_tol``: the largest accepted constraint residual of its answer.
+    - ``fallback`` where the QP is infeasible or its solve fails: ``"elastic"`` (rows relaxed
+      where they must give, :class:`ElasticFallback`), ``"relaxed"`` (the rows without their
+      margins) or ``"brake"``; braking ends every chain.
+    - ``timings_in_info``: wall-clock times in ``info`` too (off: a seed replays bit for bit).
+    - Groups: ``qp`` (:class:`QPWeights`), ``goal`` (:class:`GoalRow`), ``view``
+      (:class:`ViewRow`), ``barrier`` (:class:`BarrierRows`), ``elastic``
+      (:class:`ElasticFallback`), ``calibration`` (:class:`Calibration`), ``cluster``
+      (:class:`ClusterResolve`); each takes its dataclass or a dict of its fields.
+
+    ``ShieldConfig.from_options({"mode": "decentralized", "goal.row": "paper"})`` builds one from
+    ``name``/``group.field`` keys (:func:`parse_options`'s); :meth:`as_options` is the inverse.
+    """
+
+    mode: str = "centralized"
+    clf: bool = True
+    margin: str = "paper"
+    sampled_data: bool = True
+    slack_gain: bool = True
+    cbf_gain: float = 1.0
+    h_bar_gain: float | None = None
+    solver: str = "auto"
+    residual_tol: float = 1e-6
+    fallback: str = "elastic"
+    timings_in_info: bool = False
+    qp: QPWeights = field(default_factory=QPWeights)
+    goal: GoalRow = field(default_factory=GoalRow)
+    view: ViewRow = field(default_factory=ViewRow)
+    barrier: BarrierRows = field(default_factory=BarrierRows)
+    elastic: ElasticFallback = field(default_factory=ElasticFallback)
+    calibration: Calibration = field(default_factory=Calibration)
+    cluster: ClusterResolve = field(default_factory=ClusterResolve)
+
+    def __post_init__(self) -> None:
+        def where(name: str) -> str:
+            return f"ShieldConfig.{name}"
+
+        check_choice(where("mode"), self.mode, MODES)
+        for name in ("clf", "sampled_data", "slack_gain", "timings_in_info"):
+            object.__setattr__(self, name, check_bool(where(name), getattr(self, name)))
+        check_choice(where("margin"), self.margin, MARGINS)
+        check_choice(where("fallback"), self.fallback, FALLBACKS)
+        for name in ("cbf_gain", "residual_tol"):
+            object.__setattr__(self, name, check_positive(where(name), getattr(self, name)))
+        if self.h_bar_gain is not None:
+            object.__setattr__(self, "h_bar_gain", check_positive(where("h_bar_gain"),
+                                                                  self.h_bar_gain))
+        _check_solver(where("solver"), self.solver)
+        for name, cls in GROUPS.items():
+            value = getattr(self, name)
+            if isinstance(value, dict):
+                unknown = sorted(set(value) - {f.name for f in fields(cls)})
+                if unknown:
+                    raise ValueError(f"ShieldConfig.{name}={value!r}: unknown field(s) {unknown}; "
+                                     f"expected {_field_names(cls)}")
+                value = cls(**value)
+                object.__setattr__(self, name, value)
+            if not isinstance(value, cls):
+                raise ValueError(f"ShieldConfig.{name}={value!r}: expected a {cls.__name__} or "
+                                 f"a dict of its fields {_field_names(cls)}")
+
+    def as_options(self) -> dict:
+        """Every option as ``{name or "group.field": value}`` (JSON-ready; the inverse of
+        :meth:`from_options`)."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in GROUPS:
+                out.update({f"{f.name}.{g.name}": _json_value(getattr(value, g.name))
+                            for g in fields(value)})
+            else:
+                out[f.name] = value
+        return out
+
+    @classmethod
+    def from_options(cls, options: dict | None = None) -> ShieldConfig:
+        """The config of ``options``: keys ``name`` (a top-level field; a group's takes its
+        dataclass or a dict), ``"group.field"``, or, as stored runs from before the grouping
+        wrote them, a group field's flat name (``"view_decel"``; :data:`FLAT_NAMES`), where the
+        retired options (:data:`RETIRED`) are dropped."""
+        top, groups = {}, {}
+        for key, value in (options or {}).items():
+            if not isinstance(key, str):
+                raise ValueError(f"shield option {key!r}: expected a name string")
+            if key in RETIRED:
+                continue
+            if key in FLAT_NAMES:
+                key = ".".join(FLAT_NAMES[key])
+            group, dot, name = key.partition(".")
+            if dot:
+                if group not in GROUPS or name not in {f.name for f in fields(GROUPS[group])}:
+                    raise ValueError(f"shield option {key!r}: {_unknown(key)}")
+                groups.setdefault(group, {})[name] = value
+            elif key in GROUPS and isinstance(value, dict):
+                groups.setdefault(key, {}).update(value)
+            elif key in {f.name for f in fields(cls)}:
+                top[key] = value
+            else:
+                raise ValueError(f"shield option {key!r}: {_unknown(key)}")
+        for group, values in groups.items():
+            base = top.pop(group, None)
+            if isinstance(base, _Group):
+                values = {**{f.name: getattr(base, f.name) for f in fields(base)}, **values}
+            top[group] = values
+        return cls(**top)
+
+
+def _json_value(value):
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _field_names(cls) -> list[str]:
+    return [f.name for f in fields(cls)]
+
+
+def _top_names() -> list[str]:
+    return [f.name for f in fields(ShieldConfig) if f.name not in GROUPS]
+
+
+def _unknown(key: str) -> str:
+    """The error text of an unknown option name ``key``, with where a moved one went."""
+    group, dot, name = key.partition(".")
+    if dot and group in GROUPS:
+        return f"{GROUPS[group].__name__} has no field {name!r}; expected one of " \
+               f"{_field_names(GROUPS[group])}"
+    if key in FLAT_NAMES:
+        return f"it moved to {'.'.join(FLAT_NAMES[key])}"
+    if key in RETIRED:
+        return "it was removed (an experiment's option)"
+    return (f"expected a ShieldConfig option name ({', '.join(_top_names())}) or "
+            f"group.field with group in ({', '.join(GROUPS)})")
+
+
+def _option_kinds(key: str) -> set[str]:
+    group, dot, name = key.partition(".")
+    cls, name = (GROUPS[group], name) if dot else (ShieldConfig, key)
+    annotation = {f.name: f.type for f in fields(cls)}[name]
+    return {k.strip() for k in str(annotation).split("|")}
 
 
 def parse_options(items: list[str]) -> dict:
-    """``["name=value", ...]`` (a CLI's ``--shield`` strings) -> ShieldConfig options, each value
-    read as its field's annotated type (bool: true/false; ``none`` where the field takes None);
-    validated by building the config."""
+    """``["name=value", "group.field=value", ...]`` (a CLI's ``--shield`` strings) -> options
+    for :meth:`ShieldConfig.from_options`, keyed as written, each value read as its field's
+    annotated type (bool: true/false; ``none`` where the field takes None; a tuple: numbers
+    separated by commas); validated by building the config."""
     out = {}
     for item in items:
-        name, sep, text = item.partition("=")
-        if not sep or name not in ShieldConfig.__dataclass_fields__:
-            raise ValueError(f"shield option {item!r}: expected name=value with a ShieldConfig "
-                             f"field name ({', '.join(ShieldConfig.__dataclass_fields__)})")
-        kinds = {k.strip() for k in str(ShieldConfig.__dataclass_fields__[name].type).split("|")}
+        key, sep, text = item.partition("=")
+        group, dot, name = key.partition(".")
+        known = (group in GROUPS and name in _field_names(GROUPS[group])) if dot else \
+            key in _top_names()
+        if not sep:
+            raise ValueError(f"shield option {item!r}: expected name=value or group.field=value")
+        if not known:
+            raise ValueError(f"shield option {item!r}: {_unknown(key)}")
+        kinds = _option_kinds(key)
         if "None" in kinds and text.lower() == "none":
-            out[name] = None
+            out[key] = None
         elif "bool" in kinds:
             if text.lower() not in ("true", "false"):
                 raise ValueError(f"shield option {item!r}: expected true or false"
                                  + (" or none" if "None" in kinds else ""))
-            out[name] = text.lower() == "true"
-        elif kinds & {"int", "float"}:
+            out[key] = text.lower() == "true"
+        elif kinds & {"int", "float", "tuple"}:
             try:
-                out[name] = int(text) if "float" not in kinds else float(text)
+                if "tuple" in kinds:
+                    out[key] = tuple(float(t) for t in text.split(","))
+                else:
+                    out[key] = int(text) if "float" not in kinds else float(text)
             except ValueError:
-                raise ValueError(f"shield option {item!r}: expected a number") from None
+                kind = "numbers separated by commas" if "tuple" in kinds else (
+                    "an integer" if "float" not in kinds else "a number")
+                raise ValueError(f"shield option {item!r}: expected {kind}") from None
         else:
-            out[name] = text
-    ShieldConfig(**out)  # the config's own checks and messages
+            out[key] = text
+    try:
+        ShieldConfig.from_options(out)  # the config's own checks and messages
+    except ValueError as err:
+        raise ValueError(f"shield options {items}: {err}") from None
     return out
+
+
+__all__ = ["CLF_ROWS", "FALLBACKS", "FLAT_NAMES", "GROUPS", "MARGINS", "MODES", "OWN_SOLVERS",
+           "RETIRED", "VIEW_BARRIERS", "BarrierRows", "Calibration", "ClusterResolve",
+           "ElasticFallback", "GoalRow", "QPWeights", "ShieldConfig", "ViewRow", "parse_options"]

@@ -1,5 +1,8 @@
 """How the filter core turns one step's rows into QPs and back (``ShieldConfig.mode``).
 
+Each strategy is built by :func:`make_strategy` from the filter's model and its
+:class:`shields.resolved.ResolvedShield`, whose flat options it reads.
+
 A strategy answers four questions for :class:`shields.filter.SafetyFilter`:
 
 - ``layout(x_hat)``: the barriers of this step (``marine_env.safety.BarrierLayout``);
@@ -28,7 +31,8 @@ from __future__ import annotations
 import numpy as np
 
 from marine_env.safety import BarrierLayout
-from shields.config import MODES
+from shields.config import MODES, ShieldConfig
+from shields.resolved import ResolvedShield, resolve
 from shields.solve.qp import QPStructure, Rows, unpack
 
 
@@ -38,12 +42,11 @@ class Centralized:
     name = "centralized"
     block_diagonal = False  # rows couple agents (shields.solve.solver.resolve_solver)
 
-    def __init__(self, model, config, gain: float) -> None:
+    def __init__(self, model, resolved: ResolvedShield) -> None:
         self.model = model
-        cuts = config.clf_cuts_for(model.eps)
         self._structures = tuple(
-            QPStructure(model.layout, config.clf, config.slack_gain, elastic=elastic,
-                        clf_cuts=cuts) for elastic in (False, True))
+            QPStructure(model.layout, resolved.clf, resolved.slack_gain, elastic=elastic,
+                        clf_cuts=resolved.clf_cuts) for elastic in (False, True))
 
     def layout(self, x_hat: np.ndarray) -> BarrierLayout:
         return self.model.layout
@@ -72,12 +75,22 @@ class Centralized:
         return None
 
 
-def make_strategy(model, config, gain: float):
-    """The strategy of ``config.mode``."""
-    if config.mode == "centralized":
-        return Centralized(model, config, gain)
-    if config.mode == "decentralized":
+def make_strategy(model, resolved: ResolvedShield, gain: float | None = None):
+    """The strategy of ``resolved.mode`` for the filter's ``model`` (``shields.filter
+    .FilterModel``).
+
+    Transitional: a :class:`shields.config.ShieldConfig` with the filter's ``gain`` (its resolved
+    ``h_bar_gain``) is resolved here for ``model``, until the filter passes its
+    ``ResolvedShield``."""
+    if isinstance(resolved, ShieldConfig):
+        resolved = resolve(resolved, eps=model.eps, dt=model.dt, t_bar=model.scenario.t_bar,
+                           h_bar_gain=gain, uniform_current=model.uniform_current)
+    if not isinstance(resolved, ResolvedShield):
+        raise TypeError(f"make_strategy(resolved={resolved!r}): expected a ResolvedShield")
+    if resolved.mode == "centralized":
+        return Centralized(model, resolved)
+    if resolved.mode == "decentralized":
         from shields.strategies.decentralized import Decentralized
 
-        return Decentralized(model, config, gain)
-    raise ValueError(f"ShieldConfig.mode={config.mode!r}: expected one of {MODES}")
+        return Decentralized(model, resolved)
+    raise ValueError(f"ShieldConfig.mode={resolved.mode!r}: expected one of {MODES}")

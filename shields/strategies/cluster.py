@@ -1,4 +1,4 @@
-"""The decentralized strategy's neighbourhood re-solve (``ShieldConfig.cluster_resolve``).
+"""The decentralized strategy's neighbourhood re-solve (``ShieldConfig.cluster``).
 
 After the elastic fallback of the agents' QPs (and the shares-moved retry,
 ``shields.strategies.decentralized``), an agent can still carry a relaxed row that the joint QP
@@ -9,7 +9,7 @@ agents' neighbourhoods are solved again as joint elastic QPs (the centralized fo
 
 1. **Seeds**: the agents with a relaxed barrier row (elastic amount above
    ``shields.fallback.RELAXED_TOL``; a relaxed goal (CLF) row is no safety fallback and seeds
-   nothing). **Clusters**: the seeds and every agent within ``cluster_hops`` hops of one over
+   nothing). **Clusters**: the seeds and every agent within ``cluster.hops`` hops of one over
    the pairs of the step's ``NeighbourLayout``, split into the connected components of those
    pairs (:func:`clusters_of`).
 2. Each cluster is ONE joint elastic QP over its agents' variables (:func:`cluster_rows` on a
@@ -40,15 +40,14 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from shields.fallback import RELAXED_TOL
+from shields.resolved import ResolvedShield
 from shields.solve.qp import QPStructure, Rows, Weights, assemble, unpack
 from shields.solve.solver import resolve_solver, solve
 
-#: The compiled block solver (``shields.solve.batch_qp``, dense per block) takes the clusters while
-#: the largest has at most this many agents; above, the joint QP's size picks
-#: (``shields.solve.solver.resolve_solver``: piqp, sparse, on every crowd measured): a cluster's
-# dense
-#: IPM grows as its agents cubed. Measured by ``scripts.bench_cluster --cluster-solvers batch
-#: piqp`` (README, "Neighbourhood re-solve", "Stop 13").
+#: ``cluster.solver="auto"``: the compiled block solver (``shields.solve.batch_qp``, dense per
+#: block) takes the clusters while the largest has at most this many agents; above, the joint
+#: QP's size picks (``shields.solve.solver.resolve_solver``): a cluster's dense IPM grows as its
+#: agents cubed (``scripts.bench_cluster --cluster-solvers batch piqp`` compares them).
 CLUSTER_BATCH_MAX_AGENTS = 16
 
 
@@ -190,32 +189,33 @@ class ClusterOutcome:
     solver_time: float
 
 
-def resolve_clusters(rows: Rows, layout, proposal: np.ndarray, answer: tuple, config,
-                     weights: Weights, tau_max: np.ndarray, clf_cuts: int
+def resolve_clusters(rows: Rows, layout, proposal: np.ndarray, answer: tuple,
+                     resolved: ResolvedShield, weights: Weights, tau_max: np.ndarray
                      ) -> ClusterOutcome | None:
     """The re-solve of the module docstring on the agents' QPs' ``answer = (actions, d1, dk,
-    elastic)`` (``Decentralized.unpack``); None where no barrier row is relaxed."""
+    elastic)`` (``Decentralized.unpack``) under the options ``resolved`` (``cluster_hops``,
+    ``cluster_solver``, ...); None where no barrier row is relaxed."""
     start = time.perf_counter()
     actions, d1, dk, elastic = answer
     n = layout.n_agents
-    n_clf = n if config.clf else 0
+    n_clf = n if resolved.clf else 0
     relaxed = elastic[n_clf:] > RELAXED_TOL
     if not relaxed.any():
         return None
     seeds = np.zeros(n, dtype=bool)
     seeds[layout.agent_a[relaxed]] = True
     seeds[layout.agent_b[relaxed]] = True
-    clusters = clusters_of(seeds, layout.pairs, n, config.cluster_hops)
+    clusters = clusters_of(seeds, layout.pairs, n, resolved.cluster_hops)
     joint, joint_layout = cluster_rows(rows, layout, clusters, actions, tau_max)
-    structure = QPStructure(joint_layout, config.clf, config.slack_gain, elastic=True,
-                            clf_cuts=clf_cuts)
+    structure = QPStructure(joint_layout, resolved.clf, resolved.slack_gain, elastic=True,
+                            clf_cuts=resolved.clf_cuts)
     problem = assemble(joint, proposal[clusters.members], tau_max, structure, weights)
-    solver = config.cluster_solver
+    solver = resolved.cluster_solver
     if solver == "auto":
-        solver = resolve_solver(config.solver, structure.n_vars,
+        solver = resolve_solver(resolved.solver, structure.n_vars,
                                 structure.n_cut_rows > 0 and structure.elastic,
                                 blocks=int(clusters.sizes.max()) <= CLUSTER_BATCH_MAX_AGENTS)
-    result = solve(problem, solver, config.residual_tol)
+    result = solve(problem, solver, resolved.residual_tol)
     sizes = ", ".join(map(str, clusters.sizes.tolist()))
     head = f"clusters re-solved ({clusters.n_clusters}, agents {sizes})"
     if not result.ok:

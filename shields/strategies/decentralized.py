@@ -34,7 +34,7 @@ enforces ``L_g,i h_bar tau_i + delta_i w_i h_bar_hat <= w_i b`` with its own gai
   what the two halves together miss of the joint row) is reported under ``relaxed`` for both
   agents, which are both flagged ``fallback``, and the pair is not certified. Braking (no solve
   at all) brakes every agent, as in centralized mode.
-- Then (``ShieldConfig.cluster_resolve``, :meth:`Decentralized.resolve`) the neighbourhood of
+- Then (``ShieldConfig.cluster.resolve``, :meth:`Decentralized.resolve`) the neighbourhood of
   every agent still relaxed is solved again as one joint elastic QP
   (``shields.strategies.cluster``): an
   agent whose own row gives way because its halves block it, or which cannot trade load
@@ -49,6 +49,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from marine_env.safety import BarrierLayout
+from shields.resolved import ResolvedShield
 from shields.solve.qp import QPStructure, Rows, unpack
 from shields.strategies.cluster import ClusterOutcome, resolve_clusters
 from shields.strategies.neighbour_bound import active_pairs
@@ -171,9 +172,8 @@ class Decentralized:
     name = "decentralized"
     block_diagonal = True  # no variable shared between agents: shields.solve.batch_qp
 
-    def __init__(self, model, config, gain: float) -> None:
-        self.model, self.config, self.gain = model, config, gain
-        self._cuts = config.clf_cuts_for(model.eps)
+    def __init__(self, model, resolved: ResolvedShield) -> None:
+        self.model, self.resolved = model, resolved
         self._last: tuple | None = None  # (pairs, layout, structures): reused while unchanged
         self._share: np.ndarray | None = None  # the last qp_rows' split, for unpack
         self._moved: np.ndarray | None = None  # shortfalls moved to partners (half rows)
@@ -181,15 +181,15 @@ class Decentralized:
 
     def layout(self, x_hat: np.ndarray) -> NeighbourLayout:
         m = self.model
-        pairs = active_pairs(x_hat, m.eps, m.dt, m.vessel, m.gamma, self.gain,
-                             m.scenario.safety_distance, self.config.sigma,
-                             self.config.lead_for(m.eps))
+        r = self.resolved
+        pairs = active_pairs(x_hat, m.eps, m.dt, m.vessel, m.gamma, r.h_bar_gain,
+                             m.scenario.safety_distance, r.sigma, r.pair_lead)
         if self._last is not None and np.array_equal(self._last[0], pairs):
             return self._last[1]  # same pattern: the solver session is only updated
         layout = NeighbourLayout(m.layout.n_agents, pair_array=pairs)
-        c, halves = self.config, HalfRowLayout.of(layout)
-        structures = tuple(QPStructure(halves, c.clf, c.slack_gain, elastic=elastic,
-                                       clf_cuts=self._cuts) for elastic in (False, True))
+        halves = HalfRowLayout.of(layout)
+        structures = tuple(QPStructure(halves, r.clf, r.slack_gain, elastic=elastic,
+                                       clf_cuts=r.clf_cuts) for elastic in (False, True))
         self._last = (pairs, layout, structures)
         return layout
 
@@ -211,10 +211,9 @@ class Decentralized:
         if proposal is None:
             first = share * rhs
         else:
-            c = self.config
+            r = self.resolved
             first = split_budget(rows.cbf_lg[:p], rhs, rows.h_bar_hat[:p], tau_max, proposal,
-                                 layout.pairs, share, c.gain_max_dt / self.model.dt,
-                                 c.recovery_gain)
+                                 layout.pairs, share, r.gain_max, r.recovery_gain)
         weight = np.concatenate([share, 1.0 - share, np.ones(k - p)])
         source = np.concatenate([np.arange(p), np.arange(p), np.arange(p, k)])
         lg = np.zeros((k + p, 4))
@@ -263,7 +262,7 @@ class Decentralized:
                 answer: tuple, weights) -> ClusterOutcome | None:
         """The neighbourhood re-solve (``shields.strategies.cluster``) of the unpacked elastic
         ``answer``; None when it is off or no barrier row is relaxed."""
-        if not self.config.cluster_resolve:
+        if not self.resolved.cluster_resolve:
             return None
-        return resolve_clusters(rows, layout, proposal, answer, self.config, weights,
-                                self.model.action_scale, self._cuts)
+        return resolve_clusters(rows, layout, proposal, answer, self.resolved, weights,
+                                self.model.action_scale)

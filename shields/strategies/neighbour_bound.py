@@ -20,7 +20,7 @@ so a pair with ``D_hat > D* + 2 eps + dt (S + 2 gamma)`` (:func:`pair_radius`) k
 ``h_bar < 0`` (and ``h < 0``) over the whole step whatever the shield does: its row is dropped.
 ``tests/test_decentralized.py`` checks it on randomized states simulated through the step.
 
-The shield's pair barrier on bow points ``l`` ahead (``ShieldConfig.pair_lead``,
+The shield's pair barrier on bow points ``l`` ahead (``ShieldConfig.barrier.pair_lead``,
 ``marine_env.safety._lead_pair``: ``h = (d_s + 2 l)^2 - |Delta|^2``, ``Delta = p_i - p_j + l (w_i
 - w_j)``) has the same ``g`` in ``|Delta|`` with ``d_s + 2 l`` for ``d_s`` and the bow points'
 speeds ``S' = S + l (r_i+ + r_j+)`` for ``S`` (``|Delta_dot| <= s_i + s_j + l (|r_i| + |r_j|)``);
@@ -30,11 +30,8 @@ sqrt(1 + l^2) eps + dt (S' + 2 gamma)`` is dropped. The radius is in ``|Delta_ha
 points' distance, direction-aware), not in the centres' ``D``: the candidates come from the
 spatial index at that radius plus ``2 l`` (``|Delta| <= D + 2 l``), which it then filters.
 
-Two of the shield's options leave the bound as it is, and sound: under a uniform current
-(``ShieldConfig.uniform_current``) the pair rows' current term is smaller than the ``2 gamma``
-used here, which only keeps more pairs; the pair backstop (``ShieldConfig.pair_backstop``)
-swaps a kept pair's row for the paper's, and a dropped pair's bow-point ``h_bar`` stays below 0
-over the step, so it would keep its bow-point row anyway.
+Under a uniform current (``ShieldConfig.barrier.uniform_current``) the pair rows' current term is
+smaller than the ``2 gamma`` used here, which only keeps more pairs: the bound stays sound.
 """
 
 from __future__ import annotations
@@ -128,6 +125,7 @@ def active_pairs(x_hat: np.ndarray, eps: float, dt: float, vessel: VesselParams,
     if not len(pairs):
         return pairs
     i, j = pairs[:, 0], pairs[:, 1]
-    keep = bow_gap(x_hat, i, j, lead) <= pair_radius(speeds[i] + speeds[j], gamma, gain, safety_distance, sigma, eps,
-                              dt, lead, yaw[i] + yaw[j])
+    keep = bow_gap(x_hat, i, j, lead) <= pair_radius(speeds[i] + speeds[j], gamma, gain,
+                                                     safety_distance, sigma, eps, dt, lead,
+                                                     yaw[i] + yaw[j])
     return pairs[keep]

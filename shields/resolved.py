@@ -1,0 +1,175 @@
+"""The shield's options resolved for one env: :func:`resolve` ``(config, *, eps, dt, t_bar,
+h_bar_gain, uniform_current) -> ResolvedShield``.
+
+Every automatic (``None``) option of :class:`shields.config.ShieldConfig` gets its value here,
+once, from the declared ``eps``, the mode and the env's model; the filter core reads the
+resolved object only, and the step info and summaries carry :meth:`ResolvedShield.as_dict`.
+The eps thresholds (``*_MAX_EPS``) are kept as they were chosen; they are listed in
+``ResolvedShield.thresholds``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from shields.config import FLAT_NAMES, GROUPS, ShieldConfig
+
+#: ``barrier.pair_lead=None``: the bow points' lead (m) where the declared ``eps`` is at most
+#: ``PAIR_LEAD_MAX_EPS``, the paper's ``h_ij`` (lead 0) above.
+PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
+#: ``view.munk=None``: the Munk-aware view row where the declared ``eps`` is at most this.
+VIEW_MUNK_MAX_EPS = 0.25
+#: ``goal.row=None``: the sampled CLF row in centralized mode where the declared ``eps`` is at
+#: most this; the paper's row above and in decentralized mode.
+CLF_SAMPLED_MAX_EPS = 0.25
+#: ``barrier.reverse_speed=None``: the reverse-speed limit (m/s) where the declared ``eps`` is
+#: at most ``REVERSE_MAX_EPS``, off above.
+REVERSE_SPEED, REVERSE_MAX_EPS = 1.0, 0.25
+#: The thresholds in force, by the resolved option they decide.
+THRESHOLDS = (("pair_lead", PAIR_LEAD_MAX_EPS), ("clf_row", CLF_SAMPLED_MAX_EPS),
+              ("view_munk", VIEW_MUNK_MAX_EPS), ("reverse_speed", REVERSE_MAX_EPS))
+
+
+@dataclass(frozen=True)
+class ResolvedShield:
+    """Every shield option for one env, flat, with the automatic ones decided.
+
+    The names are the flat ones the filter core reads (``action_weight``, ``elastic_priority``,
+    ``clf_row`` ...; ``shields.config.FLAT_NAMES`` maps each to its ``group.field``). Resolved:
+    ``h_bar_gain`` (the config's or the scenario's), ``clf_row`` (``"paper"``/``"sampled"``),
+    ``clf_horizon`` (s; the config's or ``dt``), ``clf_cuts`` (tangent cuts per input channel of
+    the sampled row, 0 for the paper's), ``fxt_exponents`` ``(gamma_1, gamma_2) = (1 + 1/mu,
+    1 - 1/mu)`` and ``fxt_gain`` ``alpha_1 = alpha_2 = mu pi / (2 T_bar)`` (Th: FxTS new),
+    ``view_munk`` (bool), ``pair_lead`` (m), ``uniform_current`` (the config's or the env's
+    current model), ``reverse_speed`` (m/s, 0: off), ``gain_max = gain_max_dt / dt``.
+    ``automatic``: the options that were ``None`` and were decided here; ``thresholds``: the
+    ``(option, largest eps)`` rules those used; ``eps``, ``dt``, ``t_bar``: what it was
+    resolved for.
+    """
+
+    eps: float
+    dt: float
+    t_bar: float
+    # top level
+    mode: str
+    clf: bool
+    margin: str
+    sampled_data: bool
+    slack_gain: bool
+    cbf_gain: float
+    h_bar_gain: float
+    solver: str
+    residual_tol: float
+    fallback: str
+    timings_in_info: bool
+    # qp
+    action_weight: float
+    clf_slack_weight: float
+    clf_slack_linear: float
+    cbf_slack_weight: float
+    gain_max_dt: float
+    gain_max: float
+    recovery_gain: float
+    # goal
+    mu: float
+    fxt_exponents: tuple[float, float]
+    fxt_gain: float
+    clf_row: str
+    clf_horizon: float
+    clf_grid: int
+    clf_cuts: int
+    # view
+    view_barrier: str
+    view_decel: float
+    view_munk: bool
+    # barrier
+    sigma: float
+    pair_lead: float
+    uniform_current: bool
+    reverse_speed: float
+    reverse_gain: float
+    # elastic
+    elastic_weight: float
+    elastic_linear: float
+    elastic_priority: tuple[float, float, float, float]
+    elastic_clf_priority: float
+    # calibration
+    calibration_samples: int
+    lipschitz_safety: float
+    seed: int
+    # cluster
+    cluster_resolve: bool
+    cluster_hops: int
+    cluster_solver: str
+    # provenance
+    automatic: tuple[str, ...] = ()
+    thresholds: tuple[tuple[str, float], ...] = THRESHOLDS
+
+    def as_dict(self) -> dict:
+        """Every field, JSON-ready (tuples as lists, ``thresholds`` as a dict)."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "thresholds":
+                value = {name: eps for name, eps in value}
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ResolvedShield:
+        """The inverse of :meth:`as_dict`."""
+        data = dict(data)
+        data["thresholds"] = tuple((k, float(v)) for k, v in data["thresholds"].items())
+        for name in ("fxt_exponents", "elastic_priority", "automatic"):
+            data[name] = tuple(data[name])
+        return cls(**data)
+
+
+def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_gain: float,
+            uniform_current: bool) -> ResolvedShield:
+    """``config`` resolved for an env with the declared estimation bound ``eps``, step ``dt``,
+    convergence time ``t_bar`` (the scenario's ``T_bar``), the scenario's ``h_bar_gain`` and
+    ``uniform_current`` (whether the env's current model is one field at every vessel,
+    ``marine_env.disturbances.UNIFORM_CURRENTS``)."""
+    if not isinstance(config, ShieldConfig):
+        raise TypeError(f"resolve(config={config!r}): expected a ShieldConfig")
+    goal, view, barrier = config.goal, config.view, config.barrier
+    automatic = []
+
+    def auto(name: str, given, rule):
+        if given is not None:
+            return given
+        automatic.append(name)
+        return rule
+
+    clf_row = auto("clf_row", goal.row, "sampled" if config.mode == "centralized"
+                   and eps <= CLF_SAMPLED_MAX_EPS else "paper")
+    flat = {flat: getattr(getattr(config, group), name)
+            for flat, (group, name) in FLAT_NAMES.items()}
+    flat.update(
+        h_bar_gain=float(auto("h_bar_gain", config.h_bar_gain, h_bar_gain)),
+        gain_max=config.qp.gain_max_dt / dt,
+        fxt_exponents=(1.0 + 1.0 / goal.mu, 1.0 - 1.0 / goal.mu),
+        fxt_gain=goal.mu * np.pi / (2.0 * t_bar),
+        clf_row=clf_row,
+        clf_horizon=float(auto("clf_horizon", goal.horizon, dt)),
+        clf_cuts=goal.grid + 1 if clf_row == "sampled" else 0,
+        view_munk=bool(auto("view_munk", view.munk, eps <= VIEW_MUNK_MAX_EPS)),
+        pair_lead=float(auto("pair_lead", barrier.pair_lead,
+                             PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0)),
+        uniform_current=bool(auto("uniform_current", barrier.uniform_current,
+                                  uniform_current)),
+        reverse_speed=float(auto("reverse_speed", barrier.reverse_speed,
+                                 REVERSE_SPEED if eps <= REVERSE_MAX_EPS else 0.0)))
+    top = {f.name: getattr(config, f.name) for f in fields(config) if f.name not in GROUPS}
+    top.pop("h_bar_gain")
+    return ResolvedShield(eps=float(eps), dt=float(dt), t_bar=float(t_bar), **top, **flat,
+                          automatic=tuple(automatic))
+
+
+__all__ = ["CLF_SAMPLED_MAX_EPS", "PAIR_LEAD", "PAIR_LEAD_MAX_EPS", "REVERSE_MAX_EPS",
+           "REVERSE_SPEED", "THRESHOLDS", "VIEW_MUNK_MAX_EPS", "ResolvedShield", "resolve"]

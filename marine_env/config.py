@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 
 import numpy as np
 
@@ -117,6 +117,30 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.eps_weights={self.eps_weights!r}: expected 6 finite "
                              "numbers >= 0 (x, y, psi, u, v, r), not all zero")
         object.__setattr__(self, "eps_weights", tuple(float(w) for w in weights))
+
+    def to_options(self) -> dict:
+        """The keyword arguments that build this config, JSON-ready: ``n_agents``,
+        ``scenario`` and every field off its default (``reward`` and a ``VesselParams`` as dicts of
+        their fields, ``eps_weights`` as a list); :meth:`from_options` is the inverse."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            default = f.default_factory() if f.default is MISSING else f.default
+            if f.name in ("n_agents", "scenario") or value != default:
+                if is_dataclass(value):
+                    value = asdict(value)
+                out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def from_options(cls, options: dict) -> EnvConfig:
+        """The config of :meth:`to_options`'s dict (``reward`` and ``vessel`` may be dicts)."""
+        options = dict(options)
+        if isinstance(options.get("reward"), dict):
+            options["reward"] = RewardConfig(**options["reward"])
+        if isinstance(options.get("vessel"), dict):
+            options["vessel"] = VesselParams(**options["vessel"])
+        return cls(**options)
 
     @property
     def vessel_params(self) -> VesselParams:

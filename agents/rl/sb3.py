@@ -26,7 +26,7 @@ from agents.rl.setpoint import SetpointConfig, SetpointLoop, check_action
 from agents.rl.vec_env import _check_features, combine, policy_features, vec_env_class
 from agents.simple import NominalPolicy
 from marine_env.vessel import DEFAULT_VESSEL
-from shields import Shield
+from shields import Shield, ShieldConfig
 
 #: The trained default policy shipped with the package (shielded PPO, ``agents.load_policy``).
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained" / "ppo_shielded.zip"
@@ -43,12 +43,22 @@ def __getattr__(name: str):
 
 
 def make_env(n_agents: int = 4, scenario: str = "random", shield: bool = False,
-             shield_options: dict | None = None, **env_kwargs):
-    """A marine_env parallel env, wrapped in ``Shield(env, **shield_options)`` when ``shield``
-    (``shield_options`` default ``{"clf": False}``: a pure safety filter, the RL setting)."""
-    env = marine_env.parallel_env(n_agents=n_agents, scenario=scenario, **env_kwargs)
+             shield_options=None, env_config=None, **env_kwargs):
+    """A marine_env parallel env (``env_config``, a ``marine_env.EnvConfig``, or its keyword
+    arguments), wrapped in a ``Shield`` when ``shield``: ``shield_options`` a
+    ``shields.ShieldConfig`` or its options (``ShieldConfig.from_options``), default
+    ``{"clf": False}``: a pure safety filter, the RL setting."""
+    if env_config is not None:
+        if env_kwargs:
+            raise TypeError(f"make_env: pass either env_config or env keyword arguments "
+                            f"({sorted(env_kwargs)}), not both")
+        env = marine_env.parallel_env(config=env_config)
+    else:
+        env = marine_env.parallel_env(n_agents=n_agents, scenario=scenario, **env_kwargs)
     if shield:
-        env = Shield(env, **({"clf": False} if shield_options is None else shield_options))
+        config = shield_options if isinstance(shield_options, ShieldConfig) else \
+            ShieldConfig.from_options({"clf": False} if shield_options is None else shield_options)
+        env = Shield(env, config)
     return env
 
 

@@ -23,20 +23,22 @@ from pathlib import Path
 from agents.rl.lagrangian import LagrangianConfig, lagrangian_callback
 from agents.rl.setpoint import SetpointConfig, check_action
 from agents.rl.vec_env import _check_features
-from marine_env.validation import is_real
+from marine_env.config import EnvConfig
+from marine_env.validation import check_bool, check_choice, check_int, check_number
+from shields.config import ShieldConfig
 
 LR_SCHEDULES = ("constant", "linear")
 HELD_OUT_SEED = 10_000  # evaluation seeds start here; training seeds stay below
-# the RL setting: a pure safety filter with the braking view barrier, named in every sidecar
-RL_SHIELD = {"clf": False, "view_barrier": "braking", "view_decel": 0.9}
+#: The RL setting's shield options (``ShieldConfig.from_options``): a pure safety filter with the
+#: braking view barrier, named in every sidecar.
+RL_SHIELD = {"clf": False, "view.barrier": "braking", "view.decel": 0.9}
+#: The training env's arguments where ``TrainConfig.env`` is given as a dict (over these).
+TRAIN_ENV = {"n_agents": 4, "scenario": "random"}
 
 
-def _positive(name: str, value, integer: bool = False) -> None:
-    bad = (isinstance(value, bool) or not is_real(value) or value <= 0
-           or (integer and int(value) != value))
-    if bad:
-        kind = "an integer" if integer else "a number"
-        raise ValueError(f"{name}={value!r}: expected {kind} > 0")
+def _positive(name: str, value, integer: bool = False) -> int | float:
+    """``value`` > 0 (an integer with ``integer``), as a Python number."""
+    return check_number(name, value, 0, low_open=True, integer=integer)
 
 
 @dataclass(frozen=True)
@@ -58,30 +60,30 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         for name in ("n_steps", "batch_size", "n_epochs"):
-            _positive(f"ppo.{name}", getattr(self, name), integer=True)
+            _positive(f"PPOConfig.{name}", getattr(self, name), integer=True)
         for name in ("learning_rate", "clip_range"):
-            _positive(f"ppo.{name}", getattr(self, name))
+            _positive(f"PPOConfig.{name}", getattr(self, name))
         for name in ("gamma", "gae_lambda"):
-            value = getattr(self, name)
-            if not is_real(value) or not 0.0 < value <= 1.0:
-                raise ValueError(f"ppo.{name}={value!r}: expected a number in (0, 1]")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"ppo.lr_schedule={self.lr_schedule!r}: expected one of "
-                             f"{LR_SCHEDULES}")
-        if not is_real(self.ent_coef) or self.ent_coef < 0:
-            raise ValueError(f"ppo.ent_coef={self.ent_coef!r}: expected a number >= 0")
-        if not is_real(self.log_std_init):
-            raise ValueError(f"ppo.log_std_init={self.log_std_init!r}: expected a number")
+            check_number(f"PPOConfig.{name}", getattr(self, name), 0.0, 1.0, low_open=True)
+        check_choice("PPOConfig.lr_schedule", self.lr_schedule, LR_SCHEDULES)
+        check_number("PPOConfig.ent_coef", self.ent_coef, 0.0)
+        check_number("PPOConfig.log_std_init", self.log_std_init)
         object.__setattr__(self, "net_arch", tuple(int(n) for n in self.net_arch))
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything a training run depends on (written to ``config.json``)."""
+    """Everything a training run depends on (written to ``config.json``).
 
-    env: dict = field(default_factory=lambda: {"n_agents": 4, "scenario": "random"})
+    ``env``: the training env, an ``EnvConfig`` or its arguments (a dict, over
+    :data:`TRAIN_ENV`); ``shield``: train inside the shield ``shield_config``, a
+    ``ShieldConfig`` or its options (a dict for ``ShieldConfig.from_options``, default
+    :data:`RL_SHIELD`). Both are validated into their configs at construction."""
+
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(**TRAIN_ENV))
     shield: bool = True
-    shield_options: dict = field(default_factory=lambda: dict(RL_SHIELD))
+    shield_config: ShieldConfig = field(
+        default_factory=lambda: ShieldConfig.from_options(RL_SHIELD))
     decision_interval: int = 5
     residual_scale: float | None = None
     #: "velocity": set-points through agents.rl.setpoint's inner loop; "torque": the normalized tau;
@@ -107,50 +109,53 @@ class TrainConfig:
     subproc: bool = False  # one worker process per env (else stepped in turn, in process)
 
     def __post_init__(self) -> None:
-        _positive("n_envs", self.n_envs, integer=True)
-        _positive("decision_interval", self.decision_interval, integer=True)
-        _positive("sim_steps", self.sim_steps, integer=True)
-        _positive("threads", self.threads, integer=True)
+        def where(name: str) -> str:
+            return f"TrainConfig.{name}"
+
+        def store(name: str, value) -> None:
+            object.__setattr__(self, name, value)
+
+        if isinstance(self.env, dict):
+            store("env", EnvConfig.from_options({**TRAIN_ENV, **self.env}))
+        if not isinstance(self.env, EnvConfig):
+            raise ValueError(f"{where('env')}={self.env!r}: expected an EnvConfig or a dict of "
+                             "its arguments")
+        if isinstance(self.shield_config, dict):
+            store("shield_config", ShieldConfig.from_options(self.shield_config))
+        if not isinstance(self.shield_config, ShieldConfig):
+            raise ValueError(f"{where('shield_config')}={self.shield_config!r}: expected a "
+                             "ShieldConfig or a dict of its options")
+        for name in ("shield", "norm_obs", "norm_reward", "subproc"):
+            store(name, check_bool(where(name), getattr(self, name)))
+        for name in ("n_envs", "decision_interval", "sim_steps", "threads"):
+            store(name, _positive(where(name), getattr(self, name), integer=True))
         if self.residual_scale is not None:
-            _positive("residual_scale", self.residual_scale)
+            store("residual_scale", _positive(where("residual_scale"), self.residual_scale))
         if self.action is None:
-            object.__setattr__(self, "action",
-                               "torque" if self.residual_scale is not None else "velocity")
+            store("action", "torque" if self.residual_scale is not None else "velocity")
         check_action(self.action)
         if isinstance(self.setpoint, dict):
-            object.__setattr__(self, "setpoint", SetpointConfig(**self.setpoint))
+            store("setpoint", SetpointConfig(**self.setpoint))
         if not isinstance(self.setpoint, SetpointConfig):
-            raise ValueError(f"setpoint={self.setpoint!r}: expected a SetpointConfig")
+            raise ValueError(f"{where('setpoint')}={self.setpoint!r}: expected a SetpointConfig")
         if self.action == "velocity" and self.residual_scale is not None:
             raise ValueError(f"action='velocity' with residual_scale={self.residual_scale!r}: "
                              "a residual acts on tau, not on set-points (pick one)")
         for name in ("shaping", "goal_shaping", "intervention"):
-            value = getattr(self, name)
-            if not is_real(value) or value < 0:
-                raise ValueError(f"{name}={value!r}: expected a number >= 0")
+            store(name, check_number(where(name), getattr(self, name), 0.0))
         for name in ("eval_every", "checkpoint_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name}={value!r}: expected an integer >= 0")
+            store(name, check_int(where(name), getattr(self, name), 0))
         from agents.rl.redteam_reward import OBJECTIVES
 
-        if self.objective not in OBJECTIVES:
-            raise ValueError(f"objective={self.objective!r}: expected one of {OBJECTIVES}")
-        if not isinstance(self.env, dict):
-            raise TypeError(f"env={self.env!r}: expected a dict of marine_env arguments")
-        seeds = tuple(int(s) for s in self.eval_seeds)
-        if any(s < HELD_OUT_SEED for s in seeds):
-            raise ValueError(f"eval_seeds={list(seeds)}: held-out seeds must be >= "
-                             f"{HELD_OUT_SEED}")
-        if self.seed >= HELD_OUT_SEED:
-            raise ValueError(f"seed={self.seed!r}: training seeds must stay below "
-                             f"{HELD_OUT_SEED} (held-out)")
+        check_choice(where("objective"), self.objective, OBJECTIVES)
+        seeds = tuple(check_int(where("eval_seeds"), s, HELD_OUT_SEED) for s in self.eval_seeds)
+        store("seed", check_int(where("seed"), self.seed, 0, HELD_OUT_SEED - 1))
         if isinstance(self.ppo, dict):
-            object.__setattr__(self, "ppo", PPOConfig(**self.ppo))
+            store("ppo", PPOConfig(**self.ppo))
         if isinstance(self.lagrangian, dict):
-            object.__setattr__(self, "lagrangian", LagrangianConfig(**self.lagrangian))
-        object.__setattr__(self, "features", _check_features(self.features))
-        object.__setattr__(self, "eval_seeds", seeds)
+            store("lagrangian", LagrangianConfig(**self.lagrangian))
+        store("features", _check_features(self.features))
+        store("eval_seeds", seeds)
 
     @property
     def variant(self) -> str:
@@ -160,11 +165,20 @@ class TrainConfig:
         return f"{kind}_{guard}"
 
     def to_json(self) -> dict:
-        return asdict(self)
+        """JSON-ready: ``env`` as ``EnvConfig.to_options``, ``shield_config`` as
+        ``ShieldConfig.as_options`` (every option), the rest as :func:`dataclasses.asdict`."""
+        out = asdict(self)
+        out["env"] = self.env.to_options()
+        out["shield_config"] = self.shield_config.as_options()
+        return out
 
     @classmethod
     def from_json(cls, data: dict) -> TrainConfig:
+        """The config of :meth:`to_json`'s dict (and of a run's from before the grouping, whose
+        ``shield_options`` were flat)."""
         data = dict(data)
+        if "shield_options" in data:
+            data["shield_config"] = data.pop("shield_options")
         data["ppo"] = PPOConfig(**data.get("ppo", {}))
         data["setpoint"] = SetpointConfig(**data.get("setpoint", {}))
         if data.get("lagrangian") is not None:
@@ -179,8 +193,8 @@ def marine_vec_env(config: TrainConfig, index: int = 0, episode_seeds=None):
     from agents.rl.sb3 import make_env
     from agents.rl.vec_env import vec_env_class
 
-    env = make_env(shield=config.shield, shield_options=dict(config.shield_options),
-                   **config.env)
+    env = make_env(shield=config.shield, shield_options=config.shield_config,
+                   env_config=config.env)
     venv = vec_env_class()(env, config.decision_interval, config.residual_scale,
                            config.features, episode_seeds=episode_seeds,
                            setpoint=velocity_setpoint(config))
@@ -334,8 +348,8 @@ def policy_metadata(config: TrainConfig) -> dict:
             "residual_scale": config.residual_scale, "action": config.action,
             "setpoint": None if setpoint is None else asdict(setpoint),
             "features": list(config.features),
-            "env": config.env, "shield": config.shield,
-            "shield_options": config.shield_options if config.shield else None,
+            "env": config.env.to_options(), "shield": config.shield,
+            "shield_options": config.shield_config.as_options() if config.shield else None,
             "train_config": config.to_json()}
 
 

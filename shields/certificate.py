@@ -15,12 +15,85 @@ Then for every current ``|w| <= gamma`` and every true state within ``eps`` of `
 ``h_bar`` stays ``<= s (1 - delta t) <= 0`` over the held step, so ``h_dot <= -k h`` and the true
 ``h`` stays ``<= 0`` at every instant of the step (``shields.rows.lipschitz`` for the constants). An
 uncertified step may still be safe; it carries no guarantee.
+
+:func:`certify` is the pipeline's stage after the solve: the applied action (the QP's clipped
+into the box), the elastic amounts that count as relaxed rows, the certificate above and the
+reversal flags of the applied input (the chatter metric of ``agents.metrics``), in one compiled
+call.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+
+from marine_env.safety import BarrierLayout
+from shields.fallback import RELAXED_TOL
+from shields.rows.stage import StepRows
+
+#: An input channel *reverses* when it changes sign by more than this (half the normalized
+#: box ``[-1, 1]``): the chatter metric of ``agents.metrics``.
+REVERSAL_JUMP = 1.0
+_NO_ACTION = np.empty((0, 2))  # the previous action's place when there is none
+
+
+class Certified(NamedTuple):
+    """What :func:`certify` gives for one step."""
+
+    applied: np.ndarray  # (N, 2) normalized, in the box
+    elastic: np.ndarray  # (rows,) elastic amounts, solver noise below RELAXED_TOL as 0
+    certified: np.ndarray  # (K,) bool: the certificate of each barrier (module docstring)
+    reversal: np.ndarray | None  # (N,) bool against the previous applied action; None: none
+
+
+def certify(actions: np.ndarray, elastic: np.ndarray, dk: np.ndarray, rows: StepRows,
+            layout: BarrierLayout, tau_max: np.ndarray, dt: float,
+            previous: np.ndarray | None = None) -> Certified:
+    """The applied action of the QP's ``actions`` (N, 2) with the slack gains ``dk`` (K,) and
+    the ``elastic`` amounts, certified on the step's ``rows`` (module docstring); the reversal
+    flags against the ``previous`` step's applied action where given."""
+    b = rows.per_barrier
+    has_previous = previous is not None
+    applied, relaxed, certified, flips = _certify(
+        actions, elastic, RELAXED_TOL, b[2], rows.lg_h_bar, b[3], b[7], b[8], b[10], dk,
+        tau_max, rows.per_agent[4], layout.agent_a, layout.agent_b, layout.has_b, dt,
+        np.asarray(previous, dtype=np.float64) if has_previous else _NO_ACTION, has_previous,
+        REVERSAL_JUMP)
+    return Certified(applied, relaxed, certified, flips if has_previous else None)
+
+
+@njit(cache=True)
+def _certify(actions, elastic, relaxed_tol, lf, lg, push, certified_margin, s, h_hat, dk,
+             tau_max, level, agent_a, agent_b, has_b, dt, previous, has_previous, jump):
+    """:func:`clip_and_certify` (``in_domain``: the reach ``level <= 1``) and, where
+    ``has_previous``, :func:`_reversal` against ``previous``."""
+    applied, relaxed, certified = clip_and_certify(
+        actions, elastic, relaxed_tol, lf, lg, push, certified_margin, s, h_hat, dk, tau_max,
+        level <= 1.0, agent_a, agent_b, has_b, dt)
+    flips = _reversal(previous, applied, jump) if has_previous else np.empty(0, dtype=np.bool_)
+    return applied, relaxed, certified, flips
+
+
+def reversal(previous: np.ndarray, applied: np.ndarray) -> np.ndarray:
+    """(N,) bool: ``agents.metrics.reversal_flags`` of two applied actions, compiled."""
+    return _reversal(np.asarray(previous, dtype=np.float64),
+                     np.asarray(applied, dtype=np.float64), REVERSAL_JUMP)
+
+
+@njit(cache=True)
+def _reversal(previous, applied, jump):
+    """``agents.metrics.reversal_flags``: an agent reverses when a channel changes sign
+    (``previous * applied < 0``) by more than ``jump``."""
+    if previous.shape != applied.shape:
+        raise ValueError("reversal: the previous and the applied action differ in shape")
+    out = np.zeros(applied.shape[0], dtype=np.bool_)
+    for i in range(applied.shape[0]):
+        for c in range(applied.shape[1]):
+            if previous[i, c] * applied[i, c] < 0.0 and abs(applied[i, c] - previous[i, c]) > jump:
+                out[i] = True
+    return out
 
 
 @njit(cache=True)

@@ -15,10 +15,10 @@ import numpy as np
 from numba import njit
 
 from marine_env.safety import BarrierLayout
+from shields.certificate import REVERSAL_JUMP, reversal
 
-#: An input channel *reverses* when it changes sign by more than this (half the normalized
-#: box ``[-1, 1]``): the chatter metric of ``agents.metrics``.
-REVERSAL_JUMP = 1.0
+__all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "STAGES", "TIMING_KEYS", "StepReport", "reversal"]
+
 
 #: Flat scalar keys added to ``info[agent]``.
 FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
@@ -53,15 +53,15 @@ class StepReport:
     timings: dict = field(default_factory=dict)  # s: rows, solve, certify, solver, filter, info
 
     @classmethod
-    def of(cls, *values) -> StepReport:
-        """A report from all its fields, positionally in their order: what ``StepReport(...)``
-        gives, without the frozen initializer's per-field ``object.__setattr__`` (about a
-        microsecond per step; ``shields.filter``)."""
-        if len(values) != len(_FIELDS):
-            raise TypeError(f"StepReport.of: {len(values)} values; expected {len(_FIELDS)} "
-                            f"({', '.join(_FIELDS)})")
+    def of(cls, **values) -> StepReport:
+        """A report from all its fields by name: what ``StepReport(**values)`` gives, without
+        the frozen initializer's per-field ``object.__setattr__`` (about a microsecond per
+        step)."""
+        if len(values) != len(_FIELDS) or not _FIELD_SET.issuperset(values):
+            raise TypeError(f"StepReport.of: fields {sorted(values)}; expected "
+                            f"{', '.join(_FIELDS)}")
         out = object.__new__(cls)
-        out.__dict__.update(zip(_FIELDS, values))
+        out.__dict__.update(values)
         return out
 
     @property
@@ -162,6 +162,7 @@ class StepReport:
 
 
 _FIELDS = tuple(f.name for f in fields(StepReport))
+_FIELD_SET = frozenset(_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -281,23 +282,3 @@ def _count_per_agent(flags: np.ndarray, layout: BarrierLayout) -> np.ndarray:
     count = np.bincount(layout.agent_a, weights=flags, minlength=n)
     pairs = layout.has_b
     return count + np.bincount(layout.agent_b[pairs], weights=flags[pairs], minlength=n)
-
-
-def reversal(previous: np.ndarray, applied: np.ndarray) -> np.ndarray:
-    """(N,) bool: ``agents.metrics.reversal_flags`` of two applied actions, compiled."""
-    return _reversal(np.asarray(previous, dtype=np.float64),
-                     np.asarray(applied, dtype=np.float64), REVERSAL_JUMP)
-
-
-@njit(cache=True)
-def _reversal(previous, applied, jump):
-    """``agents.metrics.reversal_flags``: an agent reverses when a channel changes sign
-    (``previous * applied < 0``) by more than ``jump``."""
-    if previous.shape != applied.shape:
-        raise ValueError("reversal: the previous and the applied action differ in shape")
-    out = np.zeros(applied.shape[0], dtype=np.bool_)
-    for i in range(applied.shape[0]):
-        for c in range(applied.shape[1]):
-            if previous[i, c] * applied[i, c] < 0.0 and abs(applied[i, c] - previous[i, c]) > jump:
-                out[i] = True
-    return out

@@ -296,17 +296,41 @@ def _cell_tables(spec, vessel, gamma, gain, sigma, domain, n, rng, bin_width, n_
     return tables, counts, flow
 
 
+@dataclass(frozen=True)
+class CalibrationCase:
+    """Everything the constants of :func:`calibrate` depend on (hashable, so that random
+    scenarios with the same barrier geometry share one calibration): the barriers' shape
+    (``marine_env.safety.SafetySpec`` less the goals and the point of interest, which only
+    shift ``h``), the model and the options of the calibration."""
+
+    safety_distance: float
+    fov_radius: float
+    fov_half_angle: float
+    keep_off: float
+    view_decel: float
+    pair_lead: float
+    view_munk: float
+    uniform_current: bool
+    vessel: VesselParams
+    gamma: float
+    gain: float
+    sigma: float
+    domain: SafetyDomain
+    samples: int
+    seed: int
+    safety: float
+    eps: float
+    dt: float
+
+
 @lru_cache(maxsize=64)
-def cached_calibration(safety_distance: float, fov_radius: float, fov_half_angle: float,
-                       keep_off: float, view_decel: float, pair_lead: float,
-                       view_munk: float, vessel: VesselParams, gamma: float,
-                       gain: float, sigma: float, domain: SafetyDomain, n: int, seed: int,
-                       safety: float, eps: float, dt: float, uniform_current: bool = False
-                       ) -> LipschitzBounds:
-    """:func:`calibrate` memoized on everything the constants depend on."""
-    spec = SafetySpec(goals=np.zeros((1, 2)), poi=np.zeros((1, 2)), fov_radius=fov_radius,
-                      fov_half_angle=fov_half_angle, safety_distance=safety_distance,
-                      goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0, keep_off=keep_off,
-                      view_decel=view_decel, pair_lead=pair_lead, view_munk=view_munk,
-                      uniform_current=uniform_current)
-    return calibrate(spec, vessel, gamma, gain, sigma, domain, n, seed, safety, eps, dt)
+def cached_calibration(case: CalibrationCase) -> LipschitzBounds:
+    """:func:`calibrate` of ``case``, memoized."""
+    spec = SafetySpec(goals=np.zeros((1, 2)), poi=np.zeros((1, 2)), fov_radius=case.fov_radius,
+                      fov_half_angle=case.fov_half_angle, safety_distance=case.safety_distance,
+                      goal_level=1.0, c1=1.0, c2=1.0, goal_blend_radius=1.0,
+                      keep_off=case.keep_off, view_decel=case.view_decel,
+                      pair_lead=case.pair_lead, view_munk=case.view_munk,
+                      uniform_current=case.uniform_current)
+    return calibrate(spec, case.vessel, case.gamma, case.gain, case.sigma, case.domain,
+                     case.samples, case.seed, case.safety, case.eps, case.dt)

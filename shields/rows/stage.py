@@ -1,14 +1,13 @@
-"""The filter's rows stage in one compiled call: barrier terms (``shields.rows.rd2``), the barriers'
-upper bounds over the eps-ball (``marine_env.safety``), the reach level and speed cells
-(``shields.rows.lipschitz``), the margins (``shields.rows.margins``), the goal CLF's terms and its
-paper
-row's right-hand side and ``V_hat`` (``shields.rows.clf.clf_rows``, eq. C2).
+"""The filter's rows stage in one compiled call: barrier terms (``shields.rows.rd2``), the
+barriers' upper bounds over the eps-ball (``marine_env.safety``), the reach level and speed cells
+(``shields.rows.lipschitz``), the margins (``shields.rows.margins``), the surge floor
+(``shields.rows.speed_limit``) and the goal CLF's terms and rows (``shields.rows.clf``, eq. C2).
 
 The kernels are those of the modules named, called unchanged from one ``njit`` function: at
-small N the stage's compiled work is a few microseconds and each kernel's call from Python
-(dispatch, boxing) cost more than its work (``scripts.bench_rows``: 36-38 µs for the stage at
-N = 4, of which ~5 µs compiled). ``tests/test_rows_stage.py`` checks it against the kernels
-called one by one.
+small N the stage's compiled work is a few microseconds, less than each kernel's call from
+Python would cost (dispatch, boxing). :class:`RowsStage` is built once per layout and
+calibration; a call gives the step's :class:`StepRows`, named views of the packed arrays.
+``tests/test_rows_stage.py`` checks the stage against the kernels called one by one.
 """
 
 from __future__ import annotations
@@ -17,8 +16,8 @@ import numpy as np
 from numba import njit
 
 from marine_env.physics import pack_vessel
-from marine_env.safety import PAIR, BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
-from shields.rows.clf import _clf_rows
+from marine_env.safety import BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
+from shields.rows.clf import ClfRows, _clf_rows, _sampled, sampled_constants
 from shields.rows.lipschitz import LipschitzBounds, SafetyDomain, _reach_kernel
 from shields.rows.margins import local_view_margins, row_margins
 from shields.rows.rd2 import (
@@ -29,94 +28,121 @@ from shields.rows.rd2 import (
     _clf_second_order,
 )
 from shields.rows.speed_limit import surge_floor
+from shields.solve.qp import Rows
 
 #: ``shields.rows.lipschitz.reach_level``'s default safety factor on a step's accelerations.
 REACH_SAFETY = 1.5
+
+#: The rows of :func:`_rows_kernel`'s packed arrays, by name.
+PER_BARRIER = ("h", "h_bar", "lf_h_bar", "push_h_bar", "grad_norm", "cbf_rhs", "h_bar_hat",
+               "certified_margin", "s", "qp_margin", "h_hat")
+PER_AGENT = ("v", "lf_v", "push_v", "norm_v", "level", "clf_rhs", "v_hat", "surge_floor")
+PER_AGENT_2 = ("lg_v", "lg2_v", "drift_nu", "damping_nu")
+
+
+class StepRows:
+    """Every row term of one step at ``x_hat`` (K barriers, N agents): the packed arrays of
+    :func:`_rows_kernel` and the goal rows, with each quantity a named view.
+
+    Per barrier (K,): ``h``, ``h_bar``, ``lf_h_bar``, ``push_h_bar`` (the current's worst case),
+    ``grad_norm``, ``cbf_rhs`` (the QP row's right-hand side with its margins), ``h_bar_hat``
+    (``h_bar`` shifted by its estimation margin), ``certified_margin``, ``s``
+    (``shields.certificate``), ``qp_margin`` (the margins in ``cbf_rhs``), ``h_hat`` (the
+    largest ``h`` over the eps-ball); ``grad_h_bar`` (K, 12), ``lg_h_bar`` (K, 4). Per agent
+    (N,): ``v``, ``lf_v``, ``push_v``, ``norm_v``, ``level`` (the reach level, <= 1: every state
+    the step can reach is in the domain), ``clf_rhs`` and ``v_hat`` (the paper's CLF row, C2),
+    ``surge_floor`` (the least normalized surge input, ``shields.rows.speed_limit``); ``grad_v``
+    (N, 6); (N, 2): ``lg_v``, ``lg2_v``, ``drift_nu``, ``damping_nu``. ``goal``: the CLF rows
+    the QP takes (``shields.rows.clf.ClfRows``; the sampled row's where configured).
+    """
+
+    __slots__ = ("per_barrier", "grad_h_bar", "lg_h_bar", "per_agent", "grad_v", "per_agent_2",
+                 "goal")
+
+    def __init__(self, packs: tuple, goal: ClfRows) -> None:
+        (self.per_barrier, self.grad_h_bar, self.lg_h_bar, self.per_agent, self.grad_v,
+         self.per_agent_2) = packs
+        self.goal = goal
+
+    @property
+    def in_domain(self) -> np.ndarray:
+        """(N,) every state the agent can reach within the step lies in the declared domain."""
+        return self.per_agent[4] <= 1.0
+
+    def qp_rows(self) -> Rows:
+        """The rows as the QP takes them (``shields.solve.qp.Rows``)."""
+        goal, per_barrier = self.goal, self.per_barrier
+        return Rows(goal.lg, goal.rhs, goal.v_hat, self.lg_h_bar, per_barrier[5],
+                    per_barrier[6], goal.curvature, goal.points, self.per_agent[7])
+
+    @property
+    def terms(self) -> BarrierTerms:
+        """The barrier terms (``shields.rows.rd2.BarrierTerms``)."""
+        b = self.per_barrier
+        return BarrierTerms(b[0], b[1], self.grad_h_bar, b[2], self.lg_h_bar, b[3], b[4])
+
+    @property
+    def clf(self) -> ClfTerms:
+        """The goal CLF's terms (``shields.rows.rd2.ClfTerms``)."""
+        a, a2 = self.per_agent, self.per_agent_2
+        return ClfTerms(a[0], self.grad_v, a[1], a2[0], a[2], a[3], a2[1], a2[2], a2[3])
+
+
+def _view(array: str, row: int, name: str) -> property:
+    return property(lambda self: getattr(self, array)[row], doc=f"``{name}`` (class docstring)")
+
+
+for _array, _names in (("per_barrier", PER_BARRIER), ("per_agent", PER_AGENT),
+                       ("per_agent_2", PER_AGENT_2)):
+    for _row, _name in enumerate(_names):
+        setattr(StepRows, _name, _view(_array, _row, _name))
 
 
 class RowsStage:
     """The packed inputs of one model and layout (cached by the filter), called per step.
 
-    ``backstop``: the spec and constants of the paper's pair row (``pair_lead = 0``) where
-    ``spec`` has bow points (``ShieldConfig.pair_backstop``): a pair whose bow-point row is out
-    of its set at ``x_hat`` (``h_hat > 0`` or ``h_bar_hat > 0``) and whose paper row is inside
-    its own takes the paper row's columns for that step (:meth:`packs`).
+    ``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row (eq. C2);
+    ``sampled``: ``(horizon, tau_max, input_gain, n_grid)`` of the sampled CLF row
+    (``shields.rows.clf``), None for the paper's; ``view_local > 0``: the braking view rows' QP
+    and certified margins are their largest change over the box the true state can hold within
+    the step (``shields.rows.margins.view_step_change``, accelerations times ``view_local``)
+    where that is below the tables'; ``reverse``: ``(u_rev, k)`` of the reverse-speed limit
+    (``shields.rows.speed_limit``; ``u_rev = 0``: off).
     """
 
-    def __init__(self, spec: SafetySpec, layout: BarrierLayout, vessel, gamma: float,
+    def __init__(self, spec: SafetySpec, layout: BarrierLayout, vessel, *, gamma: float,
                  gain: float, sigma: float, eps: float, dt: float, domain: SafetyDomain,
                  bounds: LipschitzBounds, full: bool, sampled_data: bool,
                  clf_constants: tuple[float, float, float, float],
-                 backstop: tuple[SafetySpec, LipschitzBounds] | None = None,
-                 view_local: float = 0.0, reverse: tuple[float, float] = (0.0, 0.0)) -> None:
-        """``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row;
-        ``view_local > 0``: the braking view rows' QP and certified margins are their largest
-        change over the box the true state can hold within the step
-        (``shields.rows.margins.view_step_change``, accelerations times ``view_local``) where that
-        is below the tables'; ``reverse``: ``(u_rev, k)`` of the reverse-speed limit
-        (``shields.rows.speed_limit``; ``u_rev = 0``: off)."""
+                 sampled: tuple | None = None, view_local: float = 0.0,
+                 reverse: tuple[float, float] = (0.0, 0.0)) -> None:
         self.layout, self.bounds = layout, bounds
+        scalars = np.array([  # one array: each argument of a compiled call costs its dispatch
+            spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
+            spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
+            spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants,
+            spec.pair_lead, spec.view_munk, float(spec.uniform_current), view_local, *reverse],
+            dtype=np.float64)
+        self.args = (
+            layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
+            pack_vessel(vessel), np.asarray(vessel.tau_max, dtype=np.float64),
+            domain.speed_bounds, np.asarray(bounds.speed_edges, dtype=np.float64),
+            bounds.tables, bounds.finite_bins, np.ascontiguousarray(spec.goals, dtype=np.float64),
+            scalars, bool(full), bool(sampled_data))
+        self.sampled = None if sampled is None else sampled_constants(*sampled)
 
-        def pack(spec: SafetySpec, bounds: LipschitzBounds) -> tuple:
-            scalars = np.array([  # one array: each argument of a compiled call costs its dispatch
-                spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
-                spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
-                spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants,
-                spec.pair_lead, spec.view_munk, float(spec.uniform_current), view_local,
-                *reverse],
-                dtype=np.float64)
-            return (
-                layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
-                pack_vessel(vessel), np.asarray(vessel.tau_max, dtype=np.float64),
-                domain.speed_bounds, np.asarray(bounds.speed_edges, dtype=np.float64),
-                bounds.tables, bounds.finite_bins,
-                np.ascontiguousarray(spec.goals, dtype=np.float64), scalars, bool(full),
-                bool(sampled_data))
-
-        self.args = pack(spec, bounds)
-        use = backstop is not None and spec.pair_lead > 0.0 and layout.n_pairs > 0
-        self.backstop_args = pack(*backstop) if use else None
-        self.pairs = np.flatnonzero(layout.kind == PAIR) if use else None
-
-    def __call__(self, x_hat: np.ndarray):
-        """``(BarrierTerms, ClfTerms, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin,
-        h_hat, level, (clf_rhs, v_hat))`` at ``x_hat``: :meth:`split` of :meth:`packs`."""
-        return self.split(self.packs(x_hat))
-
-    def packs(self, x_hat: np.ndarray) -> tuple:
-        """The six packed arrays of :func:`_rows_kernel` at ``x_hat`` (every array a compiled
-        call returns is boxed apart: the vectors are rows of a few); with a backstop, the
-        switched pairs' barrier columns are the paper row's (class docstring)."""
-        x = np.ascontiguousarray(x_hat, dtype=np.float64)
-        packs = _rows_kernel(x, *self.args)
-        if self.backstop_args is None:
-            return packs
-        per_barrier = packs[0]
-        pairs = self.pairs
-        out = pairs[(per_barrier[6, pairs] > 0.0) | (per_barrier[10, pairs] > 0.0)]
-        if not len(out):
-            return packs
-        kind, agent_a, agent_b, *rest = self.backstop_args  # the paper row of those pairs only
-        plain = _rows_kernel(x, kind[out], agent_a[out], agent_b[out], *rest)
-        inside = (plain[0][6] <= 0.0) & (plain[0][10] <= 0.0)
-        if inside.any():
-            switch = out[inside]
-            per_barrier[:, switch] = plain[0][:, inside]
-            packs[1][switch] = plain[1][inside]  # grad_h_bar
-            packs[2][switch] = plain[2][inside]  # L_g h_bar
-        return packs
-
-    @staticmethod
-    def split(packs: tuple):
-        """The result of :meth:`__call__` from :meth:`packs`' arrays (row views)."""
-        per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2 = packs
-        h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s, margin, h_hat = per_barrier
-        v, lf_v, push_v, norm_v, level, clf_rhs, v_hat, floor = per_agent
-        lg_v, lg2, nu, damping = per_agent_2
-        terms = BarrierTerms(h, h_bar, grad_bar, lf, lg, push, norm)
-        clf = ClfTerms(v, grad_v, lf_v, lg_v, push_v, norm_v, lg2, nu, damping)
-        return (terms, clf, rhs, h_bar_hat, certified, s, margin, h_hat, level, (clf_rhs, v_hat),
-                floor)
+    def __call__(self, x_hat: np.ndarray) -> StepRows:
+        """The step's rows at ``x_hat``: one compiled call (every array it returns is boxed
+        apart: the vectors are rows of a few), then the sampled CLF row where configured."""
+        packs = _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
+        per_agent, per_agent_2 = packs[3], packs[5]
+        if self.sampled is None:
+            goal = ClfRows(per_agent_2[0], per_agent[5], per_agent[6])
+        else:
+            lg, rhs, curvature, points = _sampled(per_agent_2[0], per_agent_2[1], per_agent_2[2],
+                                                  per_agent_2[3], per_agent[5], *self.sampled)
+            goal = ClfRows(lg, rhs, per_agent[6], curvature, points)
+        return StepRows(packs, goal)
 
 
 @njit(cache=True)

@@ -53,14 +53,19 @@ from shields.solve.structure import QPStructure
 #: 1e-4 the applied action differs from 1e-6's by 8.6e-4 at the 99th percentile (1e-2: 0.13)
 EPIGRAPH_WEIGHT = 1e-4
 _NO_FLOOR = np.empty(0)  # Rows.surge_floor None: the box's own lower bounds
+_NO_CUTS, _NO_POINTS = np.empty((0, 2)), np.empty((0, 2, 0))  # no sampled CLF row
+_NO_DENSE = (np.zeros((0, 0)), np.empty(0), np.empty(0))  # no dense buffers to write
 
-__all__ = ["QPStructure", "QPProblem", "Rows", "Weights", "assemble", "cost_and_bounds",
-           "unpack"]
+__all__ = ["DAQP_INF", "QPStructure", "QPProblem", "Rows", "Weights", "assemble",
+           "cost_and_bounds", "dense_data", "finite4", "unpack"]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class QPProblem:
-    """``min 1/2 z' diag(p) z + q' z  s.t.  G z <= h, lb <= z <= ub``."""
+    """``min 1/2 z' diag(p) z + q' z  s.t.  G z <= h, lb <= z <= ub`` (not changed once built).
+    ``finite``: whether every entry of the data is finite (None: not checked yet);
+    ``loaded``: the solver session whose dense buffers already hold this QP (:func:`assemble`),
+    or None."""
 
     p_diag: np.ndarray
     q: np.ndarray
@@ -69,6 +74,8 @@ class QPProblem:
     lb: np.ndarray
     ub: np.ndarray
     structure: QPStructure
+    finite: bool | None = None
+    loaded: object = None
 
     def g_dense(self) -> np.ndarray:
         rows, cols = self.structure.pattern
@@ -98,9 +105,11 @@ class QPProblem:
         return _check(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Rows:
-    """The terms of every row at ``x_hat``, in physical units (built by the wrapper)."""
+    """The terms of every row at ``x_hat`` as the QP takes them, in physical units
+    (``shields.rows.stage.StepRows.qp_rows``; a strategy may replace some,
+    ``shields.strategies``)."""
 
     clf_lg: np.ndarray  # (N, 2) L_g V
     clf_rhs: np.ndarray  # (N,) -L_f V - gamma|dV/dp| - alpha_1 max(0,V_hat)^g1 - ...
@@ -122,42 +131,97 @@ class Weights:
     clf_slack_linear: float
     cbf_slack: float
     cbf_gain: float
-    nonnegative_gains: bool = True
     elastic: float = 1e3  # quadratic weight of an elastic variable
     elastic_linear: float = 1e4  # linear (exact-penalty) weight of an elastic variable
     elastic_priority: tuple = (1.0, 1.0, 1.0, 1.0)  # per barrier kind (marine_env.safety)
     elastic_clf_priority: float = 1.0  # of the CLF rows
     gain_max: float = np.inf  # delta_k <= gain_max (sampled data: 1/dt, shields.config)
     recovery_gain: float = 0.0  # delta_k >= recovery_gain where h_bar_hat > 0
-    gain_centre: float = 0.0  # > 0: the gain's cost centred on its box gain, capped (centre_gains)
 
 
 def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: QPStructure,
-             weights: Weights) -> QPProblem:
+             weights: Weights, session=None) -> QPProblem:
     """The QP for one step; ``proposal`` is the proposed normalized joint action (N, 2).
-    ``weights.nonnegative_gains=False`` leaves the slack gains free in sign, as in the paper.
 
-    Pure: every array of the result is new except ``p_diag`` and ``ub`` (read-only, shared by the
-    steps of one structure and weights). The parts that change with the step (the proposal's
-    linear cost, the recovery bounds, the rows) are written by one compiled kernel."""
+    Every array of the result is new except ``p_diag`` and ``ub`` (read-only, shared by the steps
+    of one structure and weights). The parts that change with the step (the proposal's linear
+    cost, the recovery bounds, the rows) are written by one compiled kernel, which also checks
+    them finite and, where ``session`` (a dense solver session, ``shields.solve.sessions``) has
+    buffers set up for this structure and cost (``session.buffers_for(structure, p_diag)``),
+    writes the QP's dense form into them (the result's ``loaded``)."""
     s, w = structure, weights
     p_diag, q_base, lb_base, ub = cost_and_bounds(s, w)
+    if s.n_cut_rows and (rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts):
+        raise ValueError(f"QPStructure.clf_cuts={s.clf_cuts}: the rows carry no sampled CLF "
+                         "row with as many tangent points (shields.rows.clf)")
+    buffers = None if session is None else session.buffers_for(s, p_diag)
     q, lb = np.empty(s.n_vars), np.empty(s.n_vars)
     values, h = np.empty(s.n_values), np.empty(s.n_rows)
-    _fill(q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
-          float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0, s.cbf_slice.start,
-          rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
-          tau_max, s.layout.has_b, s.clf, s.slack_gain, float(w.cbf_gain), s.elastic,
-          _NO_FLOOR if rows.surge_floor is None else rows.surge_floor, q, lb, values, h)
-    if s.slack_gain and w.gain_centre > 0.0:
-        centre_gains(q, s.cbf_slice.start, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat, tau_max,
-                     s.layout.has_b, float(w.cbf_slack), float(w.gain_centre))
-    if s.n_cut_rows:
-        if rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts:
-            raise ValueError(f"QPStructure.clf_cuts={s.clf_cuts}: the rows carry no sampled CLF "
-                             "row with as many tangent points (shields.rows.clf)")
-        _cut_values(rows.clf_curvature, rows.clf_points, values, h)
-    return QPProblem(p_diag=p_diag, q=q, g_values=values, h=h, lb=lb, ub=ub, structure=s)
+    rows_, cols = s.pattern
+    cuts = s.n_cut_rows > 0
+    finite = _assemble(
+        q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
+        float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0, s.cbf_slice.start,
+        rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
+        tau_max, s.layout.has_b, s.clf, s.slack_gain, float(w.cbf_gain), s.elastic,
+        _NO_FLOOR if rows.surge_floor is None else rows.surge_floor, cuts,
+        rows.clf_curvature if cuts else _NO_CUTS, rows.clf_points if cuts else _NO_POINTS,
+        p_diag, ub, rows_, cols, q, lb, values, h, *(_NO_DENSE if buffers is None else buffers))
+    return QPProblem(p_diag, q, values, h, lb, ub, s, finite,
+                     None if buffers is None or not finite else session)
+
+
+@njit(cache=True)
+def _assemble(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg,
+              clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf, slack_gain,
+              cbf_gain, elastic, surge_floor, cuts, curvature, points, p_diag, ub, rows, cols,
+              q, lb, values, h, a, upper, lower):
+    """:func:`_fill`, the sampled CLF row's cuts (:func:`_cut_values`) where ``cuts``, the
+    finite check of the QP's data and, where ``a`` is not empty and the data are finite, its
+    dense form (:func:`dense_data`); returns whether the data are finite."""
+    _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg, clf_rhs,
+          v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf, slack_gain, cbf_gain, elastic,
+          surge_floor, q, lb, values, h)
+    if cuts:
+        _cut_values(curvature, points, values, h)
+    finite = _finite(p_diag) and _finite(q) and _finite(values) and _finite(h)
+    if finite and a.shape[0] > 0:
+        dense_data(rows, cols, values, h, lb, ub, a, upper, lower)
+    return finite
+
+
+@njit(cache=True)
+def _finite(array) -> bool:
+    for value in array:
+        if not np.isfinite(value):
+            return False
+    return True
+
+
+@njit(cache=True)
+def finite4(a, b, c, d) -> bool:
+    """Every entry of the four arrays finite (one dispatch)."""
+    return _finite(a) and _finite(b) and _finite(c) and _finite(d)
+
+
+#: daqp takes finite bounds: beyond this magnitude a bound is none.
+DAQP_INF = 1e30
+
+
+@njit(cache=True)
+def dense_data(rows, cols, values, h, lb, ub, a, upper, lower):
+    """The QP's dense form in place, as daqp takes it: ``a[rows, cols] = values`` (the
+    pattern's other entries stay 0), ``upper = (ub, h)``, ``lower = (lb, -inf)``, clamped to
+    +-``DAQP_INF``."""
+    for m in range(values.shape[0]):
+        a[rows[m], cols[m]] = values[m]
+    n = lb.shape[0]
+    for i in range(n):
+        upper[i] = min(ub[i], DAQP_INF)
+        lower[i] = max(lb[i], -DAQP_INF)
+    for r in range(h.shape[0]):
+        upper[n + r] = min(h[r], DAQP_INF)
+        lower[n + r] = -DAQP_INF
 
 
 def cost_and_bounds(s: QPStructure, w: Weights):
@@ -189,8 +253,7 @@ def _cost_and_bounds(s: QPStructure, w: Weights):
     lb, ub = np.full(s.n_vars, -np.inf), np.full(s.n_vars, np.inf)
     lb[:s.n_actions], ub[:s.n_actions] = -1.0, 1.0
     lb[s.elastic_slice] = 0.0
-    if w.nonnegative_gains:  # a class-K gain: delta_k < 0 would relax the row outside the set
-        lb[s.cbf_slice] = 0.0
+    lb[s.cbf_slice] = 0.0  # a class-K gain: delta_k < 0 would relax the row outside the set
     ub[s.cbf_slice] = w.gain_max
     for array in (p_diag, q, lb, ub):
         array.setflags(write=False)
@@ -242,25 +305,6 @@ def _fill(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, cl
         h[offset:offset + k] = cbf_rhs - cbf_gain * h_bar_hat
     if elastic:  # G z - e <= h
         values[at:at + offset + k] = -1.0
-
-
-@njit(cache=True)
-def centre_gains(q, cbf_start, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, weight, cap):
-    """Centre each slack gain's cost ``1/2 w_k (delta_k - c_k)^2`` (the linear term ``-w_k c_k``
-    into ``q``) on ``c_k = min(delta_box, cap)``, ``delta_box`` the least gain that meets the
-    row for every input in the box (``ShieldConfig.gain_centre``). With the cost centred at 0 a
-    row far from its boundary still bounds ``delta_k`` from below and so prices the inputs in
-    its ``L_g h_bar`` (README, "Why the baseline left the bow points"); centred on
-    ``delta_box`` it prices none while ``delta_box <= cap``."""
-    for m in range(cbf_lg.shape[0]):
-        if h_bar_hat[m] >= 0.0:
-            continue
-        worst = abs(cbf_lg[m, 0]) * tau_max[0] + abs(cbf_lg[m, 1]) * tau_max[1]
-        if has_b[m]:
-            worst += abs(cbf_lg[m, 2]) * tau_max[0] + abs(cbf_lg[m, 3]) * tau_max[1]
-        box = (worst - cbf_rhs[m]) / -h_bar_hat[m]
-        if box > 0.0:
-            q[cbf_start + m] -= weight * min(box, cap)
 
 
 @njit(cache=True)

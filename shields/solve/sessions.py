@@ -9,22 +9,18 @@ pattern of the assembled QP, ``shields.solve.qp.QPStructure.pattern``, never cha
   so that a status (infeasible, ...) never depends on the warm start.
 
 Both return ``(x or None, the solver's own run time in s)``; ``shields.solve.solver.solve`` checks
-the
-answer. ``reset()`` forgets the set-up problem and its warm start (a seed replays bit for bit).
+the answer. ``reset()`` forgets the set-up problem and its warm start (a seed replays bit for bit).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from shields.solve.qp import QPProblem
+from shields.solve.qp import DAQP_INF, QPProblem, dense_data
 
 #: Tight tolerances for piqp (its defaults are too loose for a safety filter).
 PIQP_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "eps_duality_gap_abs": 1e-9,
                  "eps_duality_gap_rel": 1e-9, "compute_timings": True}
-#: daqp takes finite bounds: beyond this magnitude a bound is none.
-DAQP_INF = 1e30
 
 
 class PiqpSession:
@@ -93,28 +89,33 @@ class DaqpSession:
         self.warm_failures = 0  # warm solves that did not end optimal (then solved cold)
 
     def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
+        if problem.loaded is self:  # shields.solve.qp.assemble wrote its dense form here
+            return self.solve_loaded(problem)
         s = problem.structure
         if not self.ready(s, problem.p_diag):
             return self._setup(problem)
         rows, cols = s.pattern
-        _dense_data(rows, cols, problem.g_values, problem.h, problem.lb, problem.ub,
-                    self._a, self._upper, self._lower)
+        dense_data(rows, cols, problem.g_values, problem.h, problem.lb, problem.ub,
+                   self._a, self._upper, self._lower)
         return self.solve_loaded(problem)
 
     def ready(self, structure, p_diag: np.ndarray) -> bool:
         """Whether the model is set up for ``structure`` and this Hessian (then a step only
-        refills :attr:`buffers` and calls :meth:`solve_loaded`)."""
+        refills :meth:`buffers_for` and calls :meth:`solve_loaded`)."""
         return self._model is not None and self._structure is structure and (
             self._p_diag is p_diag or np.array_equal(self._p_diag, p_diag))
 
-    @property
-    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(A, upper, lower)``: the dense data :func:`_dense_data` writes for
-        :meth:`solve_loaded` (``shields.fast_path`` writes them in its compiled call)."""
+    def buffers_for(self, structure, p_diag: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(A, upper, lower)``, the buffers :meth:`solve_loaded` reads, where the model is
+        :meth:`ready` for ``structure`` and this Hessian (``shields.solve.qp.assemble`` writes
+        the step's dense data into them), else None."""
+        if not self.ready(structure, p_diag):
+            return None
         return self._a, self._upper, self._lower
 
     def solve_loaded(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
-        """The warm solve of ``problem`` whose dense data :attr:`buffers` already hold (the
+        """The warm solve of ``problem`` whose dense data the buffers of :meth:`buffers_for` already hold (the
         model :meth:`ready` for it); a warm solve that does not end optimal is solved from
         scratch (module docstring)."""
         self._model.update(f=problem.q, A=self._a, bupper=self._upper, blower=self._lower)
@@ -133,8 +134,8 @@ class DaqpSession:
         self._a = np.zeros((s.n_rows, s.n_vars))
         self._upper, self._lower = np.empty(s.n_vars + s.n_rows), np.empty(s.n_vars + s.n_rows)
         rows, cols = s.pattern
-        _dense_data(rows, cols, problem.g_values, problem.h, problem.lb, problem.ub, self._a,
-                    self._upper, self._lower)
+        dense_data(rows, cols, problem.g_values, problem.h, problem.lb, problem.ub, self._a,
+                   self._upper, self._lower)
         model = daqp.Model()
         model.setup(np.diag(problem.p_diag), problem.q, self._a, self._upper, self._lower,
                     np.zeros(s.n_vars + s.n_rows, dtype=np.int32))
@@ -163,18 +164,3 @@ class SolverSessions:
 
 def _daqp_time(info) -> float:
     return float(info.get("solve_time", np.nan)) if isinstance(info, dict) else np.nan
-
-
-@njit(cache=True)
-def _dense_data(rows, cols, values, h, lb, ub, a, upper, lower):
-    """daqp's data in place: ``a[rows, cols] = values`` (the pattern's other entries stay 0),
-    ``upper = (ub, h)``, ``lower = (lb, -inf)``, clamped to +-``DAQP_INF``."""
-    for m in range(values.shape[0]):
-        a[rows[m], cols[m]] = values[m]
-    n = lb.shape[0]
-    for i in range(n):
-        upper[i] = min(ub[i], DAQP_INF)
-        lower[i] = max(lb[i], -DAQP_INF)
-    for r in range(h.shape[0]):
-        upper[n + r] = min(h[r], DAQP_INF)
-        lower[n + r] = -DAQP_INF

@@ -11,13 +11,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import qpsolvers
-from numba import njit
 
-from shields.solve.qp import QPProblem
+from shields.solve.qp import QPProblem, finite4
 from shields.solve.sessions import PIQP_SETTINGS, DaqpSession, PiqpSession, daqp_direct
 
 __all__ = ["SPARSE_ABOVE", "SOLVER_SETTINGS", "DAQP_MAX_VARS", "SolveResult", "PiqpSession",
-           "DaqpSession", "daqp_direct", "resolve_solver", "solve", "batch_direct",
+           "DaqpSession", "daqp_direct", "resolve_solver", "solve", "solve_with", "batch_direct",
            "elastic_known"]
 
 #: Above this many variables the QP is passed to the solver as sparse matrices.
@@ -32,7 +31,7 @@ SOLVER_SETTINGS = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SolveResult:
     """Outcome of one solve. ``status``: ``solved``, ``nan_input``, ``infeasible`` (the solver
     found no solution), ``solver_error`` (it raised), ``residual`` (its answer violates a row or
@@ -69,7 +68,7 @@ def resolve_solver(name: str, n_vars: int, elastic_cuts: bool = False, blocks: b
     epigraph: measured, daqp reported the paper case's elastic QP infeasible on 69 of 800 steps
     where piqp solved all). The plain QP with the epigraph goes to daqp by size: with the
     epigraph's weight ``EPIGRAPH_WEIGHT`` daqp fails on 1.3% more of its steps than piqp
-    (each then solved again by piqp, ``SafetyFilter.second_opinion``), against 17% at the
+    (each then solved again by piqp, :func:`solve_with`), against 17% at the
     former 1e-6 (``shields.solve.qp``)."""
     if name != "auto":
         return name
@@ -77,6 +76,21 @@ def resolve_solver(name: str, n_vars: int, elastic_cuts: bool = False, blocks: b
         return "batch"
     small = n_vars <= DAQP_MAX_VARS and not elastic_cuts
     return "daqp" if small and "daqp" in qpsolvers.available_solvers else "piqp"
+
+
+def solve_with(problem: QPProblem, solver: str, choice: str, residual_tol: float,
+               sessions, plain: SolveResult | None = None) -> SolveResult:
+    """:func:`solve` with ``solver`` (what ``choice``, the configured name, resolved to,
+    :func:`resolve_solver`) in its session of ``sessions`` (``shields.solve.sessions
+    .SolverSessions``); where the size heuristic's pick (daqp under ``choice="auto"``) failed
+    on a finite QP, piqp's answer (a second opinion)."""
+    result = solve(problem, solver, residual_tol, sessions.get(solver), plain)
+    if not result.ok and result.status != "nan_input" and solver == "daqp" \
+            and choice == "auto":
+        second = solve(problem, "piqp", residual_tol, sessions.piqp)
+        result = replace(second, solver_time=second.solver_time + result.solver_time,
+                         message=f"{solver}: {result.status}; piqp: {second.message}")
+    return result
 
 
 def batch_direct(problem: QPProblem, known=None):
@@ -102,7 +116,10 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     blocks it already answers, :func:`elastic_known`); every other name (or piqp without a
     session) goes through qpsolvers."""
     start = time.perf_counter()
-    if not _finite4(problem.p_diag, problem.q, problem.g_values, problem.h):
+    finite = problem.finite  # checked by shields.solve.qp.assemble, unless built elsewhere
+    if finite is None:
+        finite = finite4(problem.p_diag, problem.q, problem.g_values, problem.h)
+    if not finite:
         return SolveResult("nan_input", None, np.inf, time.perf_counter() - start, np.nan,
                            "NaN or inf in the QP data")
     if solver == "batch":
@@ -138,15 +155,14 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
                     residual_tol)
 
 
-def daqp_answer(problem: QPProblem, session: DaqpSession | None, start: float,
-                loaded: bool = False) -> tuple[np.ndarray | None, float] | SolveResult:
+def daqp_answer(problem: QPProblem, session: DaqpSession | None, start: float
+                ) -> tuple[np.ndarray | None, float] | SolveResult:
     """daqp's unchecked answer ``(x or None, its own time)`` on ``problem``: warm through a
-    :class:`DaqpSession` (``loaded``: on the dense data its buffers already hold,
-    ``DaqpSession.solve_loaded``), from scratch without one; the ``solver_error`` result when
-    it raised (the session is then reset)."""
+    :class:`DaqpSession`, from scratch without one; the ``solver_error`` result when it raised
+    (the session is then reset)."""
     try:
         if isinstance(session, DaqpSession):
-            return session.solve_loaded(problem) if loaded else session(problem)
+            return session(problem)
         return daqp_direct(problem)
     except Exception as err:  # noqa: BLE001
         if isinstance(session, DaqpSession):
@@ -227,17 +243,3 @@ def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_t
                            f"constraint residual {residual:.3g} above {residual_tol * scale:.3g}")
     return SolveResult("solved", np.asarray(x, dtype=float), residual,
                        time.perf_counter() - start, solver_time)
-
-
-@njit(cache=True)
-def _finite(array) -> bool:
-    for value in array:
-        if not np.isfinite(value):
-            return False
-    return True
-
-
-@njit(cache=True)
-def _finite4(a, b, c, d) -> bool:
-    """Every entry of the four arrays finite (one dispatch)."""
-    return _finite(a) and _finite(b) and _finite(c) and _finite(d)

@@ -54,24 +54,26 @@ def certify(actions: np.ndarray, elastic: np.ndarray, dk: np.ndarray, rows: Step
     """The applied action of the QP's ``actions`` (N, 2) with the slack gains ``dk`` (K,) and
     the ``elastic`` amounts, certified on the step's ``rows`` (module docstring); the reversal
     flags against the ``previous`` step's applied action where given."""
-    b = rows.per_barrier
     has_previous = previous is not None
     applied, relaxed, certified, flips = _certify(
-        actions, elastic, RELAXED_TOL, b[2], rows.lg_h_bar, b[3], b[7], b[8], b[10], dk,
-        tau_max, rows.per_agent[4], layout.agent_a, layout.agent_b, layout.has_b, dt,
+        actions, elastic, RELAXED_TOL, rows.per_barrier, rows.lg_h_bar, dk, tau_max,
+        rows.per_agent, layout.agent_a, layout.agent_b, layout.has_b, dt,
         np.asarray(previous, dtype=np.float64) if has_previous else _NO_ACTION, has_previous,
         REVERSAL_JUMP)
     return Certified(applied, relaxed, certified, flips if has_previous else None)
 
 
 @njit(cache=True)
-def _certify(actions, elastic, relaxed_tol, lf, lg, push, certified_margin, s, h_hat, dk,
-             tau_max, level, agent_a, agent_b, has_b, dt, previous, has_previous, jump):
-    """:func:`clip_and_certify` (``in_domain``: the reach ``level <= 1``) and, where
-    ``has_previous``, :func:`_reversal` against ``previous``."""
+def _certify(actions, elastic, relaxed_tol, per_barrier, lg, dk, tau_max, per_agent, agent_a,
+             agent_b, has_b, dt, previous, has_previous, jump):
+    """:func:`clip_and_certify` on the rows stage's packed arrays (``shields.rows.stage``:
+    ``per_barrier`` rows 2, 3, 7, 8, 10 ``L_f h_bar``, the current's push, the certified
+    margin, ``s``, ``h_hat``; ``per_agent`` row 4 the reach level, in the domain where
+    ``<= 1``) and, where ``has_previous``, :func:`_reversal` against ``previous``."""
     applied, relaxed, certified = clip_and_certify(
-        actions, elastic, relaxed_tol, lf, lg, push, certified_margin, s, h_hat, dk, tau_max,
-        level <= 1.0, agent_a, agent_b, has_b, dt)
+        actions, elastic, relaxed_tol, per_barrier[2], lg, per_barrier[3], per_barrier[7],
+        per_barrier[8], per_barrier[10], dk, tau_max, per_agent[4] <= 1.0, agent_a, agent_b,
+        has_b, dt)
     flips = _reversal(previous, applied, jump) if has_previous else np.empty(0, dtype=np.bool_)
     return applied, relaxed, certified, flips
 

@@ -33,8 +33,8 @@ def pair_values(distance: float, headings: np.ndarray, core: SafetyFilter) -> np
         x = np.zeros((2, 6))
         x[1, 0] = distance
         x[:, 2] = psi_a, psi_b
-        _, _, _, h_bar_hat, _, _, _, h_hat, *_ = core.rows_stage(core.strategy.layout(x))(x)
-        out[k] = max(h_hat[0], h_bar_hat[0])  # the pair row comes first
+        step = core.rows(x)
+        out[k] = max(step.h_hat[0], step.h_bar_hat[0])  # the pair row comes first
     return out
 
 

@@ -86,12 +86,11 @@ def clf_rows(terms: ClfTerms, goal_level: float, eps: float, alpha: float, g1: f
 def fixed_time_clf_rows(terms: ClfTerms, goal_level: float, eps: float, alpha: float, g1: float,
                         g2: float, kind: str = "paper", horizon: float = 0.0,
                         tau_max: np.ndarray | None = None, input_gain: np.ndarray | None = None,
-                        n_grid: int = 5, paper_rows: tuple | None = None) -> ClfRows:
-    """The CLF rows of ``kind`` (module docstring). ``input_gain`` is ``(1/m11, 1/m33)``;
-    ``paper_rows``: :func:`clf_rows` of these arguments when already computed (the filter's
-    compiled rows stage, ``shields.rows.stage``)."""
-    rhs, v_hat = (clf_rows(terms, goal_level, eps, alpha, g1, g2) if paper_rows is None
-                  else paper_rows)
+                        n_grid: int = 5) -> ClfRows:
+    """The CLF rows of ``kind`` (module docstring) from the CLF's terms; ``input_gain`` is
+    ``(1/m11, 1/m33)``. (The filter's compiled rows stage, ``shields.rows.stage``, computes the
+    same rows from its packed terms.)"""
+    rhs, v_hat = clf_rows(terms, goal_level, eps, alpha, g1, g2)
     if kind == "paper":
         return ClfRows(terms.lg_v, rhs, v_hat)
     if kind != "sampled":
@@ -103,8 +102,8 @@ def fixed_time_clf_rows(terms: ClfTerms, goal_level: float, eps: float, alpha: f
 
 def sampled_constants(horizon: float, tau_max, input_gain, n_grid: int) -> tuple:
     """The step-independent arguments of :func:`_sampled` (``horizon``, ``tau_max``,
-    ``input_gain``, the tangent grid on [-1, 1]); ``shields.fast_path`` holds them per
-    structure."""
+    ``input_gain``, the tangent grid on [-1, 1]); the rows stage holds them
+    (``shields.rows.stage.RowsStage``)."""
     return (float(horizon), np.asarray(tau_max, dtype=np.float64),
             np.asarray(input_gain, dtype=np.float64), np.linspace(-1.0, 1.0, n_grid))
 

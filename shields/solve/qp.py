@@ -149,33 +149,31 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
     them finite and, where ``session`` (a dense solver session, ``shields.solve.sessions``) has
     buffers set up for this structure and cost (``session.buffers_for(structure, p_diag)``),
     writes the QP's dense form into them (the result's ``loaded``)."""
-    s, w = structure, weights
-    p_diag, q_base, lb_base, ub = cost_and_bounds(s, w)
-    if s.n_cut_rows and (rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts):
+    s = structure
+    p_diag, q_base, lb_base, ub, fixed = cost_and_bounds(s, weights, template=True)
+    cuts = fixed[3]
+    if cuts and (rows.clf_points is None or rows.clf_points.shape[2] != s.clf_cuts):
         raise ValueError(f"QPStructure.clf_cuts={s.clf_cuts}: the rows carry no sampled CLF "
                          "row with as many tangent points (shields.rows.clf)")
     buffers = None if session is None else session.buffers_for(s, p_diag)
     q, lb = np.empty(s.n_vars), np.empty(s.n_vars)
     values, h = np.empty(s.n_values), np.empty(s.n_rows)
-    rows_, cols = s.pattern
-    cuts = s.n_cut_rows > 0
+    floor = rows.surge_floor
     finite = _assemble(
         q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
-        float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0, s.cbf_slice.start,
         rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
-        tau_max, s.layout.has_b, s.clf, s.slack_gain, float(w.cbf_gain), s.elastic,
-        _NO_FLOOR if rows.surge_floor is None else rows.surge_floor, cuts,
+        tau_max, _NO_FLOOR if floor is None else floor, *fixed,
         rows.clf_curvature if cuts else _NO_CUTS, rows.clf_points if cuts else _NO_POINTS,
-        p_diag, ub, rows_, cols, q, lb, values, h, *(_NO_DENSE if buffers is None else buffers))
+        p_diag, ub, q, lb, values, h, *(_NO_DENSE if buffers is None else buffers))
     return QPProblem(p_diag, q, values, h, lb, ub, s, finite,
                      None if buffers is None or not finite else session)
 
 
 @njit(cache=True)
-def _assemble(q_base, lb_base, proposal, action_weight, recovery_gain, cbf_start, clf_lg,
-              clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat, tau_max, has_b, clf, slack_gain,
-              cbf_gain, elastic, surge_floor, cuts, curvature, points, p_diag, ub, rows, cols,
-              q, lb, values, h, a, upper, lower):
+def _assemble(q_base, lb_base, proposal, clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs, h_bar_hat,
+              tau_max, surge_floor, action_weight, recovery_gain, cbf_start, cuts, has_b, clf,
+              slack_gain, cbf_gain, elastic, rows, cols, curvature, points, p_diag, ub, q, lb,
+              values, h, a, upper, lower):
     """:func:`_fill`, the sampled CLF row's cuts (:func:`_cut_values`) where ``cuts``, the
     finite check of the QP's data and, where ``a`` is not empty and the data are finite, its
     dense form (:func:`dense_data`); returns whether the data are finite."""
@@ -224,15 +222,21 @@ def dense_data(rows, cols, values, h, lb, ub, a, upper, lower):
         lower[n + r] = -DAQP_INF
 
 
-def cost_and_bounds(s: QPStructure, w: Weights):
+def cost_and_bounds(s: QPStructure, w: Weights, template: bool = False):
     """``(p_diag, q, lb, ub)`` of :func:`_cost_and_bounds`, looked up on the structure by the
-    identity of ``w`` (hashing the two dataclasses costs microseconds per step)."""
+    identity of ``w`` (hashing the two dataclasses costs microseconds per step); with
+    ``template`` also the step-independent scalars and arrays :func:`assemble` passes to its
+    kernel."""
     entry = s.cost_cache.get(id(w))
     if entry is None or entry[0] is not w:
         if len(s.cost_cache) >= 8:  # a structure outlives few Weights: bound the cache
             s.cost_cache.clear()
-        entry = s.cost_cache[id(w)] = (w, *_cost_and_bounds(s, w))  # holds w: its id stays
-    return entry[1:]
+        rows, cols = s.pattern
+        fixed = (float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0,
+                 s.cbf_slice.start, s.n_cut_rows > 0, s.layout.has_b, s.clf, s.slack_gain,
+                 float(w.cbf_gain), s.elastic, rows, cols)
+        entry = s.cost_cache[id(w)] = (w, *_cost_and_bounds(s, w), fixed)  # holds w: its id
+    return entry[1:] if template else entry[1:5]
 
 
 @lru_cache(maxsize=32)
@@ -329,12 +333,11 @@ def unpack(z: np.ndarray, structure: QPStructure
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Split a solution into (actions (N, 2), delta_1 (N,), delta_k (K,), elastic (rows,));
     absent slacks NaN, absent elastic variables zero."""
-    n, k = structure.n_agents, structure.layout.n_barriers
-    actions = z[:structure.n_actions].reshape(n, 2)
-    d1 = z[structure.clf_slice] if structure.clf else np.full(n, np.nan)
-    dk = z[structure.cbf_slice] if structure.slack_gain else np.full(k, np.nan)
-    elastic = (z[structure.elastic_slice] if structure.elastic
-               else np.zeros(structure.n_clf_rows + structure.layout.n_barriers))
+    s = structure
+    actions = z[:s.n_actions].reshape(s.n_agents, 2)
+    d1 = z[s.clf_slice] if s.clf else s.absent_values[0]
+    dk = z[s.cbf_slice] if s.slack_gain else s.absent_values[1]
+    elastic = z[s.elastic_slice] if s.elastic else s.absent_values[2]
     return actions, d1, dk, elastic
 
 

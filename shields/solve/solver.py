@@ -233,13 +233,13 @@ def elastic_known(plain: SolveResult | None, structure, problem: QPProblem | Non
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float
              ) -> SolveResult:
     """Accept a solver's answer only if it is finite and meets every row and bound."""
-    finite, residual, scale = (False, np.inf, 1.0) if x is None else problem.check(
-        np.asarray(x, dtype=float))
+    if x is not None:
+        x = np.asarray(x, dtype=float)
+    finite, residual, scale = (False, np.inf, 1.0) if x is None else problem.check(x)
     if not finite:
         return SolveResult("infeasible", None, np.inf, time.perf_counter() - start, solver_time,
                            "no solution found")
     if residual > residual_tol * scale:
         return SolveResult("residual", None, residual, time.perf_counter() - start, solver_time,
                            f"constraint residual {residual:.3g} above {residual_tol * scale:.3g}")
-    return SolveResult("solved", np.asarray(x, dtype=float), residual,
-                       time.perf_counter() - start, solver_time)
+    return SolveResult("solved", x, residual, time.perf_counter() - start, solver_time)

@@ -77,6 +77,18 @@ class QPStructure:
         return len(self.pattern[0])
 
     @cached_property
+    def absent_values(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What ``shields.solve.qp.unpack`` gives for the variables this structure lacks
+        (read-only, shared by its steps): ``delta_1`` NaN (N,) without CLF rows, ``delta_k``
+        NaN (K,) without slack gains, the elastic amounts 0 (rows,) without elastic
+        variables."""
+        out = (np.full(self.n_agents, np.nan), np.full(self.layout.n_barriers, np.nan),
+               np.zeros(self.n_clf_rows + self.layout.n_barriers))
+        for array in out:
+            array.setflags(write=False)
+        return out
+
+    @cached_property
     def cost_cache(self) -> dict:
         """``id(weights) -> (weights, p_diag, q, lb, ub)`` (:func:`cost_and_bounds`)."""
         return {}

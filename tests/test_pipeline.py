@@ -1,9 +1,9 @@
-"""The fast small-N centralized path equals the reference path: the assembly against the QP of
-``shields.solve.qp``'s docstring written out densely, the warm-started daqp session against daqp
-from
-scratch (statuses included), the filter against the same filter solving every QP from scratch
-(on random states, infeasible ones and the elastic fallback included), the compiled info against
-a per-agent reference, ``Shield.step_joint`` and the vec env against the dict path."""
+"""The pipeline's stages against their references: the assembly against the QP of
+``shields.solve.qp``'s docstring written out densely, the warm-started daqp session (the dense
+data written by the assembly) against daqp from scratch (statuses included), the filter against
+the same filter solving every QP from scratch (on random states, infeasible ones and the elastic
+fallback included), the report's info against a per-agent reference, ``Shield.step_joint`` and
+the vec env against the dict path."""
 
 from __future__ import annotations
 
@@ -16,9 +16,8 @@ import marine_env
 from agents.metrics import reversal_flags
 from marine_env.safety import PAIR, BarrierLayout
 from shields import Shield
-from shields.fast_path import _constants
 from shields.report import StepReport
-from shields.solve.qp import QPStructure, Rows, Weights, assemble
+from shields.solve.qp import QPStructure, Rows, Weights, assemble, cost_and_bounds
 from shields.solve.sessions import DaqpSession, daqp_direct
 from shields.solve.solver import solve
 
@@ -172,7 +171,8 @@ def test_filter_equals_the_reference_path_on_random_states(options):
     fast, reference = cold_twin(**options), cold_twin(**options)
     fast.reset(seed=0)  # fresh, warm-started sessions
     fast.filter(np.zeros((4, 2)))
-    assert _constants(fast.core, fast.core.structure) is not None  # the path is taken
+    s = fast.core.structure  # the warm session is set up: the assembly writes its dense data
+    assert fast.core.sessions_of(s).daqp.buffers_for(s, cost_and_bounds(s, fast.core.weights)[0])
     rng, base = np.random.default_rng(11), fast.unwrapped.x_hat
     stages, layout = Counter(), fast.unwrapped.layout
     agents = list(fast.unwrapped.agents)
@@ -277,6 +277,21 @@ def test_info_equals_the_per_agent_reference_on_random_reports():
             reversal=rng.random(n) < 0.3 if rng.random() < 0.5 else None)
         agents = [f"vessel_{i}" for i in range(n)]
         same_info(report.agent_infos(agents, layout), reference_infos(report, agents, layout))
+
+
+def test_step_report_of_equals_the_initializer():
+    values = dict(proposed=np.zeros((2, 2)), applied=np.ones((2, 2)), delta_clf=np.zeros(2),
+                  delta_cbf=np.zeros(3), h_hat=np.zeros(3), h_bar_hat=np.zeros(3), v=np.zeros(2),
+                  v_hat=np.zeros(2), status="solved", message="", fallback="none",
+                  elastic=np.zeros(5), n_clf_rows=2, certified_barrier=np.ones(3, dtype=bool),
+                  reversal=None, timings={"filter": 1e-4})
+    fast, reference = StepReport.of(**values), StepReport(**values)
+    assert fast.__dict__.keys() == reference.__dict__.keys()
+    assert all(fast.__dict__[k] is reference.__dict__[k] for k in reference.__dict__)
+    with pytest.raises(TypeError, match="expected proposed"):
+        StepReport.of(**{k: v for k, v in values.items() if k != "timings"})
+    with pytest.raises(TypeError, match="expected proposed"):
+        StepReport.of(**{**values, "timing": {}})
 
 
 def test_compiled_reversal_equals_the_metric():

@@ -16,6 +16,8 @@ from marine_env.scenarios import Scenario
 from marine_env.validation import NonFiniteStateError
 from marine_env.vessel import DEFAULT_VESSEL, PAPER_AS_PRINTED, VesselParams
 
+__version__ = "0.2.0"
+
 ENV_ID = "marine_shield/MarineVehicles-v0"
 
 
@@ -55,6 +57,6 @@ if ENV_ID not in pettingzoo.parallel_registry:
     pettingzoo.register("parallel", ENV_ID, entry_point="marine_env:parallel_env")
     pettingzoo.register("aec", ENV_ID, entry_point="marine_env:env")
 
-__all__ = ["ENV_ID", "DEFAULT_VESSEL", "EnvConfig", "MarineAECEnv", "MarineVehiclesEnv",
-           "NonFiniteStateError", "PAPER_AS_PRINTED", "RewardConfig", "Scenario", "VesselParams",
-           "env", "parallel_env", "raw_env"]
+__all__ = ["__version__", "ENV_ID", "DEFAULT_VESSEL", "EnvConfig", "MarineAECEnv",
+           "MarineVehiclesEnv", "NonFiniteStateError", "PAPER_AS_PRINTED", "RewardConfig",
+           "Scenario", "VesselParams", "env", "parallel_env", "raw_env"]

@@ -1,5 +1,5 @@
-"""The per-agent ``info`` of one env step, from the step's true-state summary (README, "The
-environment": every barrier's worst value over the step's sub-steps)."""
+"""The per-agent ``info`` of one env step, from the step's true-state summary: every barrier's
+worst (largest) value over the step's RK4 sub-steps, on the true state, not the estimate."""
 
 from __future__ import annotations
 

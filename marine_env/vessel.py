@@ -73,7 +73,8 @@ class VesselParams:
 
 #: The default set: Table I with its third mass (printed "1536", labelled m22) read as
 #: ``m33 = 1.536 kg m^2`` (a lost decimal point; ~m L^2/12 plus added inertia for a 5.5 kg, ~1 m
-#: hull). Input bounds are ours: 20 N surge (top speed ~1.4 m/s), 1 N m yaw. See README.
+#: hull). The paper gives no input bounds; these are 20 N surge (top speed ~1.4 m/s) and
+#: 3 N m yaw moment.
 DEFAULT_VESSEL = VesselParams()
 #: Table I exactly as printed: its second ``m22`` (1536) taken as ``m33``; the yaw time constant
 #: m33/|N_r| is then ~3e5 s and the vehicle can hardly turn under the same input bounds.

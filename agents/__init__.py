@@ -4,10 +4,10 @@ from agents.approach import ApproachPlanner, PlannerConfig
 from agents.base import Policy
 from agents.rl.sb3 import load_policy
 from agents.simple import NominalPolicy, RandomPolicy, ZeroPolicy
+from marine_env import __version__
 
 POLICIES = {"zero": ZeroPolicy, "nominal": NominalPolicy, "random": RandomPolicy,
             "approach": ApproachPlanner}
 
-
 __all__ = ["POLICIES", "ApproachPlanner", "NominalPolicy", "PlannerConfig", "Policy",
-           "RandomPolicy", "ZeroPolicy", "load_policy"]
+           "RandomPolicy", "ZeroPolicy", "__version__", "load_policy"]

@@ -41,7 +41,7 @@ from marine_env.safety import _clf_kernel, wrap_angle
 from marine_env.vessel import DEFAULT_VESSEL, VesselParams
 
 #: ``ShieldConfig`` options for the shield behind the planner (module docstring).
-SHIELD_OPTIONS = {"clf": False, "cbf_slack_weight": 0.01}
+SHIELD_OPTIONS = {"clf": False, "qp.cbf_slack_weight": 0.01}
 
 
 @dataclass(frozen=True)

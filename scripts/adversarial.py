@@ -25,8 +25,10 @@ from pathlib import Path
 import marine_env
 from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
+from marine_env.disturbances import UNIFORM_CURRENTS
 from shields import Shield
 from shields.config import CLF_ROWS, FALLBACKS, MODES, ShieldConfig, parse_options
+from shields.resolved import resolve
 from shields.start_gap import robust_start_gap
 
 COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "start_gap",
@@ -45,22 +47,29 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
     """One cell of the grid: its summary (``agents.rollout.summarize``) and episodes.
     ``start_gap``: the env's (m), or ``"robust"`` for ``shields.start_gap.robust_start_gap``
     of the cell's ``gamma``, ``eps`` and current."""
+    config = ShieldConfig.from_options(shield_options)
     if start_gap == "robust":
-        start_gap = robust_start_gap(gamma, eps, current, ShieldConfig(**shield_options))
+        start_gap = robust_start_gap(gamma, eps, current, config)
 
-    def make_env():
-        return Shield(marine_env.parallel_env(
+    def make_base():
+        return marine_env.parallel_env(
             n_agents=n_agents, scenario=scenario, current=current if gamma > 0 else "none",
             gamma=gamma, noise=noise if eps > 0 else "none", eps=eps, max_time=max_time,
-            start_gap=start_gap), **shield_options)
+            start_gap=start_gap)
+
+    def make_env():
+        return Shield(make_base(), config)
+
+    base = make_base().unwrapped
+    resolved = resolve(config, eps=base.eps, dt=base.dt, t_bar=base.scenario.t_bar,
+                       h_bar_gain=base.scenario.h_bar_gain,
+                       uniform_current=base.config.current in UNIFORM_CURRENTS)
 
     make_policy = policy_factory(policy, model if policy == "ppo" else None)  # rl extra
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
                                 desc=f"{policy} g={gamma} e={eps}", progress=progress)
     return {"scenario": scenario, "policy": policy,
-            "mode": shield_options.get("mode", "centralized"),
-            "clf": shield_options.get("clf", True),
-            "clf_row": shield_options.get("clf_row", "default"),
+            "mode": config.mode, "clf": config.clf, "clf_row": resolved.clf_row,
             "current": current,
             "gamma": gamma, "noise": noise, "eps": eps, "start_gap": start_gap, **summary,
             "per_episode": [r.as_dict() for r in rows]}
@@ -105,7 +114,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         help="shield strategies, each on the same seeds "
                              "(shields.strategies.centralized)")
     parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="further ShieldConfig options, e.g. elastic_weight=1e4")
+                        help="further ShieldConfig options, e.g. elastic.weight=1e4")
     parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")
     parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
     parser.add_argument("--n-agents", type=int, default=4, help="agents per scenario")
@@ -125,7 +134,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(str(error))
     options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback, **extra}
     if args.clf_row is not None:
-        options["clf_row"] = args.clf_row
+        options["goal.row"] = args.clf_row
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,
                       {**options, "mode": mode}, args.n_agents, args.max_time,
                       not args.no_progress, args.scenario, args.model, args.start_gap)

@@ -126,8 +126,6 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--max-time", type=float, default=None,
                         help="episode length in s (default: T_bar + 10)")
-    parser.add_argument("--free-slacks", action="store_true",
-                        help="the paper's slack gains free in sign (default: delta_k >= 0)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     parser.add_argument("--policy", default="zero", choices=("zero", "approach"),
                         help="zero: the paper's pure QP; approach: the approach planner in front "
@@ -135,15 +133,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--gamma", type=float, default=0.5,
                         help="the current bound of the SEE + AD case (m/s)")
     parser.add_argument("--clf-row", default="sampled", choices=("sampled", "paper"),
-                        help="ShieldConfig.clf_row (paper: the continuous-time FxT-CLF row)")
+                        help="ShieldConfig.goal.row (paper: the continuous-time FxT-CLF row)")
     parser.add_argument("--pair-lead", type=float, default=0.0,
-                        help="ShieldConfig.pair_lead (m; default 0: the paper's h_ij, as in its "
+                        help="ShieldConfig.barrier.pair_lead (m; default 0: the paper's h_ij, as in its "
                              "case study; -1: the shield's default, bow points at eps <= 0.25)")
     args = parser.parse_args(argv)
     if not (np.isfinite(args.gamma) and args.gamma > 0):
         parser.error(f"--gamma={args.gamma}: expected a current bound > 0 (m/s)")
-    options = {"nonnegative_gains": not args.free_slacks, "clf_row": args.clf_row,
-               "pair_lead": None if args.pair_lead < 0 else args.pair_lead}
+    options = {"goal.row": args.clf_row,
+               "barrier.pair_lead": None if args.pair_lead < 0 else args.pair_lead}
     policy = None
     if args.policy == "approach":
         options, policy = {**options, **SHIELD_OPTIONS}, ApproachPlanner.for_env

@@ -1,11 +1,11 @@
 """``python -m scripts.bench_cluster``: what the decentralized shield's neighbourhood re-solve
-(``ShieldConfig.cluster_resolve``, ``shields.strategies.cluster``) costs on the steps where it runs.
+(``ShieldConfig.cluster.resolve``, ``shields.strategies.cluster``) costs on the steps where it runs.
 
 Dense cell: N vessels in the random scenario, random proposals, an adversarial current and
 uniform noise; the decentralized shield with the re-solve on and off, episodes alternated on
-the same seeds (``agents.bench.step_timings``), one setting per ``--hops`` (``cluster_hops``; a
+the same seeds (``agents.bench.step_timings``), one setting per ``--hops`` (``cluster.hops``; a
 value >= N takes each seed's whole connected component) and ``--cluster-solvers``
-(``cluster_solver``). Per setting: the filter time on every step, on the fallback steps and on
+(``cluster.solver``). Per setting: the filter time on every step, on the fallback steps and on
 the re-solved steps, and the re-solve's own time there.
 
     python -m scripts.bench_cluster --out results/bench_cluster
@@ -34,11 +34,11 @@ OFF = "re-solve off"
 
 def settings(hops: list[int], solvers: tuple[str, ...] = ("auto",)) -> dict[str, dict]:
     """Shield options per setting name: the re-solve off, then on with each ``hops`` and each
-    of the re-solve's ``solvers`` (``cluster_solver``; named in the setting unless only auto)."""
+    of the re-solve's ``solvers`` (``cluster.solver``; named in the setting unless only auto)."""
     def name(h, solver):
         return f"hops {h}" if tuple(solvers) == ("auto",) else f"hops {h} {solver}"
-    return {OFF: {"cluster_resolve": False},
-            **{name(h, s): {"cluster_resolve": True, "cluster_hops": h, "cluster_solver": s}
+    return {OFF: {"cluster": {"resolve": False}},
+            **{name(h, s): {"cluster": {"resolve": True, "hops": h, "solver": s}}
                for h in hops for s in solvers}}
 ROWS = ("filter_all", "filter_fallback", "filter_clustered", "cluster_clustered")
 
@@ -84,9 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--current", default="adversarial")
     parser.add_argument("--max-time", type=float, default=20.0)
     parser.add_argument("--hops", type=int, nargs="+", default=[1],
-                        help="cluster_hops of the settings with the re-solve on")
+                        help="ShieldConfig.cluster.hops of the settings with the re-solve on")
     parser.add_argument("--cluster-solvers", nargs="+", default=["auto"],
-                        help="ShieldConfig.cluster_solver of the settings with the re-solve on "
+                        help="ShieldConfig.cluster.solver of the settings with the re-solve on "
                              "(e.g. auto batch piqp: the block solver against piqp)")
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(strict=False)  # no targets to judge (agents.bench.output.finish)

@@ -33,7 +33,6 @@ status 1 when a target fails.
 from __future__ import annotations
 
 import sys
-from dataclasses import asdict
 
 import numpy as np
 
@@ -148,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="sweep N for these shield strategies instead "
                         "(agents.bench.shield_modes)")
     p.add_argument("--clf-row", choices=("paper", "sampled", "default"), default="paper",
-                   help="ShieldConfig.clf_row of the shielded env (default paper: the cvxpy "
+                   help="ShieldConfig.goal.row of the shielded env (default paper: the cvxpy "
                         "mirror writes the paper's row; sampled or default only with --mode)")
     p.add_argument("--max-centralized", type=int, default=64,
                    help="with --mode: largest N run centralized (default 64)")
@@ -178,8 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         "method": {
             "timer": "time.perf_counter_ns around each env.step / each cvxpy update and solve",
             "env": rounds.ENV_NOTE,
-            "shield": "shields.Shield(env, clf_row='paper'), otherwise default ShieldConfig",
-            "shield_config": asdict(trios[0][0].env.config),
+            "shield": "shields.Shield(env, goal={'row': 'paper'}), otherwise default ShieldConfig",
+            "shield_config": trios[0][0].env.config.as_options(),
             "cvxpy": CvxpyCase.__doc__.strip(),
             "total_wall_s": wall},
         "results": {str(n): r for n, r in results.items()},

@@ -41,9 +41,10 @@ class FilterCase(rounds.Case):
         self.setting, self.n, self.solver, self.seed = setting, n, solver, seed
 
     def build(self) -> None:
-        options = {"clf_row": "paper"} if self.setting == "clf" else dict(RL_SHIELD)
+        options = {"goal.row": "paper"} if self.setting == "clf" else dict(RL_SHIELD)
         self.env = shields.Shield(rounds.make_env(self.n, self.warmup + self.steps),
-                                  solver=self.solver, **options)
+                                  shields.ShieldConfig.from_options(
+                                      {**options, "solver": self.solver}))
         self.obs, _ = self.env.reset(seed=self.seed)
         self.policy = agents.RandomPolicy(self.seed)
 

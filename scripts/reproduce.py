@@ -4,7 +4,7 @@
     python -m scripts.reproduce --quick --out results/smoke         # a smoke test (seconds)
 
 The pure-QP controller (``agents.case_study.run_case``: scenario "paper", the shield with a zero
-proposal) for each CLF row (``ShieldConfig.clf_row``): the cases ``nominal``, ``see`` (eps = 0.5
+proposal) for each CLF row (``ShieldConfig.goal.row``): the cases ``nominal``, ``see`` (eps = 0.5
 uniform) and ``see_ad`` (eps = gamma = 0.5, time-varying current) over ``--seeds`` seeds, and the
 grid of gamma x eps (uniform estimation error) for each current model. Per setting
 (``agents.metrics``): seeds with all four agents in the goal set by T_bar, agents in (mean +-
@@ -30,7 +30,7 @@ from tqdm import tqdm
 from agents import metrics
 from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 from agents.case_study import CASES, LABELS, run_case
-from shields.config import CLF_ROWS, parse_options
+from shields.config import CLF_ROWS, ShieldConfig, parse_options
 
 GAMMAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 EPSS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -48,7 +48,7 @@ def episode(env_kwargs: dict, seed: int, clf_row: str, shield_options: dict,
     """One episode's summary (``agents.metrics.episode_summary``) with the proposal
     ``policy`` (:data:`PROPOSALS`)."""
     run = run_case(env_kwargs, seed=seed, max_time=max_time, progress=False,
-                   shield_options={**shield_options, "clf_row": clf_row},
+                   shield_options={**shield_options, "goal.row": clf_row},
                    policy=PROPOSALS[policy])
     env = run["env"]
     summary = metrics.episode_summary(run["V"], run["t"], run["tau"] / env.action_scale,
@@ -74,7 +74,7 @@ def variants(rows: list[str], horizons: list[float] | None) -> dict[str, tuple[s
     out = {}
     for row in rows:
         if row == "sampled" and horizons:
-            out.update({f"sampled H={h:g}": (row, {"clf_horizon": h}) for h in horizons})
+            out.update({f"sampled H={h:g}": (row, {"goal.horizon": h}) for h in horizons})
         else:
             out[row] = (row, {})
     return out
@@ -206,12 +206,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seeds", type=int, default=10, help="seeds per setting")
     parser.add_argument("--seed0", type=int, default=10000, help="first seed (held out)")
     parser.add_argument("--rows", nargs="+", default=list(CLF_ROWS), choices=CLF_ROWS,
-                        help="CLF rows to compare (ShieldConfig.clf_row)")
+                        help="CLF rows to compare (ShieldConfig.goal.row)")
     parser.add_argument("--horizons", nargs="+", type=float, default=None,
-                        help="run the sampled row at each ShieldConfig.clf_horizon (s) "
+                        help="run the sampled row at each ShieldConfig.goal.horizon (s) "
                              "(default: its default horizon only)")
     parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="ShieldConfig options for every episode, e.g. clf_slack_linear=100")
+                        help="ShieldConfig options for every episode, e.g. qp.clf_slack_linear=100")
     parser.add_argument("--policy", default="zero", choices=list(PROPOSALS),
                         help="the proposal: zero (the paper's pure QP) or the approach planner "
                              "(agents.approach; its shield, SHIELD_OPTIONS, unless --shield "
@@ -243,7 +243,7 @@ def main(argv: list[str] | None = None) -> dict:
     study = {
         "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
         "max_time": args.max_time, "horizons": args.horizons, "policy": args.policy,
-        "shield_options": study_shield_options(args),
+        "shield_options": ShieldConfig.from_options(study_shield_options(args)).as_options(),
         "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
                   for k, v in results["cases"].items()],
         "grid": [{"clf_row": k[0], "current": k[1], "gamma": k[2], "eps": k[3], **v}

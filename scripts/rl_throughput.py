@@ -40,9 +40,10 @@ WARMUP_SIM_STEPS = 2048
 def warm_up(configs: list, resets: int) -> float:
     """The untimed warm-up of the module docstring; its wall seconds."""
     start = time.perf_counter()
-    settings = {repr(sorted(c.shield_options.items())): c for c in configs if c.shield}
+    settings = {repr(sorted(c.shield_config.as_options().items())): c
+                for c in configs if c.shield}
     for config in settings.values():
-        env = make_env(shield=True, shield_options=dict(config.shield_options), **config.env)
+        env = make_env(shield=True, shield_options=config.shield_config, env_config=config.env)
         for seed in range(resets):
             env.reset(seed=seed)
     for config in {c.shield: c for c in configs}.values():  # kernels, torch: one short learn

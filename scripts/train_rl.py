@@ -51,8 +51,8 @@ def config_of(args, variant: str):
                   if variant == "lagrangian" else None)
     return TrainConfig(
         env=env, shield=variant == "shielded",
-        shield_options={**RL_SHIELD, "view_barrier": args.view_barrier,
-                        "view_decel": args.view_decel}, decision_interval=args.decision_interval,
+        shield_config={**RL_SHIELD, "view.barrier": args.view_barrier,
+                       "view.decel": args.view_decel}, decision_interval=args.decision_interval,
         residual_scale=args.residual, action=args.action,
         setpoint=SetpointConfig(u_max=args.u_max, u_reverse=args.u_reverse, r_max=args.r_max),
         features=tuple(args.features), norm_obs=args.norm_obs,
@@ -121,9 +121,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--log-std-init", type=float, default=o.log_std_init)
     p.add_argument("--net-arch", type=int, nargs="+", default=list(o.net_arch))
     p.add_argument("--view-barrier", choices=["braking", "paper"],
-                   default=RL_SHIELD["view_barrier"],
+                   default=RL_SHIELD["view.barrier"],
                    help="the shield's view barrier (shields.rows.rd2)")
-    p.add_argument("--view-decel", type=float, default=RL_SHIELD["view_decel"],
+    p.add_argument("--view-decel", type=float, default=RL_SHIELD["view.decel"],
                    help="the braking view barrier's share of the yaw authority")
     p.add_argument("--n-envs", type=int, default=t.n_envs,
                    help="envs per rollout (their agents side by side, one shared policy)")

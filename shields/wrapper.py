@@ -25,8 +25,11 @@ MODEL_ATTRIBUTES = ("scenario", "vessel", "gamma", "eps", "dt", "layout", "actio
 
 
 class Shield(BaseParallelWrapper):
-    """Robust CBF-FxT-CLF QP shield. ``Shield(env, config=None, **options)`` with options as
-    :class:`shields.config.ShieldConfig`. ``filter`` and ``rows`` are those of the core
+    """Robust CBF-FxT-CLF QP shield. ``Shield(env, config=None, **options)``: a
+    :class:`shields.config.ShieldConfig`, or keyword options, each one of its top-level names
+    (``mode="decentralized"``, ``goal={"row": "paper"}``) or a group field's flat name
+    (``clf_row="paper"`` for ``goal.row``; ``shields.config.FLAT_NAMES``), built with
+    :meth:`ShieldConfig.from_options`. ``filter`` and ``rows`` are those of the core
     (:class:`shields.filter.SafetyFilter`), on ``env.unwrapped.x_hat`` by default.
     ``step_joint`` is ``step`` for a joint action array (``agents.rl.vec_env``)."""
 
@@ -36,7 +39,7 @@ class Shield(BaseParallelWrapper):
             raise TypeError(f"Shield(config={config!r}): expected a ShieldConfig or None")
         if config is not None and options:
             raise TypeError(f"Shield: pass either config or options, not both ({options})")
-        self.config = config if config is not None else ShieldConfig(**options)
+        self.config = config if config is not None else ShieldConfig.from_options(options)
         base = env.unwrapped
         missing = [name for name in MODEL_ATTRIBUTES if not hasattr(type(base), name)
                    and not hasattr(base, name)]

@@ -40,7 +40,7 @@ class StepCase(rounds.Case):
         env = rounds.make_env(self.n, self.warmup + self.steps)
         # the cvxpy mirror (CvxpyCase) writes the paper's linear CLF row
         row = {"default": None}.get(self.clf_row, self.clf_row)  # None: ShieldConfig's own
-        self.env = (shields.Shield(env, clf_row=row, mode=self.mode)
+        self.env = (shields.Shield(env, mode=self.mode, goal={"row": row})
                     if self.kind == "shield" else env)
         self.obs, _ = self.env.reset(seed=self.seed)
         self.policy = (agents.RandomPolicy(self.seed) if self.policy_name == "random"
@@ -104,10 +104,10 @@ class CvxpyCase(rounds.Case):
     def build(self) -> None:
         cp = rounds.require_bench("cvxpy")
         shield = self.shield_case.env
-        c, s, lay = shield.config, shield.structure, shield.structure.layout
+        c, s, lay = shield.config.qp, shield.structure, shield.structure.layout
         if not (s.clf and s.slack_gain) or s.clf_cuts:
             raise ValueError("CvxpyCase writes the QP with ShieldConfig clf, slack_gain and "
-                             "clf_row='paper'")
+                             "goal.row='paper'")
         n, k = lay.n_agents, lay.n_barriers
         self.pairs = pairs = np.flatnonzero(lay.has_b)
         to_rows = sp.csr_matrix((np.ones(len(pairs)), (pairs, np.arange(len(pairs)))),
@@ -169,9 +169,8 @@ class CvxpyCase(rounds.Case):
 
     def gain_lower_bound(self, h_bar_hat: np.ndarray) -> np.ndarray:
         """``delta_k``'s lower bound as ``shields.solve.qp.assemble`` sets it."""
-        c, w = self.shield_case.env.config, self.shield_case.env.core.weights
-        base = 0.0 if c.nonnegative_gains else -1e9
-        return np.where(h_bar_hat > 0.0, max(w.recovery_gain, base), base)
+        w = self.shield_case.env.core.weights  # delta_k >= 0, >= recovery_gain outside
+        return np.where(h_bar_hat > 0.0, max(w.recovery_gain, 0.0), 0.0)
 
     def compare(self, problem, z: np.ndarray, z_shield: np.ndarray) -> None:
         na = 2 * self.n  # the shield clips its actions into the box, so compare clipped

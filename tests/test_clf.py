@@ -1,5 +1,6 @@
 """shields.rows.clf and the CLF parts of shields.rows.rd2: the sampled-data FxT-CLF row."""
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -14,6 +15,7 @@ from marine_env.vessel import DEFAULT_VESSEL as VESSEL
 from marine_env.vessel import drift, input_matrix
 from shields import Shield
 from shields.config import ShieldConfig
+from shields.resolved import resolve
 from shields.rows.clf import clf_rows, fixed_time_clf_rows, row_value
 from shields.rows.rd2 import clf_terms
 
@@ -160,15 +162,19 @@ def test_sampled_row_ends_the_limit_cycle_of_the_paper_row():
 
 @pytest.mark.parametrize("mode", ["centralized", "decentralized"])
 def test_the_default_row_is_sampled_up_to_eps_0_25_centralized_and_the_papers_else(mode):
-    """``clf_row=None`` (the default) keys the row on the declared ``eps`` and the mode: the QP
+    """``goal.row=None`` (the default) keys the row on the declared ``eps`` and the mode: the QP
     carries the sampled row's tangent cuts and its right-hand side at eps <= 0.25 in
     centralized mode, none of them above or in decentralized mode."""
-    assert ShieldConfig().clf_row is None
-    assert ShieldConfig().clf_row_for(0.25) == "sampled"
-    assert ShieldConfig().clf_row_for(0.3) == "paper"
-    assert ShieldConfig(mode="decentralized").clf_row_for(0.0) == "paper"
-    assert ShieldConfig(clf_row="paper").clf_row_for(0.0) == "paper"
-    assert ShieldConfig(mode="decentralized", clf_row="sampled").clf_row_for(0.2) == "sampled"
+    def row_at(config, eps):
+        return resolve(config, eps=eps, dt=0.1, t_bar=10.0, h_bar_gain=1.0,
+                       uniform_current=False).clf_row
+
+    assert ShieldConfig().goal.row is None
+    assert row_at(ShieldConfig(), 0.25) == "sampled"
+    assert row_at(ShieldConfig(), 0.3) == "paper"
+    assert row_at(ShieldConfig(mode="decentralized"), 0.0) == "paper"
+    assert row_at(ShieldConfig(goal={"row": "paper"}), 0.0) == "paper"
+    assert row_at(ShieldConfig(mode="decentralized", goal={"row": "sampled"}), 0.2) == "sampled"
     low = "sampled" if mode == "centralized" else "paper"
     for eps, row in ((0.0, low), (0.2, low), (0.5, "paper")):
         env = Shield(marine_env.parallel_env(eps=eps, noise="uniform" if eps else "none"),
@@ -191,12 +197,12 @@ def test_the_default_row_is_sampled_up_to_eps_0_25_centralized_and_the_papers_el
     assert sampled.core._clf_args[5] == "sampled" and sampled.core.structure.n_cut_rows > 0
 
 
-@pytest.mark.parametrize("options", [{"clf_row": "linear"}, {"clf_horizon": 0.0},
-                                     {"clf_horizon": np.nan}, {"clf_grid": 1},
-                                     {"clf_grid": 2.5}, {"clf_grid": True}])
+@pytest.mark.parametrize("options", [{"goal.row": "linear"}, {"goal.horizon": 0.0},
+                                     {"goal.horizon": np.nan}, {"goal.grid": 1},
+                                     {"goal.grid": 2.5}, {"goal.grid": True}])
 def test_bad_clf_options_raise(options):
-    with pytest.raises(ValueError, match=next(iter(options))):
-        ShieldConfig(**options)
+    with pytest.raises(ValueError, match=re.escape(f"ShieldConfig.{next(iter(options))}=")):
+        ShieldConfig.from_options(options)
 
 
 def _holding_station(rho, w):

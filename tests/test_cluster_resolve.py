@@ -26,12 +26,13 @@ def _model(n: int, seed: int = 0) -> FilterModel:
 
 
 def test_options_are_validated():
-    with pytest.raises(ValueError, match="cluster_resolve=1"):
-        ShieldConfig(cluster_resolve=1)
-    with pytest.raises(ValueError, match="cluster_hops=-1"):
-        ShieldConfig(cluster_hops=-1)
-    with pytest.raises(ValueError, match="cluster_solver='cplex'.*installed solvers"):
-        ShieldConfig(cluster_solver="cplex")
+    with pytest.raises(ValueError, match=r"ShieldConfig\.cluster\.resolve=1"):
+        ShieldConfig(cluster={"resolve": 1})
+    with pytest.raises(ValueError, match=r"ShieldConfig\.cluster\.hops=-1"):
+        ShieldConfig(cluster={"hops": -1})
+    with pytest.raises(ValueError,
+                       match=r"ShieldConfig\.cluster\.solver='cplex'.*installed solvers"):
+        ShieldConfig(cluster={"solver": "cplex"})
 
 
 def _components(members, pairs):
@@ -131,7 +132,7 @@ def _joint_rows_hold(rows, layout, actions, gains, tau_max, tol=1e-6):
 
 def test_joint_re_solve_meets_what_the_halves_could_not():
     model, layout, rows, proposal = _chain()
-    core = SafetyFilter(model, ShieldConfig(mode="decentralized", clf=False, cluster_hops=1))
+    core = SafetyFilter(model, ShieldConfig(mode="decentralized", clf=False, cluster={"hops": 1}))
     answer = _block_diagonal_answer(core, layout, rows, proposal)
     actions, _, gains, elastic = answer
     assert elastic.max() > RELAXED_TOL  # the block-diagonal answer relaxes some rows
@@ -202,8 +203,9 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     model, x_hat = _crowd(seed=seed)
     # equal elastic priorities: with the view rows' default 1e4 the objective nears 1e8 and the
     # two solvers' stopping tolerances alone part the answers by up to 4e-3 (measured)
-    core = SafetyFilter(model, ShieldConfig(mode="decentralized", seed=seed, clf_row="paper",
-                                            elastic_priority=(1.0, 1.0, 1.0, 1.0)))
+    core = SafetyFilter(model, ShieldConfig.from_options({
+        "mode": "decentralized", "calibration.seed": seed, "goal.row": "paper",
+        "elastic.priority": (1.0, 1.0, 1.0, 1.0)}))
     plan = core.strategy
     layout = plan.layout(x_hat)
     assert layout.n_pairs >= 5
@@ -245,9 +247,9 @@ def test_the_re_solve_takes_the_block_solver_up_to_its_cluster_size_and_piqp_abo
     monkeypatch.setattr(cluster, "CLUSTER_BATCH_MAX_AGENTS", limit)
     answers = []
     for solver in (option, "piqp" if expected == "batch" else "batch"):
-        core = SafetyFilter(model, ShieldConfig(  # equal priorities: as in the test above
-            mode="decentralized", clf_row="paper", cluster_solver=solver,
-            elastic_priority=(1.0, 1.0, 1.0, 1.0)))
+        core = SafetyFilter(model, ShieldConfig.from_options({  # equal priorities: as above
+            "mode": "decentralized", "goal.row": "paper", "cluster.solver": solver,
+            "elastic.priority": (1.0, 1.0, 1.0, 1.0)}))
         layout = core.strategy.layout(x_hat)
         rows = core.rows(x_hat, layout)[0]
         n, k = layout.n_agents, layout.n_barriers
@@ -276,8 +278,8 @@ def test_filter_reports_the_re_solve_and_its_time(clf_row):
     runs = {}
     for on in (True, False):
         rng = np.random.default_rng(7)
-        core = SafetyFilter(model, ShieldConfig(mode="decentralized", cluster_resolve=on,
-                                                clf_row=clf_row))
+        core = SafetyFilter(model, ShieldConfig.from_options({
+            "mode": "decentralized", "cluster.resolve": on, "goal.row": clf_row}))
         seen = 0
         for _ in range(40):
             x_hat = model.scenario.initial_states.copy()

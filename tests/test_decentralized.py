@@ -62,9 +62,9 @@ def test_equals_centralized_where_no_pair_row_is_active(seed):
     model = _spread(_model(4, seed=seed), 60.0)
     # the paper's CLF row: the sampled row's epigraph variables (weight 1e-4) part the two
     # solvers' answers by up to 4e-5 (measured), an accuracy matter, not a decentralization one
-    central = SafetyFilter(model, ShieldConfig(seed=seed, pair_lead=0.0, clf_row="paper"))
-    local = SafetyFilter(model, ShieldConfig(mode="decentralized", seed=seed, pair_lead=0.0,
-                                             clf_row="paper"))
+    options = {"calibration.seed": seed, "barrier.pair_lead": 0.0, "goal.row": "paper"}
+    central = SafetyFilter(model, ShieldConfig.from_options(options))
+    local = SafetyFilter(model, ShieldConfig.from_options({**options, "mode": "decentralized"}))
     rng = np.random.default_rng(seed)
     compared = 0
     for _ in range(20):

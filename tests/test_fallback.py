@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import pickle
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -162,17 +163,18 @@ def test_timings_only_when_asked():
 
 
 @pytest.mark.parametrize("options, match", [
-    ({"seed": "a"}, "seed"), ({"seed": -1}, "seed"), ({"calibration_samples": 5.5}, "calibration"),
-    ({"fallback": "pray"}, "fallback"), ({"recovery_gain": -1.0}, "recovery_gain"),
-    ({"gain_max_dt": 0.0}, "gain_max_dt"), ({"elastic_priority": (1, 1)}, "elastic_priority")])
+    ({"calibration.seed": "a"}, "calibration.seed"), ({"calibration.seed": -1}, "calibration.seed"),
+    ({"calibration.samples": 5.5}, "calibration.samples"), ({"fallback": "pray"}, "fallback"),
+    ({"qp.recovery_gain": -1.0}, "qp.recovery_gain"), ({"qp.gain_max_dt": 0.0}, "qp.gain_max_dt"),
+    ({"elastic.priority": (1, 1)}, "elastic.priority")])
 def test_bad_shield_options_name_the_option(options, match):
-    with pytest.raises(ValueError, match=match):
-        ShieldConfig(**options)
+    with pytest.raises(ValueError, match=re.escape(f"ShieldConfig.{match}=")):
+        ShieldConfig.from_options(options)
 
 
 def test_numpy_integers_are_accepted_and_a_wrong_config_type_is_rejected():
-    config = ShieldConfig(seed=np.int64(3), calibration_samples=np.int32(500))
-    assert config.seed == 3 and isinstance(config.calibration_samples, int)
+    config = ShieldConfig(calibration={"seed": np.int64(3), "samples": np.int32(500)})
+    assert config.calibration.seed == 3 and isinstance(config.calibration.samples, int)
     with pytest.raises(TypeError, match="ShieldConfig"):
         Shield(marine_env.parallel_env(), config="x")
 

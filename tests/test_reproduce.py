@@ -6,6 +6,7 @@ import json
 import pytest
 
 from scripts import reproduce
+from shields.config import ShieldConfig
 
 
 def test_quick_study_writes_cases_grid_and_heatmaps(tmp_path, capsys):
@@ -51,27 +52,33 @@ def run_case_calls(monkeypatch) -> list[dict]:
 def test_shield_options_reach_every_episode(tmp_path, run_case_calls):
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
                             "--cases", "nominal", "--rows", "sampled",
-                            "--shield", "clf_slack_linear=100", "sampled_data=false"])
+                            "--shield", "qp.clf_slack_linear=100", "sampled_data=false"])
     seen = [c["shield_options"] for c in run_case_calls]
-    assert len(seen) == 2 and all(o == {"clf_slack_linear": 100.0, "sampled_data": False,
-                                        "clf_row": "sampled"} for o in seen)
-    assert study["shield_options"] == {"clf_slack_linear": 100.0, "sampled_data": False}
+    assert len(seen) == 2 and all(o == {"qp.clf_slack_linear": 100.0, "sampled_data": False,
+                                        "goal.row": "sampled"} for o in seen)
+    # the study records every option of the config the options build
+    assert study["shield_options"] == ShieldConfig.from_options(
+        {"qp.clf_slack_linear": 100.0, "sampled_data": False}).as_options()
 
 
 def test_parse_options_reads_field_types_and_names_bad_input():
     from shields.config import parse_options
 
-    assert parse_options(["mu=3", "clf_grid=7", "clf=false", "clf_row=sampled"]) == {
-        "mu": 3.0, "clf_grid": 7, "clf": False, "clf_row": "sampled"}
+    assert parse_options(["goal.mu=3", "goal.grid=7", "clf=false", "goal.row=sampled"]) == {
+        "goal.mu": 3.0, "goal.grid": 7, "clf": False, "goal.row": "sampled"}
     # fields that take None: their annotated type, or none
-    assert parse_options(["clf_row=none", "reverse_speed=1", "reverse_speed=none",
-                          "view_munk=true", "clf_horizon=none", "pair_lead=0.5"]) == {
-        "clf_row": None, "reverse_speed": None, "view_munk": True, "clf_horizon": None,
-        "pair_lead": 0.5}
-    for bad, match in (("nosuch=1", "field name"), ("mu", "name=value"), ("mu=fast", "number"),
-                       ("clf=yes", "true or false"), ("mu=0.5", "mu > 1"),
-                       ("view_munk=maybe", "true or false or none"),
-                       ("reverse_speed=fast", "number"), ("clf_row=linear", "clf_row")):
+    assert parse_options(["goal.row=none", "barrier.reverse_speed=1", "barrier.reverse_speed=none",
+                          "view.munk=true", "goal.horizon=none", "barrier.pair_lead=0.5"]) == {
+        "goal.row": None, "barrier.reverse_speed": None, "view.munk": True,
+        "goal.horizon": None, "barrier.pair_lead": 0.5}
+    for bad, match in (("nosuch=1", "option name"), ("goal.mu", "name=value"),
+                       ("goal.mu=fast", "number"), ("clf=yes", "true or false"),
+                       ("goal.mu=0.5", "mu > 1"), ("view.munk=maybe", "true or false or none"),
+                       ("barrier.reverse_speed=fast", "number"),
+                       ("goal.row=linear", r"ShieldConfig\.goal\.row="),
+                       ("goal.nosuch=1", "GoalRow has no field"),
+                       ("clf_row=paper", "moved to goal.row"),
+                       ("gain_centre=1", "removed")):
         with pytest.raises(ValueError, match=match):
             parse_options([bad])
 
@@ -79,10 +86,11 @@ def test_parse_options_reads_field_types_and_names_bad_input():
 def test_the_approach_policy_proposes_in_every_episode(tmp_path, run_case_calls):
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
                             "--cases", "see", "--rows", "paper", "--policy", "approach",
-                            "--shield", "cbf_slack_weight=0.05"])
+                            "--shield", "qp.cbf_slack_weight=0.05"])
     seen = [c["policy"] for c in run_case_calls]
     assert seen == [reproduce.PROPOSALS["approach"]] * 2 and study["policy"] == "approach"
-    assert study["shield_options"] == {"clf": False, "cbf_slack_weight": 0.05}
+    assert study["shield_options"] == ShieldConfig.from_options(
+        {"clf": False, "qp.cbf_slack_weight": 0.05}).as_options()
     assert [c["clf_row"] for c in study["cases"]] == ["approach"]  # no CLF rows: one variant
     episode = study["cases"][0]["episodes"][0]
     assert 0.0 <= episode["chatter"] <= 1.0 and not episode["violation"]

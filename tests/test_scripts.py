@@ -107,10 +107,10 @@ def test_adversarial_passes_shield_options_and_rejects_bad_ones(tmp_path, monkey
 
     monkeypatch.setattr(adversarial, "run_cell", spy)
     adversarial.main(["--out", str(tmp_path), "--episodes", "1", "--eps", "0", "--gamma", "0",
-                      "--max-time", "1", "--no-progress", "--shield", "mu=3", "clf=false"])
-    assert seen[0]["mu"] == 3.0 and seen[0]["clf"] is False
+                      "--max-time", "1", "--no-progress", "--shield", "goal.mu=3", "clf=false"])
+    assert seen[0]["goal.mu"] == 3.0 and seen[0]["clf"] is False
     with pytest.raises(SystemExit):
-        adversarial.main(["--out", str(tmp_path), "--shield", "mu=0.5"])
+        adversarial.main(["--out", str(tmp_path), "--shield", "goal.mu=0.5"])
     assert "mu > 1" in capsys.readouterr().err
 
 

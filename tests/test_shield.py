@@ -62,8 +62,8 @@ def test_unknown_agent_and_config_errors():
     actions["vessel_9"] = np.zeros(2)
     with pytest.raises(ValueError, match="vessel_9"):
         env.step(actions)
-    with pytest.raises(ValueError, match="mu"):
-        ShieldConfig(mu=1.0)
+    with pytest.raises(ValueError, match=r"ShieldConfig\.goal\.mu="):
+        ShieldConfig(goal={"mu": 1.0})
     with pytest.raises(ValueError, match="margin"):
         Shield(marine_env.parallel_env(), margin="loose")
 

@@ -11,6 +11,7 @@ import marine_env
 from marine_env.physics import pack_vessel
 from marine_env.vessel import DEFAULT_VESSEL, drift
 from shields import Shield, ShieldConfig
+from shields.resolved import resolve
 from shields.rows.speed_limit import surge_floor
 
 VP = pack_vessel(DEFAULT_VESSEL)
@@ -60,7 +61,7 @@ def test_a_vessel_told_to_reverse_at_full_thrust_is_held_near_the_limit(limit):
     surge speed stays within 0.05 m/s of ``-u_rev`` at every step with the limit; without it the
     vessel backs beyond 1 m/s (its terminal reverse speed is about 1.4 m/s)."""
     env = Shield(marine_env.parallel_env(n_agents=2, scenario="random", max_time=8.0),
-                 ShieldConfig(clf=False, reverse_speed=limit))
+                 ShieldConfig(clf=False, barrier={"reverse_speed": limit}))
     env.reset(seed=7)
     slowest = 0.0
     for _ in range(160):
@@ -73,14 +74,18 @@ def test_a_vessel_told_to_reverse_at_full_thrust_is_held_near_the_limit(limit):
 
 
 def test_the_limit_is_keyed_on_eps_by_default_and_bad_values_are_named():
-    auto = ShieldConfig()  # reverse_speed=None (README, "The reverse-speed limit")
-    assert auto.reverse_speed is None
-    assert auto.reverse_for(0.0) == auto.reverse_for(0.25) == 1.0
-    assert auto.reverse_for(0.5) == 0.0  # off where the rows' eps margins need reversing
-    assert ShieldConfig(reverse_speed=0.0).reverse_for(0.0) == 0.0
-    assert ShieldConfig(reverse_speed=0.8).reverse_for(0.5) == 0.8
+    def limit_at(config, eps):
+        return resolve(config, eps=eps, dt=0.1, t_bar=10.0, h_bar_gain=1.0,
+                       uniform_current=False).reverse_speed
+
+    auto = ShieldConfig()  # barrier.reverse_speed=None: automatic
+    assert auto.barrier.reverse_speed is None
+    assert limit_at(auto, 0.0) == limit_at(auto, 0.25) == 1.0
+    assert limit_at(auto, 0.5) == 0.0  # off where the rows' eps margins need reversing
+    assert limit_at(ShieldConfig(barrier={"reverse_speed": 0.0}), 0.0) == 0.0
+    assert limit_at(ShieldConfig(barrier={"reverse_speed": 0.8}), 0.5) == 0.8
     for bad in ({"reverse_speed": -0.1}, {"reverse_speed": float("nan")}, {"reverse_gain": 0.0},
                 {"reverse_speed": "fast"}):
         name = next(iter(bad))
-        with pytest.raises(ValueError, match=f"ShieldConfig.{name}="):
-            ShieldConfig(**bad)
+        with pytest.raises(ValueError, match=f"ShieldConfig.barrier.{name}="):
+            ShieldConfig(barrier=bad)

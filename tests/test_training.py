@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from agents.rl.sb3 import INSTALL_HINT
+from shields.config import ShieldConfig
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
                                 reason=INSTALL_HINT)
@@ -67,7 +68,8 @@ def test_smoke_training_writes_model_logs_and_config(tmp_path, variant):
         assert key in header
     if variant == "shielded":
         assert result["cum_unsafe_agent_steps"] == 0
-        assert meta["shield_options"] == RL_SHIELD  # the sidecar names the view barrier
+        # the sidecar names every shield option, the view barrier among them
+        assert meta["shield_options"] == ShieldConfig.from_options(RL_SHIELD).as_options()
     if variant == "lagrangian":
         history = result["lagrangian"]
         assert history and all(h["lambda"] >= 0 for h in history)
@@ -78,9 +80,10 @@ def test_view_barrier_option_reaches_the_training_shield(form):
     from scripts.train_rl import config_of, parse_args
 
     config = config_of(parse_args(["--view-barrier", form, "--view-decel", "0.8"]), "shielded")
-    assert config.shield_options == {"clf": False, "view_barrier": form, "view_decel": 0.8}
-    env = make_env(shield=True, shield_options=config.shield_options, **TINY)
-    assert (env.config.view_barrier, env.config.view_decel, env.config.clf) == (form, 0.8, False)
+    assert config.shield_config == ShieldConfig.from_options(
+        {"clf": False, "view.barrier": form, "view.decel": 0.8})
+    env = make_env(shield=True, shield_options=config.shield_config, **TINY)
+    assert (env.config.view.barrier, env.config.view.decel, env.config.clf) == (form, 0.8, False)
     env.close()
 
 

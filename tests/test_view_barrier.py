@@ -130,15 +130,15 @@ def test_munk_aware_braking_is_the_filter_option():
     forced = Shield(parallel_env(noise="uniform", eps=0.5), view_munk=True)
     assert on.core.spec.view_munk == pytest.approx(MUNK) and off.core.spec.view_munk == 0.0
     assert above.core.spec.view_munk == 0.0 and forced.core.spec.view_munk == pytest.approx(MUNK)
-    with pytest.raises(ValueError, match="view_munk"):
-        ShieldConfig(view_munk=1)
+    with pytest.raises(ValueError, match=r"ShieldConfig\.view\.munk=1"):
+        ShieldConfig(view={"munk": 1})
 
 
 def test_view_barrier_options_are_validated():
-    assert ShieldConfig().view_barrier == "braking"
-    with pytest.raises(ValueError, match="view_barrier"):
-        ShieldConfig(view_barrier="cone")
+    assert ShieldConfig().view.barrier == "braking"
+    with pytest.raises(ValueError, match=r"ShieldConfig\.view\.barrier='cone'"):
+        ShieldConfig(view={"barrier": "cone"})
     for bad in (0.0, 1.5, float("nan")):
-        with pytest.raises(ValueError, match="view_decel"):
-            ShieldConfig(view_decel=bad)
+        with pytest.raises(ValueError, match=r"ShieldConfig\.view\.decel="):
+            ShieldConfig.from_options({"view_decel": bad})
     assert replace(spec(0.0), view_decel=1.0).view_decel == 1.0

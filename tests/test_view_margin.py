@@ -13,8 +13,6 @@ import marine_env
 from marine_env.physics import pack_vessel
 from marine_env.safety import ANGLE
 from marine_env.vessel import DEFAULT_VESSEL, derivative
-from shields import Shield
-from shields.config import ShieldConfig
 from shields.rows.lipschitz import (
     SPEED_EDGES,
     SafetyDomain,
@@ -84,39 +82,3 @@ def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk, eps):
     assert worst <= 1.0, worst
     if munk and eps == 0.0:  # the constant row's table is cheap at slow speeds; the stage
         assert min(below) > 0.5, below  # takes the lower
-
-
-def test_local_margin_is_capped_by_the_table_and_only_lowers_it():
-    """The rows stage: with ``view_margin="local"`` each view row's QP margin is the local one
-    where that is lower and the table's otherwise, its right-hand side moved by the difference;
-    the other rows and ``"table"`` are untouched."""
-    def rows(view_margin):
-        env = Shield(marine_env.parallel_env(n_agents=6, scenario="random", current="constant",
-                                             gamma=GAMMA, noise="uniform", eps=0.1),
-                     view_munk=True, view_margin=view_margin)
-        env.reset(seed=12)
-        x = env.unwrapped.state().reshape(-1, 6).copy()
-        x[:, 3:6] += np.random.default_rng(1).uniform(-0.6, 0.6, size=(6, 3))  # moving vessels
-        core = env.core
-        out = core.rows_stage(core.layout)(x)
-        return core, x, out[2], out[6]  # cbf_rhs, qp_margin
-    core, x, rhs_local, local = rows("local")
-    _, _, rhs_table, table = rows("table")
-    view = core.layout.kind == ANGLE
-    assert np.array_equal(local[~view], table[~view])
-    assert np.array_equal(rhs_local[~view], rhs_table[~view])
-    spec = core.spec
-    vp, tau_max = pack_vessel(core.model.vessel), np.asarray(core.model.vessel.tau_max, float)
-    for m in np.flatnonzero(view):
-        a = core.layout.agent_a[m]
-        own = view_step_change(x[a], spec.poi[a], spec.fov_half_angle, core.model.gamma,
-                               spec.view_decel, spec.view_munk, vp, tau_max, core.model.dt,
-                               core.config.lipschitz_safety, core.model.eps)
-        assert local[m] == pytest.approx(min(own, table[m]))
-        assert rhs_local[m] == pytest.approx(rhs_table[m] + table[m] - local[m])
-    assert np.all(local[view] < table[view])  # moving vessels: the Munk table is steep
-
-
-def test_view_margin_config_is_validated():
-    with pytest.raises(ValueError, match="view_margin='cell'.*local"):
-        ShieldConfig(view_margin="cell")

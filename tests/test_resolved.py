@@ -1,0 +1,64 @@
+"""``shields.resolved.resolve``: the automatic (``None``) options of a ``ShieldConfig`` decided
+for an env's declared ``eps`` and mode, the rest passed through as given."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from shields.config import ShieldConfig
+from shields.resolved import ResolvedShield, resolve
+
+ENV = {"dt": 0.05, "t_bar": 20.0, "h_bar_gain": 2.0, "uniform_current": True}
+
+
+def _at(config: ShieldConfig, eps: float) -> ResolvedShield:
+    return resolve(config, eps=eps, **ENV)
+
+
+@pytest.mark.parametrize("eps, lead, row, reverse, munk", [
+    (0.1, 0.5, "sampled", 1.0, True), (0.5, 0.0, "paper", 0.0, False)])
+def test_the_default_config_resolves_to_the_documented_automatic_values(eps, lead, row, reverse,
+                                                                       munk):
+    r = _at(ShieldConfig(), eps)
+    assert (r.pair_lead, r.clf_row, r.reverse_speed) == (lead, row, reverse)
+    assert r.clf_cuts == (ShieldConfig().goal.grid + 1 if row == "sampled" else 0)
+    assert r.h_bar_gain == ENV["h_bar_gain"] and r.uniform_current is True
+    assert r.view_munk is False  # off by default; automatic where asked for (view.munk=None)
+    assert _at(ShieldConfig(view={"munk": None}), eps).view_munk is munk
+    assert _at(ShieldConfig(mode="decentralized"), eps).clf_row == "paper"
+    assert (r.eps, r.dt, r.t_bar) == (eps, ENV["dt"], ENV["t_bar"])
+
+
+def test_automatic_lists_exactly_the_options_that_were_none():
+    assert set(_at(ShieldConfig(), 0.1).automatic) == {
+        "clf_row", "h_bar_gain", "pair_lead", "uniform_current", "reverse_speed"}
+    given = ShieldConfig.from_options({
+        "goal.row": "paper", "h_bar_gain": 1.0, "barrier.pair_lead": 0.2,
+        "barrier.uniform_current": False, "barrier.reverse_speed": 0.5, "view.munk": None,
+        "goal.horizon": None})
+    assert set(_at(given, 0.1).automatic) == {"view_munk", "clf_horizon"}
+    assert _at(given, 0.1).clf_horizon == ENV["dt"]
+
+
+def test_as_dict_round_trips_through_json():
+    r = _at(ShieldConfig(mode="decentralized", view={"munk": None}), 0.2)
+    data = json.loads(json.dumps(r.as_dict()))
+    assert ResolvedShield.from_dict(data) == r
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.1, 0.25, 0.5, 1.0])
+def test_an_explicit_option_is_never_overridden(eps):
+    config = ShieldConfig.from_options({
+        "goal.row": "sampled", "mode": "decentralized", "barrier.pair_lead": 0.3,
+        "barrier.reverse_speed": 0.7, "view.munk": True, "barrier.uniform_current": False,
+        "h_bar_gain": 3.0, "goal.horizon": 1.5})
+    r = _at(config, eps)
+    assert (r.clf_row, r.pair_lead, r.reverse_speed, r.view_munk, r.uniform_current,
+            r.h_bar_gain, r.clf_horizon) == ("sampled", 0.3, 0.7, True, False, 3.0, 1.5)
+    assert r.automatic == ()
+    opposite = ShieldConfig.from_options({"goal.row": "paper", "barrier.pair_lead": 0.0,
+                                          "barrier.reverse_speed": 0.0, "view.munk": False})
+    r = _at(opposite, eps)
+    assert (r.clf_row, r.pair_lead, r.reverse_speed, r.view_munk) == ("paper", 0.0, 0.0, False)

@@ -1,6 +1,6 @@
 """agents.approach: the observer reads the current, the guidance goes astern when the wanted
 water velocity is behind the bow, and the planner brings the paper's vessels into their goal
-sets under a current behind the shield's barriers (issue 7). Seeds 7xx: not in any figure."""
+sets under a current behind the shield's barriers. Seeds 7xx: not in any figure."""
 
 import numpy as np
 import pytest
@@ -181,11 +181,11 @@ def _shielded_episode(policy: str, gamma: float, eps: float, seed: int) -> dict:
 
 
 def test_the_planner_brings_three_of_four_in_by_t_bar_under_a_current_without_chatter():
-    """gamma = 0.3, eps = 0, time-varying current (the pure QP: 1/10 seeds all in, README)."""
+    """gamma = 0.3, eps = 0, time-varying current (the pure QP alone: 1/10 seeds all in)."""
     planned = _shielded_episode("approach", 0.3, 0.0, seed=704)
     assert planned["fraction_reached"] >= 0.75
     assert not planned["violation"]
-    assert planned["chatter"] <= 0.05  # issue 7's target
+    assert planned["chatter"] <= 0.05  # the input seldom flips between its bounds
 
 
 def test_the_planner_takes_the_envs_eps_and_geometry_at_each_episode_and_is_registered():

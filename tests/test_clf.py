@@ -116,9 +116,7 @@ def test_sampled_row_tends_to_the_paper_row_as_the_horizon_vanishes():
 
 def test_the_qp_answer_meets_the_exact_quadratic_row():
     """The tangent cuts plus their gap margin imply the quadratic row: the applied action meets
-    it with the slack the QP chose, at every step where no fallback acted. (Before stop 9 this
-    ran the default, the paper's row, and passed only because the sampled row's undamped motion
-    term credited any thrust with a large decrease.)"""
+    it with the slack the QP chose, at every step where no fallback acted."""
     env = Shield(marine_env.parallel_env(current="constant", gamma=0.3, max_time=6.0),
                  clf_row="sampled")
     observations, _ = env.reset(seed=1)
@@ -145,7 +143,7 @@ def test_the_qp_answer_meets_the_exact_quadratic_row():
 
 def test_sampled_row_ends_the_limit_cycle_of_the_paper_row():
     """gamma = 0.3, constant current, exact estimate: the paper's row flips the surge between the
-    bounds on a large share of the agent-steps; the sampled row does not (issue 7)."""
+    bounds on a large share of the agent-steps; the sampled row does not."""
     chatter = {}
     for row in ("paper", "sampled"):
         env = Shield(marine_env.parallel_env(current="constant", gamma=0.3, max_time=20.0),

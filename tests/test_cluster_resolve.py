@@ -226,9 +226,8 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     np.testing.assert_allclose(d1, d1_c, atol=1e-4)
     np.testing.assert_allclose(relaxed, relaxed_c, atol=1e-6)
     # gains at their bound 0 with a zero multiplier: both interior points stop inside it
-    # (measured: 8e-4 here, 5e-3 piqp, as in tests/test_decentralized.py; 2.2e-2 piqp once the
-    # Munk-aware view rows put tau_u in every view row, stop 8): the gain's cost, 0.1 delta^2,
-    # is flat against the elastic terms' 1e3
+    # (measured: up to 2.2e-2 with piqp, the Munk-aware view rows putting tau_u in every view
+    # row): the gain's cost, 0.1 delta^2, is flat against the elastic terms' 1e3
     np.testing.assert_allclose(gains, gains_c, atol=3e-2)
 
 

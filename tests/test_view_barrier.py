@@ -69,8 +69,8 @@ def test_braking_value_at_rest_is_the_angle_margin():
 
 
 def test_paper_first_level_admits_a_spin_no_yaw_moment_can_stop():
-    """The mechanism behind the leaks of issue 6 (the state of a held-out PPO episode as it
-    crossed ``e = 0``): POI dead ahead, surging at 1.1 m/s, sway -0.25 m/s, spinning at 2 rad/s.
+    """A state the paper's first level misjudges (as a held-out PPO episode met it crossing
+    ``e = 0``): POI dead ahead, surging at 1.1 m/s, sway -0.25 m/s, spinning at 2 rad/s.
     The paper's first level (``2 e e_dot + k (e^2 - alpha^2)``) calls it safe, yet braking at the
     yaw bound from there (against the Munk moment ``(m11 - m22) u v / m33``) overshoots the
     cone; the braking form rejects the state."""
@@ -99,9 +99,9 @@ MUNK = abs(DEFAULT_VESSEL.m11 - DEFAULT_VESSEL.m22) / DEFAULT_VESSEL.tau_r_max  
 
 def test_munk_aware_braking_admits_only_states_it_can_stop():
     """Fast and sliding (|u| up to 1.4 m/s, |v| up to 0.4 m/s: a vessel reversing out of a
-    pair row's recovery, issue 6's seed 20004): the Munk moment ``(m11 - m22) u v`` takes up to
+    pair row's recovery): the Munk moment ``(m11 - m22) u v`` takes up to
     half the yaw moment, and the constant deceleration admits states whose turn full braking
-    cannot stop inside the cone; the Munk-aware deceleration (``view_munk``) admits none."""
+    cannot stop inside the cone; the Munk-aware deceleration (``view.munk``) admits none."""
     rng = np.random.default_rng(11)
     admitted, overshoot = {0.0: 0, MUNK: 0}, {0.0: 0, MUNK: 0}
     while admitted[MUNK] < 1500:

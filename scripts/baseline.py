@@ -135,8 +135,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--clf-row", default="sampled", choices=("sampled", "paper"),
                         help="ShieldConfig.goal.row (paper: the continuous-time FxT-CLF row)")
     parser.add_argument("--pair-lead", type=float, default=0.0,
-                        help="ShieldConfig.barrier.pair_lead (m; default 0: the paper's h_ij, as in its "
-                             "case study; -1: the shield's default, bow points at eps <= 0.25)")
+                        help="ShieldConfig.barrier.pair_lead (m; default 0: the paper's h_ij, "
+                             "as in its case study; -1: the shield's default, bow points at "
+                             "eps <= 0.25)")
     args = parser.parse_args(argv)
     if not (np.isfinite(args.gamma) and args.gamma > 0):
         parser.error(f"--gamma={args.gamma}: expected a current bound > 0 (m/s)")

@@ -78,7 +78,7 @@ def test_equals_centralized_where_no_pair_row_is_active(seed):
         assert rep_c.fallback == rep_d.fallback == "none"
         # the pair rows' multipliers w_k delta_k / |h_bar_hat| (stationarity in delta_k): a
         # row that moves the actions has one of order 1 or more
-        multiplier = (central.config.cbf_slack_weight * rep_c.delta_cbf[:6]
+        multiplier = (central.config.qp.cbf_slack_weight * rep_c.delta_cbf[:6]
                       / np.abs(rep_c.h_bar_hat[:6]))
         if np.any(multiplier > 1e-5):  # some pair row active: not this test's case
             continue

@@ -105,12 +105,17 @@ def test_default_is_the_recipe_and_a_residual_acts_on_torque():
 
 
 def test_config_rejects_bad_values():
-    with pytest.raises(ValueError, match="decision_interval"):
+    with pytest.raises(ValueError, match=r"TrainConfig\.decision_interval=0"):
         TrainConfig(decision_interval=0)
-    with pytest.raises(ValueError, match="held-out"):
+    # evaluation seeds are held out of training's
+    with pytest.raises(ValueError, match=r"TrainConfig\.eval_seeds=5: expected an integer >= 1"):
         TrainConfig(eval_seeds=(5,))
-    with pytest.raises(ValueError, match="ppo.gamma"):
+    with pytest.raises(ValueError, match=r"PPOConfig\.gamma=1\.5"):
         PPOConfig(gamma=1.5)
+    with pytest.raises(ValueError, match=r"ShieldConfig\.view\.barrier='cone'"):
+        TrainConfig(shield_config={"view.barrier": "cone"})
+    with pytest.raises(ValueError, match=r"TrainConfig\.shield_config=3"):
+        TrainConfig(shield_config=3)
     with pytest.raises(ValueError, match="features"):
         TrainConfig(features=("bogus",))
     with pytest.raises(ValueError, match="lr_schedule"):

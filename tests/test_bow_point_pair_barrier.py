@@ -1,6 +1,7 @@
 """The bow-point pair barrier (``ShieldConfig.barrier.pair_lead``,
-``marine_env.safety._lead_pair``): it implies the paper's ``h_ij``, its eps-ball bound holds where it is hardest to hold, and the
-shield with it leaves the env's true-state safety (the paper's ``h_ij``) as it is."""
+``marine_env.safety._lead_pair``): it implies the paper's ``h_ij``, its eps-ball bound holds
+where it is hardest to hold, and the shield with it leaves the env's true-state safety (the
+paper's ``h_ij``) as it is."""
 
 from __future__ import annotations
 

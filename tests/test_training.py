@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from agents.rl.sb3 import INSTALL_HINT
+from shields.config import ShieldConfig
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
                                 reason=INSTALL_HINT)
@@ -67,7 +68,8 @@ def test_smoke_training_writes_model_logs_and_config(tmp_path, variant):
         assert key in header
     if variant == "shielded":
         assert result["cum_unsafe_agent_steps"] == 0
-        assert meta["shield_options"] == RL_SHIELD  # the sidecar names the view barrier
+        # the sidecar names every shield option, the view barrier among them
+        assert meta["shield_options"] == ShieldConfig.from_options(RL_SHIELD).as_options()
     if variant == "lagrangian":
         history = result["lagrangian"]
         assert history and all(h["lambda"] >= 0 for h in history)
@@ -78,9 +80,10 @@ def test_view_barrier_option_reaches_the_training_shield(form):
     from scripts.train_rl import config_of, parse_args
 
     config = config_of(parse_args(["--view-barrier", form, "--view-decel", "0.8"]), "shielded")
-    assert config.shield_options == {"clf": False, "view_barrier": form, "view_decel": 0.8}
-    env = make_env(shield=True, shield_options=config.shield_options, **TINY)
-    assert (env.config.view_barrier, env.config.view_decel, env.config.clf) == (form, 0.8, False)
+    assert config.shield_config == ShieldConfig.from_options(
+        {"clf": False, "view.barrier": form, "view.decel": 0.8})
+    env = make_env(shield=True, shield_options=config.shield_config, **TINY)
+    assert (env.config.view.barrier, env.config.view.decel, env.config.clf) == (form, 0.8, False)
     env.close()
 
 
@@ -102,12 +105,17 @@ def test_default_is_the_recipe_and_a_residual_acts_on_torque():
 
 
 def test_config_rejects_bad_values():
-    with pytest.raises(ValueError, match="decision_interval"):
+    with pytest.raises(ValueError, match=r"TrainConfig\.decision_interval=0"):
         TrainConfig(decision_interval=0)
-    with pytest.raises(ValueError, match="held-out"):
+    # evaluation seeds are held out of training's
+    with pytest.raises(ValueError, match=r"TrainConfig\.eval_seeds=5: expected an integer >= 1"):
         TrainConfig(eval_seeds=(5,))
-    with pytest.raises(ValueError, match="ppo.gamma"):
+    with pytest.raises(ValueError, match=r"PPOConfig\.gamma=1\.5"):
         PPOConfig(gamma=1.5)
+    with pytest.raises(ValueError, match=r"ShieldConfig\.view\.barrier='cone'"):
+        TrainConfig(shield_config={"view.barrier": "cone"})
+    with pytest.raises(ValueError, match=r"TrainConfig\.shield_config=3"):
+        TrainConfig(shield_config=3)
     with pytest.raises(ValueError, match="features"):
         TrainConfig(features=("bogus",))
     with pytest.raises(ValueError, match="lr_schedule"):

@@ -264,49 +264,8 @@ RETIRED: dict[str, object] = {"nonnegative_gains": True, "gain_centre": 0.0,
                               "pair_backstop": False, "view_margin": "local"}
 
 
-class _CoreFlatReads:
-    """Transitional: the filter core (``shields/filter.py``, ``fast_path.py``, ``rows/stage.py``)
-    still reads flat options and ``*_for(eps)`` from the config. Delete this class once it reads
-    :class:`shields.resolved.ResolvedShield` (``SafetyFilter.resolved``)."""
-
-    def __getattr__(self, name: str):
-        if name in FLAT_NAMES:
-            group, field_name = FLAT_NAMES[name]
-            return getattr(object.__getattribute__(self, group), field_name)
-        if name in RETIRED:
-            return RETIRED[name]
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-
-    def _resolved(self, eps: float, t_bar: float = 1.0):
-        from shields.resolved import resolve
-
-        return resolve(self, eps=eps, dt=1.0, t_bar=t_bar, h_bar_gain=1.0, uniform_current=False)
-
-    @property
-    def fxt_exponents(self) -> tuple[float, float]:
-        return self._resolved(0.0).fxt_exponents
-
-    def fxt_gain(self, t_bar: float) -> float:
-        return self._resolved(0.0, t_bar).fxt_gain
-
-    def lead_for(self, eps: float) -> float:
-        return self._resolved(eps).pair_lead
-
-    def clf_row_for(self, eps: float) -> str:
-        return self._resolved(eps).clf_row
-
-    def clf_cuts_for(self, eps: float) -> int:
-        return self._resolved(eps).clf_cuts
-
-    def munk_for(self, eps: float) -> bool:
-        return self._resolved(eps).view_munk
-
-    def reverse_for(self, eps: float) -> float:
-        return self._resolved(eps).reverse_speed
-
-
 @dataclass(frozen=True)
-class ShieldConfig(_CoreFlatReads):
+class ShieldConfig:
     """Options of the robust CBF-FxT-CLF QP (eq. ``QP gen ideal``, generalized).
 
     - ``mode``: ``"centralized"`` one joint QP over every barrier; ``"decentralized"`` one

@@ -123,13 +123,12 @@ def test_the_qp_answer_meets_the_exact_quadratic_row():
     core, checked = env.core, 0
     while env.agents:
         x_hat = env.unwrapped.x_hat.copy()
-        _, _, clf, _ = env.rows(x_hat)
-        c, m = core.config, core.model
-        goal = fixed_time_clf_rows(clf, SPEC.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
-                                   *c.fxt_exponents, "sampled", c.clf_horizon,
-                                   m.action_scale, m.vessel.input_gain, c.clf_grid)
-        paper_rhs, _ = clf_rows(clf, SPEC.goal_level, m.eps, c.fxt_gain(m.scenario.t_bar),
-                                *c.fxt_exponents)
+        clf = env.rows(x_hat).clf
+        c, m = core.resolved, core.model
+        goal = fixed_time_clf_rows(clf, SPEC.goal_level, m.eps, c.fxt_gain, *c.fxt_exponents,
+                                   "sampled", c.clf_horizon, m.action_scale,
+                                   m.vessel.input_gain, c.clf_grid)
+        paper_rhs, _ = clf_rows(clf, SPEC.goal_level, m.eps, c.fxt_gain, *c.fxt_exponents)
         observations, _, _, _, _ = env.step(ZeroPolicy().predict(observations))
         report = env.last_report
         if report.fallback != "none":
@@ -179,7 +178,7 @@ def test_the_default_row_is_sampled_up_to_eps_0_25_centralized_and_the_papers_el
                      mode=mode)
         env.reset(seed=3)
         core = env.core
-        assert core._clf_args[5] == row
+        assert core.resolved.clf_row == row
         assert (core.structure.n_cut_rows > 0) == (row == "sampled")
         forced = Shield(marine_env.parallel_env(eps=eps, noise="uniform" if eps else "none"),
                         mode=mode, clf_row=row)
@@ -192,7 +191,7 @@ def test_the_default_row_is_sampled_up_to_eps_0_25_centralized_and_the_papers_el
     sampled = Shield(marine_env.parallel_env(eps=0.2, noise="uniform"), mode=mode,
                      clf_row="sampled")  # forced, in either mode
     sampled.reset(seed=3)
-    assert sampled.core._clf_args[5] == "sampled" and sampled.core.structure.n_cut_rows > 0
+    assert sampled.core.resolved.clf_row == "sampled" and sampled.core.structure.n_cut_rows > 0
 
 
 @pytest.mark.parametrize("options", [{"goal.row": "linear"}, {"goal.horizon": 0.0},

@@ -115,9 +115,9 @@ class DaqpSession:
         return self._a, self._upper, self._lower
 
     def solve_loaded(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
-        """The warm solve of ``problem`` whose dense data the buffers of :meth:`buffers_for` already hold (the
-        model :meth:`ready` for it); a warm solve that does not end optimal is solved from
-        scratch (module docstring)."""
+        """The warm solve of ``problem`` whose dense data the buffers of :meth:`buffers_for`
+        already hold (the model :meth:`ready` for it); a warm solve that does not end optimal is
+        solved from scratch (module docstring)."""
         self._model.update(f=problem.q, A=self._a, bupper=self._upper, blower=self._lower)
         x, _, exitflag, info = self._model.solve()
         if exitflag == 1:

@@ -31,8 +31,8 @@ from __future__ import annotations
 import numpy as np
 
 from marine_env.safety import BarrierLayout
-from shields.config import MODES, ShieldConfig
-from shields.resolved import ResolvedShield, resolve
+from shields.config import MODES
+from shields.resolved import ResolvedShield
 from shields.solve.qp import QPStructure, Rows, unpack
 
 
@@ -75,16 +75,9 @@ class Centralized:
         return None
 
 
-def make_strategy(model, resolved: ResolvedShield, gain: float | None = None):
+def make_strategy(model, resolved: ResolvedShield):
     """The strategy of ``resolved.mode`` for the filter's ``model`` (``shields.filter
-    .FilterModel``).
-
-    Transitional: a :class:`shields.config.ShieldConfig` with the filter's ``gain`` (its resolved
-    ``h_bar_gain``) is resolved here for ``model``, until the filter passes its
-    ``ResolvedShield``."""
-    if isinstance(resolved, ShieldConfig):
-        resolved = resolve(resolved, eps=model.eps, dt=model.dt, t_bar=model.scenario.t_bar,
-                           h_bar_gain=gain, uniform_current=model.uniform_current)
+    .FilterModel``)."""
     if not isinstance(resolved, ResolvedShield):
         raise TypeError(f"make_strategy(resolved={resolved!r}): expected a ResolvedShield")
     if resolved.mode == "centralized":

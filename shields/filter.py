@@ -264,4 +264,4 @@ class SafetyFilter:
             n_clf_rows=s.n_clf_rows, certified_barrier=certified, reversal=flips,
             timings={"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,
                      "certify": t3 - t2, "solver": solver_time, "filter": t3 - t0,
-                     "cluster": cluster})
+                     "cluster": cluster}, resolved=r)

@@ -51,6 +51,7 @@ class StepReport:
     certified_barrier: np.ndarray  # (K,) bool
     reversal: np.ndarray | None = None  # (N,) bool: the applied input reversed (agents.metrics)
     timings: dict = field(default_factory=dict)  # s: rows, solve, certify, solver, filter, info
+    resolved: object = None  # the options in force (shields.resolved.ResolvedShield)
 
     @classmethod
     def of(cls, **values) -> StepReport:

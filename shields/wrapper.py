@@ -1,8 +1,10 @@
 """``Shield``: the PettingZoo parallel wrapper around the filter core (``shields.filter``).
 
 One step: validate the proposal (the env's own checks) -> ``SafetyFilter.filter(x_hat, proposal)``
--> the env steps with the applied action -> ``info[agent]["shield"]`` (``shields.report``). The
-guarantee behind ``certified`` is stated in ``shields.certificate``.
+-> the env steps with the applied action -> ``info[agent]["shield"]`` (``shields.report``); the
+first step of an episode also carries ``info[agent]["shield_config"]``, the options in force
+(``shields.resolved.ResolvedShield.as_dict``). The guarantee behind ``certified`` is stated in
+``shields.certificate``.
 """
 
 from __future__ import annotations
@@ -113,14 +115,20 @@ class Shield(BaseParallelWrapper):
             raise RuntimeError("complete_infos() before a step")
         timings = self.config.timings_in_info
         keys = FLAT_KEYS + (TIMING_KEYS if timings else ())
+        options = {}
         for agent in self._last_agents:
             info = infos[agent]
             for key in keys:
                 info.pop(key, None)
+            if "shield_config" in info:  # after the report's keys, as step() writes them
+                options[agent] = info.pop("shield_config")
         self.last_report.write_infos(infos, self._last_agents, self.core.layout, timings)
+        for agent, value in options.items():
+            infos[agent]["shield_config"] = value
 
     def _step(self, proposal: np.ndarray, flat_info: bool = False):
         agents = list(self._base.agents)
+        first = self._previous_applied is None  # the episode's first step
         # reversal (chatter, per agent-step) against the previous step's applied action
         applied, report = self.core.filter(self._base.x_hat, proposal, self._previous_applied)
         self.last_report = report
@@ -135,6 +143,10 @@ class Shield(BaseParallelWrapper):
         start = time.perf_counter()
         report.write_infos(infos, agents, self.core.layout, self.config.timings_in_info,
                            flat_info)
+        if first:  # the options in force, once per episode
+            options = self.core.resolved.as_dict()
+            for agent in agents:
+                infos[agent]["shield_config"] = options
         report.timings["info"] = time.perf_counter() - start
         return observations, rewards, terminations, truncations, infos
 

@@ -25,8 +25,9 @@ CASES = {
     "decentralized": (dict(scenario="random", n_agents=8, current="adversarial", gamma=0.3,
                            noise="uniform", eps=0.1), dict(mode="decentralized"), "nominal"),
 }
-#: Keys of ``info[agent]`` and ``info[agent]["shield"]`` outside the digest: none today.
-SKIPPED_KEYS: frozenset = frozenset()
+#: Keys of ``info[agent]`` and ``info[agent]["shield"]`` outside the digest: the resolved options
+#: of the first step's info (metadata, not behaviour; ``tests/test_resolved.py`` checks them).
+SKIPPED_KEYS: frozenset = frozenset({"shield_config"})
 
 
 def _feed(digest, value) -> None:

@@ -284,7 +284,7 @@ def test_step_report_of_equals_the_initializer():
                   delta_cbf=np.zeros(3), h_hat=np.zeros(3), h_bar_hat=np.zeros(3), v=np.zeros(2),
                   v_hat=np.zeros(2), status="solved", message="", fallback="none",
                   elastic=np.zeros(5), n_clf_rows=2, certified_barrier=np.ones(3, dtype=bool),
-                  reversal=None, timings={"filter": 1e-4})
+                  reversal=None, timings={"filter": 1e-4}, resolved=None)
     fast, reference = StepReport.of(**values), StepReport(**values)
     assert fast.__dict__.keys() == reference.__dict__.keys()
     assert all(fast.__dict__[k] is reference.__dict__[k] for k in reference.__dict__)

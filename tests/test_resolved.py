@@ -62,3 +62,26 @@ def test_an_explicit_option_is_never_overridden(eps):
                                           "barrier.reverse_speed": 0.0, "view.munk": False})
     r = _at(opposite, eps)
     assert (r.clf_row, r.pair_lead, r.reverse_speed, r.view_munk) == ("paper", 0.0, 0.0, False)
+
+
+def test_the_shield_reports_the_options_it_resolved_on_the_first_step_of_each_episode():
+    import marine_env
+    from shields import Shield
+
+    env = Shield(marine_env.parallel_env(noise="uniform", eps=0.1, max_cycles=4),
+                 mode="decentralized")
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        zero = {a: [0.0, 0.0] for a in env.agents}
+        _, _, _, _, first = env.step(zero)
+        expected = resolve(env.config, eps=0.1, dt=env.unwrapped.dt,
+                           t_bar=env.unwrapped.scenario.t_bar,
+                           h_bar_gain=env.unwrapped.scenario.h_bar_gain,
+                           uniform_current=env.core.model.uniform_current)
+        for agent in env.agents:
+            assert first[agent]["shield_config"] == expected.as_dict()
+            assert first[agent]["shield_config"]["clf_row"] == "paper"  # decentralized
+        json.dumps(first[env.agents[0]]["shield_config"])  # JSON-ready
+        _, _, _, _, later = env.step(zero)
+        assert all("shield_config" not in later[a] for a in env.agents)
+        assert env.last_report.resolved == expected

@@ -210,7 +210,7 @@ class SafetyFilter:
         s = self.structure
         step = self.rows_stage(lay)(x_hat)
         t1 = clock()
-        rows = step.qp_rows()
+        rows = Rows.of(step)
         result, assembly = self.solve(plan.qp_rows(rows, lay, proposal), proposal, s)
         stage, message, solver_time = "none", result.message, result.solver_time
         if not result.ok and result.status != "nan_input" and r.fallback != "brake":

@@ -28,7 +28,6 @@ from shields.rows.rd2 import (
     _clf_second_order,
 )
 from shields.rows.speed_limit import surge_floor
-from shields.solve.qp import Rows
 
 #: ``shields.rows.lipschitz.reach_level``'s default safety factor on a step's accelerations.
 REACH_SAFETY = 1.5
@@ -53,7 +52,8 @@ class StepRows:
     the step can reach is in the domain), ``clf_rhs`` and ``v_hat`` (the paper's CLF row, C2),
     ``surge_floor`` (the least normalized surge input, ``shields.rows.speed_limit``); ``grad_v``
     (N, 6); (N, 2): ``lg_v``, ``lg2_v``, ``drift_nu``, ``damping_nu``. ``goal``: the CLF rows
-    the QP takes (``shields.rows.clf.ClfRows``; the sampled row's where configured).
+    the QP takes (``shields.rows.clf.ClfRows``; the sampled row's where configured). The QP's
+    rows are ``shields.solve.qp.Rows.of(step_rows)``.
     """
 
     __slots__ = ("per_barrier", "grad_h_bar", "lg_h_bar", "per_agent", "grad_v", "per_agent_2",
@@ -68,12 +68,6 @@ class StepRows:
     def in_domain(self) -> np.ndarray:
         """(N,) every state the agent can reach within the step lies in the declared domain."""
         return self.per_agent[4] <= 1.0
-
-    def qp_rows(self) -> Rows:
-        """The rows as the QP takes them (``shields.solve.qp.Rows``)."""
-        goal, per_barrier = self.goal, self.per_barrier
-        return Rows(goal.lg, goal.rhs, goal.v_hat, self.lg_h_bar, per_barrier[5],
-                    per_barrier[6], goal.curvature, goal.points, self.per_agent[7])
 
     @property
     def terms(self) -> BarrierTerms:

@@ -121,6 +121,14 @@ class Rows:
     clf_points: np.ndarray | None = None  # (N, 2, C) its tangent points
     surge_floor: np.ndarray | None = None  # (N,) least a_u (shields.rows.speed_limit); None: -1
 
+    @classmethod
+    def of(cls, step) -> Rows:
+        """The rows of a step's ``shields.rows.stage.StepRows``: its goal rows, the barrier
+        rows' ``L_g h_bar``, right-hand sides and ``h_bar_hat``, the surge floor."""
+        goal, per_barrier = step.goal, step.per_barrier
+        return cls(goal.lg, goal.rhs, goal.v_hat, step.lg_h_bar, per_barrier[5], per_barrier[6],
+                   goal.curvature, goal.points, step.per_agent[7])
+
 
 @dataclass(frozen=True)
 class Weights:

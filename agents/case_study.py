@@ -66,6 +66,7 @@ def run_case(env_kwargs: dict, seed: int = 0, max_time: float | None = None,
     out["states"] = np.asarray(states)
     out["reach"] = reach
     out["env"] = base
+    out["shield"] = env.core.resolved.as_dict()  # the options in force
     return out
 
 
@@ -102,6 +103,7 @@ def summarize(run: dict) -> dict:
         "solve_time_us": {"p50": float(np.percentile(solve, 50)),
                           "p99": float(np.percentile(solve, 99))},
         "steps": int(len(run["t"])),
+        "shield": run["shield"],
         # goal semantics and chatter (agents.metrics): first entry by T_bar, time in set after
         **{key: value for key, value in metrics.episode_summary(
             run["V"], run["t"], run["tau"] / tau_max, run["h_max"], env.scenario.goal_level,

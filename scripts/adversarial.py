@@ -25,10 +25,8 @@ from pathlib import Path
 import marine_env
 from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
-from marine_env.disturbances import UNIFORM_CURRENTS
 from shields import Shield
 from shields.config import CLF_ROWS, FALLBACKS, MODES, ShieldConfig, parse_options
-from shields.resolved import resolve
 from shields.start_gap import robust_start_gap
 
 COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "start_gap",
@@ -60,10 +58,7 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
     def make_env():
         return Shield(make_base(), config)
 
-    base = make_base().unwrapped
-    resolved = resolve(config, eps=base.eps, dt=base.dt, t_bar=base.scenario.t_bar,
-                       h_bar_gain=base.scenario.h_bar_gain,
-                       uniform_current=base.config.current in UNIFORM_CURRENTS)
+    resolved = make_env().core.resolved  # the options in force in this cell
 
     make_policy = policy_factory(policy, model if policy == "ppo" else None)  # rl extra
     rows, summary = monte_carlo(make_env, make_policy, range(seed, seed + episodes),
@@ -72,7 +67,7 @@ def run_cell(policy: str, gamma: float, eps: float, current: str, noise: str, ep
             "mode": config.mode, "clf": config.clf, "clf_row": resolved.clf_row,
             "current": current,
             "gamma": gamma, "noise": noise, "eps": eps, "start_gap": start_gap, **summary,
-            "per_episode": [r.as_dict() for r in rows]}
+            "shield": resolved.as_dict(), "per_episode": [r.as_dict() for r in rows]}
 
 
 def _gap(text: str) -> float | str:

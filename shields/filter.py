@@ -69,7 +69,7 @@ class FilterModel:
 
 
 def resolve_for(config: ShieldConfig, model: FilterModel) -> ResolvedShield:
-    """``config`` resolved for ``model`` (:func:`shields.resolved.resolve`)."""
+    """``config`` resolved for the filter's ``model`` (:func:`shields.resolved.resolve`)."""
     return resolve(config, eps=model.eps, dt=model.dt, t_bar=model.scenario.t_bar,
                    h_bar_gain=model.scenario.h_bar_gain, uniform_current=model.uniform_current)
 

@@ -81,5 +81,6 @@ def evaluate(policy, seeds, env_kwargs: dict, shield: bool, shield_options: dict
         seeds = tqdm(seeds, desc=label, unit="ep", mininterval=2.0, dynamic_ncols=True)
     episodes = [run_episode(env, policy, s) for s in seeds]
     env.close()
-    return {"summary": summarize(episodes), "episodes": [
-        {**asdict(e), "reach": e.reach} for e in episodes]}
+    return {"summary": summarize(episodes),
+            "shield": env.core.resolved.as_dict() if shield else None,  # the options in force
+            "episodes": [{**asdict(e), "reach": e.reach} for e in episodes]}

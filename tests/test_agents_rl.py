@@ -196,6 +196,7 @@ def test_train_rl_and_evaluate_smoke(tmp_path):
     assert [(r["policy"], r["mode"]) for r in rows] == [
         (str(model), "shield"), (str(model), "none"), ("nominal", "shield"), ("nominal", "none")]
     for row in rows:
+        assert (row["shield"] is None) == (row["mode"] == "none")  # the resolved options
         assert [e["seed"] for e in row["episodes"]] == [10_000, 10_001]
         assert row["env"]["scenario"] == "crossing"  # from the model's sidecar
     shielded = [r for r in rows if r["mode"] == "shield"]

@@ -25,6 +25,9 @@ def test_baseline_writes_the_papers_figures_and_summary(tmp_path):
         assert key in entry, key
     assert entry["max_true_barrier"] < 0 and entry["inputs_within_bounds"]
     assert entry["steps"] == 60
+    # the options the shield resolved: the sampled CLF row at eps 0, the paper's at eps 0.5
+    assert entry["shield"]["clf_row"] == "sampled" and entry["shield"]["eps"] == 0.0
+    assert written["see_ad"]["shield"]["clf_row"] == "paper"
 
 
 def test_baseline_runs_the_approach_planner_at_a_chosen_current(tmp_path):
@@ -46,6 +49,7 @@ def test_dt_sweep_and_adversarial_smoke(tmp_path):
                               "0.1", "--max-time", "3", "--no-progress"])
     assert [c["eps"] for c in cells] == [0.0, 0.1]
     assert all(c["unflagged_violations"] == 0 and c["episodes"] == 2 for c in cells)
+    assert [c["shield"]["eps"] for c in cells] == [0.0, 0.1]  # the resolved options per cell
     assert (tmp_path / "adv" / "adversarial.json").exists()
     header = (tmp_path / "adv" / "adversarial.csv").read_text().splitlines()[0]
     assert header.startswith("scenario,policy,clf,clf_row,")

@@ -75,7 +75,7 @@ def _view_row(state, zero, poi, alpha, gamma, decel, munk, vp, f, grad):
 
 @njit(cache=True)
 def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety, eps):
-    """Local margin of one agent's braking view row (``ShieldConfig.view_margin="local"``):
+    """Local margin of one agent's braking view row (the rows stage's, ``shields.rows.stage``):
     the row's largest change ``|r(X', tau) - r(x, tau)|`` over the corners ``X'`` of the box of
     headings and speeds that the true state can hold within the step, for inputs ``tau`` on a
     3 x 3 grid of the box (``r`` is affine in ``tau``: one evaluation per corner). The box

@@ -5,10 +5,9 @@ The random scenario spaces its starts by ``marine_env.scenarios.start_gap``: the
 ``h_ij`` (centres ``d_s`` apart) at rest under ``gamma``, without the estimation error. The
 shield's pair row is stricter: on the bow points (``pair_lead``, kept ``d_s + 2 l`` apart), and
 shifted by ``eps |dh/dX|`` at both levels (``shields.rows.rd2``). A start between the two gaps
-begins
-outside the row's set, where the row asks for a recovery that a vessel at rest cannot make and
-the elastic fallback relaxes it (README, Adversarial Monte-Carlo, "Stop 13": about 170 pairs of
-each N = 256 episode of the dense cell, and its collisions there). :func:`robust_start_gap`
+begins outside the row's set, where the row asks for a recovery that a vessel at rest cannot make
+and the elastic fallback relaxes it (measured in dense random crowds, N = 256 under an
+adversarial current: about 170 pairs of each episode). :func:`robust_start_gap`
 finds the distance by bisection over the worst of a grid of both headings, the bows facing each
 other included (the corner where the bow points are closest), at ``x_hat = x``, and adds the
 estimate's own error.

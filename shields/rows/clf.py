@@ -12,7 +12,7 @@ change of ``V`` over a held step is quadratic in ``tau``; where the row needs it
 current the robust term ``gamma |dV/dp|`` exceeds ``-L_f V`` near the goal), the QP's multiplier
 drives ``tau`` to the box along ``-sign(L_g V)`` however small ``L_g V`` is, a full step overshoots
 ``u_d``, ``L_g V`` changes sign, and the next step saturates the other way: a period-2 limit cycle
-that raises ``V`` while the row predicts a decrease (README, issue 7). The paper's Lemma 1
+that raises ``V`` while the row predicts a decrease. The paper's Lemma 1
 (FxTS, "under a continuous control input") does not cover that input.
 
 The sampled row (``clf_row="sampled"``) asks eq. C2's decrease of ``V`` over a horizon ``H``
@@ -34,7 +34,7 @@ it adds ``rest_c tau_c int_0^H phi_c(t) dt / H = rest_c tau_c psi_c``,
 (the ``tau``-free part of the change is left as in eq. C2: it shifts the row's level, not its
 dependence on ``tau``; for ``lambda_c H -> 0``, ``psi_c -> H/2`` and this is the second-order
 Taylor expansion ``(L_g V + H/2 lg2_V) tau + H/2 |g tau|^2``; the undamped ``H/2`` overstates
-the rest 3-4 times at ``H = 4 s``, README "The case study over seeds", "Stop 9"). Its best
+the rest 3-4 times at ``H = 4 s``). Its best
 response is the one-horizon deadbeat of the velocity errors (``u -> u_d`` over ``H``), never an
 overshoot, and continuous in the state; the ``rest`` terms hold what thrust buys through the
 motion it causes (``-rho`` along the goal bearing, against ``u_d`` falling as the vessel closes

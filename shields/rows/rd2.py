@@ -29,7 +29,7 @@ grow them with ``e_stop``. ``h_bar <= 0`` keeps ``e`` in the cone: where ``e`` p
 and ``|e| <= |e_stop| + b(gamma / rho) <= alpha`` with ``alpha_eff = alpha - b(gamma / rho)``.
 Unlike ``L_f h + k h`` for ``h = e^2 - alpha^2`` (``2 e e_dot + k (e^2 - alpha^2)``: any yaw rate
 is allowed through ``e = 0``), it bounds the yaw rate everywhere in the cone by what the yaw
-moment can still stop (README, "The view barrier").
+moment can still stop.
 
 With ``SafetySpec.view_munk = kappa > 0`` the deceleration is state-dependent,
 ``a(u, v) = a0 g(1 - kappa q)``, ``q`` a smooth ``|u v|`` and ``g`` a soft floor at

@@ -1,6 +1,6 @@
 """The reverse-speed limit: a state-dependent lower bound on each agent's surge input.
 
-A departure from the paper (README, "The reverse-speed limit"). The barrier
+A departure from the paper. The barrier
 
     h_u = -u - u_rev <= 0,   h_u_dot = -u_dot <= k (u + u_rev)  (a first-order CBF, gain k)
 
@@ -12,7 +12,7 @@ of it: it is a viability aid, not a safety barrier (the env does not report it),
 form (the bound plus ``eps`` times its gradient, about ``m11 k eps``) would forbid reversing
 altogether at the paper's ``eps = 0.5``.
 
-Why (issue 10's dense crowds, stop 9's trace): a vessel backing away from a neighbour at full
+Why (dense crowds): a vessel backing away from a neighbour at full
 reverse reaches ``u = -1.3 m/s`` with sway; the Munk moment ``(m11 - m22) u v`` then takes up to
 40% of the yaw moment, the braking view row (``shields.rows.rd2``) assumes the whole of it, and the
 point of interest leaves the cone while the pair row is relaxed. The limit keeps the vessel out

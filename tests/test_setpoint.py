@@ -40,7 +40,7 @@ def test_inner_loop_tracks_constant_setpoints_in_the_box():
 def test_setpoint_and_action_validation():
     with pytest.raises(ValueError, match="action='thrust'"):
         check_action("thrust")
-    with pytest.raises(ValueError, match=r"setpoint.r_max=-1"):
+    with pytest.raises(ValueError, match=r"SetpointConfig.r_max=-1"):
         SetpointConfig(r_max=-1.0)
     with pytest.raises(ValueError, match=r"setpoint.u_max=2.0.*terminal surge speed"):
         SetpointLoop(SetpointConfig(u_max=2.0), marine_env.vessel.DEFAULT_VESSEL)

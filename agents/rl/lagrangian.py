@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.rl.extra import require_sb3
-from marine_env.validation import is_real
+from marine_env.validation import check_positive
 
 
 @dataclass(frozen=True)
@@ -29,9 +29,8 @@ class LagrangianConfig:
 
     def __post_init__(self) -> None:
         for name in ("lambda_init", "lr", "limit", "lambda_max"):
-            value = getattr(self, name)
-            if not is_real(value) or value < 0:
-                raise ValueError(f"lagrangian.{name}={value!r}: expected a number >= 0")
+            object.__setattr__(self, name, check_positive(f"LagrangianConfig.{name}",
+                                                          getattr(self, name), allow_zero=True))
         if self.lambda_init > self.lambda_max:
             raise ValueError(f"lagrangian.lambda_init={self.lambda_init!r} exceeds "
                              f"lambda_max={self.lambda_max!r}")

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marine_env.validation import is_real
+from marine_env.validation import check_positive
 from marine_env.vessel import STATE_DIM, R, U, V, VesselParams, drift
 
 #: the policy's action parameterizations (``TrainConfig.action``)
@@ -55,10 +55,8 @@ class SetpointConfig:
 
     def __post_init__(self) -> None:
         for name in ("u_max", "u_reverse", "r_max", "k_u", "k_r"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not is_real(value) or value <= 0:
-                raise ValueError(f"setpoint.{name}={value!r}: expected a number > 0")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, check_positive(f"SetpointConfig.{name}",
+                                                          getattr(self, name)))
 
     def reference(self, actions: np.ndarray) -> np.ndarray:
         """The set-points ``(u_ref, r_ref)`` (N, 2) of normalized actions (N, 2), clipped to

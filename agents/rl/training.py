@@ -21,9 +21,14 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import marine_env
+from agents.rl.callbacks import callback_classes
 from agents.rl.lagrangian import LagrangianConfig, lagrangian_callback
+from agents.rl.parallel import concat_vec_env, subproc_vec_env
+from agents.rl.redteam_reward import OBJECTIVES, violation_reward_class
+from agents.rl.sb3 import make_env, require_sb3, save_model
 from agents.rl.setpoint import SetpointConfig, check_action
-from agents.rl.vec_env import _check_features
+from agents.rl.shaping import training_reward_class
+from agents.rl.vec_env import _check_features, vec_env_class
 from marine_env.config import EnvConfig
 from marine_env.validation import check_bool, check_choice, check_int, check_number
 from shields.config import ShieldConfig
@@ -147,8 +152,6 @@ class TrainConfig:
             store(name, check_number(where(name), getattr(self, name), 0.0))
         for name in ("eval_every", "checkpoint_every"):
             store(name, check_int(where(name), getattr(self, name), 0))
-        from agents.rl.redteam_reward import OBJECTIVES
-
         check_choice(where("objective"), self.objective, OBJECTIVES)
         seeds = tuple(check_int(where("eval_seeds"), s, HELD_OUT_SEED) for s in self.eval_seeds)
         store("seed", check_int(where("seed"), self.seed, 0, HELD_OUT_SEED - 1))
@@ -192,9 +195,6 @@ class TrainConfig:
 def marine_vec_env(config: TrainConfig, index: int = 0, episode_seeds=None):
     """One :class:`agents.rl.vec_env.MarineVecEnv` of ``config``, its generator seeded with
     ``config.seed + index`` (a picklable factory for worker processes with ``partial``)."""
-    from agents.rl.sb3 import make_env
-    from agents.rl.vec_env import vec_env_class
-
     env = make_env(shield=config.shield, shield_options=config.shield_config,
                    env_config=config.env)
     venv = vec_env_class()(env, config.decision_interval, config.residual_scale,
@@ -209,11 +209,6 @@ def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True
     evaluation); ``episode_seeds`` fixes one seed per episode (held-out evaluation), else each
     env's generator is seeded once (``config.seed + index``)."""
     from functools import partial
-
-    from agents.rl.parallel import concat_vec_env, subproc_vec_env
-    from agents.rl.sb3 import require_sb3
-    from agents.rl.shaping import training_reward_class
-
     require_sb3()
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
@@ -227,8 +222,6 @@ def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True
     lam = config.lagrangian.lambda_init if config.lagrangian is not None else 0.0
     goal_level = venv.get_attr("scenario")[0].goal_level
     if config.objective == "violate":
-        from agents.rl.redteam_reward import violation_reward_class
-
         venv = violation_reward_class()(VecMonitor(venv))
     else:
         venv = training_reward_class()(VecMonitor(venv), config.ppo.gamma, config.shaping,
@@ -240,8 +233,6 @@ def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True
 
 def build_model(config: TrainConfig, venv):
     """A fresh PPO on ``venv`` (one shared MlpPolicy over the agents, CPU)."""
-    from agents.rl.sb3 import require_sb3
-
     sb3 = require_sb3()
     p = config.ppo
     hyper = {k: v for k, v in asdict(p).items()
@@ -267,9 +258,6 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
     ``model.json`` sidecar and ``model_vecnormalize.pkl``, ``train.json`` (per-rollout safety
     and reach history, timings). ``resume``: a model zip (its ``_vecnormalize.pkl`` beside it)
     to continue from. Returns the contents of ``train.json``."""
-    from agents.rl.callbacks import callback_classes
-    from agents.rl.sb3 import require_sb3, save_model
-
     require_sb3()
     import torch
     from stable_baselines3 import PPO

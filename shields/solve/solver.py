@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import qpsolvers
 
+from shields.solve.batch_qp import ACCEPTED, STATUSES, blocks_of, solve_blocks
 from shields.solve.qp import QPProblem, finite4
 from shields.solve.sessions import PIQP_SETTINGS, DaqpSession, PiqpSession, daqp_direct
 
@@ -97,8 +98,6 @@ def batch_direct(problem: QPProblem, known=None):
     """``shields.solve.batch_qp`` on every block (``known``: as ``solve_blocks``): (z or None unless
     every block has an accepted answer, its run time, a summary for messages, the
     ``BatchResult``)."""
-    from shields.solve.batch_qp import solve_blocks
-
     result = solve_blocks(problem, known=known)
     return (result.z if result.ok else None), result.wall_time, result.summary(), result
 
@@ -176,8 +175,6 @@ def _batch(problem: QPProblem, residual_tol: float, start: float,
     """The block solver; where a block neither solved nor proved infeasible (a Farkas
     certificate, ``shields.solve.batch_qp``), piqp solves the whole QP again. With ``plain``, its
     solved blocks keep their answer (:func:`elastic_known`)."""
-    from shields.solve.batch_qp import ACCEPTED, STATUSES
-
     try:
         known = elastic_known(plain, problem.structure, problem)
         x, solver_time, summary, blocks = batch_direct(problem, known)
@@ -214,8 +211,6 @@ def elastic_known(plain: SolveResult | None, structure, problem: QPProblem | Non
                    for name in ("p_diag", "q", "g_values", "lb", "ub"))
         if not same:
             return None
-        from shields.solve.batch_qp import blocks_of
-
         changed = np.zeros(len(blocks.status), dtype=bool)
         changed[blocks_of(structure).row_block[before.h != problem.h]] = True
         return blocks.z, (blocks.status == 0) & ~changed

@@ -34,6 +34,7 @@ from marine_env.safety import BarrierLayout
 from shields.config import MODES
 from shields.resolved import ResolvedShield
 from shields.solve.qp import QPStructure, Rows, unpack
+from shields.strategies.decentralized import Decentralized
 
 
 class Centralized:
@@ -83,7 +84,5 @@ def make_strategy(model, resolved: ResolvedShield):
     if resolved.mode == "centralized":
         return Centralized(model, resolved)
     if resolved.mode == "decentralized":
-        from shields.strategies.decentralized import Decentralized
-
         return Decentralized(model, resolved)
     raise ValueError(f"ShieldConfig.mode={resolved.mode!r}: expected one of {MODES}")

@@ -25,9 +25,11 @@ def test_baseline_writes_the_papers_figures_and_summary(tmp_path):
         assert key in entry, key
     assert entry["max_true_barrier"] < 0 and entry["inputs_within_bounds"]
     assert entry["steps"] == 60
-    # the options the shield resolved: the sampled CLF row at eps 0, the paper's at eps 0.5
-    assert entry["shield"]["clf_row"] == "sampled" and entry["shield"]["eps"] == 0.0
-    assert written["see_ad"]["shield"]["clf_row"] == "paper"
+    # the options the shield resolved for each case: the reverse-speed limit (automatic) on at
+    # eps 0 and off at eps 0.5, the CLF row and pair barrier the script asks for
+    shields = [written[case]["shield"] for case in ("nominal", "see_ad")]
+    assert [(s["eps"], s["reverse_speed"]) for s in shields] == [(0.0, 1.0), (0.5, 0.0)]
+    assert all(s["clf_row"] == "sampled" and s["pair_lead"] == 0.0 for s in shields)
 
 
 def test_baseline_runs_the_approach_planner_at_a_chosen_current(tmp_path):

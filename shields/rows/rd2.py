@@ -244,8 +244,10 @@ def _braking_view(x, poi, alpha, gamma, decel0, munk, f, out):
     for i in range(6):
         lf += out[i] * f[i]
     push = gamma * np.sqrt(out[0] ** 2 + out[1] ** 2)
-    norm = np.sqrt(np.sum(out[:6] ** 2))
-    return phi - phi_alpha, lf, push, norm
+    squares = 0.0  # |out[:6]|^2, summed in order without a temporary array
+    for i in range(6):
+        squares += out[i] ** 2
+    return phi - phi_alpha, lf, push, np.sqrt(squares)
 
 
 def clf_terms(states: np.ndarray, spec: SafetySpec, vessel: VesselParams,

@@ -115,7 +115,7 @@ class SafetyFilter:
             self.strategy.layout(model.scenario.initial_states))
         self.weights = weights_of(r)
         self._rows_stage: RowsStage | None = None  # packed per layout and calibration
-        self._solvers: dict = {}  # the solver of each structure (resolve_solver)
+        self._solvers: dict = {}  # (solver, sessions, dense session) of each structure
         self.bounds = self._calibration()
         self.reset()
 
@@ -140,6 +140,7 @@ class SafetyFilter:
     def reset(self) -> None:
         """Forget solver state (warm starts), so that a seed replays bit for bit."""
         self._sessions = {False: SolverSessions(), True: SolverSessions()}  # by .elastic
+        self._solvers = {}
 
     def sessions_of(self, structure: QPStructure) -> SolverSessions:
         """The solver sessions of ``structure``'s family (plain or elastic)."""
@@ -148,6 +149,7 @@ class SafetyFilter:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state.pop("_sessions", None)
+        state.pop("_solvers", None)  # holds the sessions too
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -183,15 +185,18 @@ class SafetyFilter:
         """Stages 2-3: the QP of ``rows`` assembled and solved (``plain``: the answer of the
         same rows without elastic variables, ``shields.solve.solver.solve``); also the
         assembly's wall time."""
-        solver = self._solvers.get(structure)
-        if solver is None:
-            solver = self._solvers[structure] = resolve_solver(
-                self.resolved.solver, structure.n_vars,
-                structure.n_cut_rows > 0 and structure.elastic, self.strategy.block_diagonal)
-        sessions = self.sessions_of(structure)
+        plan = self._solvers.get(structure)
+        if plan is None:  # the structure's solver and sessions, decided once
+            solver = resolve_solver(self.resolved.solver, structure.n_vars,
+                                    structure.n_cut_rows > 0 and structure.elastic,
+                                    self.strategy.block_diagonal)
+            sessions = self.sessions_of(structure)
+            plan = self._solvers[structure] = (solver, sessions,
+                                               sessions.daqp if solver == "daqp" else None)
+        solver, sessions, dense = plan
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights,
-                           sessions.daqp if solver == "daqp" else None)
+                           dense)
         assembly = time.perf_counter() - start
         return solve_with(problem, solver, self.resolved.solver, self.resolved.residual_tol,
                           sessions, plain), assembly

@@ -59,7 +59,7 @@ from shields.rows.rd2 import ClfTerms
 CLF_ROWS = ("paper", "sampled")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ClfRows:
     """The CLF rows of one step. ``curvature``/``points`` are ``None`` for the paper's row."""
 

@@ -110,8 +110,9 @@ class DaqpSession:
         """``(A, upper, lower)``, the buffers :meth:`solve_loaded` reads, where the model is
         :meth:`ready` for ``structure`` and this Hessian (``shields.solve.qp.assemble`` writes
         the step's dense data into them), else None."""
-        if not self.ready(structure, p_diag):
-            return None
+        if self._structure is not structure or self._model is None or (
+                self._p_diag is not p_diag and not np.array_equal(self._p_diag, p_diag)):
+            return None  # not ready (as :meth:`ready`)
         return self._a, self._upper, self._lower
 
     def solve_loaded(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:

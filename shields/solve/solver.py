@@ -13,7 +13,7 @@ import numpy as np
 import qpsolvers
 
 from shields.solve.batch_qp import ACCEPTED, STATUSES, blocks_of, solve_blocks
-from shields.solve.qp import QPProblem, finite4
+from shields.solve.qp import QPProblem, _check, finite4
 from shields.solve.sessions import PIQP_SETTINGS, DaqpSession, PiqpSession, daqp_direct
 
 __all__ = ["SPARSE_ABOVE", "SOLVER_SETTINGS", "DAQP_MAX_VARS", "SolveResult", "PiqpSession",
@@ -124,7 +124,7 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     if solver == "batch":
         return _batch(problem, residual_tol, start, plain)
     if solver == "daqp":
-        answer = daqp_answer(problem, session, start)
+        answer = daqp_answer(problem, problem.loaded or session, start)
         return (answer if isinstance(answer, SolveResult)
                 else _checked(problem, *answer, start, residual_tol))
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY
@@ -160,6 +160,8 @@ def daqp_answer(problem: QPProblem, session: DaqpSession | None, start: float
     :class:`DaqpSession`, from scratch without one; the ``solver_error`` result when it raised
     (the session is then reset)."""
     try:
+        if problem.loaded is session and session is not None:  # its dense form is in place
+            return session.solve_loaded(problem)
         if isinstance(session, DaqpSession):
             return session(problem)
         return daqp_direct(problem)
@@ -228,9 +230,13 @@ def elastic_known(plain: SolveResult | None, structure, problem: QPProblem | Non
 def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_tol: float
              ) -> SolveResult:
     """Accept a solver's answer only if it is finite and meets every row and bound."""
-    if x is not None:
+    if x is None:
+        finite, residual, scale = False, np.inf, 1.0
+    else:
         x = np.asarray(x, dtype=float)
-    finite, residual, scale = (False, np.inf, 1.0) if x is None else problem.check(x)
+        rows, cols = problem.structure.pattern  # QPProblem.check, without its call
+        finite, residual, scale = _check(rows, cols, problem.g_values, problem.h, problem.lb,
+                                         problem.ub, x)
     if not finite:
         return SolveResult("infeasible", None, np.inf, time.perf_counter() - start, solver_time,
                            "no solution found")

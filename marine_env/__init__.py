@@ -12,6 +12,7 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from marine_env.config import EnvConfig, RewardConfig
 from marine_env.env import MarineVehiclesEnv
+from marine_env.first_run import compile_notice
 from marine_env.scenarios import Scenario
 from marine_env.validation import NonFiniteStateError
 from marine_env.vessel import DEFAULT_VESSEL, PAPER_AS_PRINTED, VesselParams
@@ -59,4 +60,4 @@ if ENV_ID not in pettingzoo.parallel_registry:
 
 __all__ = ["__version__", "ENV_ID", "DEFAULT_VESSEL", "EnvConfig", "MarineAECEnv",
            "MarineVehiclesEnv", "NonFiniteStateError", "PAPER_AS_PRINTED", "RewardConfig",
-           "Scenario", "VesselParams", "env", "parallel_env", "raw_env"]
+           "Scenario", "VesselParams", "compile_notice", "env", "parallel_env", "raw_env"]

@@ -121,6 +121,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                              "start_gap), or robust: inside the shield's robust pair sets")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
+    marine_env.compile_notice()  # the first run compiles the numba kernels: say so
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:

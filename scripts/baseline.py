@@ -24,6 +24,7 @@ from tqdm import tqdm
 from agents import metrics
 from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 from agents.case_study import CASES, LABELS, run_case, summarize
+from marine_env import compile_notice
 
 STYLES = {"nominal": "-", "see": "--", "see_ad": ":"}
 
@@ -139,6 +140,7 @@ def main(argv: list[str] | None = None) -> dict:
                              "as in its case study; -1: the shield's default, bow points at "
                              "eps <= 0.25)")
     args = parser.parse_args(argv)
+    compile_notice()  # the first run compiles the numba kernels: say so
     if not (np.isfinite(args.gamma) and args.gamma > 0):
         parser.error(f"--gamma={args.gamma}: expected a current bound > 0 (m/s)")
     options = {"goal.row": args.clf_row,

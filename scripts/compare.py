@@ -204,6 +204,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    marine_env.compile_notice()  # the first run compiles the numba kernels: say so
     os.environ.setdefault("MPLBACKEND", "Agg")
     if args.model is not None:
         import torch

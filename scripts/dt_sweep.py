@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--max-time", type=float, default=None,
                         help="episode length in s (default: T_bar + 10)")
     args = parser.parse_args(argv)
+    marine_env.compile_notice()  # the first run compiles the numba kernels: say so
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []

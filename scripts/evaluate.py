@@ -29,6 +29,7 @@ from agents.bench.output import json_safe, machine, versions
 from agents.plots import eval_reach_vs_violations, learning_curves, reach_vs_violations
 from agents.rl.evaluation import evaluate
 from agents.rl.sb3 import load_metadata, load_policy, make_env
+from marine_env import compile_notice
 from marine_env.render import record_episode
 
 MODES = ("shield", "none")
@@ -83,6 +84,7 @@ def _training_figures(train_dirs, out: Path) -> list[Path]:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    compile_notice()  # the first run compiles the numba kernels: say so
     import torch  # the rl extra
 
     torch.set_num_threads(1)

@@ -30,6 +30,7 @@ from tqdm import tqdm
 from agents import metrics
 from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 from agents.case_study import CASES, LABELS, run_case
+from marine_env import compile_notice
 from shields.config import CLF_ROWS, ShieldConfig, parse_options
 
 GAMMAS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -228,6 +229,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--quick", action="store_true",
                         help="smoke test: 2 seeds, 4 s episodes, a 2 x 2 grid, one current")
     args = parser.parse_args(argv)
+    compile_notice()  # the first run compiles the numba kernels: say so
     if args.quick:
         args.seeds, args.max_time = 2, 4.0
         args.gammas, args.epss, args.currents = [0.0, 0.5], [0.0, 0.5], ["time_varying"]

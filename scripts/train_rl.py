@@ -33,6 +33,7 @@ from agents.rl.lagrangian import LagrangianConfig
 from agents.rl.setpoint import ACTIONS, SetpointConfig
 from agents.rl.training import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig, train
 from agents.rl.vec_env import FEATURES
+from marine_env import compile_notice
 
 VARIANTS = ("shielded", "unshielded", "lagrangian")
 
@@ -156,6 +157,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    compile_notice()  # the first run compiles the numba kernels: say so
     try:
         require_sb3()
         configs = {v: config_of(args, v) for v in args.variants}

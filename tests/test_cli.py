@@ -1,0 +1,57 @@
+"""The ``marine-shield`` command line (``scripts.cli``) and the first-run compile notice."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import pytest
+
+from marine_env import first_run
+from scripts import cli
+
+
+def test_help_lists_every_command(capsys):
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for name in cli.COMMANDS:
+        assert f"\n  {name} " in out, name
+    for word in cli.BENCH:
+        assert f"bench {word}" in out, word
+    assert "Worst true barrier value against the control period dt" in out
+
+
+def test_unknown_command_exits_2_naming_it_and_the_valid_ones(capsys):
+    assert cli.main(["nosuch"]) == 2
+    err = capsys.readouterr().err
+    assert "'nosuch'" in err and "baseline" in err and "dt-sweep" in err
+    assert cli.main(["bench", "nosuch"]) == 2
+    assert "'nosuch'" in capsys.readouterr().err
+
+
+def test_command_help_is_the_scripts_help(capsys):
+    with pytest.raises(SystemExit) as done:
+        cli.main(["baseline", "--help"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert "marine-shield baseline" in out and "--out" in out
+
+
+def test_dt_sweep_runs_through_the_command_line(tmp_path):
+    code = cli.main(["dt-sweep", "--out", str(tmp_path), "--dts", "0.1", "--max-time", "1"])
+    assert code == 0
+    rows = json.loads((tmp_path / "dt_sweep.json").read_text())
+    assert {row["dt"] for row in rows} == {0.1}
+
+
+def test_compile_notice_prints_only_without_the_cache_index(tmp_path, monkeypatch):
+    monkeypatch.setattr(first_run, "cache_patterns", lambda: [str(tmp_path / "physics.*.nbi")])
+    out = io.StringIO()
+    assert first_run.compile_notice(out) and out.getvalue() == first_run.NOTICE + "\n"
+    (tmp_path / "physics.integrate_step-1.py311.nbi").write_bytes(b"")
+    out = io.StringIO()
+    assert not first_run.compile_notice(out) and out.getvalue() == ""
+
+
+def test_cache_patterns_look_next_to_the_physics_source():
+    assert first_run.cache_patterns()[0].endswith("marine_env/__pycache__/physics.*.nbi")

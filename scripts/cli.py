@@ -82,17 +82,23 @@ def run(module: str, prog: str, args: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Dispatch ``argv`` (default ``sys.argv[1:]``) to a script; return the exit status."""
+    """Dispatch ``argv`` (default ``sys.argv[1:]``) to a script; return the exit status (2 for
+    an unknown or missing command). ``--help`` prints the help and raises ``SystemExit(0)``, as
+    each script's own ``--help`` does."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
-        return 0 if argv else 2
+        if argv:
+            raise SystemExit(0)
+        return 2
     command, rest = argv[0], argv[1:]
     if command == "bench":
         if not rest or rest[0] in ("-h", "--help"):
             print(f"usage: {PROG} bench TARGET [ARGS...]\n\ntargets:")
             print("\n".join(f"  {word:<8} {summary(m)}" for word, m in BENCH.items()))
-            return 0 if rest else 2
+            if rest:
+                raise SystemExit(0)
+            return 2
         if rest[0] not in BENCH:
             return _unknown("bench target", rest[0], BENCH)
         return run(BENCH[rest[0]], f"{PROG} bench {rest[0]}", rest[1:])

@@ -12,13 +12,23 @@ from scripts import cli
 
 
 def test_help_lists_every_command(capsys):
-    assert cli.main(["--help"]) == 0
+    with pytest.raises(SystemExit) as done:
+        cli.main(["--help"])
+    assert done.value.code == 0
     out = capsys.readouterr().out
     for name in cli.COMMANDS:
         assert f"\n  {name} " in out, name
     for word in cli.BENCH:
         assert f"bench {word}" in out, word
     assert "Worst true barrier value against the control period dt" in out
+
+
+def test_bench_help_lists_the_targets_and_no_command_is_an_error(capsys):
+    with pytest.raises(SystemExit) as done:
+        cli.main(["bench", "--help"])
+    assert done.value.code == 0
+    assert all(f"  {word} " in capsys.readouterr().out for word in cli.BENCH)
+    assert cli.main([]) == 2 and cli.main(["bench"]) == 2
 
 
 def test_unknown_command_exits_2_naming_it_and_the_valid_ones(capsys):

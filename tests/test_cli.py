@@ -27,7 +27,8 @@ def test_bench_help_lists_the_targets_and_no_command_is_an_error(capsys):
     with pytest.raises(SystemExit) as done:
         cli.main(["bench", "--help"])
     assert done.value.code == 0
-    assert all(f"  {word} " in capsys.readouterr().out for word in cli.BENCH)
+    out = capsys.readouterr().out
+    assert all(f"  {word} " in out for word in cli.BENCH)
     assert cli.main([]) == 2 and cli.main(["bench"]) == 2
 
 

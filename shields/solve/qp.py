@@ -45,6 +45,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
+from shields.solve.checks import check, dense_data, finite, residual
 from shields.solve.structure import QPStructure
 
 #: the cost weight of the sampled CLF row's epigraph variables ``t_c`` (``shields.rows.clf``): it
@@ -56,8 +57,8 @@ _NO_FLOOR = np.empty(0)  # Rows.surge_floor None: the box's own lower bounds
 _NO_CUTS, _NO_POINTS = np.empty((0, 2)), np.empty((0, 2, 0))  # no sampled CLF row
 _NO_DENSE = (np.zeros((0, 0)), np.empty(0), np.empty(0))  # no dense buffers to write
 
-__all__ = ["DAQP_INF", "QPStructure", "QPProblem", "Rows", "Weights", "assemble",
-           "cost_and_bounds", "dense_data", "finite4", "unpack"]
+__all__ = ["QPStructure", "QPProblem", "Rows", "Weights", "assemble", "cost_and_bounds",
+           "unpack"]
 
 
 @dataclass(slots=True)
@@ -91,7 +92,7 @@ class QPProblem:
     def residual(self, z: np.ndarray) -> float:
         """Largest violation of a row or a bound by ``z`` (0 when feasible)."""
         rows, cols = self.structure.pattern
-        return _residual(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
+        return residual(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
 
     @property
     def h_scale(self) -> float:
@@ -102,7 +103,7 @@ class QPProblem:
         """``(finite, residual, h_scale)`` of an answer ``z`` in one compiled pass (the residual
         inf where ``z`` is not finite)."""
         rows, cols = self.structure.pattern
-        return _check(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
+        return check(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
 
 
 @dataclass(slots=True)
@@ -167,14 +168,14 @@ def assemble(rows: Rows, proposal: np.ndarray, tau_max: np.ndarray, structure: Q
     q, lb = np.empty(s.n_vars), np.empty(s.n_vars)
     values, h = np.empty(s.n_values), np.empty(s.n_rows)
     floor = rows.surge_floor
-    finite = _assemble(
+    ok = _assemble(
         q_base, lb_base, np.ascontiguousarray(proposal, dtype=np.float64).reshape(-1),
         rows.clf_lg, rows.clf_rhs, rows.v_hat, rows.cbf_lg, rows.cbf_rhs, rows.h_bar_hat,
         tau_max, _NO_FLOOR if floor is None else floor, *fixed,
         rows.clf_curvature if cuts else _NO_CUTS, rows.clf_points if cuts else _NO_POINTS,
         p_diag, ub, q, lb, values, h, *(_NO_DENSE if buffers is None else buffers))
-    return QPProblem(p_diag, q, values, h, lb, ub, s, finite,
-                     None if buffers is None or not finite else session)
+    return QPProblem(p_diag, q, values, h, lb, ub, s, ok,
+                     None if buffers is None or not ok else session)
 
 
 @njit(cache=True)
@@ -190,44 +191,10 @@ def _assemble(q_base, lb_base, proposal, clf_lg, clf_rhs, v_hat, cbf_lg, cbf_rhs
           surge_floor, q, lb, values, h)
     if cuts:
         _cut_values(curvature, points, values, h)
-    finite = _finite(p_diag) and _finite(q) and _finite(values) and _finite(h)
-    if finite and a.shape[0] > 0:
+    ok = finite(p_diag) and finite(q) and finite(values) and finite(h)
+    if ok and a.shape[0] > 0:
         dense_data(rows, cols, values, h, lb, ub, a, upper, lower)
-    return finite
-
-
-@njit(cache=True)
-def _finite(array) -> bool:
-    for value in array:
-        if not np.isfinite(value):
-            return False
-    return True
-
-
-@njit(cache=True)
-def finite4(a, b, c, d) -> bool:
-    """Every entry of the four arrays finite (one dispatch)."""
-    return _finite(a) and _finite(b) and _finite(c) and _finite(d)
-
-
-#: daqp takes finite bounds: beyond this magnitude a bound is none.
-DAQP_INF = 1e30
-
-
-@njit(cache=True)
-def dense_data(rows, cols, values, h, lb, ub, a, upper, lower):
-    """The QP's dense form in place, as daqp takes it: ``a[rows, cols] = values`` (the
-    pattern's other entries stay 0), ``upper = (ub, h)``, ``lower = (lb, -inf)``, clamped to
-    +-``DAQP_INF``."""
-    for m in range(values.shape[0]):
-        a[rows[m], cols[m]] = values[m]
-    n = lb.shape[0]
-    for i in range(n):
-        upper[i] = min(ub[i], DAQP_INF)
-        lower[i] = max(lb[i], -DAQP_INF)
-    for r in range(h.shape[0]):
-        upper[n + r] = min(h[r], DAQP_INF)
-        lower[n + r] = -DAQP_INF
+    return ok
 
 
 def cost_and_bounds(s: QPStructure, w: Weights, template: bool = False):
@@ -347,27 +314,3 @@ def unpack(z: np.ndarray, structure: QPStructure
     dk = z[s.cbf_slice] if s.slack_gain else s.absent_values[1]
     elastic = z[s.elastic_slice] if s.elastic else s.absent_values[2]
     return actions, d1, dk, elastic
-
-
-@njit(cache=True)
-def _residual(rows, cols, values, h, lb, ub, z) -> float:
-    gz = np.zeros(h.shape[0])
-    for m in range(values.shape[0]):
-        gz[rows[m]] += values[m] * z[cols[m]]
-    worst = 0.0
-    for r in range(h.shape[0]):
-        worst = max(worst, gz[r] - h[r])
-    for i in range(z.shape[0]):
-        worst = max(worst, lb[i] - z[i], z[i] - ub[i])
-    return worst
-
-
-@njit(cache=True)
-def _check(rows, cols, values, h, lb, ub, z):
-    scale = 0.0
-    for r in range(h.shape[0]):
-        scale = max(scale, abs(h[r]))
-    for i in range(z.shape[0]):
-        if not np.isfinite(z[i]):
-            return False, np.inf, 1.0 + scale
-    return True, _residual(rows, cols, values, h, lb, ub, z), 1.0 + scale

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from shields.solve.qp import DAQP_INF, QPProblem, dense_data
+from shields.solve.checks import DAQP_INF, dense_data
+from shields.solve.qp import QPProblem
 
 #: Tight tolerances for piqp (its defaults are too loose for a safety filter).
 PIQP_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "eps_duality_gap_abs": 1e-9,

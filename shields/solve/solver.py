@@ -13,7 +13,8 @@ import numpy as np
 import qpsolvers
 
 from shields.solve.batch_qp import ACCEPTED, STATUSES, blocks_of, solve_blocks
-from shields.solve.qp import QPProblem, _check, finite4
+from shields.solve.checks import check, finite4
+from shields.solve.qp import QPProblem
 from shields.solve.sessions import PIQP_SETTINGS, DaqpSession, PiqpSession, daqp_direct
 
 __all__ = ["SPARSE_ABOVE", "SOLVER_SETTINGS", "DAQP_MAX_VARS", "SolveResult", "PiqpSession",
@@ -235,8 +236,8 @@ def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_t
     else:
         x = np.asarray(x, dtype=float)
         rows, cols = problem.structure.pattern  # QPProblem.check, without its call
-        finite, residual, scale = _check(rows, cols, problem.g_values, problem.h, problem.lb,
-                                         problem.ub, x)
+        finite, residual, scale = check(rows, cols, problem.g_values, problem.h, problem.lb,
+                                        problem.ub, x)
     if not finite:
         return SolveResult("infeasible", None, np.inf, time.perf_counter() - start, solver_time,
                            "no solution found")

@@ -115,7 +115,7 @@ class SafetyFilter:
             self.strategy.layout(model.scenario.initial_states))
         self.weights = weights_of(r)
         self._rows_stage: RowsStage | None = None  # packed per layout and calibration
-        self._solvers: dict = {}  # (solver, sessions, dense session) of each structure
+        self._solvers: dict = {}  # id -> (structure, solver, sessions, dense session)
         self.bounds = self._calibration()
         self.reset()
 
@@ -185,15 +185,15 @@ class SafetyFilter:
         """Stages 2-3: the QP of ``rows`` assembled and solved (``plain``: the answer of the
         same rows without elastic variables, ``shields.solve.solver.solve``); also the
         assembly's wall time."""
-        plan = self._solvers.get(structure)
-        if plan is None:  # the structure's solver and sessions, decided once
+        plan = self._solvers.get(id(structure))
+        if plan is None or plan[0] is not structure:  # its solver and sessions, decided once
             solver = resolve_solver(self.resolved.solver, structure.n_vars,
                                     structure.n_cut_rows > 0 and structure.elastic,
                                     self.strategy.block_diagonal)
             sessions = self.sessions_of(structure)
-            plan = self._solvers[structure] = (solver, sessions,
-                                               sessions.daqp if solver == "daqp" else None)
-        solver, sessions, dense = plan
+            plan = self._solvers[id(structure)] = (  # holds the structure: its id stays
+                structure, solver, sessions, sessions.daqp if solver == "daqp" else None)
+        _, solver, sessions, dense = plan
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights,
                            dense)
@@ -215,10 +215,10 @@ class SafetyFilter:
         s = self.structure
         step = self.rows_stage(lay)(x_hat)
         t1 = clock()
-        rows = Rows.of(step)
+        rows = step.qp
         result, assembly = self.solve(plan.qp_rows(rows, lay, proposal), proposal, s)
         stage, message, solver_time = "none", result.message, result.solver_time
-        if not result.ok and result.status != "nan_input" and r.fallback != "brake":
+        if result.status != "solved" and result.status != "nan_input" and r.fallback != "brake":
             if r.fallback == "elastic":
                 s, retry = self.elastic_structure, rows
             else:  # "relaxed": the rows without their margins
@@ -230,7 +230,8 @@ class SafetyFilter:
             message = f"{result.message}; {r.fallback} QP: {second.status} {second.message}"
             solver_time += second.solver_time
             stage, result = r.fallback, second
-            again = plan.retry_rows(retry, result.z, s, lay) if result.ok else None
+            again = plan.retry_rows(retry, result.z, s, lay) if result.status == "solved" \
+                else None
             if again is not None:  # decentralized: partners take over relaxed shares
                 third, more = self.solve(again, proposal, s, result)  # lends unmoved blocks
                 assembly += more
@@ -239,7 +240,8 @@ class SafetyFilter:
                 result = third if third.ok else result
                 plan.accept_retry(third.ok)
         cluster = 0.0
-        if result.ok:
+        solved = result.status == "solved"
+        if solved:
             answer = plan.unpack(result.z, s, lay)
             refined = plan.resolve(rows, lay, proposal, answer, self.weights) \
                 if stage == "elastic" else None
@@ -248,7 +250,7 @@ class SafetyFilter:
                 message += f"; {refined.message}"
                 solver_time += refined.solver_time
         t2 = clock()
-        if result.ok:
+        if solved:
             actions, d1, dk, elastic = answer
             if not r.slack_gain:
                 dk = np.full(lay.n_barriers, r.cbf_gain)
@@ -264,7 +266,7 @@ class SafetyFilter:
         t3 = clock()
         return applied, StepReport.of(
             proposed=proposal, applied=applied, delta_clf=d1, delta_cbf=dk, h_hat=step.h_hat,
-            h_bar_hat=step.h_bar_hat, v=step.v, v_hat=step.goal.v_hat, status=result.status,
+            h_bar_hat=step.h_bar_hat, v=step.v, v_hat=step.qp.v_hat, status=result.status,
             message=message.strip(), fallback=stage, elastic=elastic,
             n_clf_rows=s.n_clf_rows, certified_barrier=certified, reversal=flips,
             timings={"rows": t1 - t0, "assembly": assembly, "solve": t2 - t1 - assembly,

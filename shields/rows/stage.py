@@ -12,12 +12,14 @@ calibration; a call gives the step's :class:`StepRows`, named views of the packe
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 
 from marine_env.physics import pack_vessel
 from marine_env.safety import BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
-from shields.rows.clf import ClfRows, _clf_rows, _sampled, sampled_constants
+from shields.rows.clf import _clf_rows, _sampled, sampled_constants
 from shields.rows.lipschitz import LipschitzBounds, SafetyDomain, _reach_kernel
 from shields.rows.margins import local_view_margins, row_margins
 from shields.rows.rd2 import (
@@ -39,6 +41,28 @@ PER_AGENT = ("v", "lf_v", "push_v", "norm_v", "level", "clf_rhs", "v_hat", "surg
 PER_AGENT_2 = ("lg_v", "lg2_v", "drift_nu", "damping_nu")
 
 
+@dataclass(slots=True)
+class Rows:
+    """The terms of every row at ``x_hat`` as the QP takes them, in physical units
+    (``shields.solve.qp.assemble``): what :class:`RowsStage` gives as ``StepRows.qp``, or a
+    strategy's own (``shields.strategies``)."""
+
+    clf_lg: np.ndarray  # (N, 2) L_g V (the sampled row: its linear coefficient)
+    clf_rhs: np.ndarray  # (N,) -L_f V - gamma|dV/dp| - alpha_1 max(0,V_hat)^g1 - ...
+    v_hat: np.ndarray  # (N,)
+    cbf_lg: np.ndarray  # (K, 4) L_g h_bar
+    cbf_rhs: np.ndarray  # (K,) -L_f h_bar - gamma|dh_bar/dp| - margin
+    h_bar_hat: np.ndarray  # (K,)
+    clf_curvature: np.ndarray | None = None  # (N, 2) sampled CLF row (shields.rows.clf)
+    clf_points: np.ndarray | None = None  # (N, 2, C) its tangent points
+    surge_floor: np.ndarray | None = None  # (N,) least a_u (shields.rows.speed_limit); None: -1
+
+    @classmethod
+    def of(cls, step: StepRows) -> Rows:
+        """The QP's rows of a step (``step.qp``)."""
+        return step.qp
+
+
 class StepRows:
     """Every row term of one step at ``x_hat`` (K barriers, N agents): the packed arrays of
     :func:`_rows_kernel` and the goal rows, with each quantity a named view.
@@ -51,18 +75,18 @@ class StepRows:
     (N,): ``v``, ``lf_v``, ``push_v``, ``norm_v``, ``level`` (the reach level, <= 1: every state
     the step can reach is in the domain), ``clf_rhs`` and ``v_hat`` (the paper's CLF row, C2),
     ``surge_floor`` (the least normalized surge input, ``shields.rows.speed_limit``); ``grad_v``
-    (N, 6); (N, 2): ``lg_v``, ``lg2_v``, ``drift_nu``, ``damping_nu``. ``goal``: the CLF rows
-    the QP takes (``shields.rows.clf.ClfRows``; the sampled row's where configured). The QP's
-    rows are ``shields.solve.qp.Rows.of(step_rows)``.
+    (N, 6); (N, 2): ``lg_v``, ``lg2_v``, ``drift_nu``, ``damping_nu``. ``qp``: the rows the QP
+    takes (:class:`Rows`: the barrier rows, and the CLF rows of the paper or, where configured,
+    the sampled row, ``shields.rows.clf``).
     """
 
     __slots__ = ("per_barrier", "grad_h_bar", "lg_h_bar", "per_agent", "grad_v", "per_agent_2",
-                 "goal")
+                 "qp")
 
-    def __init__(self, packs: tuple, goal: ClfRows) -> None:
+    def __init__(self, packs: tuple, qp: Rows) -> None:
         (self.per_barrier, self.grad_h_bar, self.lg_h_bar, self.per_agent, self.grad_v,
          self.per_agent_2) = packs
-        self.goal = goal
+        self.qp = qp
 
     @property
     def in_domain(self) -> np.ndarray:
@@ -129,14 +153,16 @@ class RowsStage:
         """The step's rows at ``x_hat``: one compiled call (every array it returns is boxed
         apart: the vectors are rows of a few), then the sampled CLF row where configured."""
         packs = _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
-        per_agent, per_agent_2 = packs[3], packs[5]
+        per_barrier, lg_h_bar, per_agent, per_agent_2 = packs[0], packs[2], packs[3], packs[5]
         if self.sampled is None:
-            goal = ClfRows(per_agent_2[0], per_agent[5], per_agent[6])
+            qp = Rows(per_agent_2[0], per_agent[5], per_agent[6], lg_h_bar, per_barrier[5],
+                      per_barrier[6], None, None, per_agent[7])
         else:
             lg, rhs, curvature, points = _sampled(per_agent_2[0], per_agent_2[1], per_agent_2[2],
                                                   per_agent_2[3], per_agent[5], *self.sampled)
-            goal = ClfRows(lg, rhs, per_agent[6], curvature, points)
-        return StepRows(packs, goal)
+            qp = Rows(lg, rhs, per_agent[6], lg_h_bar, per_barrier[5], per_barrier[6],
+                      curvature, points, per_agent[7])
+        return StepRows(packs, qp)
 
 
 @njit(cache=True)

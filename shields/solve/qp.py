@@ -45,6 +45,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
+from shields.rows.stage import Rows
 from shields.solve.checks import check, dense_data, finite, residual
 from shields.solve.structure import QPStructure
 
@@ -104,31 +105,6 @@ class QPProblem:
         inf where ``z`` is not finite)."""
         rows, cols = self.structure.pattern
         return check(rows, cols, self.g_values, self.h, self.lb, self.ub, z)
-
-
-@dataclass(slots=True)
-class Rows:
-    """The terms of every row at ``x_hat`` as the QP takes them, in physical units
-    (``shields.rows.stage.StepRows.qp_rows``; a strategy may replace some,
-    ``shields.strategies``)."""
-
-    clf_lg: np.ndarray  # (N, 2) L_g V
-    clf_rhs: np.ndarray  # (N,) -L_f V - gamma|dV/dp| - alpha_1 max(0,V_hat)^g1 - ...
-    v_hat: np.ndarray  # (N,)
-    cbf_lg: np.ndarray  # (K, 4) L_g h_bar
-    cbf_rhs: np.ndarray  # (K,) -L_f h_bar - gamma|dh_bar/dp| - margin
-    h_bar_hat: np.ndarray  # (K,)
-    clf_curvature: np.ndarray | None = None  # (N, 2) sampled CLF row (shields.rows.clf)
-    clf_points: np.ndarray | None = None  # (N, 2, C) its tangent points
-    surge_floor: np.ndarray | None = None  # (N,) least a_u (shields.rows.speed_limit); None: -1
-
-    @classmethod
-    def of(cls, step) -> Rows:
-        """The rows of a step's ``shields.rows.stage.StepRows``: its goal rows, the barrier
-        rows' ``L_g h_bar``, right-hand sides and ``h_bar_hat``, the surge floor."""
-        goal, per_barrier = step.goal, step.per_barrier
-        return cls(goal.lg, goal.rhs, goal.v_hat, step.lg_h_bar, per_barrier[5], per_barrier[6],
-                   goal.curvature, goal.points, step.per_agent[7])
 
 
 @dataclass(frozen=True)
@@ -210,8 +186,9 @@ def cost_and_bounds(s: QPStructure, w: Weights, template: bool = False):
         fixed = (float(w.action), float(w.recovery_gain) if s.slack_gain else 0.0,
                  s.cbf_slice.start, s.n_cut_rows > 0, s.layout.has_b, s.clf, s.slack_gain,
                  float(w.cbf_gain), s.elastic, rows, cols)
-        entry = s.cost_cache[id(w)] = (w, *_cost_and_bounds(s, w), fixed)  # holds w: its id
-    return entry[1:] if template else entry[1:5]
+        arrays = _cost_and_bounds(s, w)
+        entry = s.cost_cache[id(w)] = (w, arrays, (*arrays, fixed))  # holds w: its id stays
+    return entry[2] if template else entry[1]
 
 
 @lru_cache(maxsize=32)

@@ -125,7 +125,7 @@ def solve(problem: QPProblem, solver: str = "piqp", residual_tol: float = 1e-6,
     if solver == "batch":
         return _batch(problem, residual_tol, start, plain)
     if solver == "daqp":
-        answer = daqp_answer(problem, problem.loaded or session, start)
+        answer = daqp_answer(problem, session, start)
         return (answer if isinstance(answer, SolveResult)
                 else _checked(problem, *answer, start, residual_tol))
     sparse = problem.structure.n_vars > SPARSE_ABOVE or solver in SPARSE_ONLY

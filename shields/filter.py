@@ -32,7 +32,7 @@ from shields.certificate import certify, reversal
 from shields.config import ShieldConfig
 from shields.fallback import braking_action
 from shields.report import StepReport
-from shields.resolved import ResolvedShield, resolve
+from shields.resolved import ResolvedShield, resolve_for
 from shields.rows.lipschitz import (
     CalibrationCase,
     LipschitzBounds,
@@ -66,12 +66,6 @@ class FilterModel:
         """The read-only model exposed by ``marine_env.MarineVehiclesEnv``."""
         return cls(env.scenario, env.vessel, env.gamma, env.eps, env.dt, env.layout,
                    env.action_scale, env.config.current in UNIFORM_CURRENTS)
-
-
-def resolve_for(config: ShieldConfig, model: FilterModel) -> ResolvedShield:
-    """``config`` resolved for the filter's ``model`` (:func:`shields.resolved.resolve`)."""
-    return resolve(config, eps=model.eps, dt=model.dt, t_bar=model.scenario.t_bar,
-                   h_bar_gain=model.scenario.h_bar_gain, uniform_current=model.uniform_current)
 
 
 def weights_of(r: ResolvedShield) -> Weights:

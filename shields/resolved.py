@@ -14,7 +14,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from marine_env.disturbances import UNIFORM_CURRENTS
 from shields.config import FLAT_NAMES, GROUPS, ShieldConfig
 
 #: ``barrier.pair_lead=None``: the bow points' lead (m) where the declared ``eps`` is at most
@@ -172,15 +171,13 @@ def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_
                           automatic=tuple(automatic))
 
 
-def resolve_for_env(config: ShieldConfig, env) -> ResolvedShield:
-    """``config`` resolved for a ``marine_env`` env (its declared ``eps``, ``dt``, scenario and
-    current model): what a ``Shield`` around ``env`` would use."""
-    base = env.unwrapped
-    return resolve(config, eps=base.eps, dt=base.dt, t_bar=base.scenario.t_bar,
-                   h_bar_gain=base.scenario.h_bar_gain,
-                   uniform_current=base.config.current in UNIFORM_CURRENTS)
+def resolve_for(config: ShieldConfig, model) -> ResolvedShield:
+    """``config`` resolved for a filter's model (``shields.filter.FilterModel``, e.g.
+    ``FilterModel.from_env(env)``): its declared ``eps``, ``dt``, scenario and current model."""
+    return resolve(config, eps=model.eps, dt=model.dt, t_bar=model.scenario.t_bar,
+                   h_bar_gain=model.scenario.h_bar_gain, uniform_current=model.uniform_current)
 
 
 __all__ = ["CLF_SAMPLED_MAX_EPS", "PAIR_LEAD", "PAIR_LEAD_MAX_EPS", "REVERSE_MAX_EPS",
            "REVERSE_SPEED", "THRESHOLDS", "VIEW_MUNK_MAX_EPS", "ResolvedShield", "resolve",
-           "resolve_for_env"]
+           "resolve_for"]

@@ -209,7 +209,7 @@ def test_a_cluster_of_every_agent_is_the_joint_elastic_qp(seed):
     plan = core.strategy
     layout = plan.layout(x_hat)
     assert layout.n_pairs >= 5
-    rows = Rows.of(core.rows(x_hat, layout))
+    rows = core.rows(x_hat, layout).qp
     proposal = np.random.default_rng(seed).uniform(-1, 1, size=(6, 2))
     n, k = layout.n_agents, layout.n_barriers
     elastic = np.zeros(n + k)
@@ -250,7 +250,7 @@ def test_the_re_solve_takes_the_block_solver_up_to_its_cluster_size_and_piqp_abo
             "mode": "decentralized", "goal.row": "paper", "cluster.solver": solver,
             "elastic.priority": (1.0, 1.0, 1.0, 1.0)}))
         layout = core.strategy.layout(x_hat)
-        rows = Rows.of(core.rows(x_hat, layout))
+        rows = core.rows(x_hat, layout).qp
         n, k = layout.n_agents, layout.n_barriers
         elastic = np.zeros(n + k)
         elastic[n + layout.n_pairs:] = 1e3  # every agent seeded: one cluster of all 6

@@ -17,7 +17,6 @@ from marine_env.safety import BarrierLayout, SafetySpec, first_level_barrier
 from marine_env.vessel import VesselParams, rk4_step
 from shields import FilterModel, SafetyFilter, Shield, ShieldConfig
 from shields.rows.lipschitz import SafetyDomain
-from shields.solve.qp import Rows
 from shields.strategies.decentralized import NeighbourLayout, split_budget, split_weights
 from shields.strategies.neighbour_bound import (
     active_pairs,
@@ -264,7 +263,7 @@ def test_filter_meets_the_joint_pair_row_when_both_comply():
         # own braking-form view row h_phi is relaxed: no business of the split)
         assert core.layout.n_pairs == 1 and report.relaxed_cbf[0] == 0.0
         step = core.rows(x_hat, core.layout)
-        rows, terms = Rows.of(step), step.terms
+        rows, terms = step.qp, step.terms
         tau = applied * model.action_scale
         joint = terms.lg_h_bar[0, :2] @ tau[0] + terms.lg_h_bar[0, 2:] @ tau[1]
         assert joint + report.delta_cbf[0] * rows.h_bar_hat[0] <= rows.cbf_rhs[0] + 1e-6
@@ -279,7 +278,7 @@ def test_a_relaxed_half_row_moves_to_the_partner_and_the_rest_is_reported():
     plan = core.strategy
     layout = plan.layout(x_hat)
     _, elastic = plan.structures(layout)
-    rows = plan.qp_rows(Rows.of(core.rows(x_hat, layout)), layout)
+    rows = plan.qp_rows(core.rows(x_hat, layout).qp, layout)
     assert layout.n_pairs == 1
     z = np.zeros(elastic.n_vars)
     e0 = elastic.elastic_slice.start + elastic.n_clf_rows

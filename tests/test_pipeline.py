@@ -101,7 +101,7 @@ def shield_qps(count: int, seed: int) -> list:
     out = []
     for _ in range(count):
         x = perturbed(rng, base)
-        rows = Rows.of(env.rows(x))
+        rows = env.rows(x).qp
         for structure in (env.core.structure, env.core.elastic_structure):
             out.append(assemble(rows, rng.uniform(-1, 1, (4, 2)), env.unwrapped.action_scale,
                                 structure, env.core.weights))

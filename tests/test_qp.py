@@ -80,7 +80,7 @@ def test_theorem_1_feasible_inside_the_sets(seed):
         x_hat[:, 0:2] += rng.normal(0, 1.0, (4, 2))
         x_hat[:, 2] += rng.normal(0, 0.2, 4)
         x_hat[:, 3:6] = rng.normal(0, 0.2, (4, 3))
-        rows = Rows.of(env.rows(x_hat))
+        rows = env.rows(x_hat).qp
         if np.all(rows.h_bar_hat < 0) and np.all(rows.v_hat > 0):
             tried += 1
             _, report = env.filter(rng.uniform(-1, 1, (4, 2)), x_hat=x_hat)
@@ -187,7 +187,7 @@ def test_direct_piqp_matches_piqp_through_qpsolvers():
     env = Shield(marine_env.parallel_env(eps=0.2, noise="uniform", gamma=0.2,
                                          current="constant"))
     env.reset(seed=0)
-    rows = Rows.of(env.rows(env.unwrapped.x_hat))
+    rows = env.rows(env.unwrapped.x_hat).qp
     problem = assemble(rows, np.full((4, 2), 0.5), env.unwrapped.action_scale, env.structure,
                        env.core.weights)
     direct = solve(problem, "piqp", session=PiqpSession())
@@ -318,7 +318,7 @@ def _decentralized_step_rows(env, core, rng):
     """The strategy's layout and QP rows at the current estimate, and a random proposal."""
     x_hat = env.unwrapped.x_hat
     layout = core.strategy.layout(x_hat)
-    rows = core.strategy.qp_rows(Rows.of(core.rows(x_hat, layout)), layout)
+    rows = core.strategy.qp_rows(core.rows(x_hat, layout).qp, layout)
     return layout, rows, rng.uniform(-1, 1, (24, 2))
 
 

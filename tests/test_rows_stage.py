@@ -13,7 +13,6 @@ from shields.rows.clf import clf_rows
 from shields.rows.lipschitz import reach_level
 from shields.rows.margins import local_view_margins, row_margins
 from shields.rows.rd2 import barrier_terms, clf_terms
-from shields.solve.qp import Rows
 
 
 @pytest.mark.parametrize("options", [
@@ -36,7 +35,7 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         x[:, 2:] += rng.uniform(-1.0, 1.0, size=(4, 4)) * [3.0, 1.0, 0.3, 1.0]
         lay = core.strategy.layout(x)
         step = core.rows(x, lay)
-        rows, terms, clf = Rows.of(step), step.terms, step.clf
+        rows, terms, clf = step.qp, step.terms, step.clf
         ref = barrier_terms(x, spec, lay, m.vessel, m.gamma, core.gain, c.sigma)
         h_hat, radius = upper_bound_and_radius(x, m.eps, spec, lay)
         level = reach_level(x, m.eps, m.dt, m.vessel, core.domain)

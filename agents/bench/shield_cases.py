@@ -14,7 +14,7 @@ import scipy.sparse as sp
 import agents
 import shields
 from agents.bench import rounds
-from shields.solve.qp import Rows, assemble
+from shields.solve.qp import assemble
 from shields.solve.solver import SOLVER_SETTINGS
 
 #: The filter's split of a shielded step (``report.timings``).
@@ -141,7 +141,7 @@ class CvxpyCase(rounds.Case):
         for _ in range(count):
             x_hat, proposal, z_shield = pool[self.cursor % len(pool)]  # wraps when used up
             self.cursor += 1
-            rows = Rows.of(shield.rows(x_hat))
+            rows = shield.rows(x_hat).qp
             cbf_lg = rows.cbf_lg * np.tile(tau_max, 2)
             values = {"a_prop": proposal, "clf_lg": rows.clf_lg * tau_max, "v_hat": rows.v_hat,
                       "clf_rhs": rows.clf_rhs, "cbf_lg_a": cbf_lg[:, :2],

@@ -32,7 +32,8 @@ from agents.rl.vec_env import _check_features, vec_env_class
 from marine_env.config import EnvConfig
 from marine_env.validation import check_bool, check_choice, check_int, check_number
 from shields.config import ShieldConfig
-from shields.resolved import resolve_for_env
+from shields.filter import FilterModel
+from shields.resolved import resolve_for
 
 LR_SCHEDULES = ("constant", "linear")
 HELD_OUT_SEED = 10_000  # evaluation seeds start here; training seeds stay below
@@ -340,9 +341,9 @@ def policy_metadata(config: TrainConfig) -> dict:
             "features": list(config.features),
             "env": config.env.to_options(), "shield": config.shield,
             "shield_options": config.shield_config.as_options() if config.shield else None,
-            "shield_resolved": (resolve_for_env(config.shield_config,
-                                                marine_env.parallel_env(config=config.env))
-                                .as_dict() if config.shield else None),
+            "shield_resolved": (resolve_for(config.shield_config, FilterModel.from_env(
+                marine_env.parallel_env(config=config.env).unwrapped)).as_dict()
+                if config.shield else None),
             "train_config": config.to_json()}
 
 

@@ -57,11 +57,6 @@ class Rows:
     clf_points: np.ndarray | None = None  # (N, 2, C) its tangent points
     surge_floor: np.ndarray | None = None  # (N,) least a_u (shields.rows.speed_limit); None: -1
 
-    @classmethod
-    def of(cls, step: StepRows) -> Rows:
-        """The QP's rows of a step (``step.qp``)."""
-        return step.qp
-
 
 class StepRows:
     """Every row term of one step at ``x_hat`` (K barriers, N agents): the packed arrays of

@@ -37,6 +37,7 @@ from shields.rows.stage import StepRows
 #: box ``[-1, 1]``): the chatter metric of ``agents.metrics``.
 REVERSAL_JUMP = 1.0
 _NO_ACTION = np.empty((0, 2))  # the previous action's place when there is none
+_NO_FLAGS = np.empty(0, dtype=np.bool_)  # no reversal flags to write
 
 
 class Certified(NamedTuple):
@@ -53,29 +54,33 @@ def certify(actions: np.ndarray, elastic: np.ndarray, dk: np.ndarray, rows: Step
             previous: np.ndarray | None = None) -> Certified:
     """The applied action of the QP's ``actions`` (N, 2) with the slack gains ``dk`` (K,) and
     the ``elastic`` amounts, certified on the step's ``rows`` (module docstring); the reversal
-    flags against the ``previous`` step's applied action where given."""
-    has_previous = previous is not None
-    applied, relaxed, certified, flips = _certify(
-        actions, elastic, RELAXED_TOL, rows.per_barrier, rows.lg_h_bar, dk, tau_max,
-        rows.per_agent, layout.agent_a, layout.agent_b, layout.has_b, dt,
-        np.asarray(previous, dtype=np.float64) if has_previous else _NO_ACTION, has_previous,
-        REVERSAL_JUMP)
-    return Certified(applied, relaxed, certified, flips if has_previous else None)
+    flags against the ``previous`` step's applied action where given. The compiled call writes
+    into arrays allocated here (cheaper than arrays returned from compiled code)."""
+    n, k = actions.shape[0], dk.shape[0]
+    out = Certified(np.empty((n, 2)), np.empty(elastic.shape[0]), np.empty(k, dtype=np.bool_),
+                    None if previous is None else np.empty(n, dtype=np.bool_))
+    _certify(actions, elastic, RELAXED_TOL, rows.per_barrier, rows.lg_h_bar, dk, tau_max,
+             rows.per_agent, layout.agent_a, layout.agent_b, layout.has_b, dt,
+             _NO_ACTION if previous is None else np.asarray(previous, dtype=np.float64),
+             REVERSAL_JUMP, out.applied, out.elastic, out.certified,
+             _NO_FLAGS if previous is None else out.reversal)
+    return out
 
 
 @njit(cache=True)
 def _certify(actions, elastic, relaxed_tol, per_barrier, lg, dk, tau_max, per_agent, agent_a,
-             agent_b, has_b, dt, previous, has_previous, jump):
+             agent_b, has_b, dt, previous, jump, applied, relaxed, certified, flips):
     """:func:`clip_and_certify` on the rows stage's packed arrays (``shields.rows.stage``:
     ``per_barrier`` rows 2, 3, 7, 8, 10 ``L_f h_bar``, the current's push, the certified
     margin, ``s``, ``h_hat``; ``per_agent`` row 4 the reach level, in the domain where
-    ``<= 1``) and, where ``has_previous``, :func:`_reversal` against ``previous``."""
-    applied, relaxed, certified = clip_and_certify(
-        actions, elastic, relaxed_tol, per_barrier[2], lg, per_barrier[3], per_barrier[7],
-        per_barrier[8], per_barrier[10], dk, tau_max, per_agent[4] <= 1.0, agent_a, agent_b,
-        has_b, dt)
-    flips = _reversal(previous, applied, jump) if has_previous else np.empty(0, dtype=np.bool_)
-    return applied, relaxed, certified, flips
+    ``<= 1``) into ``applied``, ``relaxed`` and ``certified`` and, where ``flips`` is not empty,
+    :func:`_reversal` against ``previous`` into it."""
+    clip_and_certify(actions, elastic, relaxed_tol, per_barrier[2], lg, per_barrier[3],
+                     per_barrier[7], per_barrier[8], per_barrier[10], dk, tau_max,
+                     per_agent[4] <= 1.0, agent_a, agent_b, has_b, dt, applied, relaxed,
+                     certified)
+    if flips.shape[0] > 0:
+        flips[:] = _reversal(previous, applied, jump)
 
 
 def reversal(previous: np.ndarray, applied: np.ndarray) -> np.ndarray:
@@ -100,12 +105,11 @@ def _reversal(previous, applied, jump):
 
 @njit(cache=True)
 def certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau, in_domain, agent_a, agent_b,
-                has_b, dt):
-    """The per-barrier certificate of the module docstring, for the applied ``tau``;
-    ``in_domain`` (N,): every state the agent can reach within the step lies in D."""
-    k = lf.shape[0]
-    out = np.empty(k, dtype=np.bool_)
-    for m in range(k):
+                has_b, dt, out):
+    """The per-barrier certificate of the module docstring, for the applied ``tau``, into
+    ``out`` (K,) bool; ``in_domain`` (N,): every state the agent can reach within the step lies
+    in D."""
+    for m in range(lf.shape[0]):
         a, b = agent_a[m], agent_b[m]
         row = lf[m] + push[m] + certified_margin[m] + lg[m, 0] * tau[a, 0] + lg[m, 1] * tau[a, 1]
         if has_b[m]:
@@ -113,23 +117,22 @@ def certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau, in_domain, ag
         tol = 1e-6 * (1.0 + abs(row))
         out[m] = (h_hat[m] <= 0.0 and s[m] <= 0.0 and dk[m] >= 0.0 and dk[m] * dt <= 1.0
                   and row <= -dk[m] * s[m] + tol and in_domain[a] and in_domain[b])
-    return out
 
 
 @njit(cache=True)
 def clip_and_certify(actions, elastic, relaxed_tol, lf, lg, push, certified_margin, s, h_hat,
-                     dk, tau_max, in_domain, agent_a, agent_b, has_b, dt):
-    """The applied action (the QP's ``actions`` clipped into the box), the elastic amounts
-    (those below ``relaxed_tol`` are solver noise: 0) and :func:`certificate` of the applied
-    ``tau``, in one compiled pass."""
+                     dk, tau_max, in_domain, agent_a, agent_b, has_b, dt, applied, relaxed,
+                     certified):
+    """Into ``applied`` the applied action (the QP's ``actions`` clipped into the box), into
+    ``relaxed`` the elastic amounts (those below ``relaxed_tol`` are solver noise: 0) and into
+    ``certified`` :func:`certificate` of the applied ``tau``, in one compiled pass."""
     n = actions.shape[0]
-    applied, tau = np.empty((n, 2)), np.empty((n, 2))
+    tau = np.empty((n, 2))
     for i in range(n):
         for c in range(2):
             applied[i, c] = min(max(actions[i, c], -1.0), 1.0)
             tau[i, c] = applied[i, c] * tau_max[c]
-    relaxed = np.empty(elastic.shape[0])
     for r in range(elastic.shape[0]):
         relaxed[r] = elastic[r] if elastic[r] > relaxed_tol else 0.0
-    return applied, relaxed, certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau,
-                                         in_domain, agent_a, agent_b, has_b, dt)
+    certificate(lf, lg, push, certified_margin, s, h_hat, dk, tau, in_domain, agent_a, agent_b,
+                has_b, dt, certified)

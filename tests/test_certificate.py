@@ -17,10 +17,11 @@ ONE = np.array([0])
 def certify(lf=-1.0, lg=(0.1, 0.0, 0.0, 0.0), push=0.2, margin=0.3, s=-0.5, h_hat=-1.0, dk=1.0,
             tau=(2.0, 0.0), in_domain=True, dt=0.05):
     """One single-agent barrier: row = lf + push + margin + lg . tau <= -dk s."""
-    return certificate(np.array([lf]), np.array([lg], float), np.array([push]),
-                       np.array([margin]), np.array([s]), np.array([h_hat]), np.array([dk]),
-                       np.array([tau], float), np.array([in_domain]), ONE, ONE,
-                       np.array([False]), dt)[0]
+    out = np.empty(1, dtype=bool)
+    certificate(np.array([lf]), np.array([lg], float), np.array([push]), np.array([margin]),
+                np.array([s]), np.array([h_hat]), np.array([dk]), np.array([tau], float),
+                np.array([in_domain]), ONE, ONE, np.array([False]), dt, out)
+    return out[0]
 
 
 def test_certificate_accepts_a_step_that_meets_every_condition():

@@ -6,7 +6,9 @@ barriers' upper bounds over the eps-ball (``marine_env.safety``), the reach leve
 The kernels are those of the modules named, called unchanged from one ``njit`` function: at
 small N the stage's compiled work is a few microseconds, less than each kernel's call from
 Python would cost (dispatch, boxing). :class:`RowsStage` is built once per layout and
-calibration; a call gives the step's :class:`StepRows`, named views of the packed arrays.
+calibration; a call allocates the step's packed arrays, the kernel writes into them (an array
+returned from compiled code costs about 0.3 us of boxing each, one passed in a tenth of that) and
+the step's :class:`StepRows` gives named views of them.
 ``tests/test_rows_stage.py`` checks the stage against the kernels called one by one.
 """
 
@@ -130,6 +132,7 @@ class RowsStage:
                  sampled: tuple | None = None, view_local: float = 0.0,
                  reverse: tuple[float, float] = (0.0, 0.0)) -> None:
         self.layout, self.bounds = layout, bounds
+        self.shape = (layout.n_barriers, layout.n_agents)  # (K, N)
         scalars = np.array([  # one array: each argument of a compiled call costs its dispatch
             spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
             spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
@@ -145,9 +148,12 @@ class RowsStage:
         self.sampled = None if sampled is None else sampled_constants(*sampled)
 
     def __call__(self, x_hat: np.ndarray) -> StepRows:
-        """The step's rows at ``x_hat``: one compiled call (every array it returns is boxed
-        apart: the vectors are rows of a few), then the sampled CLF row where configured."""
-        packs = _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args)
+        """The step's rows at ``x_hat``: one compiled call writing the step's packed arrays,
+        then the sampled CLF row where configured."""
+        k, n = self.shape
+        packs = (np.empty((11, k)), np.empty((k, 12)), np.empty((k, 4)), np.empty((8, n)),
+                 np.empty((n, 6)), np.empty((4, n, 2)))
+        _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args, *packs)
         per_barrier, lg_h_bar, per_agent, per_agent_2 = packs[0], packs[2], packs[3], packs[5]
         if self.sampled is None:
             qp = Rows(per_agent_2[0], per_agent[5], per_agent[6], lg_h_bar, per_barrier[5],
@@ -162,13 +168,14 @@ class RowsStage:
 
 @njit(cache=True)
 def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edges, tables,
-                 finite_bins, goals, scalars, full, sampled_data):
-    """Every kernel of the stage; returns ``(per_barrier (11, K): h, h_bar, L_f h_bar, push,
-    grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat; grad_h_bar (K, 12);
-    L_g h_bar (K, 4); per_agent (8, N): V, L_f V, push_v, |dV/dX|, reach level, the CLF row's
-    right-hand side, V_hat and the surge input's floor (``shields.rows.speed_limit``); grad_v (N,
-    6);
-    per_agent_2 (4, N, 2): L_g V, lg2_V, drift_nu, damping_nu)``."""
+                 finite_bins, goals, scalars, full, sampled_data, per_barrier, grad_h_bar, lg_h_bar,
+                 per_agent, grad_v_out, per_agent_2):
+    """Every kernel of the stage, written into the packed arrays: ``per_barrier`` (11, K): h,
+    h_bar, L_f h_bar, push, grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat;
+    ``grad_h_bar`` (K, 12); ``lg_h_bar`` (K, 4); ``per_agent`` (8, N): V, L_f V, push_v, |dV/dX|,
+    reach level, the CLF row's right-hand side, V_hat and the surge input's floor
+    (``shields.rows.speed_limit``); ``grad_v_out`` (N, 6); ``per_agent_2`` (4, N, 2): L_g V,
+    lg2_V, drift_nu, damping_nu."""
     (d_s, radius, alpha, keep, decel, gamma, gain, sigma, eps, dt, reach_safety, bin_width, c1,
      c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk, common, view_local, reverse,
      reverse_gain) = (
@@ -194,16 +201,15 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     v, grad_v = _clf_kernel(x, goals, c1, c2, rho0_sq)
     lf_v, lg_v, push_v, norm_v = _clf_lie(x, grad_v, vp, gamma)
     lg2, nu, damping = _clf_second_order(x, grad_v, goals, c1, c2, rho0_sq, vp)
-    per_barrier = np.empty((11, h.shape[0]))
+    grad_h_bar[:] = grad_bar
+    lg_h_bar[:] = lg
+    grad_v_out[:] = grad_v
     for row, values in enumerate((h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s,
                                   margin, h_hat)):
         per_barrier[row] = values
     clf_rhs, v_hat = _clf_rows(v, lf_v, push_v, norm_v, goal_level, eps, clf_alpha, g1, g2)
-    per_agent = np.empty((8, v.shape[0]))
     for row, values in enumerate((v, lf_v, push_v, norm_v, level, clf_rhs, v_hat)):
         per_agent[row] = values
     surge_floor(x, vp, tau_max[0], reverse, reverse_gain, per_agent[7])
-    per_agent_2 = np.empty((4, v.shape[0], 2))
     for row, values in enumerate((lg_v, lg2, nu, damping)):
         per_agent_2[row] = values
-    return per_barrier, grad_bar, lg, per_agent, grad_v, per_agent_2

@@ -20,13 +20,13 @@ import argparse
 import csv
 import itertools
 import json
-from pathlib import Path
 
 import marine_env
+from agents import cli_args
 from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
 from shields import Shield
-from shields.config import CLF_ROWS, FALLBACKS, MODES, ShieldConfig, parse_options
+from shields.config import FALLBACKS, MARGINS, ShieldConfig, parse_options
 from shields.start_gap import robust_start_gap
 
 COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "start_gap",
@@ -80,52 +80,43 @@ def _gap(text: str) -> float | str:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(
-        description="Safety Monte-Carlo of the shield on held-out random scenarios (true "
-                    "state, every sub-step).")
-    parser.add_argument("--out", default="results/adversarial", help="output folder")
-    parser.add_argument("--policy", nargs="+", default=["random"],
-                        choices=POLICY_NAMES,
-                        help="proposal policies (redteam: into the most critical barrier; ppo: "
-                             "the shipped policy, agents/pretrained)")
-    parser.add_argument("--model", default=None,
-                        help="saved SB3 model for --policy ppo (default: the shipped one), e.g. a "
-                             "red team from `scripts.train_rl --objective violate`")
-    parser.add_argument("--gamma", nargs="+", type=float, default=[0.5],
-                        help="current bounds |w| <= gamma (m/s)")
-    parser.add_argument("--eps", nargs="+", type=float, default=[0.5],
-                        help="estimation error bounds |n_i| <= eps")
-    parser.add_argument("--current", default="adversarial", help="current model")
-    parser.add_argument("--noise", default="adversarial",
-                        help="noise model (uniform, weighted, bias, adversarial)")
+    parser = cli_args.parser("adversarial", __doc__)
+    cli_args.add(parser, "policy", ["random"], many=True, choices=POLICY_NAMES,
+                 note="redteam: into the most critical barrier; ppo: the shipped policy "
+                      "(agents/pretrained) or --model")
+    cli_args.add(parser, "model", help="saved SB3 model for --policy ppo, e.g. a red team from "
+                 "`scripts.train_rl --objective violate` (default: the shipped one)")
+    cli_args.add(parser, "gamma", [0.5], many=True)
+    cli_args.add(parser, "eps", [0.5], many=True)
+    cli_args.add(parser, "current", "adversarial")
+    cli_args.add(parser, "noise", "adversarial")
     parser.add_argument("--no-clf", action="store_true", help="pure safety filter (no CLF rows)")
-    parser.add_argument("--margin", default="paper", choices=["paper", "full"],
+    parser.add_argument("--margin", default="paper", choices=list(MARGINS),
                         help="QP margins (full: the certified Lipschitz margins)")
     parser.add_argument("--fallback", default="elastic", choices=list(FALLBACKS),
                         help="what an infeasible QP does")
-    parser.add_argument("--clf-row", default=None, choices=list(CLF_ROWS),
-                        help="form of the CLF row (default: ShieldConfig's)")
-    parser.add_argument("--mode", nargs="+", default=["centralized"], choices=list(MODES),
-                        help="shield strategies, each on the same seeds "
-                             "(shields.strategies.centralized)")
-    parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="further ShieldConfig options, e.g. elastic.weight=1e4")
-    parser.add_argument("--episodes", type=int, default=50, help="scenarios per cell")
-    parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
-    parser.add_argument("--n-agents", type=int, default=4, help="agents per scenario")
-    parser.add_argument("--scenario", default="random",
-                        help="scenario (random: a new one per seed; paper: the case study)")
-    parser.add_argument("--max-time", type=float, default=None, help="episode length (s)")
+    cli_args.add(parser, "clf-row", help="form of the CLF row (ShieldConfig.goal.row) "
+                 "(default: ShieldConfig's)")
+    cli_args.add(parser, "mode", ["centralized"], many=True,
+                 note="each on the same seeds (shields.strategies)")
+    cli_args.add(parser, "shield-option", [], many=True)
+    cli_args.add(parser, "episodes", 50)
+    cli_args.add(parser, "seed", 20000, note="held out: the tests use seeds below 100")
+    cli_args.add(parser, "n-agents", 4)
+    cli_args.add(parser, "scenario", "random")
+    cli_args.add(parser, "max-time", help="episode length, s (default: the env's, T_bar + 10)")
     parser.add_argument("--start-gap", default=None, type=_gap,
-                        help="the random scenario's least start distance (m; EnvConfig."
-                             "start_gap), or robust: inside the shield's robust pair sets")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+                        help="the random scenario's least start distance, m (EnvConfig."
+                             "start_gap), or robust: inside the shield's robust pair sets "
+                             "(default: the env's)")
     args = parser.parse_args(argv)
     marine_env.compile_notice()  # the first run compiles the numba kernels: say so
-    out = Path(args.out)
+    if args.model is not None and "ppo" not in args.policy:
+        parser.error(f"--model {args.model}: only for --policy ppo")
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
     try:
-        extra = parse_options(args.shield)
+        extra = parse_options(args.shield_option)
     except ValueError as error:
         parser.error(str(error))
     options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback, **extra}

@@ -14,14 +14,13 @@ h_M.png, tau_u.png, tau_r.png and summary.json; safety is read from the env's tr
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from agents import metrics
+from agents import cli_args, metrics
 from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 from agents.case_study import CASES, LABELS, run_case, summarize
 from marine_env import compile_notice
@@ -121,24 +120,18 @@ def _save(fig, path: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/baseline", help="output folder")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    parser.add_argument("--max-time", type=float, default=None,
-                        help="episode length in s (default: T_bar + 10)")
-    parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
-    parser.add_argument("--policy", default="zero", choices=("zero", "approach"),
-                        help="zero: the paper's pure QP; approach: the approach planner in front "
-                             "of the barrier rows (agents.approach.SHIELD_OPTIONS)")
-    parser.add_argument("--gamma", type=float, default=0.5,
-                        help="the current bound of the SEE + AD case (m/s)")
-    parser.add_argument("--clf-row", default="sampled", choices=("sampled", "paper"),
-                        help="ShieldConfig.goal.row (paper: the continuous-time FxT-CLF row)")
+    parser = cli_args.parser("baseline", __doc__)
+    cli_args.add(parser, "seed", 0, help="the seed of every case")
+    cli_args.add(parser, "case", CASES, many=True)
+    cli_args.add(parser, "max-time", help="episode length, s (default: T_bar + 10)")
+    cli_args.add(parser, "policy", "zero", choices=("zero", "approach"),
+                 note="zero: the paper's pure QP; approach: the approach planner in front of "
+                      "the barrier rows (agents.approach.SHIELD_OPTIONS)")
+    cli_args.add(parser, "gamma", 0.5, help="current bound of the SEE + AD case, m/s")
+    cli_args.add(parser, "clf-row", "sampled", note="paper: the continuous-time FxT-CLF row")
     parser.add_argument("--pair-lead", type=float, default=0.0,
-                        help="ShieldConfig.barrier.pair_lead (m; default 0: the paper's h_ij, "
-                             "as in its case study; -1: the shield's default, bow points at "
-                             "eps <= 0.25)")
+                        help="ShieldConfig.barrier.pair_lead, m (0: the paper's h_ij, as in its "
+                             "case study; -1: the shield's default, bow points at eps <= 0.25)")
     args = parser.parse_args(argv)
     compile_notice()  # the first run compiles the numba kernels: say so
     if not (np.isfinite(args.gamma) and args.gamma > 0):
@@ -149,10 +142,10 @@ def main(argv: list[str] | None = None) -> dict:
     if args.policy == "approach":
         options, policy = {**options, **SHIELD_OPTIONS}, ApproachPlanner.for_env
     cases = {**CASES, "see_ad": {**CASES["see_ad"], "gamma": args.gamma}}
-    out = Path(args.out)
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
     runs = {}
-    for name in tqdm(args.cases, desc="cases", disable=args.no_progress):
+    for name in tqdm(args.case, desc="cases", disable=args.no_progress):
         runs[name] = run_case(cases[name], seed=args.seed, max_time=args.max_time,
                               shield_options=options, progress=not args.no_progress,
                               policy=policy)

@@ -4,27 +4,25 @@
 Dense cell: N vessels in the random scenario, random proposals, an adversarial current and
 uniform noise; the decentralized shield with the re-solve on and off, episodes alternated on
 the same seeds (``agents.bench.step_timings``), one setting per ``--hops`` (``cluster.hops``; a
-value >= N takes each seed's whole connected component) and ``--cluster-solvers``
+value >= N takes each seed's whole connected component) and ``--cluster-solver``
 (``cluster.solver``). Per setting: the filter time on every step, on the fallback steps and on
 the re-solved steps, and the re-solve's own time there.
 
     python -m scripts.bench_cluster --out results/bench_cluster
-    python -m scripts.bench_cluster --n-agents 16 --eps 0.2 --cluster-solvers batch piqp
+    python -m scripts.bench_cluster --n-agents 16 --eps 0.2 --cluster-solver batch piqp
 
 Writes ``<out>/bench_cluster.json`` and ``<out>/bench_cluster.png``.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 import marine_env
-from agents import RandomPolicy
+from agents import RandomPolicy, cli_args
 from agents.bench import output, stats
 from agents.bench.step_timings import episode_step_timings, split_summary
 from shields import Shield
@@ -74,21 +72,20 @@ def plot(records: dict):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("results/bench_cluster"))
-    parser.add_argument("--n-agents", type=int, default=64)
-    parser.add_argument("--episodes", type=int, default=6, help="episodes per setting")
-    parser.add_argument("--seed", type=int, default=20000, help="first scenario seed")
-    parser.add_argument("--gamma", type=float, default=0.5)
-    parser.add_argument("--eps", type=float, default=0.0)
-    parser.add_argument("--current", default="adversarial")
-    parser.add_argument("--max-time", type=float, default=20.0)
+    parser = cli_args.parser("bench_cluster", __doc__)
+    cli_args.add(parser, "n-agents", 64)
+    cli_args.add(parser, "episodes", 6)
+    cli_args.add(parser, "seed", 20000)
+    cli_args.add(parser, "current", "adversarial")
+    cli_args.add(parser, "gamma", 0.5)
+    cli_args.add(parser, "eps", 0.0, note="uniform noise")
+    cli_args.add(parser, "max-time", 20.0)
     parser.add_argument("--hops", type=int, nargs="+", default=[1],
-                        help="ShieldConfig.cluster.hops of the settings with the re-solve on")
-    parser.add_argument("--cluster-solvers", nargs="+", default=["auto"],
+                        help="ShieldConfig.cluster.hops of the settings with the re-solve on "
+                             "(one or more)")
+    parser.add_argument("--cluster-solver", nargs="+", default=["auto"],
                         help="ShieldConfig.cluster.solver of the settings with the re-solve on "
-                             "(e.g. auto batch piqp: the block solver against piqp)")
-    parser.add_argument("--no-progress", action="store_true")
+                             "(one or more; e.g. auto batch piqp: the block solver against piqp)")
     parser.set_defaults(strict=False)  # no targets to judge (agents.bench.output.finish)
     args = parser.parse_args(argv)
     head = output.header("bench_cluster", "the neighbourhood re-solve's cost", argv, args)
@@ -97,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         n_agents=args.n_agents, scenario="random", current=args.current, gamma=args.gamma,
         noise="uniform" if args.eps > 0 else "none", eps=args.eps, max_time=args.max_time),
         mode="decentralized", **options)
-        for name, options in settings(args.hops, tuple(args.cluster_solvers)).items()}
+        for name, options in settings(args.hops, tuple(args.cluster_solver)).items()}
     records = {name: [] for name in envs}
     start = time.perf_counter()
     runs = [(seed, name) for seed in range(args.seed, args.seed + args.episodes)

@@ -180,13 +180,13 @@ def plot(rows: list[dict], resets: list[dict], ratio: float | None):
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("bench_env", __doc__, DEFAULTS)
     p.add_argument("--mpe-n", type=int, nargs="*",
-                   help=f"mpe2 simple_spread N (default {' '.join(map(str, MPE_N))}; quick "
-                        f"{' '.join(map(str, QUICK_MPE_N))}; none given: skip mpe2)")
+                   help="mpe2 simple_spread N (none given: skip mpe2) (default: "
+                        f"{' '.join(map(str, MPE_N))}; quick: {' '.join(map(str, QUICK_MPE_N))})")
     p.add_argument("--pair-n", type=int, nargs="*",
-                   help="N at which both pair-report paths are timed (default "
-                        f"{' '.join(map(str, PAIR_N))}; quick none)")
+                   help="N at which both pair-report paths are timed (default: "
+                        f"{' '.join(map(str, PAIR_N))}; quick: none)")
     p.add_argument("--reset-seeds", type=int,
-                   help=f"seeds per reset timing (default {RESET_SEEDS}; quick "
+                   help=f"seeds per reset timing (default: {RESET_SEEDS}; quick: "
                         f"{QUICK_RESET_SEEDS})")
     args = cli.parse(p, argv, min_n=1)
     if args.mpe_n is None:

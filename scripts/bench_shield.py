@@ -36,6 +36,7 @@ import sys
 
 import numpy as np
 
+from agents import cli_args
 from agents.bench import cli, output, rounds, shield_modes, stats
 from agents.bench.shield_cases import CHECKS, SPLIT_KEYS, CvxpyCase, StepCase
 
@@ -141,16 +142,15 @@ def row(shield: StepCase, plain: StepCase, cvxpy: CvxpyCase) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("bench_shield", __doc__, DEFAULTS)
-    p.add_argument("--policy", choices=("random", "nominal"), default="random",
-                   help="proposals: agents.RandomPolicy(seed) (default) or agents.NominalPolicy()")
-    p.add_argument("--mode", nargs="+", choices=("centralized", "decentralized"),
-                   help="sweep N for these shield strategies instead "
-                        "(agents.bench.shield_modes)")
-    p.add_argument("--clf-row", choices=("paper", "sampled", "default"), default="paper",
-                   help="ShieldConfig.goal.row of the shielded env (default paper: the cvxpy "
-                        "mirror writes the paper's row; sampled or default only with --mode)")
+    cli_args.add(p, "policy", "random", choices=("random", "nominal"),
+                 note="agents.RandomPolicy(seed) or agents.NominalPolicy()")
+    cli_args.add(p, "mode", many=True, note="sweep N for these strategies instead "
+                 "(agents.bench.shield_modes) (default: none, the cvxpy comparison)")
+    cli_args.add(p, "clf-row", "paper", choices=("paper", "sampled", "default"),
+                 note="paper: the cvxpy mirror writes the paper's row; sampled or default "
+                      "only with --mode")
     p.add_argument("--max-centralized", type=int, default=64,
-                   help="with --mode: largest N run centralized (default 64)")
+                   help="with --mode: largest N run centralized")
     args = cli.parse(p, argv, min_n=2)
     if args.clf_row != "paper" and not args.mode:
         p.error(f"--clf-row {args.clf_row}: only with --mode (the cvxpy mirror writes the "

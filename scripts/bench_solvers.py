@@ -96,14 +96,16 @@ def plot(results: dict):
 
 def main(argv: list[str] | None = None) -> int:
     p = cli.parser("bench_solvers", __doc__, DEFAULTS)
-    p.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS))
+    p.add_argument("--setting", nargs="+", choices=SETTINGS, default=list(SETTINGS),
+                   help="shield settings (one or more): clf, the paper's CLF row; rl, the "
+                        "training route's pure filter")
     args = cli.parse(p, argv, min_n=2)
     head = output.header("bench_solvers", "shield filter time by solver (daqp session vs piqp "
                          "session) and N", argv, args)
     cases = [FilterCase(setting, n, solver,
                         max(args.rounds, rounds.steps_for(n, args.steps, args.min_steps)),
                         args.warmup, args.seed)
-             for setting in args.settings for n in args.n_agents for solver in SOLVERS]
+             for setting in args.setting for n in args.n_agents for solver in SOLVERS]
     start = time.perf_counter()
     rounds.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
     results: dict = {}

@@ -26,6 +26,7 @@ COMMANDS = {
     "compare": "scripts.compare",
     "sweep": "scripts.sweep",
     "dt-sweep": "scripts.dt_sweep",
+    "report": "scripts.report",
 }
 BENCH = {
     "env": "scripts.bench_env",
@@ -37,10 +38,18 @@ BENCH = {
 }
 
 
+def missing(module: str) -> str:
+    """What a command whose script is not in this installation says."""
+    return f"not available: this installation has no {module}"
+
+
 def summary(module: str) -> str:
     """The first sentence of a script's module docstring, read from its source without
     importing it (markup, a leading ``python -m ...:`` and parentheticals dropped)."""
-    source = Path(importlib.util.find_spec(module).origin).read_text()
+    spec = importlib.util.find_spec(module)
+    if spec is None:
+        return f"({missing(module)})"
+    source = Path(spec.origin).read_text()
     doc = (ast.get_docstring(ast.parse(source)) or "").split("\n\n")[0]
     text = " ".join(doc.split()).replace("``", "")
     text = re.sub(r"^python -m [\w.]+:\s*", "", text)
@@ -72,6 +81,9 @@ def run(module: str, prog: str, args: list[str]) -> int:
     integer result is the exit status, any other result means success (0)."""
     # imported here, not at the top: each script imports its own (some optional, some heavy)
     # dependencies, which a command that does not run it must not need
+    if importlib.util.find_spec(module) is None:
+        print(f"{prog}: {missing(module)}", file=sys.stderr)
+        return 2
     main = importlib.import_module(module).main
     saved, sys.argv[0] = sys.argv[0], prog
     try:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import os
 import sys
 import time
@@ -43,12 +42,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import marine_env
-from agents import NominalPolicy, RandomPolicy
+from agents import NominalPolicy, RandomPolicy, cli_args
 from agents.bench.output import json_safe, machine, versions
 from agents.comparison import COLUMNS, Episode, aggregate, run_episode
 from agents.rl.sb3 import load_policy
-from marine_env.disturbances import CURRENTS, NOISES
-from marine_env.scenarios import SCENARIOS
+from agents.text_table import table
 from shields import Shield
 
 MODES = {"none": None, "shield": {}, "filter": {"clf": False}}
@@ -92,27 +90,14 @@ def build_env(args, mode: str):
     return env if options is None else Shield(env, **options)
 
 
-def _fmt(value, spec: str) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "-"
-    return format(value, spec)
-
-
-def table(rows: list[dict]) -> str:
-    head = (f"{'policy':<8}{'mode':<8}{'coll':>6}{'fov':>6}{'worst h':>9}{'reach':>7}"
-            f"{'t_reach':>8}{'return':>10}{'interv':>8}{'clf>0':>7}{'fallbk':>7}{'cert':>6}"
-            f"{'p50 ms':>8}{'p99 ms':>8}{'step/s':>8}")
-    lines = [head, "-" * len(head)]
-    for r in rows:
-        lines.append(
-            f"{r['policy']:<8}{r['mode']:<8}{_fmt(r['collision_rate'], '.2f'):>6}"
-            f"{_fmt(r['fov_violation_rate'], '.2f'):>6}{_fmt(r['worst_h_max'], '.3f'):>9}"
-            f"{_fmt(r['reach_rate'], '.2f'):>7}{_fmt(r['reach_time_mean'], '.1f'):>8}"
-            f"{_fmt(r['return_mean'], '.1f'):>10}{_fmt(r['intervention_mean'], '.3f'):>8}"
-            f"{_fmt(r['delta_clf_active_frac'], '.2f'):>7}{_fmt(r['fallback_steps'], 'd'):>7}"
-            f"{_fmt(r['certified_frac'], '.2f'):>6}{_fmt(r['solve_ms_p50'], '.2f'):>8}"
-            f"{_fmt(r['solve_ms_p99'], '.2f'):>8}{_fmt(r['steps_per_s'], '.0f'):>8}")
-    return "\n".join(lines)
+#: the printed table: one row per policy and mode ("—": the figure does not apply)
+TABLE = [("policy", "policy", ""), ("mode", "mode", ""), ("coll", "collision_rate", ".2f"),
+         ("fov", "fov_violation_rate", ".2f"), ("worst h", "worst_h_max", ".3f"),
+         ("reach", "reach_rate", ".2f"), ("t_reach", "reach_time_mean", ".1f"),
+         ("return", "return_mean", ".1f"), ("interv", "intervention_mean", ".3f"),
+         ("clf>0", "delta_clf_active_frac", ".2f"), ("fallbk", "fallback_steps", "d"),
+         ("cert", "certified_frac", ".2f"), ("p50 ms", "solve_ms_p50", ".2f"),
+         ("p99 ms", "solve_ms_p99", ".2f"), ("step/s", "steps_per_s", ".0f")]
 
 
 # -- output ---------------------------------------------------------------------------------
@@ -170,27 +155,21 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--out", type=Path, default=Path("results/compare"))
-    p.add_argument("--episodes", type=int, default=20, help="seeded episodes per cell")
-    p.add_argument("--seed", type=int, default=0, help="episode k uses reset(seed=seed + k)")
-    p.add_argument("--policies", nargs="+", default=["random", "nominal"],
-                   choices=["random", "nominal"])
-    p.add_argument("--model", default=None, help="an SB3 model zip (agents.rl.sb3.save_model)")
+    p = cli_args.parser("compare", __doc__)
+    cli_args.add(p, "episodes", 20)
+    cli_args.add(p, "seed", 0)
+    cli_args.add(p, "policy", ["random", "nominal"], many=True, choices=("random", "nominal"))
+    cli_args.add(p, "model", note="run as the policy sb3 (default: none)")
     p.add_argument("--safety-filter", action="store_true",
                    help="also run Shield(env, clf=False)")
-    p.add_argument("--n-agents", type=int, default=4)
-    p.add_argument("--scenario", default="random", choices=list(SCENARIOS))
-    p.add_argument("--current", default="none", choices=list(CURRENTS))
-    p.add_argument("--gamma", type=float, default=0.0, help="current bound |w| <= gamma")
-    p.add_argument("--noise", default="none", choices=list(NOISES))
-    p.add_argument("--eps", type=float, default=0.0, help="estimation error bound")
-    p.add_argument("--max-time", type=float, default=None, help="episode length, s "
-                   "(default: the env's, T_bar + 10 s)")
-    p.add_argument("--quick", action="store_true",
-                   help="smoke run: 2 episodes of 2 s (unless given explicitly)")
-    p.add_argument("--no-progress", action="store_true")
+    cli_args.add(p, "n-agents", 4)
+    cli_args.add(p, "scenario", "random")
+    cli_args.add(p, "current", "none")
+    cli_args.add(p, "gamma", 0.0)
+    cli_args.add(p, "noise", "none")
+    cli_args.add(p, "eps", 0.0)
+    cli_args.add(p, "max-time", help="episode length, s (default: the env's, T_bar + 10)")
+    cli_args.add(p, "quick", help="smoke run: 2 episodes of 2 s (unless given explicitly)")
     args = p.parse_args(argv)
     if args.quick:
         if "--episodes" not in (argv if argv is not None else sys.argv[1:]):
@@ -198,7 +177,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         if args.max_time is None:
             args.max_time = 2.0
     if args.episodes < 1:
-        p.error("--episodes must be >= 1")
+        p.error(f"--episodes {args.episodes}: expected at least 1")
     return args
 
 
@@ -210,7 +189,7 @@ def main(argv=None) -> dict:
         import torch
 
         torch.set_num_threads(1)  # small MLP: a second thread only adds latency here
-    policies = build_policies(args.policies, args.model)
+    policies = build_policies(args.policy, args.model)
     modes = ["none", "shield"] + (["filter"] if args.safety_filter else [])
     seeds = [args.seed + k for k in range(args.episodes)]
     episodes: list[Episode] = []
@@ -251,7 +230,7 @@ def main(argv=None) -> dict:
                 f"(gamma={args.gamma}), noise {args.noise} (eps={args.eps}), "
                 f"{args.episodes} episodes")
     plot(rows, png_path, f"shielded vs unshielded: {env_desc}")
-    print(table(rows))
+    print(table(TABLE, rows))
     print(f"{env_desc}; {wall:.1f} s")
     print("wrote:")
     for path in (json_path, csv_path, png_path):

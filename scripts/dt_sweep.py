@@ -10,16 +10,14 @@ value of every barrier over all integration sub-steps (sub-steps of at most 25 m
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 import marine_env
-from agents import NominalPolicy, ZeroPolicy
+from agents import NominalPolicy, ZeroPolicy, cli_args
 from shields import Shield
 
 SETTINGS = (("paper", ZeroPolicy), ("head_on", NominalPolicy))
@@ -50,25 +48,21 @@ def worst_barriers(scenario: str, policy, dt: float, sampled_data: bool, seed: i
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m scripts.dt_sweep",
-                                     description=__doc__.split("\n\n")[0].replace("\n", " "))
-    parser.add_argument("--out", default="results/dt_sweep",
-                        help="output folder for dt_sweep.json and dt_sweep.md "
-                             "(default: results/dt_sweep)")
-    parser.add_argument("--dts", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.4],
-                        help="control periods dt in s; sub-steps of at most 25 ms each "
-                             "(default: 0.02 0.05 0.1 0.2 0.4)")
-    parser.add_argument("--max-time", type=float, default=None,
-                        help="episode length in s (default: T_bar + 10)")
+    parser = cli_args.parser("dt_sweep", __doc__)
+    parser.add_argument("--dt", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.4],
+                        help="control periods dt, s, sub-steps of at most 25 ms each (one or "
+                             "more)")
+    cli_args.add(parser, "seed", 0, help="the seed of every episode")
+    cli_args.add(parser, "max-time", help="episode length, s (default: T_bar + 10)")
     args = parser.parse_args(argv)
     marine_env.compile_notice()  # the first run compiles the numba kernels: say so
-    out = Path(args.out)
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    jobs = [(dt, margin, name, policy) for dt in args.dts for margin in (True, False)
+    jobs = [(dt, margin, name, policy) for dt in args.dt for margin in (True, False)
             for name, policy in SETTINGS]
-    for dt, margin, name, policy in tqdm(jobs, desc="dt sweep"):
-        row = worst_barriers(name, policy(), dt, margin, max_time=args.max_time)
+    for dt, margin, name, policy in tqdm(jobs, desc="dt sweep", disable=args.no_progress):
+        row = worst_barriers(name, policy(), dt, margin, args.seed, args.max_time)
         results.append({"dt": dt, "sampled_data_margin": margin, "scenario": name, **row})
     lines = ["| dt (s) | margin | scenario | worst h_ij | worst h_R | worst h_phi | fallbacks "
              "| certified |", "|---|---|---|---|---|---|---|---|"]

@@ -3,17 +3,18 @@ and without the shield, on true-state metrics. A thin CLI over :mod:`agents.rl.e
 
 Usage::
 
-    python -m scripts.evaluate --models agents/pretrained/ppo_shielded.zip --out results/eval
-    python -m scripts.evaluate --models results/rl/shielded/model.zip \\
-        results/rl/lagrangian/model.zip --nominal --episodes 100 --train-dirs results/rl
-    python -m scripts.evaluate --models M.zip --current time_varying --gamma 0.5 \\
+    python -m scripts.evaluate --model agents/pretrained/ppo_shielded.zip --out results/eval
+    python -m scripts.evaluate --model results/rl/shielded/model.zip \\
+        results/rl/lagrangian/model.zip --nominal --episodes 100 --train-dir results/rl
+    python -m scripts.evaluate --model M.zip --current time_varying --gamma 0.5 \\
         --noise uniform --eps 0.2                                   # the paper's disturbances
 
-Episode ``k`` is ``reset(seed=first_seed + k)`` (seeds >= 10000 are never used in training).
+Episode ``k`` is ``reset(seed=SEED + k)`` (seeds >= 10000 are never used in training).
 The env and shield settings default to those in the model's sidecar. Writes under ``--out``:
-``eval.json`` (setup, a summary per policy and mode, every episode), ``eval_reach.png`` (reach
-against violations), ``learning_curves.png`` and ``reach_vs_violations.png`` of the training
-runs under ``--train-dirs``, and ``episode.gif`` (the first model, shielded, first seed).
+``eval.json`` (setup, a summary per policy and shield variant, every episode),
+``eval_reach.png`` (reach against violations), ``learning_curves.png`` and
+``reach_vs_violations.png`` of the training runs under ``--train-dir``, and ``episode.gif``
+(the first model, shielded, first seed); prints a table, one row per policy and variant.
 """
 
 from __future__ import annotations
@@ -24,41 +25,49 @@ import sys
 import time
 from pathlib import Path
 
-from agents import NominalPolicy
+from agents import NominalPolicy, cli_args
 from agents.bench.output import json_safe, machine, versions
 from agents.plots import eval_reach_vs_violations, learning_curves, reach_vs_violations
 from agents.rl.evaluation import evaluate
 from agents.rl.sb3 import load_metadata, load_policy, make_env
+from agents.text_table import table
 from marine_env import compile_notice
 from marine_env.render import record_episode
 
-MODES = ("shield", "none")
+SHIELDS = ("shield", "none")
+#: the printed table: one row per policy and shield variant ("—": the figure does not apply)
+COLUMNS = [("policy", "name", ""), ("shield", "mode", ""), ("reach", "reach", ".3f"),
+           ("all in", "all_in", ".2f"), ("violating agent-steps", "unsafe_agent_steps", "d"),
+           ("episodes", "episodes_with_violation", "d"), ("worst h", "worst_h", "+.3f"),
+           ("fallback", "fallback_frac", ".2%"), ("intervention", "intervention_mean", ".3f"),
+           ("agent-steps/CPU-s", "agent_steps_per_cpu_s", ".0f")]
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--models", nargs="*", type=Path, default=[])
+    p = cli_args.parser("evaluate", __doc__, out="results/eval")
+    cli_args.add(p, "model", [], many=True)
     p.add_argument("--nominal", action="store_true", help="also evaluate NominalPolicy")
-    p.add_argument("--out", type=Path, default=Path("results/eval"))
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--first-seed", type=int, default=10_000)
-    p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
-    p.add_argument("--current", default=None)
-    p.add_argument("--gamma", type=float, default=None, help="current bound")
-    p.add_argument("--noise", default=None)
-    p.add_argument("--eps", type=float, default=None, help="estimation error bound")
-    p.add_argument("--train-dirs", nargs="*", type=Path, default=[],
-                   help="train_rl output folders to draw learning curves from")
-    p.add_argument("--no-gif", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
+    cli_args.add(p, "episodes", 100)
+    cli_args.add(p, "seed", 10_000, note="held out: >= 10000")
+    cli_args.add(p, "shield", SHIELDS, many=True, choices=SHIELDS,
+                 note="none: the bare env; shield: the model's own (its sidecar's options)")
+    for name in ("current", "gamma", "noise", "eps"):
+        cli_args.add(p, name, note="(default: the model's sidecar)")
+    p.add_argument("--train-dir", nargs="+", default=[],
+                   type=cli_args.existing("folder", "a train_rl --out folder"),
+                   help="train_rl output folders to draw learning curves from (one or more)")
+    p.add_argument("--no-gif", action="store_true", help="no episode.gif")
     args = p.parse_args(argv)
-    if args.first_seed < 10_000:
-        p.error(f"--first-seed {args.first_seed}: held-out seeds start at 10000")
+    if args.seed < 10_000:
+        p.error(f"--seed {args.seed}: held-out seeds start at 10000")
     if args.episodes < 1:
-        p.error("--episodes must be >= 1")
-    if not args.models and not args.nominal:
-        p.error("nothing to evaluate: give --models and/or --nominal")
+        p.error(f"--episodes {args.episodes}: expected at least 1")
+    if not args.model and not args.nominal:
+        p.error("nothing to evaluate: give --model and/or --nominal")
+    for folder in args.train_dir:
+        if not any(folder.glob("*/train.json")):
+            p.error(f"--train-dir {folder}: no <variant>/train.json in it (expected a train_rl "
+                    "--out folder)")
     return args
 
 
@@ -82,6 +91,15 @@ def _training_figures(train_dirs, out: Path) -> list[Path]:
             reach_vs_violations(runs, out / "reach_vs_violations.png")]
 
 
+def summary_figures(row: dict) -> dict:
+    """A row's summary, without the shield's figures (fallback, intervention) where it ran
+    unshielded."""
+    figures = dict(row["summary"])
+    if row["mode"] == "none":
+        figures["fallback_frac"] = figures["intervention_mean"] = None
+    return figures
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     compile_notice()  # the first run compiles the numba kernels: say so
@@ -89,8 +107,8 @@ def main(argv=None) -> dict:
 
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    seeds = list(range(args.first_seed, args.first_seed + args.episodes))
-    policies = [(str(m), load_policy(m), load_metadata(m)) for m in args.models]
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    policies = [(str(m), load_policy(m), load_metadata(m)) for m in args.model]
     if args.nominal:
         meta = policies[0][2] if policies else {}
         policies.append(("nominal", NominalPolicy(), {"env": meta.get("env"),
@@ -99,22 +117,18 @@ def main(argv=None) -> dict:
     rows = []
     for label, policy, meta in policies:
         env, shield_options = _env_settings(args, meta)
-        for mode in args.modes:
+        for mode in args.shield:
             result = evaluate(policy, seeds, env, mode == "shield", shield_options,
                               progress=not args.no_progress, label=f"{label} [{mode}]")
             rows.append({"label": f"{Path(label).parent.name or label} [{mode}]",
                          "policy": label, "mode": mode, "env": env,
                          "shield_options": shield_options if mode == "shield" else None,
                          **result})
-            s = result["summary"]
-            print(f"{label} [{mode}]: reach {s['reach']:.3f}, all in {s['all_in']:.2f}, "
-                  f"violating agent-steps {s['unsafe_agent_steps']} "
-                  f"({s['episodes_with_violation']} episodes), fallback "
-                  f"{s['fallback_frac']:.2e}, {s['agent_steps_per_cpu_s']:.0f} agent-steps/CPU-s",
-                  flush=True)
+    print(table(COLUMNS, [{"name": row["policy"], "mode": row["mode"], **summary_figures(row)}
+                          for row in rows]), flush=True)
     files = [eval_reach_vs_violations(rows, args.out / "eval_reach.png")]
-    files += _training_figures(args.train_dirs, args.out)
-    if not args.no_gif and args.models:
+    files += _training_figures(args.train_dir, args.out)
+    if not args.no_gif and args.model:
         env_kwargs, shield_options = _env_settings(args, policies[0][2])
         env = make_env(shield=True, shield_options=shield_options, render_mode="rgb_array",
                        **env_kwargs)

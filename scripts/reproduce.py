@@ -5,13 +5,13 @@
 
 The pure-QP controller (``agents.case_study.run_case``: scenario "paper", the shield with a zero
 proposal) for each CLF row (``ShieldConfig.goal.row``): the cases ``nominal``, ``see`` (eps = 0.5
-uniform) and ``see_ad`` (eps = gamma = 0.5, time-varying current) over ``--seeds`` seeds, and the
+uniform) and ``see_ad`` (eps = gamma = 0.5, time-varying current) over ``--episodes`` seeds, and the
 grid of gamma x eps (uniform estimation error) for each current model. Per setting
 (``agents.metrics``): seeds with all four agents in the goal set by T_bar, agents in (mean +-
 std over seeds), entry time, time in the set after entry, worst true h, chatter, fallbacks; per
 current, eps and CLF row the frontier (largest gamma up to which >= 80 % of the seeds had all
 agents in), and where the agents that missed stand at T_bar (``agents.metrics.miss_geometry``:
-how many within 1 m of the goal with the goal off the bow). ``--shield NAME=VALUE`` sets any
+how many within 1 m of the goal with the goal off the bow). ``--shield-option NAME=VALUE`` sets any
 ``ShieldConfig`` option for every episode. Writes ``study.json``, ``cases.csv``, ``grid.csv``
 and one heat-map PNG per current model and metric (CLF rows side by side), and prints the
 files.
@@ -19,7 +19,6 @@ files.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from pathlib import Path
@@ -27,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from agents import metrics
+from agents import cli_args, metrics
 from agents.approach import SHIELD_OPTIONS, ApproachPlanner
 from agents.case_study import CASES, LABELS, run_case
 from marine_env import compile_notice
@@ -87,26 +86,30 @@ def study_shield_options(args) -> dict:
     return {**(SHIELD_OPTIONS if args.policy == "approach" else {}), **args.shield_options}
 
 
+def seeds(args) -> list[int]:
+    """The study's seeds: ``--episodes`` of them from ``--seed``."""
+    return list(range(args.seed, args.seed + args.episodes))
+
+
 def run_study(args) -> dict:
-    seeds = list(range(args.seed0, args.seed0 + args.seeds))
-    labels = variants(args.rows, args.horizons)
+    labels = variants(args.clf_row, args.horizon)
     shield_options = study_shield_options(args)
     if args.policy == "approach" and not shield_options.get("clf", True):
         labels = {"approach": ("paper", {})}  # no CLF rows: one variant
     jobs = []  # (table, key, env_kwargs)
     if not args.no_cases:
         jobs += [("cases", (label, case), CASES[case]) for label in labels
-                 for case in args.cases]
+                 for case in args.case]
     if not args.no_grid:
         jobs += [("grid", (label, cur, g, e), grid_setting(cur, g, e)) for label in labels
-                 for cur in args.currents for g in args.gammas for e in args.epss]
+                 for cur in args.current for g in args.gamma for e in args.eps]
     results = {"cases": {}, "grid": {}}
-    bar = tqdm(total=len(jobs) * len(seeds), desc="episodes", disable=args.no_progress)
+    bar = tqdm(total=len(jobs) * args.episodes, desc="episodes", disable=args.no_progress)
     for table, key, env_kwargs in jobs:
         row, options = labels[key[0]]
         options = {**shield_options, **options}
         summaries = []
-        for seed in seeds:
+        for seed in seeds(args):
             summaries.append(episode(env_kwargs, seed, row, options, args.max_time,
                                      args.policy))
             bar.update()
@@ -202,49 +205,44 @@ def heatmaps(grid: dict, out: Path) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="results/reproduce", help="output folder")
-    parser.add_argument("--seeds", type=int, default=10, help="seeds per setting")
-    parser.add_argument("--seed0", type=int, default=10000, help="first seed (held out)")
-    parser.add_argument("--rows", nargs="+", default=list(CLF_ROWS), choices=CLF_ROWS,
-                        help="CLF rows to compare (ShieldConfig.goal.row)")
-    parser.add_argument("--horizons", nargs="+", type=float, default=None,
-                        help="run the sampled row at each ShieldConfig.goal.horizon (s) "
-                             "(default: its default horizon only)")
-    parser.add_argument("--shield", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="ShieldConfig options for every episode, e.g. qp.clf_slack_linear=100")
-    parser.add_argument("--policy", default="zero", choices=list(PROPOSALS),
-                        help="the proposal: zero (the paper's pure QP) or the approach planner "
-                             "(agents.approach; its shield, SHIELD_OPTIONS, unless --shield "
-                             "sets them: without CLF rows, one variant labelled 'approach')")
-    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    parser.add_argument("--gammas", nargs="+", type=float, default=list(GAMMAS))
-    parser.add_argument("--epss", nargs="+", type=float, default=list(EPSS))
-    parser.add_argument("--currents", nargs="+", default=list(CURRENTS))
-    parser.add_argument("--max-time", type=float, default=None,
-                        help="episode length in s (default: T_bar + 10)")
+    parser = cli_args.parser("reproduce", __doc__)
+    cli_args.add(parser, "episodes", 10)
+    cli_args.add(parser, "seed", 10000, note="held out")
+    cli_args.add(parser, "clf-row", CLF_ROWS, many=True, note="each compared")
+    parser.add_argument("--horizon", nargs="+", type=float, default=None,
+                        help="run the sampled row at each ShieldConfig.goal.horizon, s (one or "
+                             "more) (default: its default horizon only)")
+    cli_args.add(parser, "shield-option", [], many=True)
+    cli_args.add(parser, "policy", "zero", choices=list(PROPOSALS),
+                 note="zero: the paper's pure QP; approach: the approach planner "
+                      "(agents.approach; its shield, SHIELD_OPTIONS, unless --shield-option "
+                      "sets them: without CLF rows, one variant labelled 'approach')")
+    cli_args.add(parser, "case", CASES, many=True)
+    cli_args.add(parser, "gamma", GAMMAS, many=True, note="the grid's rows")
+    cli_args.add(parser, "eps", EPSS, many=True, note="the grid's columns (uniform noise)")
+    cli_args.add(parser, "current", CURRENTS, many=True, note="a grid each")
+    cli_args.add(parser, "max-time", help="episode length, s (default: T_bar + 10)")
     parser.add_argument("--no-cases", action="store_true", help="skip the three cases")
     parser.add_argument("--no-grid", action="store_true", help="skip the gamma x eps grid")
-    parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("--quick", action="store_true",
-                        help="smoke test: 2 seeds, 4 s episodes, a 2 x 2 grid, one current")
+    cli_args.add(parser, "quick",
+                 help="smoke test: 2 episodes, 4 s long, a 2 x 2 grid, one current")
     args = parser.parse_args(argv)
     compile_notice()  # the first run compiles the numba kernels: say so
     if args.quick:
-        args.seeds, args.max_time = 2, 4.0
-        args.gammas, args.epss, args.currents = [0.0, 0.5], [0.0, 0.5], ["time_varying"]
-    if args.seeds < 1:
-        parser.error(f"--seeds={args.seeds}: expected at least 1")
+        args.episodes, args.max_time = 2, 4.0
+        args.gamma, args.eps, args.current = [0.0, 0.5], [0.0, 0.5], ["time_varying"]
+    if args.episodes < 1:
+        parser.error(f"--episodes={args.episodes}: expected at least 1")
     try:
-        args.shield_options = parse_options(args.shield)
+        args.shield_options = parse_options(args.shield_option)
     except ValueError as error:
         parser.error(str(error))
-    out = Path(args.out)
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
     results = run_study(args)
     study = {
-        "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
-        "max_time": args.max_time, "horizons": args.horizons, "policy": args.policy,
+        "seeds": seeds(args),
+        "max_time": args.max_time, "horizons": args.horizon, "policy": args.policy,
         "shield_options": ShieldConfig.from_options(study_shield_options(args)).as_options(),
         "cases": [{"clf_row": k[0], "case": k[1], "label": LABELS[k[1]], **v}
                   for k, v in results["cases"].items()],

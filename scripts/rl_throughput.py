@@ -20,15 +20,14 @@ Writes ``<out>/throughput.json`` (the median rows and every run) and ``<out>/thr
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from agents import cli_args
 from agents.bench.output import json_safe, machine, versions
 from agents.rl.sb3 import make_env
 from agents.rl.training import TrainConfig, measure_throughput
@@ -52,12 +51,14 @@ def warm_up(configs: list, resets: int) -> float:
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", type=Path, default=Path("results/rl_throughput"))
-    p.add_argument("--sim-steps", type=int, default=100_000)
-    p.add_argument("--intervals", type=int, nargs="+", default=[1, 5])
-    p.add_argument("--layouts", nargs="+", default=["1", "2", "2-subproc"],
-                   help="envs per rollout: N (in process) or N-subproc (worker processes)")
+    p = cli_args.parser("rl_throughput", __doc__)
+    p.add_argument("--sim-steps", type=int, default=100_000,
+                   help="simulated agent-steps per timed case")
+    p.add_argument("--decision-interval", type=int, nargs="+", default=[1, 5],
+                   help="env steps a decision is held (one or more)")
+    p.add_argument("--layout", nargs="+", default=["1", "2", "2-subproc"],
+                   help="envs per rollout (one or more): N (in process) or N-subproc (worker "
+                        "processes)")
     p.add_argument("--warmup-resets", type=int, default=100,
                    help="resets of the untimed warm-up (module docstring; 0: no warm-up)")
     p.add_argument("--repeats", type=int, default=1,
@@ -68,10 +69,14 @@ def main(argv=None) -> dict:
         p.error(f"--warmup-resets={args.warmup_resets}: expected an integer >= 0")
     if args.repeats < 1:
         p.error(f"--repeats={args.repeats}: expected an integer >= 1")
+    for layout in args.layout:
+        n, _, sub = layout.partition("-")
+        if not n.isdigit() or int(n) < 1 or sub not in ("", "subproc"):
+            p.error(f"--layout {layout}: expected N or N-subproc, N >= 1")
     configs = []
     for shield in (True, False):
-        for k in args.intervals:
-            for layout in args.layouts:
+        for k in args.decision_interval:
+            for layout in args.layout:
                 n, _, sub = layout.partition("-")
                 configs.append(TrainConfig(shield=shield, decision_interval=k, n_envs=int(n),
                                            subproc=sub == "subproc", eval_every=0))
@@ -81,7 +86,7 @@ def main(argv=None) -> dict:
     runs = []  # every timed run, with its repeat
     order = [(r, i) for r in range(args.repeats)
              for i in (range(len(configs)) if r % 2 == 0 else reversed(range(len(configs))))]
-    for repeat, i in tqdm(order, desc="throughput"):
+    for repeat, i in tqdm(order, desc="throughput", disable=args.no_progress):
         runs.append({**measure_throughput(configs[i], args.sim_steps), "repeat": repeat,
                      "case": i})
     rows = [median_row([run for run in runs if run["case"] == i]) for i in range(len(configs))]

@@ -13,61 +13,52 @@ skipped. Writes ``sweep.csv`` (a row per episode), ``summary.md``, ``sweep.png``
 
 from __future__ import annotations
 
-import argparse
 import json
-from pathlib import Path
 
+from agents import cli_args
 from agents.sweep.cells import MODES, POLICY_NAMES, SHIELDS, SweepGrid
 from agents.sweep.executors import EXECUTORS, compare_executors, run_sweep
 from agents.sweep.report import markdown_table, plot_wall_times, table_rows, write_report
-from marine_env.disturbances import CURRENTS, NOISES
 
 
 def main(argv: list[str] | None = None):
-    parser = argparse.ArgumentParser(description="Benchmark sweep of the shield on Ray (true "
-                                     "state, every sub-step); resumable.")
-    parser.add_argument("--out", default="results/sweep", help="output folder")
-    parser.add_argument("--policy", nargs="+", default=["random"], choices=POLICY_NAMES,
-                        help="proposal policies (ppo: the shipped one, needs the rl extra)")
-    parser.add_argument("--shield", nargs="+", default=list(SHIELDS), choices=SHIELDS,
-                        help="none: bare env; filter: Shield(clf=False); full: Shield()")
-    parser.add_argument("--mode", nargs="+", default=["centralized"], choices=MODES,
-                        help="shield strategies (Shield(mode=...))")
-    parser.add_argument("--current", nargs="+", default=["adversarial"], choices=CURRENTS,
-                        help="current models")
-    parser.add_argument("--gamma", nargs="+", type=float, default=[0.5],
-                        help="current bounds (m/s; 0: no current)")
-    parser.add_argument("--noise", nargs="+", default=["adversarial"], choices=NOISES,
-                        help="estimation-noise models")
-    parser.add_argument("--eps", nargs="+", type=float, default=[0.2],
-                        help="estimation error bounds (0: no noise)")
-    parser.add_argument("--n-agents", nargs="+", type=int, default=[4], help="agents N")
-    parser.add_argument("--episodes", type=int, default=20, help="seeds per configuration")
-    parser.add_argument("--seed", type=int, default=20000, help="first seed (tests use < 200)")
-    parser.add_argument("--seeds-per-cell", type=int, default=5,
+    parser = cli_args.parser("sweep", __doc__)
+    cli_args.add(parser, "policy", ["random"], many=True, choices=POLICY_NAMES,
+                 note="ppo: the shipped one, needs the rl extra")
+    cli_args.add(parser, "shield", SHIELDS, many=True, choices=SHIELDS,
+                 note="none: the bare env; filter: Shield(clf=False); full: Shield()")
+    cli_args.add(parser, "mode", ["centralized"], many=True, choices=MODES)
+    cli_args.add(parser, "current", ["adversarial"], many=True)
+    cli_args.add(parser, "gamma", [0.5], many=True)
+    cli_args.add(parser, "noise", ["adversarial"], many=True)
+    cli_args.add(parser, "eps", [0.2], many=True)
+    cli_args.add(parser, "n-agents", [4], many=True)
+    cli_args.add(parser, "episodes", 20)
+    cli_args.add(parser, "seed", 20000, note="held out: the tests use seeds below 200")
+    parser.add_argument("--episodes-per-cell", type=int, default=5,
                         help="episodes per cell (the unit of work and of resuming)")
-    parser.add_argument("--scenario", default="random", help="scenario (random: one per seed)")
-    parser.add_argument("--max-time", type=float, default=None, help="episode length (s)")
+    cli_args.add(parser, "scenario", "random")
+    cli_args.add(parser, "max-time", help="episode length, s (default: the env's, T_bar + 10)")
     parser.add_argument("--executor", default="ray", choices=EXECUTORS,
-                        help="ray (default), pool (concurrent.futures processes) or serial")
+                        help="ray, pool (concurrent.futures processes) or serial")
     parser.add_argument("--num-cpus", type=int, default=2,
                         help="CPUs of the local Ray / processes of the pool")
     parser.add_argument("--address", default=None,
-                        help="an existing Ray cluster (e.g. auto, ray://host:10001)")
+                        help="an existing Ray cluster, e.g. auto or ray://host:10001 (default: an "
+                             "embedded local Ray)")
     parser.add_argument("--compare-pool", action="store_true",
                         help="run the grid from scratch on Ray (<out>/ray) and on a process "
                              "pool (<out>/pool) and compare their wall times")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
         grid = SweepGrid(policies=args.policy, shields=args.shield, modes=args.mode,
                          currents=args.current, gammas=args.gamma, noises=args.noise,
                          epss=args.eps, n_agents=args.n_agents, episodes=args.episodes,
-                         seed=args.seed, seeds_per_cell=args.seeds_per_cell,
+                         seed=args.seed, seeds_per_cell=args.episodes_per_cell,
                          scenario=args.scenario, max_time=args.max_time)
     except ValueError as err:
         parser.error(str(err))
-    out = Path(args.out)
+    out = args.out
     if args.compare_pool:
         runs = compare_executors(grid, out, args.num_cpus, args.address, not args.no_progress)
     else:

@@ -5,7 +5,7 @@ residual on NominalPolicy. A thin CLI over :func:`agents.rl.training.train`.
 Usage::
 
     python -m scripts.train_rl --out results/rl                                  # shielded
-    python -m scripts.train_rl --out results/rl --variants shielded lagrangian   # side by side
+    python -m scripts.train_rl --out results/rl --variant shielded lagrangian    # side by side
     python -m scripts.train_rl --out results/rl_res --residual 0.5               # residual
     python -m scripts.train_rl --out results/rl_vel --action velocity            # set-points
     python -m scripts.train_rl --out results/smoke --sim-steps 20000 --eval-every 0    # smoke run
@@ -24,8 +24,8 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
+from agents import cli_args
 from agents.bench.output import json_safe, machine, versions
 from agents.plots import learning_curves, reach_vs_violations
 from agents.rl.extra import require_sb3
@@ -60,7 +60,7 @@ def config_of(args, variant: str):
         norm_reward=args.norm_reward, shaping=args.shaping, goal_shaping=args.goal_shaping,
         intervention=args.intervention, objective=args.objective,
         lagrangian=lagrangian, ppo=ppo, sim_steps=args.sim_steps, seed=args.seed,
-        eval_seeds=tuple(range(args.eval_first_seed, args.eval_first_seed + args.eval_episodes)),
+        eval_seeds=tuple(range(args.eval_seed, args.eval_seed + args.eval_episodes)),
         eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
         n_envs=args.n_envs, subproc=args.subproc)
 
@@ -71,18 +71,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     ``LagrangianConfig``, ``RL_SHIELD``); only the budget, evaluation and checkpoint cadence
     differ (a full run's, not a library call's)."""
     t, o, sp, lag = TrainConfig(), PPOConfig(), SetpointConfig(), LagrangianConfig()
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--out", type=Path, default=Path("results/rl"))
-    p.add_argument("--variants", nargs="+", choices=VARIANTS, default=["shielded"])
+    p = cli_args.parser("train_rl", __doc__, out="results/rl",
+                        progress="no progress bar, no stdout log")
+    p.add_argument("--variant", nargs="+", choices=VARIANTS, default=["shielded"],
+                   metavar="VARIANT", help=f"what to train ({', '.join(VARIANTS)}; one or "
+                   "more, each under <out>/<variant>)")
     p.add_argument("--sim-steps", type=int, default=3_000_000,
                    help="budget per variant in simulated agent-steps")
     p.add_argument("--residual", type=float, default=None, metavar="SCALE",
-                   help="act as clip(nominal + SCALE * a): a residual on NominalPolicy")
+                   help="act as clip(nominal + SCALE * a): a residual on NominalPolicy "
+                        "(default: none, the policy acts alone)")
     p.add_argument("--action", choices=ACTIONS, default=None,
                    help="torque: a is the normalized tau; velocity: a is a surge-speed / "
                         "yaw-rate set-point, an inner loop gives tau every env step "
-                        "(agents.rl.setpoint); default velocity, torque with --residual")
+                        "(agents.rl.setpoint) (default: velocity; torque with --residual)")
     p.add_argument("--u-max", type=float, default=sp.u_max,
                    help="velocity: top surge set-point, m/s")
     p.add_argument("--u-reverse", type=float, default=sp.u_reverse,
@@ -104,23 +106,27 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "up through the shield (agents.rl.redteam_reward)")
     p.add_argument("--intervention", type=float, default=t.intervention,
                    help="penalty per unit of |a_applied - a_proposed| per env step")
-    p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=t.norm_obs)
+    p.add_argument("--norm-obs", action=argparse.BooleanOptionalAction, default=t.norm_obs,
+                   help="normalize the observations (VecNormalize)")
     p.add_argument("--norm-reward", action=argparse.BooleanOptionalAction,
-                   default=t.norm_reward)
+                   default=t.norm_reward, help="normalize the rewards (VecNormalize)")
     p.add_argument("--lagrangian-lr", type=float, default=lag.lr, help="dual step size")
     p.add_argument("--cost-limit", type=float, default=lag.limit,
                    help="violating agent-steps allowed per agent-episode")
     p.add_argument("--n-steps", type=int, default=o.n_steps,
                    help="PPO decisions per agent/rollout")
-    p.add_argument("--batch-size", type=int, default=o.batch_size)
-    p.add_argument("--n-epochs", type=int, default=o.n_epochs)
-    p.add_argument("--lr", type=float, default=o.learning_rate)
+    p.add_argument("--batch-size", type=int, default=o.batch_size, help="PPO minibatch size")
+    p.add_argument("--n-epochs", type=int, default=o.n_epochs,
+                   help="PPO epochs over each rollout")
+    p.add_argument("--lr", type=float, default=o.learning_rate, help="PPO learning rate")
     p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=o.lr_schedule,
                    help="linear: the learning rate falls to 0 over the run")
     p.add_argument("--discount", type=float, default=o.gamma, help="PPO gamma per decision")
-    p.add_argument("--ent-coef", type=float, default=o.ent_coef)
-    p.add_argument("--log-std-init", type=float, default=o.log_std_init)
-    p.add_argument("--net-arch", type=int, nargs="+", default=list(o.net_arch))
+    p.add_argument("--ent-coef", type=float, default=o.ent_coef, help="PPO entropy coefficient")
+    p.add_argument("--log-std-init", type=float, default=o.log_std_init,
+                   help="initial log standard deviation of the Gaussian policy")
+    p.add_argument("--net-arch", type=int, nargs="+", default=list(o.net_arch),
+                   help="hidden layer widths of the policy and value MLPs")
     p.add_argument("--view-barrier", choices=["braking", "paper"],
                    default=RL_SHIELD["view.barrier"],
                    help="the shield's view barrier (shields.rows.rd2)")
@@ -129,29 +135,37 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--n-envs", type=int, default=t.n_envs,
                    help="envs per rollout (their agents side by side, one shared policy)")
     p.add_argument("--subproc", action="store_true", help="one worker process per env")
-    p.add_argument("--seed", type=int, default=t.seed)
-    p.add_argument("--n-agents", type=int, default=4)
-    p.add_argument("--scenario", default="random")
-    p.add_argument("--current", default="none")
-    p.add_argument("--gamma", type=float, default=0.0, help="current bound |w| <= gamma")
-    p.add_argument("--noise", default="none")
-    p.add_argument("--eps", type=float, default=0.0, help="estimation error bound")
-    p.add_argument("--max-time", type=float, default=None, help="episode length, s "
-                   "(default: the env's, T_bar + 10 s)")
+    cli_args.add(p, "seed", t.seed, help="seed of the run: PPO's and the training scenarios'")
+    cli_args.add(p, "n-agents", 4)
+    cli_args.add(p, "scenario", "random")
+    cli_args.add(p, "current", "none")
+    cli_args.add(p, "gamma", 0.0)
+    cli_args.add(p, "noise", "none")
+    cli_args.add(p, "eps", 0.0)
+    cli_args.add(p, "max-time", help="episode length, s (default: the env's, T_bar + 10)")
     p.add_argument("--eval-episodes", type=int, default=20,
-                   help="held-out scenarios (seeds 10000, ...) per evaluation")
-    p.add_argument("--eval-first-seed", type=int, default=20_000, help="first held-out seed "
-                   "of the evaluations during training (kept apart from scripts.evaluate's "
-                   "10000 + k, on which the final figures are measured)")
+                   help="held-out scenarios per evaluation, on seeds EVAL_SEED, EVAL_SEED + 1, "
+                        "...")
+    p.add_argument("--eval-seed", type=int, default=20_000, help="first held-out seed of the "
+                   "evaluations during training (kept apart from scripts.evaluate's 10000 + k, "
+                   "on which the final figures are measured)")
     p.add_argument("--eval-every", type=int, default=500_000, help="simulated agent-steps "
                    "between held-out evaluations (0: none)")
     p.add_argument("--checkpoint-every", type=int, default=1_000_000,
                    help="simulated agent-steps between checkpoints (0: none)")
-    p.add_argument("--resume", type=Path, default=None, help="a model.zip to continue")
-    p.add_argument("--no-progress", action="store_true", help="no tqdm bar, no stdout log")
+    p.add_argument("--resume", type=cli_args.existing("file", "a model.zip of train_rl"),
+                   default=None, metavar="ZIP",
+                   help="a model.zip to continue, its _vecnormalize.pkl beside it (default: "
+                        "start afresh)")
     args = p.parse_args(argv)
-    if args.resume is not None and len(args.variants) != 1:
-        p.error("--resume continues one variant")
+    if args.resume is not None:
+        if len(args.variant) != 1:
+            p.error(f"--resume {args.resume}: continues one --variant, not "
+                    f"{' '.join(args.variant)}")
+        stats = args.resume.with_name(args.resume.stem + "_vecnormalize.pkl")
+        if not stats.is_file():
+            p.error(f"--resume {args.resume}: expected its observation statistics {stats} "
+                    "beside it")
     return args
 
 
@@ -160,7 +174,7 @@ def main(argv=None) -> dict:
     compile_notice()  # the first run compiles the numba kernels: say so
     try:
         require_sb3()
-        configs = {v: config_of(args, v) for v in args.variants}
+        configs = {v: config_of(args, v) for v in args.variant}
     except (ImportError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -90,25 +90,34 @@ def callback_classes():
             return super()._on_step()
 
     class TqdmProgress(BaseCallback):
-        """A plain tqdm bar over the timesteps (SB3's own needs ``rich``)."""
+        """A plain tqdm bar (SB3's own needs ``rich``) over the simulated agent-steps of the
+        budget (``sim_steps``, as ``--sim-steps`` counts them: env steps x agents, summed
+        from the folded infos), closed when the budget is spent (PPO ends its last rollout
+        past it)."""
 
-        def __init__(self, label: str = "train") -> None:
+        def __init__(self, sim_steps: int, label: str = "train") -> None:
             super().__init__(verbose=0)
-            self.label, self.bar = label, None
+            self.sim_steps, self.label, self.bar = sim_steps, label, None
 
         def _on_training_start(self) -> None:
             from tqdm.auto import tqdm
 
-            total = self.locals["total_timesteps"] - self.model.num_timesteps
-            self.bar = tqdm(total=max(total, 0), desc=self.label, unit="step",
-                            mininterval=2.0, dynamic_ncols=True)
+            self.bar = tqdm(total=self.sim_steps, desc=self.label, unit="agent-step",
+                            unit_scale=True, mininterval=2.0, dynamic_ncols=True)
 
         def _on_step(self) -> bool:
-            self.bar.update(self.training_env.num_envs)
+            if self.bar is not None:
+                steps = sum(info["env_steps"] for info in self.locals["infos"])
+                if self.bar.n + steps < self.bar.total:
+                    self.bar.update(steps)
+                else:  # the budget is spent: the 100% line once, not redrawn by later logs
+                    self.bar.n = self.bar.total
+                    self._on_training_end()
             return True
 
         def _on_training_end(self) -> None:
             if self.bar is not None:
                 self.bar.close()
+                self.bar = None
 
     return SafetyLogger, HeldOutEval, TqdmProgress

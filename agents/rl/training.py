@@ -300,8 +300,9 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
         callbacks.append(CheckpointCallback(
             max(1, _decisions(config, config.checkpoint_every) // venv.num_envs),
             str(out / "checkpoints"), name_prefix="model", save_vecnormalize=True))
-    if progress:
-        callbacks.append(bar_cls(config.variant))
+    if progress:  # the budget left, in simulated agent-steps
+        done = model.num_timesteps * config.decision_interval if resume is not None else 0
+        callbacks.append(bar_cls(max(config.sim_steps - done, 0), config.variant))
     cpu0, wall0 = time.process_time(), time.perf_counter()
     model.learn(total_timesteps=_decisions(config, config.sim_steps), callback=callbacks,
                 reset_num_timesteps=resume is None)

@@ -91,7 +91,14 @@ def eval_reach_vs_violations(rows: list[dict], path) -> Path:
         s = row["summary"]
         ax.scatter(s["unsafe_agent_steps"], s["reach"], s=60, label=f"{row['label']} "
                    f"(all in {s['all_in']:.0%})")
+    # counts: 0, 1, 10, ... as integers (no offset or powers), 0 just inside the left edge
+    from matplotlib.ticker import FuncFormatter
+
+    most = max(row["summary"]["unsafe_agent_steps"] for row in rows)
     ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlim(-0.5, max(10.0, 3.0 * most))
+    ax.xaxis.set_major_formatter(FuncFormatter(
+        lambda value, _: f"{value:,.0f}" if value >= 0 and float(value).is_integer() else ""))
     ax.set(xlabel="held-out agent-steps with true h_max > 0", ylabel="goal reach within T_bar",
            title=f"held-out ({rows[0]['summary']['episodes']} scenarios)", ylim=(-0.02, 1.02))
     return _finish(plt, fig, [ax], path)

@@ -151,7 +151,7 @@ def test_compare_quick_writes_files(tmp_path, trained):
 
     _, zip_path, _ = trained
     result = compare.main(["--quick", "--out", str(tmp_path), "--n-agents", str(N),
-                           "--policies", "random", "nominal", "--model", str(zip_path),
+                           "--policy", "random", "nominal", "--model", str(zip_path),
                            "--no-progress"])
     for name in ("compare.json", "compare.csv", "compare.png"):
         assert (tmp_path / name).stat().st_size > 0
@@ -174,10 +174,10 @@ def test_compare_quick_writes_files(tmp_path, trained):
 
 
 @pytestmark_sb3
-def test_train_rl_and_evaluate_smoke(tmp_path):
+def test_train_rl_and_evaluate_smoke(tmp_path, capsys):
     from scripts import evaluate, train_rl
 
-    result = train_rl.main(["--out", str(tmp_path), "--sim-steps", "320", "--variants",
+    result = train_rl.main(["--out", str(tmp_path), "--sim-steps", "320", "--variant",
                             "shielded", "lagrangian", "--n-agents", "2", "--scenario",
                             "crossing", "--max-time", "1.0", "--n-steps", "16",
                             "--batch-size", "32", "--n-epochs", "1", "--eval-every", "0",
@@ -188,10 +188,15 @@ def test_train_rl_and_evaluate_smoke(tmp_path):
     assert result["runs"]["shielded"]["cum_unsafe_agent_steps"] == 0
     model = tmp_path / "shielded" / "model.zip"
     out = tmp_path / "eval"
-    report = evaluate.main(["--models", str(model), "--nominal", "--episodes", "2",
-                            "--out", str(out), "--train-dirs", str(tmp_path), "--no-progress"])
+    capsys.readouterr()
+    report = evaluate.main(["--model", str(model), "--nominal", "--episodes", "2",
+                            "--out", str(out), "--train-dir", str(tmp_path), "--no-progress"])
     for name in ("eval.json", "eval_reach.png", "learning_curves.png", "episode.gif"):
         assert (out / name).stat().st_size > 0, name
+    table = capsys.readouterr().out.split("wrote:")[0].splitlines()[-6:]
+    assert table[0].split()[:3] == ["policy", "shield", "reach"] and set(table[1]) == {"-"}
+    for line in table[2:]:  # the shield's figures do not apply to an unshielded run
+        assert (line.split()[1] == "none") == (line.split()[-3:-1] == ["—", "—"]), line
     rows = report["rows"]
     assert [(r["policy"], r["mode"]) for r in rows] == [
         (str(model), "shield"), (str(model), "none"), ("nominal", "shield"), ("nominal", "none")]

@@ -11,7 +11,7 @@ from shields.config import ShieldConfig
 
 def test_quick_study_writes_cases_grid_and_heatmaps(tmp_path, capsys):
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress",
-                            "--cases", "nominal"])
+                            "--case", "nominal"])
     names = {p.name for p in tmp_path.iterdir()}
     assert {"study.json", "cases.csv", "grid.csv"} <= names
     assert {f"grid_time_varying_{m}.png" for m in reproduce.HEATMAPS} <= names
@@ -51,8 +51,8 @@ def run_case_calls(monkeypatch) -> list[dict]:
 
 def test_shield_options_reach_every_episode(tmp_path, run_case_calls):
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
-                            "--cases", "nominal", "--rows", "sampled",
-                            "--shield", "qp.clf_slack_linear=100", "sampled_data=false"])
+                            "--case", "nominal", "--clf-row", "sampled",
+                            "--shield-option", "qp.clf_slack_linear=100", "sampled_data=false"])
     seen = [c["shield_options"] for c in run_case_calls]
     assert len(seen) == 2 and all(o == {"qp.clf_slack_linear": 100.0, "sampled_data": False,
                                         "goal.row": "sampled"} for o in seen)
@@ -85,8 +85,8 @@ def test_parse_options_reads_field_types_and_names_bad_input():
 
 def test_the_approach_policy_proposes_in_every_episode(tmp_path, run_case_calls):
     study = reproduce.main(["--quick", "--out", str(tmp_path), "--no-progress", "--no-grid",
-                            "--cases", "see", "--rows", "paper", "--policy", "approach",
-                            "--shield", "qp.cbf_slack_weight=0.05"])
+                            "--case", "see", "--clf-row", "paper", "--policy", "approach",
+                            "--shield-option", "qp.cbf_slack_weight=0.05"])
     seen = [c["policy"] for c in run_case_calls]
     assert seen == [reproduce.PROPOSALS["approach"]] * 2 and study["policy"] == "approach"
     assert study["shield_options"] == ShieldConfig.from_options(

@@ -12,7 +12,7 @@ from scripts import adversarial, baseline, bench_env, bench_shield, dt_sweep
 
 
 def test_baseline_writes_the_papers_figures_and_summary(tmp_path):
-    summary = baseline.main(["--out", str(tmp_path), "--max-time", "3", "--cases", "nominal",
+    summary = baseline.main(["--out", str(tmp_path), "--max-time", "3", "--case", "nominal",
                              "see_ad"])
     for name in ("paths", "V_M", "h_M", "tau_u", "tau_r"):
         assert (tmp_path / f"{name}.png").stat().st_size > 1000
@@ -33,7 +33,7 @@ def test_baseline_writes_the_papers_figures_and_summary(tmp_path):
 
 
 def test_baseline_runs_the_approach_planner_at_a_chosen_current(tmp_path):
-    summary = baseline.main(["--out", str(tmp_path), "--max-time", "3", "--cases", "see_ad",
+    summary = baseline.main(["--out", str(tmp_path), "--max-time", "3", "--case", "see_ad",
                              "--policy", "approach", "--gamma", "0.3", "--no-progress"])
     entry = json.loads((tmp_path / "summary.json").read_text())["see_ad"]
     assert entry["gamma"] == 0.3 and entry["eps"] == 0.5 and summary.keys() == {"see_ad"}
@@ -44,7 +44,7 @@ def test_baseline_runs_the_approach_planner_at_a_chosen_current(tmp_path):
 
 
 def test_dt_sweep_and_adversarial_smoke(tmp_path):
-    sweep = dt_sweep.main(["--out", str(tmp_path / "dt"), "--dts", "0.1", "--max-time", "2"])
+    sweep = dt_sweep.main(["--out", str(tmp_path / "dt"), "--dt", "0.1", "--max-time", "2"])
     assert len(sweep["results"]) == 4  # margin on/off x two settings
     assert (tmp_path / "dt" / "dt_sweep.md").read_text().startswith("| dt (s)")
     cells = adversarial.main(["--out", str(tmp_path / "adv"), "--episodes", "2", "--eps", "0",
@@ -113,10 +113,11 @@ def test_adversarial_passes_shield_options_and_rejects_bad_ones(tmp_path, monkey
 
     monkeypatch.setattr(adversarial, "run_cell", spy)
     adversarial.main(["--out", str(tmp_path), "--episodes", "1", "--eps", "0", "--gamma", "0",
-                      "--max-time", "1", "--no-progress", "--shield", "goal.mu=3", "clf=false"])
+                      "--max-time", "1", "--no-progress", "--shield-option", "goal.mu=3",
+                      "clf=false"])
     assert seen[0]["goal.mu"] == 3.0 and seen[0]["clf"] is False
     with pytest.raises(SystemExit):
-        adversarial.main(["--out", str(tmp_path), "--shield", "goal.mu=0.5"])
+        adversarial.main(["--out", str(tmp_path), "--shield-option", "goal.mu=0.5"])
     assert "mu > 1" in capsys.readouterr().err
 
 

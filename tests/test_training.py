@@ -75,6 +75,14 @@ def test_smoke_training_writes_model_logs_and_config(tmp_path, variant):
         assert history and all(h["lambda"] >= 0 for h in history)
 
 
+def test_progress_bar_counts_the_budgets_agent_steps_and_ends_once(tmp_path, capsys):
+    result = train(tiny(shield=False, sim_steps=300), tmp_path, progress=True,
+                   formats=("stdout",))
+    bar = capsys.readouterr().err.replace("\r", "\n")
+    assert result["sim_agent_steps"] > 300  # PPO ends its last rollout past the budget
+    assert bar.count("100%") == 1 and "300/300" in bar and "agent-step" in bar
+
+
 @pytest.mark.parametrize("form", ["braking", "paper"])
 def test_view_barrier_option_reaches_the_training_shield(form):
     from scripts.train_rl import config_of, parse_args

@@ -82,7 +82,7 @@ def variants(rows: list[str], horizons: list[float] | None) -> dict[str, tuple[s
 
 def study_shield_options(args) -> dict:
     """The shield options of every episode: the planner's own (``SHIELD_OPTIONS``) under
-    ``--policy approach``, then ``--shield``."""
+    ``--policy approach``, then ``--shield-option``."""
     return {**(SHIELD_OPTIONS if args.policy == "approach" else {}), **args.shield_options}
 
 

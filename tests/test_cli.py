@@ -6,6 +6,7 @@ import importlib.util
 import io
 import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -51,6 +52,13 @@ def test_command_help_is_the_scripts_help(capsys):
 
 
 COMMAND_LINES = [[name] for name in cli.COMMANDS] + [["bench", word] for word in cli.BENCH]
+
+
+def test_every_module_in_scripts_is_a_command():
+    scripts = {path.stem for path in Path(cli.__file__).parent.glob("*.py")} - {"__init__", "cli"}
+    registered = {module.split(".")[1] for module in [*cli.COMMANDS.values(), *cli.BENCH.values()]}
+    assert scripts <= registered, f"not commands (library code belongs in agents/): " \
+                                  f"{sorted(scripts - registered)}"
 
 
 def _options(help_text: str) -> list[tuple[str, str]]:

@@ -29,7 +29,7 @@ from marine_env.vessel import CONTROL_DIM, STATE_DIM, VesselParams, drift, input
 
 #: Above this N the true-state pair report is limited to the pairs that can matter within the
 #: step (``marine_env.reach``); at and below it every pair is evaluated (faster there, measured
-#: by ``scripts.bench_env --pair-paths``).
+#: by ``scripts.bench_env --pair-n``).
 FULL_PAIRS_MAX_N = 256
 
 

@@ -47,7 +47,7 @@ from shields.solve.solver import resolve_solver, solve
 #: ``cluster.solver="auto"``: the compiled block solver (``shields.solve.batch_qp``, dense per
 #: block) takes the clusters while the largest has at most this many agents; above, the joint
 #: QP's size picks (``shields.solve.solver.resolve_solver``): a cluster's dense IPM grows as its
-#: agents cubed (``scripts.bench_cluster --cluster-solvers batch piqp`` compares them).
+#: agents cubed (``scripts.bench_cluster --cluster-solver batch piqp`` compares them).
 CLUSTER_BATCH_MAX_AGENTS = 16
 
 

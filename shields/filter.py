@@ -186,14 +186,16 @@ class SafetyFilter:
                                     self.strategy.block_diagonal)
             sessions = self.sessions_of(structure)
             plan = self._solvers[id(structure)] = (  # holds the structure: its id stays
-                structure, solver, sessions, sessions.daqp if solver == "daqp" else None)
-        _, solver, sessions, dense = plan
+                structure, solver, sessions, sessions.get(solver),
+                sessions.daqp if solver == "daqp" else None)
+        _, solver, sessions, session, dense = plan
         start = time.perf_counter()
         problem = assemble(rows, proposal, self.model.action_scale, structure, self.weights,
                            dense)
         assembly = time.perf_counter() - start
-        return solve_with(problem, solver, self.resolved.solver, self.resolved.residual_tol,
-                          sessions, plain), assembly
+        r = self.resolved
+        return solve_with(problem, solver, r.solver, r.residual_tol, sessions, plain,
+                          session), assembly
 
     # -- the pipeline -------------------------------------------------------------------------
     def filter(self, x_hat: np.ndarray, proposal: np.ndarray,

@@ -285,9 +285,6 @@ def unpack(z: np.ndarray, structure: QPStructure
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Split a solution into (actions (N, 2), delta_1 (N,), delta_k (K,), elastic (rows,));
     absent slacks NaN, absent elastic variables zero."""
-    s = structure
-    actions = z[:s.n_actions].reshape(s.n_agents, 2)
-    d1 = z[s.clf_slice] if s.clf else s.absent_values[0]
-    dk = z[s.cbf_slice] if s.slack_gain else s.absent_values[1]
-    elastic = z[s.elastic_slice] if s.elastic else s.absent_values[2]
-    return actions, d1, dk, elastic
+    n, clf, cbf, elastic, (no_d1, no_dk, no_elastic) = structure.unpack_plan
+    return (z[:2 * n].reshape(n, 2), no_d1 if clf is None else z[clf],
+            no_dk if cbf is None else z[cbf], no_elastic if elastic is None else z[elastic])

@@ -122,8 +122,8 @@ class DaqpSession:
         solved from scratch (module docstring)."""
         self._model.update(f=problem.q, A=self._a, bupper=self._upper, blower=self._lower)
         x, _, exitflag, info = self._model.solve()
-        if exitflag == 1:
-            return np.array(x, dtype=float), _daqp_time(info)
+        if exitflag == 1:  # x: a new float64 array of daqp's own, no copy needed
+            return x, info["solve_time"]
         self.warm_failures += 1
         x, cold_time = daqp_direct(problem)  # the reference path decides the status
         self._model = None  # and the next step starts from a fresh set-up

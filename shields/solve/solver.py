@@ -81,13 +81,15 @@ def resolve_solver(name: str, n_vars: int, elastic_cuts: bool = False, blocks: b
 
 
 def solve_with(problem: QPProblem, solver: str, choice: str, residual_tol: float,
-               sessions, plain: SolveResult | None = None) -> SolveResult:
+               sessions, plain: SolveResult | None = None, session=None) -> SolveResult:
     """:func:`solve` with ``solver`` (what ``choice``, the configured name, resolved to,
     :func:`resolve_solver`) in its session of ``sessions`` (``shields.solve.sessions
-    .SolverSessions``); where the size heuristic's pick (daqp under ``choice="auto"``) failed
-    on a finite QP, piqp's answer (a second opinion)."""
-    result = solve(problem, solver, residual_tol, sessions.get(solver), plain)
-    if not result.ok and result.status != "nan_input" and solver == "daqp" \
+    .SolverSessions``; ``session``: that session where the caller holds it); where the size
+    heuristic's pick (daqp under ``choice="auto"``) failed on a finite QP, piqp's answer (a
+    second opinion)."""
+    result = solve(problem, solver, residual_tol,
+                   sessions.get(solver) if session is None else session, plain)
+    if result.status != "solved" and result.status != "nan_input" and solver == "daqp" \
             and choice == "auto":
         second = solve(problem, "piqp", residual_tol, sessions.piqp)
         result = replace(second, solver_time=second.solver_time + result.solver_time,
@@ -234,7 +236,8 @@ def _checked(problem: QPProblem, x, solver_time: float, start: float, residual_t
     if x is None:
         finite, residual, scale = False, np.inf, 1.0
     else:
-        x = np.asarray(x, dtype=float)
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            x = np.asarray(x, dtype=np.float64)
         rows, cols = problem.structure.pattern  # QPProblem.check, without its call
         finite, residual, scale = check(rows, cols, problem.g_values, problem.h, problem.lb,
                                         problem.ub, x)

@@ -89,6 +89,14 @@ class QPStructure:
         return out
 
     @cached_property
+    def unpack_plan(self) -> tuple:
+        """``(N, clf_slice, cbf_slice, elastic_slice, absent_values)`` with the slice of each
+        absent part None: what ``shields.solve.qp.unpack`` reads (one lookup per step)."""
+        return (self.n_agents, self.clf_slice if self.clf else None,
+                self.cbf_slice if self.slack_gain else None,
+                self.elastic_slice if self.elastic else None, self.absent_values)
+
+    @cached_property
     def cost_cache(self) -> dict:
         """``id(weights) -> (weights, p_diag, q, lb, ub)`` (:func:`cost_and_bounds`)."""
         return {}

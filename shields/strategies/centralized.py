@@ -58,7 +58,8 @@ class Centralized:
     def qp_rows(self, rows: Rows, layout: BarrierLayout, proposal=None) -> Rows:
         return rows
 
-    def unpack(self, z: np.ndarray, structure: QPStructure, layout: BarrierLayout):
+    @staticmethod
+    def unpack(z: np.ndarray, structure: QPStructure, layout: BarrierLayout):
         return unpack(z, structure)
 
     def retry_rows(self, rows: Rows, z: np.ndarray, structure: QPStructure,

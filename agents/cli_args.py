@@ -113,6 +113,19 @@ def add(p: argparse.ArgumentParser, name: str, default=None, *, many: bool = Fal
                           **{k: v for k, v in kwargs.items() if v is not None})
 
 
+def add_env(p: argparse.ArgumentParser) -> None:
+    """The env flags of a command that runs one env configuration: ``--n-agents`` (4),
+    ``--scenario`` (random), ``--current``/``--noise`` (none), ``--gamma``/``--eps`` (0),
+    ``--max-time`` (the env's)."""
+    add(p, "n-agents", 4)
+    add(p, "scenario", "random")
+    add(p, "current", "none")
+    add(p, "gamma", 0.0)
+    add(p, "noise", "none")
+    add(p, "eps", 0.0)
+    add(p, "max-time", help="episode length, s (default: the env's, T_bar + 10)")
+
+
 def prog(name: str) -> str:
     """The program name in a command's help: ``marine-shield COMMAND`` when run from there
     (``scripts.cli`` sets ``sys.argv[0]``), else ``python -m scripts.NAME``."""

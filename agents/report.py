@@ -90,7 +90,7 @@ def baseline_argv(data: dict, out: str) -> list[str]:
     records (the seed is not recorded: the default)."""
     argv = ["--out", out]
     if set(data) != set(CASE_LABELS):
-        argv += ["--cases", *data]
+        argv += ["--case", *data]
     shield = next(iter(data.values())).get("shield", {})
     if not shield.get("clf", True):
         argv += ["--policy", "approach"]
@@ -256,7 +256,7 @@ SOURCES = (
            "python -m scripts.adversarial --out {out}/adversarial", render_adversarial,
            _is_adversarial),
     Source("eval.json", "Held-out evaluation of trained policies",
-           "python -m scripts.evaluate --models agents/pretrained/ppo_shielded.zip --nominal "
+           "python -m scripts.evaluate --model agents/pretrained/ppo_shielded.zip --nominal "
            "--out {out}/eval", render_eval, _is_eval),
     _bench("bench_env", "the env's step", "python -m scripts.bench_env --out {out}/bench_env"),
     _bench("bench_shield", "the shielded step",

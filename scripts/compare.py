@@ -162,13 +162,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     cli_args.add(p, "model", note="run as the policy sb3 (default: none)")
     p.add_argument("--safety-filter", action="store_true",
                    help="also run Shield(env, clf=False)")
-    cli_args.add(p, "n-agents", 4)
-    cli_args.add(p, "scenario", "random")
-    cli_args.add(p, "current", "none")
-    cli_args.add(p, "gamma", 0.0)
-    cli_args.add(p, "noise", "none")
-    cli_args.add(p, "eps", 0.0)
-    cli_args.add(p, "max-time", help="episode length, s (default: the env's, T_bar + 10)")
+    cli_args.add_env(p)
     cli_args.add(p, "quick", help="smoke run: 2 episodes of 2 s (unless given explicitly)")
     args = p.parse_args(argv)
     if args.quick:

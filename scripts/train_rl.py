@@ -136,13 +136,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="envs per rollout (their agents side by side, one shared policy)")
     p.add_argument("--subproc", action="store_true", help="one worker process per env")
     cli_args.add(p, "seed", t.seed, help="seed of the run: PPO's and the training scenarios'")
-    cli_args.add(p, "n-agents", 4)
-    cli_args.add(p, "scenario", "random")
-    cli_args.add(p, "current", "none")
-    cli_args.add(p, "gamma", 0.0)
-    cli_args.add(p, "noise", "none")
-    cli_args.add(p, "eps", 0.0)
-    cli_args.add(p, "max-time", help="episode length, s (default: the env's, T_bar + 10)")
+    cli_args.add_env(p)
     p.add_argument("--eval-episodes", type=int, default=20,
                    help="held-out scenarios per evaluation, on seeds EVAL_SEED, EVAL_SEED + 1, "
                         "...")

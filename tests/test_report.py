@@ -76,7 +76,7 @@ def test_the_page_has_a_section_per_result_with_its_command_and_figures(results,
         in text
     assert "| 1 / 2 | 16.5 | 3 |" in text  # one of two in by T_bar, its entry, fallback steps
     assert (f"Reproduce: `python -m scripts.baseline --out {results.as_posix()}/baseline "
-            "--cases nominal`") in text
+            "--case nominal`") in text
     assert text.count("## Safety Monte-Carlo") == 1 and text.count("| centralized |") == 2
     assert "--out /elsewhere" not in text and f"--out {results.as_posix()}/bench" in text
     assert "| N=1024 median <= 20 ms | n/a | n/a |" in text
@@ -121,10 +121,10 @@ def test_the_command_line(results, tmp_path, capsys):
     help_text = capsys.readouterr().out
     for flag in ("--results", "--out", "--figures", "--max-width"):
         assert flag in help_text
-    assert "(default: results)" in help_text and "(default: docs/results.md)" in help_text
+    assert "(default: results)" in help_text and "(default: docs)" in help_text
     out = tmp_path / "site" / "results.md"
-    assert report_script.main(["--results", str(results), "--out", str(out), "--max-width",
-                               "300"]) == 0
+    assert report_script.main(["--results", str(results), "--out", str(out.parent),
+                               "--max-width", "300"]) == 0
     assert "This page is generated: `python -m scripts.report --results" in out.read_text()
     with pytest.raises(SystemExit) as done:
         report_script.main(["--results", str(tmp_path / "absent")])

@@ -79,8 +79,8 @@ def weights_of(r: ResolvedShield) -> Weights:
 
 
 class SafetyFilter:
-    """Robust CBF-FxT-CLF QP filter of a joint action (module docstring). Picklable: the solver
-    sessions are rebuilt on the next solve."""
+    """Robust CBF-FxT-CLF QP filter of a joint action (module docstring). Picklable: a copy
+    continues bit for bit, the solvers' warm state included (``shields.solve.sessions``)."""
 
     def __init__(self, model: FilterModel, config: ShieldConfig) -> None:
         if not isinstance(config, ShieldConfig):
@@ -142,13 +142,8 @@ class SafetyFilter:
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state.pop("_sessions", None)
-        state.pop("_solvers", None)  # holds the sessions too
+        state["_solvers"] = {}  # keyed by id: rebuilt on the next solve, on the same sessions
         return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self.reset()
 
     # -- the stages ---------------------------------------------------------------------------
     def rows(self, x_hat: np.ndarray, layout: BarrierLayout | None = None) -> StepRows:

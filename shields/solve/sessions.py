@@ -10,6 +10,11 @@ pattern of the assembled QP, ``shields.solve.qp.QPStructure.pattern``, never cha
 
 Both return ``(x or None, the solver's own run time in s)``; ``shields.solve.solver.solve`` checks
 the answer. ``reset()`` forgets the set-up problem and its warm start (a seed replays bit for bit).
+
+A pickled or copied session continues bit for bit: a :class:`DaqpSession` saves its last
+problem and the active set of its last answer (from its duals) and sets daqp up again from them,
+which is the state daqp's own update starts the next solve from; a :class:`PiqpSession` keeps
+no state between solves that its answer depends on, so it is set up again on the next one.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import numpy as np
 from shields.solve.checks import DAQP_INF, dense_data
 from shields.solve.qp import QPProblem
 
+#: daqp's constraint-state flags (its ``sense`` array): in the working set, at its lower bound.
+ACTIVE, LOWER = 1, 2
 #: Tight tolerances for piqp (its defaults are too loose for a safety filter).
 PIQP_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "eps_duality_gap_abs": 1e-9,
                  "eps_duality_gap_rel": 1e-9, "compute_timings": True}
@@ -58,6 +65,9 @@ class PiqpSession:
     def reset(self) -> None:
         self._solver = None
 
+    def __getstate__(self) -> dict:  # piqp's solver is set up again on the next solve
+        return {"_solver": None, "_structure": None}
+
 
 def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:
     """daqp through ``daqp.solve`` on the dense QP from scratch: the variable bounds as its
@@ -87,7 +97,27 @@ class DaqpSession:
         self._model = None
         self._structure = None
         self._p_diag = None
+        self._last = None  # (q, lam) of the last optimal solve: the warm state (__getstate__)
         self.warm_failures = 0  # warm solves that did not end optimal (then solved cold)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_model"] = None
+        if self._model is None:
+            state["_last"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self._last is not None:  # daqp set up on the last problem, at its active set
+            import daqp
+
+            q, lam = self._last
+            sense = np.where(lam != 0.0, ACTIVE, 0) | np.where(lam < 0.0, LOWER, 0)
+            model = daqp.Model()
+            model.setup(np.diag(self._p_diag), q, self._a, self._upper, self._lower,
+                        sense.astype(np.int32))
+            self._model = model
 
     def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
         if problem.loaded is self:  # shields.solve.qp.assemble wrote its dense form here
@@ -123,6 +153,7 @@ class DaqpSession:
         self._model.update(f=problem.q, A=self._a, bupper=self._upper, blower=self._lower)
         x, _, exitflag, info = self._model.solve()
         if exitflag == 1:  # x: a new float64 array of daqp's own, no copy needed
+            self._last = problem.q, info["lam"]
             return x, info["solve_time"]
         self.warm_failures += 1
         x, cold_time = daqp_direct(problem)  # the reference path decides the status
@@ -146,6 +177,7 @@ class DaqpSession:
             x, cold_time = daqp_direct(problem)
             return x, _daqp_time(info) + cold_time
         self._model, self._structure, self._p_diag = model, s, problem.p_diag
+        self._last = problem.q, info["lam"]
         return np.array(x, dtype=float), _daqp_time(info)
 
 

@@ -60,12 +60,13 @@ class FilterModel:
     action_scale: np.ndarray  # tau_max
     #: the declared current model is one field at every vessel (``UNIFORM_CURRENTS``)
     uniform_current: bool = False
+    current: str = ""  # the current model's name (``marine_env.disturbances``), for messages
 
     @classmethod
     def from_env(cls, env) -> FilterModel:
         """The read-only model exposed by ``marine_env.MarineVehiclesEnv``."""
         return cls(env.scenario, env.vessel, env.gamma, env.eps, env.dt, env.layout,
-                   env.action_scale, env.config.current in UNIFORM_CURRENTS)
+                   env.action_scale, env.config.current in UNIFORM_CURRENTS, env.config.current)
 
 
 def weights_of(r: ResolvedShield) -> Weights:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from marine_env.disturbances import UNIFORM_CURRENTS
 from shields.config import FLAT_NAMES, GROUPS, ShieldConfig
 
 #: ``barrier.pair_lead=None``: the bow points' lead (m) where the declared ``eps`` is at most
@@ -130,11 +131,11 @@ class ResolvedShield:
 
 
 def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_gain: float,
-            uniform_current: bool) -> ResolvedShield:
+            uniform_current: bool, current: str = "") -> ResolvedShield:
     """``config`` resolved for an env with the declared estimation bound ``eps``, step ``dt``,
     convergence time ``t_bar`` (the scenario's ``T_bar``), the scenario's ``h_bar_gain`` and
     ``uniform_current`` (whether the env's current model is one field at every vessel,
-    ``marine_env.disturbances.UNIFORM_CURRENTS``)."""
+    ``marine_env.disturbances.UNIFORM_CURRENTS``; ``current``: the model's name, for messages)."""
     if not isinstance(config, ShieldConfig):
         raise TypeError(f"resolve(config={config!r}): expected a ShieldConfig")
     goal, view, barrier = config.goal, config.view, config.barrier
@@ -161,7 +162,8 @@ def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_
         view_munk=bool(auto("view_munk", view.munk, eps <= VIEW_MUNK_MAX_EPS)),
         pair_lead=float(auto("pair_lead", barrier.pair_lead,
                              PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0)),
-        uniform_current=bool(auto("uniform_current", barrier.uniform_current,
+        uniform_current=bool(auto("uniform_current", _uniform(barrier.uniform_current,
+                                                              uniform_current, current),
                                   uniform_current)),
         reverse_speed=float(auto("reverse_speed", barrier.reverse_speed,
                                  REVERSE_SPEED if eps <= REVERSE_MAX_EPS else 0.0)))
@@ -171,11 +173,24 @@ def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_
                           automatic=tuple(automatic))
 
 
+def _uniform(given: bool | None, env_uniform: bool, current: str) -> bool | None:
+    """``barrier.uniform_current`` as given, refused where it claims a uniform current the env's
+    current model does not have (the pair rows would then drop the relative current's worst
+    case, ``shields.rows.rd2``, and the certificate would rest on a false premise)."""
+    if given and not env_uniform:
+        raise ValueError(
+            "ShieldConfig.barrier.uniform_current=True assumes one current field at every vessel, "
+            f"but the env's current model {current or '(unnamed)'!r} is not uniform (uniform: "
+            f"{', '.join(UNIFORM_CURRENTS)}); leave it None (automatic) or use a uniform model")
+    return given
+
+
 def resolve_for(config: ShieldConfig, model) -> ResolvedShield:
     """``config`` resolved for a filter's model (``shields.filter.FilterModel``, e.g.
     ``FilterModel.from_env(env)``): its declared ``eps``, ``dt``, scenario and current model."""
     return resolve(config, eps=model.eps, dt=model.dt, t_bar=model.scenario.t_bar,
-                   h_bar_gain=model.scenario.h_bar_gain, uniform_current=model.uniform_current)
+                   h_bar_gain=model.scenario.h_bar_gain, uniform_current=model.uniform_current,
+                   current=model.current)
 
 
 __all__ = ["CLF_SAMPLED_MAX_EPS", "PAIR_LEAD", "PAIR_LEAD_MAX_EPS", "REVERSE_MAX_EPS",

@@ -7,6 +7,8 @@ import json
 
 import pytest
 
+import marine_env
+from shields import Shield
 from shields.config import ShieldConfig
 from shields.resolved import ResolvedShield, resolve
 
@@ -85,3 +87,16 @@ def test_the_shield_reports_the_options_it_resolved_on_the_first_step_of_each_ep
         _, _, _, _, later = env.step(zero)
         assert all("shield_config" not in later[a] for a in env.agents)
         assert env.last_report.resolved == expected
+
+
+def test_a_uniform_current_claim_on_a_non_uniform_current_model_is_refused():
+    """``uniform_current=True`` drops the relative current's worst case from the pair rows;
+    under the adversarial current (each vessel its own worst case) that premise is false."""
+    claim = {"barrier": {"uniform_current": True}}
+    env = marine_env.parallel_env(n_agents=2, scenario="random", current="adversarial", gamma=0.5)
+    with pytest.raises(ValueError, match=r"uniform_current=True.*'adversarial' is not uniform"):
+        Shield(env, **claim)
+    uniform = marine_env.parallel_env(n_agents=2, scenario="random", current="constant",
+                                      gamma=0.5)
+    assert Shield(uniform, **claim).core.resolved.uniform_current is True
+    assert Shield(env).core.resolved.uniform_current is False  # automatic: the env's own

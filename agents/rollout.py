@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from agents.metrics import reversal_flags
 from marine_env.safety import VIEW_KINDS
+from shields.report import SAFETY_STATUSES
 
 #: Barrier families reported separately (``info`` keys; ``h_ij`` is the largest pair barrier).
 FAMILIES = ("h_ij_max", *VIEW_KINDS)
@@ -35,6 +36,8 @@ class EpisodeStats:
     fallback_agent_steps: int = 0
     brake_steps: int = 0
     certified_agent_steps: int = 0
+    #: agent-steps per safety status (``shields.report.SAFETY_STATUSES``)
+    safety: dict = field(default_factory=lambda: dict.fromkeys(SAFETY_STATUSES, 0))
     chatter_agent_steps: int = 0
     intervention_sum: float = 0.0
     n_agents: int = 0
@@ -97,6 +100,7 @@ def run_episode(env, policy, seed: int, max_steps: int | None = None) -> Episode
                 stats.shielded = True
                 stats.fallback_agent_steps += bool(shield["fallback"])
                 stats.certified_agent_steps += bool(shield["certified"])
+                stats.safety[shield["safety"]] += 1
                 stats.intervention_sum += shield["intervention"]
                 applied.append(shield["applied"])
             if entered[agent] is None and info["V"] <= goal_level:
@@ -151,6 +155,8 @@ def summarize(episodes: list[EpisodeStats]) -> dict:
         "fallback_rate": sum(e.fallback_agent_steps for e in episodes) / agent_steps,
         "brake_steps": sum(e.brake_steps for e in episodes),
         "certified_fraction": sum(e.certified_agent_steps for e in episodes) / agent_steps,
+        "safety_shares": {k: sum(e.safety[k] for e in episodes) / agent_steps
+                          for k in SAFETY_STATUSES},
         "chatter_rate": sum(e.chatter_agent_steps for e in episodes) / agent_steps,
         "mean_intervention": sum(e.intervention_sum for e in episodes) / agent_steps,
         "reach_rate": sum(e.reached_by_t_bar for e in episodes) / agents,

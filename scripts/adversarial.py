@@ -27,6 +27,7 @@ from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
 from shields import Shield
 from shields.config import FALLBACKS, MARGINS, ShieldConfig, parse_options
+from shields.report import SAFETY_STATUSES
 from shields.start_gap import robust_start_gap
 
 COLUMNS = ("scenario", "policy", "clf", "clf_row", "current", "gamma", "noise", "eps", "start_gap",
@@ -134,15 +135,23 @@ def main(argv: list[str] | None = None) -> list[dict]:
         writer.writerows(cells)
     print(f"{'mode':13s} {'policy':8s} {'gamma':>5s} {'eps':>5s} {'viol.ep':>8s} {'worst h':>8s} "
           f"{'fallback':>8s} {'cert.':>6s} {'reach':>6s} {'chatter':>7s} {'interv.':>7s}  "
+          f"{'safety % (' + '/'.join(SAFETY_STATUSES) + ')':>24s}  "
           "first violations (of them during a fallback)")
     for c in cells:
         print(f"{c['mode']:13s} {c['policy']:8s} {c['gamma']:5.2f} {c['eps']:5.2f} "
               f"{c['violating_episodes']:4d}/{c['episodes']:<3d} {c['worst_true_h']:8.3f} "
               f"{c['fallback_rate']:8.2%} {c['certified_fraction']:6.1%} {c['reach_rate']:6.1%} "
               f"{c['chatter_rate']:7.2%} {c['mean_intervention']:7.3f}  "
-              f"{c['first_violation_by_barrier']} ({c['first_violation_during_fallback']})")
+              f"{_shares(c.get('safety_shares')):>24s}  {c['first_violation_by_barrier']} ({c['first_violation_during_fallback']})")
     print(f"wrote:\n  {out / 'adversarial.json'}\n  {out / 'adversarial.csv'}")
     return cells
+
+
+def _shares(shares: dict | None) -> str:
+    """The safety statuses' shares of agent-steps in percent, "—" for an unshielded cell."""
+    if not shares or not any(shares.values()):
+        return "—"
+    return "/".join(f"{100 * shares[k]:.1f}" for k in SAFETY_STATUSES)
 
 
 if __name__ == "__main__":

@@ -17,8 +17,19 @@ from numba import njit
 from marine_env.safety import BarrierLayout
 from shields.certificate import REVERSAL_JUMP, reversal
 
-__all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "STAGES", "TIMING_KEYS", "StepReport", "reversal"]
+__all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "SAFETY_STATUSES", "STAGES", "TIMING_KEYS",
+           "StepReport", "reversal", "safety_status"]
 
+
+#: The safety status of an agent's step (``info[agent]["shield"]["safety"]``), from the
+#: strongest promise to none: ``certified`` (the per-step guarantee of ``shields.certificate``
+#: holds under the declared current, estimation error and domain), ``robust`` (every safety row
+#: of the agent met with its margins, not certified), ``recovering`` (a barrier of the agent
+#: outside its set at the estimate, ``h_bar_hat > 0``, or its eps-ball leaving ``{h <= 0}``,
+#: ``h_hat > 0``: the row asks for recovery), ``relaxed`` (a safety row of the agent relaxed by
+#: the elastic fallback, or every row without its margins) and ``braking`` (the last resort). A
+#: relaxed goal (CLF) row is no safety given up: ``relaxed["clf"]`` and ``goal_relaxed``.
+SAFETY_STATUSES = ("certified", "robust", "recovering", "relaxed", "braking")
 
 #: Flat scalar keys added to ``info[agent]``.
 FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
@@ -141,7 +152,9 @@ class StepReport:
                     "h_bar_hat": dict(zip(own, h_bar_hat[first:hi])),
                     "V": row[11], "V_hat": row[5], "status": status, "message": message,
                     "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
-                    "certified": good, "reversal": row[9] > 0.0,
+                    "certified": good, "safety": safety_status(stage, row[10], row[3], row[4],
+                                                               good),
+                    "goal_relaxed": row[12] > 0.0, "reversal": row[9] > 0.0,
                     "uncertified": [] if good else list(compress(own, uncertified[first:hi])),
                 }
                 if timings:
@@ -160,6 +173,21 @@ class StepReport:
         out.__dict__.update(self.__dict__)
         object.__setattr__(out, "reversal", reversal(previous, self.applied))
         return out
+
+
+def safety_status(stage: str, relaxed: float, h_hat: float, h_bar_hat: float,
+                  certified: bool) -> str:
+    """The :data:`SAFETY_STATUSES` entry of one agent's step: the fallback ``stage``
+    (``shields.fallback``), the largest elastic amount of its safety rows, the largest
+    ``h_hat`` and ``h_bar_hat`` of its barriers (NaN compares false: an agent without barriers
+    is not recovering) and whether all its barriers are certified."""
+    if stage == "brake":
+        return "braking"
+    if stage == "relaxed" or relaxed > 0.0:
+        return "relaxed"
+    if h_hat > 0.0 or h_bar_hat > 0.0:
+        return "recovering"
+    return "certified" if certified else "robust"
 
 
 _FIELDS = tuple(f.name for f in fields(StepReport))

@@ -26,8 +26,10 @@ CASES = {
                            noise="uniform", eps=0.1), dict(mode="decentralized"), "nominal"),
 }
 #: Keys of ``info[agent]`` and ``info[agent]["shield"]`` outside the digest: the resolved options
-#: of the first step's info (metadata, not behaviour; ``tests/test_resolved.py`` checks them).
-SKIPPED_KEYS: frozenset = frozenset({"shield_config"})
+#: of the first step's info (metadata, not behaviour; ``tests/test_resolved.py`` checks them) and
+#: the safety status and the goal flag, functions of keys the digest holds
+#: (``tests/test_safety_status.py`` checks them).
+SKIPPED_KEYS: frozenset = frozenset({"shield_config", "safety", "goal_relaxed"})
 
 
 def _feed(digest, value) -> None:

@@ -211,10 +211,12 @@ class SafetyFilter:
         result, assembly = self.solve(plan.qp_rows(rows, lay, proposal), proposal, s)
         stage, message, solver_time = "none", result.message, result.solver_time
         if result.status != "solved" and result.status != "nan_input" and r.fallback != "brake":
+            # the reverse-speed limit (a viability aid, shields.rows.speed_limit) gives way
+            # before any safety row does: no fallback keeps it
             if r.fallback == "elastic":
-                s, retry = self.elastic_structure, rows
+                s, retry = self.elastic_structure, replace(rows, surge_floor=None)
             else:  # "relaxed": the rows without their margins
-                retry = replace(rows, cbf_rhs=rows.cbf_rhs + step.qp_margin)
+                retry = replace(rows, cbf_rhs=rows.cbf_rhs + step.qp_margin, surge_floor=None)
             retry = plan.qp_rows(retry, lay, proposal)
             second, more = self.solve(retry, proposal, s,
                                       result if r.fallback == "elastic" else None)

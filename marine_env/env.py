@@ -72,6 +72,15 @@ class MarineVehiclesEnv(ParallelEnv):
     ``step`` raises :class:`NonFiniteStateError` naming the agents and the parameters, and the
     env keeps its state from before the step.
 
+    ## Seeding
+    One generator draws the scenario, the current's parameters and the estimation noise.
+    ``reset(seed=s)`` reseeds it (Gymnasium's ``seeding.np_random(s)``) and a later ``reset()``
+    continues its stream: the episodes after a seeded reset are reproducible, those of a copy of
+    a seeded env included. An env never seeded draws a fresh generator from OS entropy at every
+    ``reset()``, so its copies (SuperSuit's ``concat_vec_envs_v1`` pickles one env into every
+    copy) start different episodes; seeding such a vector env with ``venv.reset(seed=s)``
+    resets copy ``k`` with ``s + k``.
+
     ## Info (true state, evaluated at every sub-step; maxima over the step)
     ``h_ij`` (array over neighbours, in agent order without self), ``h_ij_max``, ``h_R``,
     ``h_phi``, ``h_c`` (keep-off of the point of interest), ``h_max``, ``V``, ``collision``,
@@ -120,6 +129,7 @@ class MarineVehiclesEnv(ParallelEnv):
         self.pair_fallbacks = 0  # steps whose reach budget failed (recomputed on all pairs)
         self._all_pairs = None
         self._np_random, self._np_random_seed = seeding.np_random(None)
+        self._seeded = False  # reset(seed=...) makes the stream reproducible (see reset)
         self.scenario = self._build_scenario()
         self.action_scale = self.vessel.tau_max
         self._packed_vessel = pack_vessel(self.vessel)
@@ -208,12 +218,17 @@ class MarineVehiclesEnv(ParallelEnv):
         return scenario
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``(observations, infos)``, seeded as the class docstring's
+        "Seeding" says."""
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
                 raise TypeError(f"reset(seed={seed!r}): expected None or an int >= 0")
             if seed < 0:
                 raise ValueError(f"reset(seed={seed!r}): expected None or an int >= 0")
             self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+            self._seeded = True
+        elif not self._seeded:
+            self._np_random, self._np_random_seed = seeding.np_random(None)
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"reset(options={options!r}): expected None or a dict")
         if self.config.scenario in RANDOMIZED or self._states is None:

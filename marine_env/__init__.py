@@ -1,7 +1,8 @@
 """marine_env: PettingZoo parallel environment of underactuated marine vehicles (Garg & Panagou).
 
 ``parallel_env(**kwargs)`` builds the ParallelEnv, ``env(**kwargs)`` its AEC form; both are also
-registered with PettingZoo as ``marine_shield/MarineVehicles-v0``.
+registered with PettingZoo as ``marine_shield/MarineVehicles-v0``. ``vector_env(num_envs,
+seed, **kwargs)`` steps ``num_envs`` scenarios of one config together (Gymnasium's vector API).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from marine_env.env import MarineVehiclesEnv
 from marine_env.first_run import compile_notice
 from marine_env.scenarios import Scenario
 from marine_env.validation import NonFiniteStateError
+from marine_env.vector import MarineVectorEnv, VectorStep, vector_env
 from marine_env.vessel import DEFAULT_VESSEL, PAPER_AS_PRINTED, VesselParams
 
 __version__ = "0.2.0"
@@ -59,5 +61,6 @@ if ENV_ID not in pettingzoo.parallel_registry:
     pettingzoo.register("aec", ENV_ID, entry_point="marine_env:env")
 
 __all__ = ["__version__", "ENV_ID", "DEFAULT_VESSEL", "EnvConfig", "MarineAECEnv",
-           "MarineVehiclesEnv", "NonFiniteStateError", "PAPER_AS_PRINTED", "RewardConfig",
-           "Scenario", "VesselParams", "compile_notice", "env", "parallel_env", "raw_env"]
+           "MarineVectorEnv", "MarineVehiclesEnv", "NonFiniteStateError", "PAPER_AS_PRINTED",
+           "RewardConfig", "Scenario", "VectorStep", "VesselParams", "compile_notice", "env",
+           "parallel_env", "raw_env", "vector_env"]

@@ -31,6 +31,26 @@ def _finite(values):
 
 
 @njit(cache=True)
+def clip_actions(joint, clipped, n_clipped):
+    """``clipped = min(max(joint, -1), 1)`` and the per-agent count of changed components, as
+    ``validation.joint_action`` clips; returns the flat index ``b N + i`` of the first agent
+    with a NaN or inf component, or -1 (then all is written)."""
+    b_count, n, dim = joint.shape
+    for b in range(b_count):
+        for i in range(n):
+            count = 0
+            for k in range(dim):
+                value = joint[b, i, k]
+                if not np.isfinite(value):
+                    return b * n + i
+                low = max(value, -1.0)
+                clipped[b, i, k] = min(low, 1.0)
+                count += clipped[b, i, k] != value
+            n_clipped[b, i] = count
+    return -1
+
+
+@njit(cache=True)
 def integrate_batch(states, joint, scale, vp, model, gamma, direction, phase, geo, pairs,
                     step_count, dt, substeps, out, worst):
     """Every scenario's end state into ``out`` and its worst true barriers into ``worst``

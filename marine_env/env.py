@@ -79,7 +79,8 @@ class MarineVehiclesEnv(ParallelEnv):
     a seeded env included. An env never seeded draws a fresh generator from OS entropy at every
     ``reset()``, so its copies (SuperSuit's ``concat_vec_envs_v1`` pickles one env into every
     copy) start different episodes; seeding such a vector env with ``venv.reset(seed=s)``
-    resets copy ``k`` with ``s + k``.
+    resets copy ``k`` with ``s + k`` in process (SuperSuit's worker processes each holding
+    several copies hand out overlapping seeds: process ``i``'s copy ``j`` gets ``s + i + j``).
 
     ## Info (true state, evaluated at every sub-step; maxima over the step)
     ``h_ij`` (array over neighbours, in agent order without self), ``h_ij_max``, ``h_R``,

@@ -8,13 +8,13 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from marine_env.batch_kernels import observe_batch, step_batch
+from marine_env.batch_kernels import clip_actions, observe_batch, step_batch
 from marine_env.batch_state import BatchNoise, BatchRows, neighbour_lists, uses_tree
 from marine_env.env import MarineVehiclesEnv
 from marine_env.reach import full_pairs
 from marine_env.rewards import TERMS
 from marine_env.validation import ActionTypeError, NonFiniteStateError, check_finite_step
-from marine_env.vessel import CONTROL_DIM, STATE_DIM
+from marine_env.vessel import CONTROL_DIM
 
 
 class VectorStep(NamedTuple):
@@ -65,15 +65,14 @@ def batch_actions(actions, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
     if value.shape != shape:
         raise ValueError(f"actions: shape {value.shape}, expected {shape} (num_envs, n_agents, "
                          f"{CONTROL_DIM})")
-    with np.errstate(over="ignore"):
-        joint = value.astype(np.float64)
-    finite = np.isfinite(joint)
-    if not finite.all():
-        b, i = np.argwhere(~finite.all(axis=2))[0]
+    joint = np.asarray(value, dtype=np.float64)
+    clipped, n_clipped = np.empty(shape), np.empty(shape[:2], dtype=np.int64)
+    bad = clip_actions(joint, clipped, n_clipped)
+    if bad >= 0:
+        b, i = divmod(bad, shape[1])
         raise ValueError(f"actions[{b}, {i}] = {joint[b, i].tolist()}: NaN or inf; expected "
                          "finite values")
-    clipped = np.minimum(np.maximum(joint, -1.0), 1.0)
-    return clipped, (clipped != joint).sum(axis=2)
+    return clipped, n_clipped
 
 
 class MarineVectorEnv(VectorEnv):
@@ -137,6 +136,7 @@ class MarineVectorEnv(VectorEnv):
         self.single_action_space = first.action_space(agent)
         self.single_observation_space = first.observation_space(agent)
         self.action_space = spaces.Box(-1.0, 1.0, (self.num_envs, n, CONTROL_DIM), np.float32)
+        self._action_shape = self.action_space.shape
         obs_size = self.single_observation_space.shape[0]
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.num_envs, n, obs_size),
                                             np.float32)
@@ -198,7 +198,7 @@ class MarineVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("step() called before reset(); call reset() first")
         rows, cfg, b, n = self._rows, self.config, self.num_envs, self.config.n_agents
-        joint, n_clipped = batch_actions(actions, self.action_space.shape)
+        joint, n_clipped = batch_actions(actions, self._action_shape)
         p = len(self._pairs)
         out, worst = np.empty_like(rows.states), np.empty((b, p + 3 * n))
         per_agent = np.empty((4, b, n))

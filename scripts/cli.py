@@ -35,6 +35,7 @@ BENCH = {
     "cluster": "scripts.bench_cluster",
     "render": "scripts.bench_render",
     "rl": "scripts.rl_throughput",
+    "vector": "scripts.bench_vector",
 }
 
 

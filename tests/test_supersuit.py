@@ -100,3 +100,23 @@ def test_two_processes_holding_two_copies_each_get_overlapping_seeds():
         assert starts[1] == starts[2] and len(set(starts)) == 3
     finally:
         venv.close()
+
+
+def test_sb3_copies_seeded_through_the_inner_vector_env_are_reproducible():
+    """SuperSuit's vector env has no ``seed()`` (SB3's ``PPO(seed=...)`` calls it): seeding the
+    inner one makes SB3's own unseeded resets continue each copy's stream, reproducibly."""
+    supersuit = pytest.importorskip("supersuit")
+    pytest.importorskip("stable_baselines3")
+
+    def first_two_episodes():
+        markov = supersuit.pettingzoo_env_to_vec_env_v1(marine_env.parallel_env(**KW))
+        venv = supersuit.concat_vec_envs_v1(markov, 2, base_class="stable_baselines3")
+        venv.venv.reset(seed=3)
+        obs = venv.reset(), venv.reset()
+        venv.close()
+        return obs
+
+    a, b = first_two_episodes(), first_two_episodes()
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert len(set(_starts(a[0], 2))) == 2 and not np.array_equal(a[0], a[1])

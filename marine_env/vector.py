@@ -121,12 +121,12 @@ class MarineVectorEnv(VectorEnv):
     def __init__(self, num_envs: int, seed=None, **env_kwargs) -> None:
         if not _is_seed(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r}: expected an int >= 1")
-        if env_kwargs.get("render_mode") is not None:
-            raise ValueError(f"render_mode={env_kwargs['render_mode']!r}: the vector env does "
-                             "not render; render one scenario with marine_env.parallel_env")
         self._first_seeds = seed_list(seed, num_envs)
-        self._envs = [MarineVehiclesEnv(**env_kwargs) for _ in range(num_envs)]
-        first = self._envs[0]
+        first = MarineVehiclesEnv(**env_kwargs)
+        if first.render_mode is not None:
+            raise ValueError(f"render_mode={first.render_mode!r}: the vector env does not "
+                             "render; render one scenario with marine_env.parallel_env")
+        self._envs = [first, *(MarineVehiclesEnv(**env_kwargs) for _ in range(num_envs - 1))]
         self.config, self.vessel = first.config, first.vessel
         self.gamma, self.eps, self.dt = first.gamma, first.eps, first.dt
         self.action_scale = first.action_scale

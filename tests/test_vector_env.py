@@ -1,13 +1,17 @@
 """The batched env (``marine_env.vector_env``): every scenario equals the single env reset with its
-seed, bit for bit, through autoresets; seeding; input validation; numerical trouble."""
+seed, bit for bit, through autoresets; seeding; input validation; numerical trouble; its
+throughput bench (``scripts.bench_vector``) runs."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
 
 import marine_env
 from marine_env.rewards import TERMS
+from scripts import bench_vector
 
 KW = dict(n_agents=4, scenario="random", current="time_varying", gamma=0.3, noise="uniform",
           eps=0.1, max_cycles=120)
@@ -189,3 +193,12 @@ def test_a_scenario_leaving_the_finite_numbers_is_an_error_naming_it_state_untou
     single.reset(seed=3)
     obs, *_ = single.step({a: np.zeros(2) for a in single.agents})
     _same(out.observations[1], _stack(obs, single.possible_agents), "after the error")
+
+
+def test_the_bench_script_runs_and_writes_its_json(tmp_path):
+    argv = ["--out", str(tmp_path), "--quick", "--no-progress", "--num-envs", "2",
+            "--rounds", "1", "--steps", "5", "--warmup", "2"]
+    assert bench_vector.main(argv) == 0
+    result = json.loads((tmp_path / "bench_vector.json").read_text())
+    assert {(r["kind"], r["num_envs"]) for r in result["results"]} == {("vector", 2), ("loop", 2)}
+    assert result["ratios"][0]["vector_over_loop"] > 0

@@ -89,7 +89,10 @@ class BatchNoise:
     draws it from its env's generator (``marine_env.disturbances``): ``none`` (or ``eps = 0``)
     zeros and ``bias`` its episode's offset, neither drawing at a step (``fixed``); ``uniform``
     and ``weighted`` a draw per step from each scenario's generator, in the single env's order
-    (:meth:`sample`); ``adversarial`` per scenario from its true state."""
+    (:meth:`sample`); ``adversarial`` per scenario from its true state. The draws stay in each
+    scenario's NumPy generator and the formula in NumPy, not in the compiled step: NumPy's
+    vectorized ``power`` differs from the compiled one in the last bit, which would break the
+    equality with the single env."""
 
     def __init__(self, model: str, eps: float, num_envs: int, n_agents: int) -> None:
         self.model = model if eps != 0.0 else "none"

@@ -77,7 +77,9 @@ def batch_actions(actions, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
 
 class MarineVectorEnv(VectorEnv):
     """``num_envs`` (B) independent scenarios of one :class:`MarineVehiclesEnv` config,
-    advanced in one compiled call per step (``marine_env.batch_kernels``).
+    advanced in one compiled call per step (``marine_env.batch_kernels``; a second one, after
+    the draws, where the estimation error is drawn per step, ``uniform``, ``weighted`` or
+    ``adversarial``, or where the neighbours come from a tree, N >= 64).
 
     ## Equivalence
     Scenario ``b`` is, bit for bit, the single env ``marine_env.parallel_env(**env_kwargs)``

@@ -157,6 +157,8 @@ def plot(rows: list[dict]):
                label=f"target: vector B={TARGET_CELL[0]} N={TARGET_CELL[1]} >= {TARGET:g}")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
+    num_envs = sorted({r["num_envs"] for r in rows})
+    ax.set_xticks(num_envs, [str(b) for b in num_envs])
     ax.set_xlabel("scenarios B")
     ax.set_ylabel("agent-steps per CPU-second")
     ax.set_title("unshielded rollout throughput", fontsize=10)

@@ -1,4 +1,4 @@
-"""RLlib smoke test: the README's example (section "Sweeps on Ray and RLlib", its ```py block)
+"""RLlib smoke test: the docs' example (``docs/rl.md``, section "RLlib", its ```py block)
 trains PPO with one shared policy on the shielded 2-agent env through RLlib's PettingZoo
 wrapper for one ``train()`` iteration."""
 
@@ -12,14 +12,14 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+PAGE = Path(__file__).resolve().parent.parent / "docs" / "rl.md"
 
 
 def _example() -> str:
-    section = README.read_text().split("### Sweeps on Ray and RLlib", 1)[1].split("\n### ", 1)[0]
+    section = PAGE.read_text().split("## RLlib", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"^```py\n(.*?)^```", section, flags=re.S | re.M)
     if len(blocks) != 1:
-        raise AssertionError(f"expected one ```py block in the README's RLlib section, got "
+        raise AssertionError(f"expected one ```py block in the docs' RLlib section, got "
                              f"{len(blocks)}")
     return blocks[0]
 
@@ -36,7 +36,7 @@ def test_readme_rllib_example_trains_one_iteration(tmp_path, monkeypatch):
     namespace, printed = {"__name__": "__readme__"}, io.StringIO()
     try:
         with contextlib.redirect_stdout(printed):
-            exec(compile(_example(), "README.md RLlib example", "exec"), namespace)
+            exec(compile(_example(), "docs/rl.md RLlib example", "exec"), namespace)
     finally:
         ray.shutdown()
     config, result = namespace["config"], namespace["result"]

@@ -100,7 +100,6 @@ class BatchNoise:
         self.drawn = self.model in ("uniform", "weighted")
         self._uniform = np.empty((num_envs, n_agents, 1))
         self._normal = np.empty((num_envs, n_agents, STATE_DIM))
-        self._rows = list(zip(self._uniform, self._normal))
 
     @property
     def per_step(self) -> bool:
@@ -118,7 +117,9 @@ class BatchNoise:
         if not self.drawn:
             return np.stack([env._noise.sample(s, env._np_random)
                              for env, s in zip(envs, states)])
-        for env, (uniform, normal) in zip(envs, self._rows):
+        # the rows are views taken here, not kept: a pickled copy would hold them apart from
+        # the buffers they view
+        for env, uniform, normal in zip(envs, self._uniform, self._normal):
             env._np_random.random(out=uniform)
             env._np_random.standard_normal(out=normal)
         flat = (-1, STATE_DIM)

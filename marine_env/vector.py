@@ -115,7 +115,7 @@ class MarineVectorEnv(VectorEnv):
 
     ## For a shield (read-only)
     ``x_hat`` and ``states`` (B, N, 6), ``scenarios``, ``vessel``, ``gamma``, ``eps``, ``dt``,
-    ``action_scale``.
+    ``action_scale``, :meth:`scenario_env`.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "name": "marine_vehicles_vector_v0"}
@@ -168,6 +168,14 @@ class MarineVectorEnv(VectorEnv):
     def scenarios(self) -> tuple:
         """Each scenario's :class:`marine_env.Scenario` (its current episode's)."""
         return tuple(env.scenario for env in self._envs)
+
+    def scenario_env(self, b: int) -> MarineVehiclesEnv:
+        """Scenario ``b``'s own env (read-only: what a shield reads of its model, e.g.
+        ``shields.filter.FilterModel.from_env``; stepping it directly desynchronizes the
+        batch)."""
+        if not _is_seed(b) or b >= self.num_envs:
+            raise IndexError(f"scenario {b!r}: expected an int in [0, {self.num_envs})")
+        return self._envs[b]
 
     @property
     def time(self) -> np.ndarray:

@@ -6,7 +6,8 @@ Dataflow of one step (``filter.SafetyFilter``, no PettingZoo), over the options 
 rows (``strategies``) -> ``solve.qp`` (assembly -> ``QPProblem``) -> ``solve.solver`` (warm
 daqp / piqp sessions, ``solve.sessions``; the block solvers; qpsolvers -> ``SolveResult``) ->
 ``fallback`` -> ``certificate`` (``Certified``) -> ``report`` (``StepReport``);
-``wrapper.Shield`` is the thin PettingZoo parallel wrapper around it.
+``wrapper.Shield`` is the thin PettingZoo parallel wrapper around it, ``vector_wrapper.VectorShield``
+the same over a batched env (``marine_env.vector_env``).
 """
 
 from marine_env import __version__
@@ -15,7 +16,8 @@ from shields.fallback import braking_action
 from shields.filter import FilterModel, SafetyFilter
 from shields.report import FLAT_KEYS, StepReport
 from shields.resolved import ResolvedShield, resolve
+from shields.vector_wrapper import VectorShield
 from shields.wrapper import Shield
 
 __all__ = ["FLAT_KEYS", "FilterModel", "ResolvedShield", "SafetyFilter", "Shield", "ShieldConfig",
-           "StepReport", "__version__", "braking_action", "resolve"]
+           "StepReport", "VectorShield", "__version__", "braking_action", "resolve"]

@@ -18,7 +18,7 @@ from marine_env.safety import BarrierLayout
 from shields.certificate import REVERSAL_JUMP, reversal
 
 __all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "SAFETY_STATUSES", "STAGES", "TIMING_KEYS",
-           "StepReport", "reversal", "safety_status"]
+           "StepReport", "reversal", "safety_code", "safety_status"]
 
 
 #: The safety status of an agent's step (``info[agent]["shield"]["safety"]``), from the
@@ -120,13 +120,7 @@ class StepReport:
         maxima); the dicts are then built from Python lists, the names per agent cached with
         the layout."""
         view = _view(layout)
-        n = len(agents)
-        brake_all = self.fallback in ("brake", "relaxed")  # every row without its margins
-        flips = np.zeros(n, dtype=np.bool_) if self.reversal is None else self.reversal
-        per_barrier, per_agent, actions = _gather(
-            self.delta_cbf, self.h_hat, self.h_bar_hat, self.elastic, self.n_clf_rows,
-            self.certified_barrier, self.applied, self.proposed, view.flat, view.start,
-            self.delta_clf, self.v_hat, flips, brake_all, self.v)
+        per_barrier, per_agent, actions = self._gather(view)
         rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then 3 more (_gather)
         solve_time = self.solve_time if timings else None
         if not flat_only:
@@ -135,6 +129,7 @@ class StepReport:
             any_relaxed = max(map(itemgetter(10), rows), default=0.0) > 0.0
             proposed, applied = map(list, actions)  # float32 (2,) rows
             status, message, stage = self.status, self.message, self.fallback
+            safety = [SAFETY_STATUSES[c] for c in self._safety_codes(per_agent).tolist()]
         for i, agent in enumerate(agents):
             info, row = infos[agent], rows[i]
             if not flat_only:
@@ -152,8 +147,7 @@ class StepReport:
                     "h_bar_hat": dict(zip(own, h_bar_hat[first:hi])),
                     "V": row[11], "V_hat": row[5], "status": status, "message": message,
                     "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
-                    "certified": good, "safety": safety_status(stage, row[10], row[3], row[4],
-                                                               good),
+                    "certified": good, "safety": safety[i],
                     "goal_relaxed": row[12] > 0.0, "reversal": row[9] > 0.0,
                     "uncertified": [] if good else list(compress(own, uncertified[first:hi])),
                 }
@@ -165,6 +159,30 @@ class StepReport:
             if timings:
                 info["shield_solve_time"] = solve_time
 
+    def agent_arrays(self, layout: BarrierLayout) -> dict[str, np.ndarray]:
+        """The per-agent figures of :meth:`write_infos` as arrays (N,): the flat keys
+        (:data:`FLAT_KEYS`, float) and ``safety``, each agent's status as its index in
+        :data:`SAFETY_STATUSES` (int8), for a caller that stacks scenarios
+        (``shields.vector_wrapper``)."""
+        _, per_agent, _ = self._gather(_view(layout))
+        out = {key: per_agent[:, k] for k, key in enumerate(FLAT_KEYS)}
+        out["safety"] = self._safety_codes(per_agent)
+        return out
+
+    def _gather(self, view: _LayoutView):
+        """:func:`_gather` of this report over ``view``'s agent order."""
+        flips = (np.zeros(view.start.shape[0] - 1, dtype=np.bool_) if self.reversal is None
+                 else self.reversal)
+        return _gather(self.delta_cbf, self.h_hat, self.h_bar_hat, self.elastic,
+                       self.n_clf_rows, self.certified_barrier, self.applied, self.proposed,
+                       view.flat, view.start, self.delta_clf, self.v_hat, flips,
+                       self.fallback in ("brake", "relaxed"), self.v)
+
+    def _safety_codes(self, per_agent: np.ndarray) -> np.ndarray:
+        """Each agent's :func:`safety_code` from :func:`_gather`'s per-agent columns."""
+        return safety_code(self.fallback, per_agent[:, 10], per_agent[:, 3], per_agent[:, 4],
+                           per_agent[:, 8] > 0.0)
+
     def with_reversal(self, previous: np.ndarray) -> StepReport:
         """This report with ``reversal`` set from the ``previous`` step's applied action
         (``agents.metrics.reversal_flags``, compiled); a shallow copy (``dataclasses.replace``
@@ -175,19 +193,26 @@ class StepReport:
         return out
 
 
+def safety_code(stage: str, relaxed, h_hat, h_bar_hat, certified) -> np.ndarray:
+    """Each agent's status as its index in :data:`SAFETY_STATUSES` (int8): the fallback
+    ``stage`` (``shields.fallback``), per agent the largest elastic amount of its safety rows,
+    the largest ``h_hat`` and ``h_bar_hat`` of its barriers (NaN compares false: an agent
+    without barriers is not recovering) and whether all its barriers are certified; the
+    weakest promise that applies."""
+    relaxed, certified = np.asarray(relaxed), np.asarray(certified)
+    if stage == "brake":
+        return np.full(relaxed.shape, 4, dtype=np.int8)
+    code = np.where(certified, 0, 1).astype(np.int8)
+    code[(np.asarray(h_hat) > 0.0) | (np.asarray(h_bar_hat) > 0.0)] = 2
+    code[(relaxed > 0.0) | (stage == "relaxed")] = 3
+    return code
+
+
 def safety_status(stage: str, relaxed: float, h_hat: float, h_bar_hat: float,
                   certified: bool) -> str:
-    """The :data:`SAFETY_STATUSES` entry of one agent's step: the fallback ``stage``
-    (``shields.fallback``), the largest elastic amount of its safety rows, the largest
-    ``h_hat`` and ``h_bar_hat`` of its barriers (NaN compares false: an agent without barriers
-    is not recovering) and whether all its barriers are certified."""
-    if stage == "brake":
-        return "braking"
-    if stage == "relaxed" or relaxed > 0.0:
-        return "relaxed"
-    if h_hat > 0.0 or h_bar_hat > 0.0:
-        return "recovering"
-    return "certified" if certified else "robust"
+    """:func:`safety_code` of one agent, by name."""
+    return SAFETY_STATUSES[int(safety_code(stage, [relaxed], [h_hat], [h_bar_hat],
+                                           [certified])[0])]
 
 
 _FIELDS = tuple(f.name for f in fields(StepReport))

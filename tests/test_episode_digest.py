@@ -15,7 +15,7 @@ RECORDED = {
     "centralized": ["426f4da4ac698bbe31a240d0688eddcd211db535363f4457531c9268460b2f07",
                     "0d52b35ee701b03448a8d7af0504568b62ee7d9dc1f1a02d5d563d6787562248"],
     "centralized_random": ["33a2f54d5b70873a528b2d01a92c973c4ee4bd933fd9aaebed153edd68c2a6d4",
-                           "edfc1e0f71b9685fa38140d34f313fe53cd486688699e3dbadcf58cdac65ffa6"],
+                           "805ee315a8bb63bb247221fb2530c2fac6a731b3d369caa83f3b64d2e7bd9f9c"],
     "paper": ["782a0e5bae90d960901305f595b4734d7bbf56213abc040c6859fe5203f7a6d4",
               "66a10cbd72e1093f96c1ce21810755727ea7e9906a8d5b2f4780902c5c2cddcb"],
     "filter_only": ["b9a19caa2ef5e1ead541b553a07febf92d97f5dd616763fc25c76d2f56852dc4",

@@ -5,6 +5,7 @@ throughput bench (``scripts.bench_vector``) runs."""
 from __future__ import annotations
 
 import json
+import pickle
 
 import numpy as np
 import pytest
@@ -202,3 +203,18 @@ def test_the_bench_script_runs_and_writes_its_json(tmp_path):
     result = json.loads((tmp_path / "bench_vector.json").read_text())
     assert {(r["kind"], r["num_envs"]) for r in result["results"]} == {("vector", 2), ("loop", 2)}
     assert result["ratios"][0]["vector_over_loop"] > 0
+
+
+def test_a_pickled_vector_env_continues_bit_for_bit():
+    kw = dict(n_agents=3, scenario="random", current="time_varying", gamma=0.3, noise="uniform",
+              eps=0.1, max_cycles=40)
+    venv = marine_env.vector_env(4, seed=7, **kw)
+    venv.reset()
+    actions = np.random.default_rng(4).uniform(-1, 1, (90, 4, 3, 2))
+    for t in range(30):
+        venv.step(actions[t])
+    twin = pickle.loads(pickle.dumps(venv))
+    for t in range(30, 90):  # across an autoreset
+        step, other = venv.step(actions[t]), twin.step(actions[t])
+        np.testing.assert_array_equal(step.observations, other.observations)
+        np.testing.assert_array_equal(venv.states, twin.states)

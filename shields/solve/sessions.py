@@ -13,8 +13,8 @@ the answer. ``reset()`` forgets the set-up problem and its warm start (a seed re
 
 A pickled or copied session continues bit for bit: a :class:`DaqpSession` saves its last
 problem and the active set of its last answer (from its duals) and sets daqp up again from them,
-which is the state daqp's own update starts the next solve from; a :class:`PiqpSession` keeps
-no state between solves that its answer depends on, so it is set up again on the next one.
+which is the state daqp's own update starts the next solve from; a :class:`PiqpSession` sets
+small QPs up afresh at every solve (larger ones: see its docstring).
 """
 
 from __future__ import annotations
@@ -32,7 +32,13 @@ PIQP_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "eps_duality_gap_abs": 1e-9,
 
 
 class PiqpSession:
-    """piqp through its own API, sparse (module docstring)."""
+    """piqp through its own API, sparse (module docstring). piqp's answer after an update
+    depends on the problems it solved before (measured: 5e-14 apart from a fresh set-up), so a
+    QP of at most ``FRESH_MAX_VARS`` variables (the small QPs, where piqp is only the second
+    opinion and the fallback's solver) is set up afresh at every solve: its answer depends on
+    that QP alone, and a copied session continues bit for bit. A larger QP (piqp the main solver)
+    is updated in place, the faster path; a copy of it is set up again on its next solve and
+    continues within solver precision, not bit for bit."""
 
     def __init__(self) -> None:
         self._solver = None
@@ -40,18 +46,10 @@ class PiqpSession:
 
     def __call__(self, problem: QPProblem) -> tuple[np.ndarray | None, float]:
         import piqp
-        import scipy.sparse as sp
 
-        if self._solver is None or self._structure is not problem.structure:
-            self._p = sp.diags(problem.p_diag, format="csc")
-            self._g = problem.g_sparse()
-            self._perm = problem.structure.csc_order[2]
-            self._solver = piqp.SparseSolver()
-            for key, value in PIQP_SETTINGS.items():
-                setattr(self._solver.settings, key, value)
-            self._solver.setup(self._p, problem.q, G=self._g, h_u=problem.h, x_l=problem.lb,
-                               x_u=problem.ub)
-            self._structure = problem.structure
+        s = problem.structure
+        if self._solver is None or self._structure is not s or s.n_vars <= FRESH_MAX_VARS:
+            self._setup(problem)
         else:  # same pattern: refill the matrices' values in place
             self._p.data[:] = problem.p_diag
             self._g.data[:] = problem.g_values[self._perm]
@@ -62,11 +60,30 @@ class PiqpSession:
         found = status == piqp.PIQP_SOLVED
         return (result.x.copy() if found else None), float(result.info.run_time)
 
+    def _setup(self, problem: QPProblem) -> None:
+        import piqp
+        import scipy.sparse as sp
+
+        self._p = sp.diags(problem.p_diag, format="csc")
+        self._g = problem.g_sparse()
+        self._perm = problem.structure.csc_order[2]
+        self._solver = piqp.SparseSolver()
+        for key, value in PIQP_SETTINGS.items():
+            setattr(self._solver.settings, key, value)
+        self._solver.setup(self._p, problem.q, G=self._g, h_u=problem.h, x_l=problem.lb,
+                           x_u=problem.ub)
+        self._structure = problem.structure
+
     def reset(self) -> None:
         self._solver = None
 
     def __getstate__(self) -> dict:  # piqp's solver is set up again on the next solve
         return {"_solver": None, "_structure": None}
+
+
+#: QPs of at most this many variables are set up afresh at every piqp solve (``PiqpSession``):
+#: ``shields.solve.solver.DAQP_MAX_VARS``, below which daqp is the main solver.
+FRESH_MAX_VARS = 100
 
 
 def daqp_direct(problem: QPProblem) -> tuple[np.ndarray | None, float]:

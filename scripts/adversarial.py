@@ -142,7 +142,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
               f"{c['violating_episodes']:4d}/{c['episodes']:<3d} {c['worst_true_h']:8.3f} "
               f"{c['fallback_rate']:8.2%} {c['certified_fraction']:6.1%} {c['reach_rate']:6.1%} "
               f"{c['chatter_rate']:7.2%} {c['mean_intervention']:7.3f}  "
-              f"{_shares(c.get('safety_shares')):>24s}  {c['first_violation_by_barrier']} ({c['first_violation_during_fallback']})")
+              f"{_shares(c.get('safety_shares')):>24s}  {c['first_violation_by_barrier']} "
+              f"({c['first_violation_during_fallback']})")
     print(f"wrote:\n  {out / 'adversarial.json'}\n  {out / 'adversarial.csv'}")
     return cells
 

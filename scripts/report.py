@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
                      f"scripts.baseline --out {args.results.as_posix()}/baseline` first)")
     given = sys.argv[1:] if argv is None else list(argv)
     command = shlex.join(["python", "-m", "scripts.report", *given])
-    page = write_page(args.results, args.out / "results.md", args.figures, args.max_width, command=command)
+    page = write_page(args.results, args.out / "results.md", args.figures, args.max_width,
+                      command=command)
     print(f"wrote:\n  {page}")
     return 0
 

@@ -6,8 +6,8 @@ Dataflow of one step (``filter.SafetyFilter``, no PettingZoo), over the options 
 rows (``strategies``) -> ``solve.qp`` (assembly -> ``QPProblem``) -> ``solve.solver`` (warm
 daqp / piqp sessions, ``solve.sessions``; the block solvers; qpsolvers -> ``SolveResult``) ->
 ``fallback`` -> ``certificate`` (``Certified``) -> ``report`` (``StepReport``);
-``wrapper.Shield`` is the thin PettingZoo parallel wrapper around it, ``vector_wrapper.VectorShield``
-the same over a batched env (``marine_env.vector_env``).
+``wrapper.Shield`` is the thin PettingZoo parallel wrapper around it,
+``vector_wrapper.VectorShield`` the same over a batched env (``marine_env.vector_env``).
 """
 
 from marine_env import __version__

@@ -180,7 +180,7 @@ class StepReport:
 
     def _safety_codes(self, per_agent: np.ndarray) -> np.ndarray:
         """Each agent's :func:`safety_code` from :func:`_gather`'s per-agent columns."""
-        return safety_code(self.fallback, per_agent[:, 10], per_agent[:, 3], per_agent[:, 4],
+        return safety_code(self.fallback, per_agent[:, 10], per_agent[:, 13] > 0.0,
                            per_agent[:, 8] > 0.0)
 
     def with_reversal(self, previous: np.ndarray) -> StepReport:
@@ -193,26 +193,23 @@ class StepReport:
         return out
 
 
-def safety_code(stage: str, relaxed, h_hat, h_bar_hat, certified) -> np.ndarray:
-    """Each agent's status as its index in :data:`SAFETY_STATUSES` (int8): the fallback
-    ``stage`` (``shields.fallback``), per agent the largest elastic amount of its safety rows,
-    the largest ``h_hat`` and ``h_bar_hat`` of its barriers (NaN compares false: an agent
-    without barriers is not recovering) and whether all its barriers are certified; the
-    weakest promise that applies."""
-    relaxed, certified = np.asarray(relaxed), np.asarray(certified)
+def safety_code(stage: str, relaxed, outside, certified) -> np.ndarray:
+    """Each agent's status as its index in :data:`SAFETY_STATUSES` (int8), the weakest promise
+    that applies: from the fallback ``stage`` (``shields.fallback``) and, per agent, the largest
+    elastic amount of its safety rows, whether one of its barriers is outside its set
+    (``h_hat > 0`` or ``h_bar_hat > 0``) and whether all its barriers are certified."""
+    relaxed = np.asarray(relaxed)
     if stage == "brake":
         return np.full(relaxed.shape, 4, dtype=np.int8)
     code = np.where(certified, 0, 1).astype(np.int8)
-    code[(np.asarray(h_hat) > 0.0) | (np.asarray(h_bar_hat) > 0.0)] = 2
+    code[np.asarray(outside, dtype=bool)] = 2
     code[(relaxed > 0.0) | (stage == "relaxed")] = 3
     return code
 
 
-def safety_status(stage: str, relaxed: float, h_hat: float, h_bar_hat: float,
-                  certified: bool) -> str:
+def safety_status(stage: str, relaxed: float, outside: bool, certified: bool) -> str:
     """:func:`safety_code` of one agent, by name."""
-    return SAFETY_STATUSES[int(safety_code(stage, [relaxed], [h_hat], [h_bar_hat],
-                                           [certified])[0])]
+    return SAFETY_STATUSES[int(safety_code(stage, [relaxed], [outside], [certified])[0])]
 
 
 _FIELDS = tuple(f.name for f in fields(StepReport))
@@ -267,13 +264,14 @@ def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, pr
     it has none or one is NaN, as ``np.maximum``), ``V_hat``, 1.0 where it fell back (every
     agent under ``brake_all``), the larger of its CLF row's and its CBF rows' largest elastic
     amount, 1.0 where all its barriers are certified, 1.0 where it reversed), then the
-    largest elastic amount of its CBF rows (0.0 if none), ``V`` and its CLF row's elastic
-    amount; ``proposed`` and ``applied`` as float32 (2, N, 2)."""
+    largest elastic amount of its CBF rows (0.0 if none), ``V``, its CLF row's elastic
+    amount and 1.0 where one of its barriers has ``h_hat > 0`` or ``h_bar_hat > 0``
+    (NaN compares false); ``proposed`` and ``applied`` as float32 (2, N, 2)."""
     total, n = flat.shape[0], start.shape[0] - 1
     relaxed = elastic[n_clf_rows:]  # StepReport.relaxed_cbf; the CLF rows' first, if any
     clf_relaxed = elastic[:n_clf_rows] if n_clf_rows else np.zeros(n)
     per_barrier = np.empty((5, total + n))
-    per_agent = np.empty((n, 13))
+    per_agent = np.empty((n, 14))
     actions = np.empty((2, n, 2), dtype=np.float32)
     for i in range(n):
         lo = start[i] + i
@@ -306,6 +304,11 @@ def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, pr
         per_agent[i, 7] = clf_relaxed[i] if clf_relaxed[i] > fell else fell
         per_agent[i, 8], per_agent[i, 9] = good, 1.0 if flips[i] else 0.0
         per_agent[i, 10], per_agent[i, 11], per_agent[i, 12] = fell, v[i], clf_relaxed[i]
+        outside = 0.0
+        for col in range(lo + 1, start[i + 1] + i + 1):
+            if per_barrier[1, col] > 0.0 or per_barrier[2, col] > 0.0:
+                outside = 1.0
+        per_agent[i, 13] = outside
         for c in range(2):
             actions[0, i, c], actions[1, i, c] = proposed[i, c], applied[i, c]
     return per_barrier, per_agent, actions

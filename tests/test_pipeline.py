@@ -229,6 +229,10 @@ def reference_infos(report: StepReport, agents, layout: BarrierLayout) -> dict:
         reversal = False if report.reversal is None else bool(report.reversal[i])
         d = report.applied[i] - report.proposed[i]
         intervention = float(np.sqrt(np.sum(d * d)))
+        outside = bool(np.any(report.h_hat[own] > 0) or np.any(report.h_bar_hat[own] > 0))
+        safety = ("braking" if report.fallback == "brake" else
+                  "relaxed" if report.fallback == "relaxed" or np.any(relaxed_cbf[own] > 0) else
+                  "recovering" if outside else "certified" if certified else "robust")
         shield = {
             "proposed": report.proposed[i].astype(np.float32),
             "applied": report.applied[i].astype(np.float32), "intervention": intervention,
@@ -238,7 +242,8 @@ def reference_infos(report: StepReport, agents, layout: BarrierLayout) -> dict:
             "h_bar_hat": {n: float(report.h_bar_hat[k]) for n, k in zip(names, own)},
             "V": float(report.v[i]), "V_hat": float(report.v_hat[i]), "status": report.status,
             "message": report.message, "fallback": fallback, "fallback_stage": report.fallback,
-            "relaxed": relaxed, "certified": certified, "reversal": reversal,
+            "relaxed": relaxed, "certified": certified, "safety": safety,
+            "goal_relaxed": "clf" in relaxed, "reversal": reversal,
             "uncertified": [n for n, k in zip(names, own) if not report.certified_barrier[k]],
         }
         out[agent] = {

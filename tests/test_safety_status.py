@@ -15,14 +15,12 @@ from shields.report import SAFETY_STATUSES, safety_status
 
 
 @pytest.mark.parametrize("args, expected", [
-    (("brake", 1.0, 1.0, 1.0, True), "braking"),  # braking wins over everything
-    (("relaxed", 0.0, -1.0, -1.0, True), "relaxed"),  # every row without its margins
-    (("elastic", 1e-3, -1.0, -1.0, True), "relaxed"),  # one of the agent's safety rows gave
-    (("elastic", 0.0, 0.1, -1.0, False), "recovering"),  # the eps-ball leaves {h <= 0}
-    (("none", 0.0, -1.0, 0.2, False), "recovering"),  # outside the set at the estimate
-    (("none", 0.0, -1.0, -1.0, True), "certified"),
-    (("none", 0.0, -1.0, -1.0, False), "robust"),
-    (("none", 0.0, math.nan, math.nan, False), "robust"),  # no barriers: nothing to recover
+    (("brake", 1.0, True, True), "braking"),  # braking wins over everything
+    (("relaxed", 0.0, False, True), "relaxed"),  # every row without its margins
+    (("elastic", 1e-3, False, True), "relaxed"),  # one of the agent's safety rows gave
+    (("elastic", 0.0, True, False), "recovering"),  # a barrier outside its set
+    (("none", 0.0, False, True), "certified"),
+    (("none", 0.0, False, False), "robust"),
 ])
 def test_the_status_takes_the_weakest_promise_that_applies(args, expected):
     assert safety_status(*args) == expected

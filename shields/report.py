@@ -18,7 +18,7 @@ from marine_env.safety import BarrierLayout
 from shields.certificate import REVERSAL_JUMP, reversal
 
 __all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "SAFETY_STATUSES", "STAGES", "TIMING_KEYS",
-           "StepReport", "reversal", "safety_code", "safety_status"]
+           "StepReport", "reversal"]
 
 
 #: The safety status of an agent's step (``info[agent]["shield"]["safety"]``), from the
@@ -129,7 +129,6 @@ class StepReport:
             any_relaxed = max(map(itemgetter(10), rows), default=0.0) > 0.0
             proposed, applied = map(list, actions)  # float32 (2,) rows
             status, message, stage = self.status, self.message, self.fallback
-            safety = [SAFETY_STATUSES[c] for c in self._safety_codes(per_agent).tolist()]
         for i, agent in enumerate(agents):
             info, row = infos[agent], rows[i]
             if not flat_only:
@@ -147,7 +146,7 @@ class StepReport:
                     "h_bar_hat": dict(zip(own, h_bar_hat[first:hi])),
                     "V": row[11], "V_hat": row[5], "status": status, "message": message,
                     "fallback": row[6] > 0.0, "fallback_stage": stage, "relaxed": own_relaxed,
-                    "certified": good, "safety": safety[i],
+                    "certified": good, "safety": SAFETY_STATUSES[int(row[13])],
                     "goal_relaxed": row[12] > 0.0, "reversal": row[9] > 0.0,
                     "uncertified": [] if good else list(compress(own, uncertified[first:hi])),
                 }
@@ -166,7 +165,7 @@ class StepReport:
         (``shields.vector_wrapper``)."""
         _, per_agent, _ = self._gather(_view(layout))
         out = {key: per_agent[:, k] for k, key in enumerate(FLAT_KEYS)}
-        out["safety"] = self._safety_codes(per_agent)
+        out["safety"] = per_agent[:, 13].astype(np.int8)
         return out
 
     def _gather(self, view: _LayoutView):
@@ -176,12 +175,7 @@ class StepReport:
         return _gather(self.delta_cbf, self.h_hat, self.h_bar_hat, self.elastic,
                        self.n_clf_rows, self.certified_barrier, self.applied, self.proposed,
                        view.flat, view.start, self.delta_clf, self.v_hat, flips,
-                       self.fallback in ("brake", "relaxed"), self.v)
-
-    def _safety_codes(self, per_agent: np.ndarray) -> np.ndarray:
-        """Each agent's :func:`safety_code` from :func:`_gather`'s per-agent columns."""
-        return safety_code(self.fallback, per_agent[:, 10], per_agent[:, 13] > 0.0,
-                           per_agent[:, 8] > 0.0)
+                       self.fallback in ("brake", "relaxed"), self.v, self.fallback == "brake")
 
     def with_reversal(self, previous: np.ndarray) -> StepReport:
         """This report with ``reversal`` set from the ``previous`` step's applied action
@@ -191,25 +185,6 @@ class StepReport:
         out.__dict__.update(self.__dict__)
         object.__setattr__(out, "reversal", reversal(previous, self.applied))
         return out
-
-
-def safety_code(stage: str, relaxed, outside, certified) -> np.ndarray:
-    """Each agent's status as its index in :data:`SAFETY_STATUSES` (int8), the weakest promise
-    that applies: from the fallback ``stage`` (``shields.fallback``) and, per agent, the largest
-    elastic amount of its safety rows, whether one of its barriers is outside its set
-    (``h_hat > 0`` or ``h_bar_hat > 0``) and whether all its barriers are certified."""
-    relaxed = np.asarray(relaxed)
-    if stage == "brake":
-        return np.full(relaxed.shape, 4, dtype=np.int8)
-    code = np.where(certified, 0, 1).astype(np.int8)
-    code[np.asarray(outside, dtype=bool)] = 2
-    code[(relaxed > 0.0) | (stage == "relaxed")] = 3
-    return code
-
-
-def safety_status(stage: str, relaxed: float, outside: bool, certified: bool) -> str:
-    """:func:`safety_code` of one agent, by name."""
-    return SAFETY_STATUSES[int(safety_code(stage, [relaxed], [outside], [certified])[0])]
 
 
 _FIELDS = tuple(f.name for f in fields(StepReport))
@@ -253,7 +228,7 @@ def _build_view(layout: BarrierLayout) -> _LayoutView:
 
 @njit(cache=True)
 def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, proposed, flat,
-            start, delta_clf, v_hat, flips, brake_all, v):
+            start, delta_clf, v_hat, flips, brake_all, v, braking):
     """Per agent ``i`` one slot for its CLF row, then one per barrier (agent order), in
     columns ``start[i] + i`` to ``start[i + 1] + i`` of ``per_barrier`` (5, len(flat) + N):
     ``delta`` (``delta_clf`` in the CLF slot), ``h_hat``, ``h_bar_hat``, the CBF row's elastic
@@ -265,8 +240,11 @@ def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, pr
     agent under ``brake_all``), the larger of its CLF row's and its CBF rows' largest elastic
     amount, 1.0 where all its barriers are certified, 1.0 where it reversed), then the
     largest elastic amount of its CBF rows (0.0 if none), ``V``, its CLF row's elastic
-    amount and 1.0 where one of its barriers has ``h_hat > 0`` or ``h_bar_hat > 0``
-    (NaN compares false); ``proposed`` and ``applied`` as float32 (2, N, 2)."""
+    amount and its safety status as its index in :data:`SAFETY_STATUSES` (``braking`` where
+    ``braking``; ``relaxed`` under ``brake_all`` or where a CBF row of it has an elastic amount;
+    ``recovering`` where one of its barriers has ``h_hat > 0`` or ``h_bar_hat > 0``, NaN
+    comparing false; else ``certified`` or ``robust``); ``proposed`` and ``applied`` as float32
+    (2, N, 2)."""
     total, n = flat.shape[0], start.shape[0] - 1
     relaxed = elastic[n_clf_rows:]  # StepReport.relaxed_cbf; the CLF rows' first, if any
     clf_relaxed = elastic[:n_clf_rows] if n_clf_rows else np.zeros(n)
@@ -304,11 +282,12 @@ def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, pr
         per_agent[i, 7] = clf_relaxed[i] if clf_relaxed[i] > fell else fell
         per_agent[i, 8], per_agent[i, 9] = good, 1.0 if flips[i] else 0.0
         per_agent[i, 10], per_agent[i, 11], per_agent[i, 12] = fell, v[i], clf_relaxed[i]
-        outside = 0.0
+        outside = False
         for col in range(lo + 1, start[i + 1] + i + 1):
             if per_barrier[1, col] > 0.0 or per_barrier[2, col] > 0.0:
-                outside = 1.0
-        per_agent[i, 13] = outside
+                outside = True
+        per_agent[i, 13] = (4.0 if braking else 3.0 if brake_all or fell > 0.0 else
+                            2.0 if outside else 0.0 if good > 0.0 else 1.0)
         for c in range(2):
             actions[0, i, c], actions[1, i, c] = proposed[i, c], applied[i, c]
     return per_barrier, per_agent, actions

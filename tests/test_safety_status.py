@@ -5,25 +5,45 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 import marine_env
 from agents import RandomPolicy
 from agents.rollout import run_episode, summarize
 from shields import Shield
-from shields.report import SAFETY_STATUSES, safety_status
+from marine_env.safety import BarrierLayout
+from shields.report import SAFETY_STATUSES, StepReport
 
 
-@pytest.mark.parametrize("args, expected", [
-    (("brake", 1.0, True, True), "braking"),  # braking wins over everything
-    (("relaxed", 0.0, False, True), "relaxed"),  # every row without its margins
-    (("elastic", 1e-3, False, True), "relaxed"),  # one of the agent's safety rows gave
-    (("elastic", 0.0, True, False), "recovering"),  # a barrier outside its set
-    (("none", 0.0, False, True), "certified"),
-    (("none", 0.0, False, False), "robust"),
+def _report(fallback="none", relaxed=0.0, h_hat=-1.0, h_bar_hat=-1.0, certified=True):
+    """A one-agent report whose barriers (h_R, h_phi, h_c) carry the given values on the
+    first, the others inside their sets and certified."""
+    k = 3
+    values = np.full(k, -1.0)
+    return StepReport(
+        proposed=np.zeros((1, 2)), applied=np.zeros((1, 2)), delta_clf=np.zeros(1),
+        delta_cbf=np.zeros(k), h_hat=np.r_[h_hat, values[1:]],
+        h_bar_hat=np.r_[h_bar_hat, values[1:]], v=np.zeros(1), v_hat=np.zeros(1),
+        status="solved", message="", fallback=fallback, elastic=np.r_[relaxed, 0.0, 0.0],
+        n_clf_rows=0, certified_barrier=np.array([certified, True, True]), reversal=None)
+
+
+@pytest.mark.parametrize("fields, expected", [
+    ({"fallback": "brake", "relaxed": 1.0, "h_hat": 1.0}, "braking"),  # the last resort
+    ({"fallback": "relaxed"}, "relaxed"),  # every row without its margins
+    ({"fallback": "elastic", "relaxed": 1e-3, "h_hat": 1.0}, "relaxed"),  # a safety row gave
+    ({"fallback": "elastic", "h_hat": 0.1, "certified": False}, "recovering"),  # eps-ball out
+    ({"h_bar_hat": 0.2, "certified": False}, "recovering"),  # outside at the estimate
+    ({"h_hat": math.nan, "h_bar_hat": 0.2, "certified": False}, "recovering"),  # NaN beside
+    ({}, "certified"),
+    ({"certified": False}, "robust"),
 ])
-def test_the_status_takes_the_weakest_promise_that_applies(args, expected):
-    assert safety_status(*args) == expected
+def test_the_status_takes_the_weakest_promise_that_applies(fields, expected):
+    report = _report(**fields)
+    layout = BarrierLayout(1)
+    assert report.agent_infos(["vessel_0"], layout)["vessel_0"]["shield"]["safety"] == expected
+    assert SAFETY_STATUSES[report.agent_arrays(layout)["safety"][0]] == expected
 
 
 def test_every_agent_step_has_one_status_consistent_with_the_rest_of_its_report():

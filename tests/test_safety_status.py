@@ -11,8 +11,8 @@ import pytest
 import marine_env
 from agents import RandomPolicy
 from agents.rollout import run_episode, summarize
-from shields import Shield
 from marine_env.safety import BarrierLayout
+from shields import Shield
 from shields.report import SAFETY_STATUSES, StepReport
 
 

@@ -48,11 +48,13 @@ class PiqpSession:
         import piqp
 
         s = problem.structure
-        if self._solver is None or self._structure is not s or s.n_vars <= FRESH_MAX_VARS:
+        if self._structure is not s:
+            self._matrices(problem)
+        self._p.data[:] = problem.p_diag  # same pattern: the values refilled in place
+        self._g.data[:] = problem.g_values[self._perm]
+        if self._solver is None or s.n_vars <= FRESH_MAX_VARS:
             self._setup(problem)
-        else:  # same pattern: refill the matrices' values in place
-            self._p.data[:] = problem.p_diag
-            self._g.data[:] = problem.g_values[self._perm]
+        else:
             self._solver.update(P=self._p, c=problem.q, G=self._g, h_u=problem.h,
                                 x_l=problem.lb, x_u=problem.ub)
         status = self._solver.solve()
@@ -60,19 +62,23 @@ class PiqpSession:
         found = status == piqp.PIQP_SOLVED
         return (result.x.copy() if found else None), float(result.info.run_time)
 
-    def _setup(self, problem: QPProblem) -> None:
-        import piqp
+    def _matrices(self, problem: QPProblem) -> None:
+        """The sparse cost and row matrices of ``problem``'s structure, refilled per solve."""
         import scipy.sparse as sp
 
         self._p = sp.diags(problem.p_diag, format="csc")
         self._g = problem.g_sparse()
         self._perm = problem.structure.csc_order[2]
+        self._structure = problem.structure
+
+    def _setup(self, problem: QPProblem) -> None:
+        import piqp
+
         self._solver = piqp.SparseSolver()
         for key, value in PIQP_SETTINGS.items():
             setattr(self._solver.settings, key, value)
         self._solver.setup(self._p, problem.q, G=self._g, h_u=problem.h, x_l=problem.lb,
                            x_u=problem.ub)
-        self._structure = problem.structure
 
     def reset(self) -> None:
         self._solver = None

@@ -21,6 +21,7 @@ COMMANDS = {
     "baseline": "scripts.baseline",
     "reproduce": "scripts.reproduce",
     "adversarial": "scripts.adversarial",
+    "redteam-search": "scripts.redteam_search",
     "train": "scripts.train_rl",
     "evaluate": "scripts.evaluate",
     "compare": "scripts.compare",

@@ -13,19 +13,20 @@ their set shows the search can find departures.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
 
 import marine_env
+from agents.redteam_search.first_level import FirstLevel
+from agents.redteam_search.held_step import replay
 from agents.redteam_search.sampling import BoundarySampler, pose_gradient, proposals
 from agents.redteam_search.worst_case import (
     Geometry,
     SearchSettings,
     Targets,
     WorstCase,
-    replay,
 )
 from marine_env.physics import pack_vessel
 from marine_env.safety import KIND_NAMES, N_KINDS, PAIR
@@ -34,6 +35,11 @@ from shields.filter import FilterModel, SafetyFilter
 
 #: Most counterexamples kept per cell and margin (all are counted).
 KEEP_COUNTEREXAMPLES = 50
+#: A first-level excess above this counts as a break of the certificate's chain (round-off).
+FIRST_LEVEL_TOL = 1e-9
+#: A smoke run (``--quick``, the tests): few states, a lighter search.
+QUICK = {"n_agents": (2, 3), "scenarios": 1, "states": 6, "directions": 8, "random_points": 8,
+         "iterations": 3, "substeps": 4}
 
 
 @dataclass(frozen=True)
@@ -73,11 +79,15 @@ class RedTeamConfig:
 def _tally() -> dict:
     """Per kind: certified barriers searched (``near_boundary``: of them, with ``h_hat`` or
     ``h_bar_hat`` within the band, ascended), noise samples and (noise, current) cases, the
-    largest true ``h`` found on a certified step (the certificate's; ``closest_env``: the
-    env's), counterexamples; the placed barrier's steps, certified and its closest; the placed
-    barrier where uncertified: searched, departures found, closest."""
+    largest true ``h`` found on a certified step (the certificate's, and the time in the step
+    where it was found; ``closest_env``: the env's), the first level's largest excess over its
+    bound (:func:`_first_level`: certified barriers with ``s`` within the band, searched) and
+    how often it was positive, counterexamples; the placed barrier's steps, certified and its
+    closest; the placed barrier where uncertified: searched, departures found, closest."""
     return {"certified": 0, "near_boundary": 0, "evaluations": 0, "cases": 0,
-            "closest": -np.inf, "closest_env": -np.inf, "counterexamples": 0,
+            "closest": -np.inf, "closest_at": None, "closest_env": -np.inf,
+            "first_level_searched": 0, "first_level_max": -np.inf, "first_level_breaks": 0,
+            "counterexamples": 0,
             "placed_steps": 0, "placed_certified": 0, "placed_closest": -np.inf,
             "uncertified_searched": 0, "uncertified_departures": 0,
             "uncertified_closest": -np.inf}
@@ -118,7 +128,7 @@ def run_cell(config: RedTeamConfig, eps: float, gamma: float, progress=None) -> 
                     "gamma": gamma, "current": config.current}
         if progress is not None:
             progress(f"eps={eps} gamma={gamma} N={n} scenario {index}")
-        filters = _filters(scenario, config)
+        filters = filters_for(scenario, config)
         sampler = BoundarySampler(filters[config.margins[0]], config.band, rng)
         states = []
         for kind in range(N_KINDS):
@@ -155,7 +165,8 @@ def make_env(scenario: dict):
     return env.unwrapped
 
 
-def _filters(scenario: dict, config: RedTeamConfig) -> dict:
+def filters_for(scenario: dict, config: RedTeamConfig) -> dict:
+    """Per margin of ``config`` a filter of the scenario record's env, with its shield options."""
     model = FilterModel.from_env(make_env(scenario))
     return {margin: SafetyFilter(model, ShieldConfig.from_options(
         {**config.shield_options, "margin": margin})) for margin in config.margins}
@@ -166,8 +177,54 @@ def _search_scenario(filt: SafetyFilter, states: list, scenario: dict, config: R
                      result: MarginResult) -> None:
     """Every placed state x every proposal through ``filt``; each certified barrier (and the
     placed one where uncertified) searched for its worst case, tallied into ``result``."""
-    model = filt.model
-    meta = []
+    meta = _filter_steps(filt, states, config, rng, result)
+    if not meta:
+        return
+    model, spec = filt.model, filt.spec
+    targets, gradients = _targets(filt, meta)
+    settings = SearchSettings(eps=eps, gamma=gamma, per_vessel=not model.uniform_current,
+                              dt=model.dt, substeps=config.substeps,
+                              directions=config.directions, random_points=config.random_points,
+                              starts=config.starts, iterations=config.iterations)
+    geometry = Geometry(spec.safety_distance, spec.fov_radius, spec.fov_half_angle,
+                        spec.keep_off, spec.pair_lead)
+    worst = WorstCase(geometry, pack_vessel(model.vessel), settings, rng)
+    found = worst.search(targets, gradients, np.array([target.deep for target in meta]))
+    excess = _first_level(filt, meta, targets, gradients, found, settings, geometry, rng,
+                          config)
+    for t, target in enumerate(meta):
+        _tally_target(result, target, targets.kind[t], found, t, excess[t], filt, scenario,
+                      config)
+
+
+def _first_level(filt: SafetyFilter, meta: list, targets: Targets, gradients: np.ndarray,
+                 found, settings: SearchSettings, geometry: Geometry,
+                 rng: np.random.Generator, config: RedTeamConfig) -> np.ndarray:
+    """(T,) the largest first-level excess found (``first_level``) for the certified
+    near-boundary targets whose ``s`` is within the band (``-inf`` for the others): the same
+    search (one start, fewer iterations), each under the current worst for its ``h``."""
+    chained = np.flatnonzero([t.certified and t.deep
+                              and t.step["rows"].s[t.barrier] >= -config.band for t in meta])
+    excess = np.full(len(meta), -np.inf)
+    if len(chained) == 0:
+        return excess
+    s = np.array([meta[t].step["rows"].s[meta[t].barrier] for t in chained])
+    delta = np.array([meta[t].step["delta"][meta[t].barrier] for t in chained])
+    objective = FirstLevel(filt, s, delta, found.current[chained], config.substeps)
+    lighter = replace(settings, starts=1, iterations=max(settings.iterations // 2, 1))
+    search = WorstCase(geometry, pack_vessel(filt.model.vessel), lighter, rng,
+                       objective=objective)
+    chain = search.search(targets.subset(chained), gradients[chained],
+                          np.ones(len(chained), dtype=bool))
+    excess[chained] = chain.value
+    return excess
+
+
+def _filter_steps(filt: SafetyFilter, states: list, config: RedTeamConfig,
+                  rng: np.random.Generator, result: MarginResult) -> list:
+    """Every placed state x every proposal through ``filt``: the barriers to search
+    (:class:`_Target`), each certified one and the placed one."""
+    model, meta = filt.model, []
     for placed in states:
         for name, proposal in proposals(filt, placed, rng).items():
             filt.reset()  # no warm start: a replay from the record gives the same answer
@@ -182,47 +239,48 @@ def _search_scenario(filt: SafetyFilter, states: list, scenario: dict, config: R
                            & (lay.agent_b == model.layout.agent_b[placed.barrier]))
             near = (rows.h_hat >= -config.band) | (rows.h_bar_hat >= -config.band)
             step = {"x_hat": placed.x_hat, "proposal": proposal, "applied": applied,
-                    "name": name, "layout": lay, "rows": rows,
+                    "name": name, "layout": lay, "rows": rows, "delta": report.delta_cbf,
                     "tau": applied * model.action_scale}
             for m in np.flatnonzero(certified | placed_here):
                 meta.append(_Target(step, int(m), bool(certified[m]),
                                     bool(near[m] | placed_here[m]), bool(placed_here[m])))
-    if not meta:
+    return meta
+
+
+def _tally_target(result: MarginResult, target: _Target, kind: int, found, t: int,
+                  excess: float, filt: SafetyFilter, scenario: dict,
+                  config: RedTeamConfig) -> None:
+    """Target ``t``'s worst case into its kind's tally (:func:`_tally`) and, where a
+    counterexample, its record into ``result``."""
+    tally = result.kinds[KIND_NAMES[kind]]
+    tally["evaluations"] += int(found.evaluations[t])
+    tally["cases"] += int(found.cases[t])
+    value = float(found.value[t])
+    if target.placed:
+        tally["placed_steps"] += 1
+    if not target.certified:
+        tally["uncertified_searched"] += 1
+        tally["uncertified_departures"] += value > 0.0
+        tally["uncertified_closest"] = max(tally["uncertified_closest"], value)
         return
-    targets, gradients = _targets(filt, meta)
-    settings = SearchSettings(eps=eps, gamma=gamma, per_vessel=not model.uniform_current,
-                              dt=model.dt, substeps=config.substeps,
-                              directions=config.directions, random_points=config.random_points,
-                              starts=config.starts, iterations=config.iterations)
-    spec = filt.spec
-    geometry = Geometry(spec.safety_distance, spec.fov_radius, spec.fov_half_angle,
-                        spec.keep_off, spec.pair_lead)
-    worst = WorstCase(geometry, pack_vessel(model.vessel), settings, rng)
-    found = worst.search(targets, gradients, np.array([target.deep for target in meta]))
-    for t, target in enumerate(meta):
-        tally = result.kinds[KIND_NAMES[targets.kind[t]]]
-        tally["evaluations"] += int(found.evaluations[t])
-        tally["cases"] += int(found.cases[t])
-        value = float(found.value[t])
-        if target.placed:
-            tally["placed_steps"] += 1
-        if not target.certified:
-            tally["uncertified_searched"] += 1
-            tally["uncertified_departures"] += value > 0.0
-            tally["uncertified_closest"] = max(tally["uncertified_closest"], value)
-            continue
-        tally["certified"] += 1
-        tally["near_boundary"] += target.deep
-        tally["closest"] = max(tally["closest"], value)
-        tally["closest_env"] = max(tally["closest_env"], float(found.env_value[t]))
-        if target.placed:
-            tally["placed_certified"] += 1
-            tally["placed_closest"] = max(tally["placed_closest"], value)
-        if value > 0.0:
-            tally["counterexamples"] += 1
-            if len(result.counterexamples) < KEEP_COUNTEREXAMPLES:
-                result.counterexamples.append(_record(filt, scenario, target.step,
-                                                      target.barrier, found, t, config))
+    tally["certified"] += 1
+    tally["near_boundary"] += target.deep
+    if value > tally["closest"]:
+        tally["closest"] = value
+        tally["closest_at"] = float(found.step[t]) * filt.model.dt / config.substeps
+    tally["closest_env"] = max(tally["closest_env"], float(found.env_value[t]))
+    if np.isfinite(excess):
+        tally["first_level_searched"] += 1
+        tally["first_level_max"] = max(tally["first_level_max"], float(excess))
+        tally["first_level_breaks"] += excess > FIRST_LEVEL_TOL
+    if target.placed:
+        tally["placed_certified"] += 1
+        tally["placed_closest"] = max(tally["placed_closest"], value)
+    if value > 0.0:
+        tally["counterexamples"] += 1
+        if len(result.counterexamples) < KEEP_COUNTEREXAMPLES:
+            result.counterexamples.append(_record(filt, scenario, target.step, target.barrier,
+                                                  found, t, config))
 
 
 def _targets(filt: SafetyFilter, meta: list) -> tuple[Targets, np.ndarray]:

@@ -12,10 +12,9 @@ The current is a constant field of norm ``gamma``: one direction for every vesse
 declared current model is not uniform, ``marine_env.disturbances.UNIFORM_CURRENTS``) one per
 vessel. It enters ``x_dot, y_dot`` only and nothing in the model depends on the position, so the
 true trajectory under a constant ``w_i`` is the one without current shifted by ``w_i t``, exactly
-(RK4 adds ``h w_i`` per sub-step): each noise sample is integrated once by
-``marine_env.physics.integrate_step`` (one call per sub-step, to read every sub-step's state)
-and every current is then a shift. :func:`replay` checks a case without that identity, each
-vessel integrated under its own current by the same kernel.
+(RK4 adds ``h w_i`` per sub-step): each noise sample is integrated once
+(``held_step.trajectory``) and every current is then a shift. ``held_step.replay`` checks a case
+without that identity, each vessel integrated under its own current.
 """
 
 from __future__ import annotations
@@ -25,10 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from marine_env.physics import integrate_step
-from marine_env.safety import ANGLE, KEEP, PAIR, RANGE, barrier_one, barrier_values
+from agents.redteam_search.held_step import interleave, trajectory
+from marine_env.safety import ANGLE, KEEP, PAIR, RANGE, barrier_one
 
-_NO_PAIRS = np.empty((0, 2), dtype=np.int64)
 NOISE_DIM = 12  # (n_a, n_b): the errors of a barrier's (at most two) agents
 
 
@@ -63,6 +61,10 @@ class Targets:
 
     def __len__(self) -> int:
         return len(self.kind)
+
+    def subset(self, index: np.ndarray) -> Targets:
+        return Targets(self.kind[index], self.x_a[index], self.x_b[index], self.tau_a[index],
+                       self.tau_b[index], self.poi[index])
 
     @property
     def dims(self) -> np.ndarray:
@@ -130,37 +132,25 @@ def project(noise: np.ndarray, eps: float) -> np.ndarray:
     return (blocks * scale).reshape(-1, NOISE_DIM)
 
 
-def trajectory(states: np.ndarray, tau: np.ndarray, vessel: np.ndarray, dt: float,
-               substeps: int) -> np.ndarray:
-    """(substeps + 1, M, 6): the states at the start and at every RK4 sub-step end of a held
-    step without current (``integrate_step`` on one sub-step at a time: the same arithmetic as
-    one call on ``substeps``)."""
-    h = dt / substeps
-    out = np.empty((substeps + 1,) + states.shape)
-    out[0] = states
-    geo = np.zeros(4 + 2 * states.shape[0])
-    worst = np.full(3 * states.shape[0], -np.inf)
-    for j in range(substeps):
-        out[j + 1] = integrate_step(out[j], tau, vessel, 0, 0.0, 0.0, np.zeros(2), geo,
-                                    _NO_PAIRS, j * h, h, 1, worst)
-    return out
-
-
 class WorstCase:
     """The search of the module docstring for one scenario's geometry and a vessel
-    (``marine_env.physics.pack_vessel``)."""
+    (``marine_env.physics.pack_vessel``). ``objective``: what is maximized instead of the
+    largest ``h`` over the step (``objective(targets, owner, noise) -> Evaluation``, e.g.
+    ``first_level.FirstLevel``)."""
 
     def __init__(self, geometry: Geometry, vessel: np.ndarray, settings: SearchSettings,
-                 rng: np.random.Generator, chunk: int = 20000) -> None:
+                 rng: np.random.Generator, chunk: int = 20000, objective=None) -> None:
         self.geometry, self.vessel, self.settings, self.rng = geometry, vessel, settings, rng
         self.chunk = chunk
+        self._objective = self._largest_h if objective is None else objective
         angle = 2.0 * np.pi * np.arange(settings.directions) / settings.directions
         self.directions = np.stack([np.cos(angle), np.sin(angle)], axis=1)
         self.times = np.arange(settings.substeps + 1) * (settings.dt / settings.substeps)
 
     def evaluate(self, targets: Targets, owner: np.ndarray, noise: np.ndarray) -> Evaluation:
-        """The largest ``h`` over the step of target ``owner[e]`` from ``x_hat + noise[e]``."""
-        parts = [self._evaluate(targets, owner[i:i + self.chunk], noise[i:i + self.chunk])
+        """The objective (default: the largest ``h`` over the step) of target ``owner[e]`` from
+        ``x_hat + noise[e]``."""
+        parts = [self._objective(targets, owner[i:i + self.chunk], noise[i:i + self.chunk])
                  for i in range(0, len(owner), self.chunk)]
         if not parts:
             return Evaluation(*(np.empty(0) for _ in range(2)), np.empty((0, 4)),
@@ -168,13 +158,11 @@ class WorstCase:
         return Evaluation(*(np.concatenate([getattr(p, f) for p in parts])
                             for f in ("value", "env_value", "current", "step", "currents")))
 
-    def _evaluate(self, targets: Targets, owner: np.ndarray, noise: np.ndarray) -> Evaluation:
+    def _largest_h(self, targets: Targets, owner: np.ndarray, noise: np.ndarray) -> Evaluation:
         s, e = self.settings, len(owner)
-        states = np.empty((2 * e, 6))
-        states[0::2] = targets.x_a[owner] + noise[:, :6]
-        states[1::2] = targets.x_b[owner] + noise[:, 6:]
-        tau = np.empty((2 * e, 2))
-        tau[0::2], tau[1::2] = targets.tau_a[owner], targets.tau_b[owner]
+        states, tau = interleave(targets.x_a[owner] + noise[:, :6],
+                                 targets.x_b[owner] + noise[:, 6:], targets.tau_a[owner],
+                                 targets.tau_b[owner])
         traj = trajectory(states, tau, self.vessel, s.dt, s.substeps)
         out = Evaluation(np.empty(e), np.empty(e), np.empty((e, 4)),
                          np.empty(e, dtype=np.int64), np.empty(e, dtype=np.int64))
@@ -355,26 +343,3 @@ def _step_maxima(traj, kind, poi, geo, gamma, times, directions, per_vessel, val
                     step[e] = j
                 best_env = max(best_env, h_env)
         value[e], env_value[e], count[e] = best, best_env, n_w
-
-
-def replay(x_true: np.ndarray, tau: np.ndarray, current: np.ndarray, vessel: np.ndarray,
-           dt: float, substeps: int, specs, layout) -> list[np.ndarray]:
-    """The largest value of every barrier of ``layout`` over a held step from the true joint
-    state ``x_true`` (N, 6) under ``tau`` (N, 2) with each vessel in its own constant current
-    ``current`` (N, 2), once per spec of ``specs`` (``marine_env.safety.SafetySpec``; e.g. the
-    certificate's and the env's): each vessel integrated alone by ``integrate_step`` (the
-    ``constant`` current model), the barriers at the start and at every sub-step end."""
-    n, h = x_true.shape[0], dt / substeps
-    states = np.array(x_true, dtype=np.float64)
-    worst = [barrier_values(states, spec, layout) for spec in specs]
-    geo, scratch = np.zeros(6), np.full(3, -np.inf)
-    for j in range(substeps):
-        for i in range(n):
-            speed = float(np.hypot(*current[i]))
-            direction = float(np.arctan2(current[i, 1], current[i, 0]))
-            states[i:i + 1] = integrate_step(states[i:i + 1], tau[i:i + 1], vessel, 1, speed,
-                                             direction, np.zeros(2), geo, _NO_PAIRS, j * h, h,
-                                             1, scratch)
-        worst = [np.maximum(w, barrier_values(states, spec, layout))
-                 for w, spec in zip(worst, specs)]
-    return worst

@@ -246,6 +246,8 @@ class WorstCase:
     @staticmethod
     def _keep(found: Found, owner: np.ndarray, noise: np.ndarray, ev: Evaluation) -> None:
         """Into ``found`` each target's best of the evaluated samples, and their counts."""
+        if len(owner) == 0:
+            return
         np.add.at(found.evaluations, owner, 1)
         np.add.at(found.cases, owner, ev.currents)
         order = np.lexsort((-ev.value, owner))

@@ -25,6 +25,7 @@ from agents.redteam_search import QUICK, RedTeamConfig, run_cell
 from agents.redteam_search.report import counterexamples, json_ready, text
 from shields.config import MARGINS, parse_options
 
+
 def main(argv: list[str] | None = None) -> int:
     parser = cli_args.parser("redteam_search", __doc__)
     cli_args.add(parser, "quick", help="smoke run: few states, a lighter search")

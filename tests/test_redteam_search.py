@@ -10,10 +10,16 @@ import pytest
 
 import shields.filter
 from agents.redteam_search import QUICK, RedTeamConfig, replay_counterexample, run_cell
+from agents.redteam_search.held_step import replay, trajectory
 from agents.redteam_search.sampling import PLACEMENTS, BoundarySampler
 from agents.redteam_search.search import filters_for
-from agents.redteam_search.held_step import replay, trajectory
-from agents.redteam_search.worst_case import Geometry, SearchSettings, Targets, WorstCase
+from agents.redteam_search.worst_case import (
+    Effort,
+    Geometry,
+    SearchSettings,
+    Targets,
+    WorstCase,
+)
 from marine_env.physics import integrate_step, pack_vessel
 from marine_env.safety import KIND_NAMES, PAIR, BarrierLayout, SafetySpec
 from marine_env.vessel import DEFAULT_VESSEL
@@ -156,3 +162,15 @@ def test_the_command_line_writes_the_json_and_exits_0_without_counterexamples(tm
     assert "counterex." in capsys.readouterr().out
     with pytest.raises(SystemExit):
         redteam_search.main(["--out", str(tmp_path), "--band", "0"])
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: RedTeamConfig(n_agents=(1, 2)), "n_agents"),
+    (lambda: RedTeamConfig(band=0.0), "band"),
+    (lambda: RedTeamConfig(states=0), "states"),
+    (lambda: Effort(starts=0), "starts"),
+    (lambda: SearchSettings(eps=-0.1, gamma=0.5, per_vessel=True, dt=0.05, substeps=2), "eps"),
+])
+def test_bad_settings_are_errors_naming_the_value(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()

@@ -109,9 +109,9 @@ class BoundarySampler:
 
     def _speed_target(self, x: np.ndarray, m: int, placement: str) -> float:
         """The level of ``h_bar_hat`` the speeds are moved to: within the band (``both``),
-        above 0 (``toward``), or (``h``) anywhere down to ``-4 dt`` times the certified margin, where the row at the
-        largest gain ``1 / dt`` can still be met (``shields.certificate``: ``row <= -delta
-        s``)."""
+        above 0 (``toward``), or (``h``) anywhere down to ``-4 dt`` times the certified
+        margin, where the row at the largest gain ``1 / dt`` can still be met
+        (``shields.certificate``: ``row <= -delta s``)."""
         if placement == "both":
             return -self.rng.uniform(0.0, self.band)
         if placement == "toward":

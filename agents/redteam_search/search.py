@@ -23,6 +23,7 @@ from agents.redteam_search.first_level import FirstLevel
 from agents.redteam_search.held_step import replay
 from agents.redteam_search.sampling import BoundarySampler, pose_gradient, proposals
 from agents.redteam_search.worst_case import (
+    Effort,
     Geometry,
     SearchSettings,
     Targets,
@@ -38,16 +39,16 @@ KEEP_COUNTEREXAMPLES = 50
 #: A first-level excess above this counts as a break of the certificate's chain (round-off).
 FIRST_LEVEL_TOL = 1e-9
 #: A smoke run (``--quick``, the tests): few states, a lighter search.
-QUICK = {"n_agents": (2, 3), "scenarios": 1, "states": 6, "directions": 8, "random_points": 8,
-         "iterations": 3, "substeps": 4}
+QUICK = {"n_agents": (2, 3), "scenarios": 1, "states": 6, "substeps": 4,
+         "effort": Effort(directions=8, random_points=8, iterations=3)}
 
 
 @dataclass(frozen=True)
 class RedTeamConfig:
     """One run: ``states`` near-boundary states per barrier kind, spread over ``scenarios``
     random scenarios per agent count; ``band``: how far below 0 the placed level may sit
-    (``sampling``); the shield options and ``margins`` compared; the search's effort
-    (``worst_case.SearchSettings``; ``substeps``: the held step's RK4 sub-steps checked)."""
+    (``sampling``); the shield options and ``margins`` compared; ``substeps``: the held step's
+    RK4 sub-steps where ``h`` is checked; the search's ``effort`` (``worst_case.Effort``)."""
 
     n_agents: tuple = (2, 3, 4)
     scenarios: int = 2
@@ -58,10 +59,7 @@ class RedTeamConfig:
     margins: tuple = ("full", "paper")
     shield_options: dict = field(default_factory=dict)
     substeps: int = 10
-    directions: int = 16
-    random_points: int = 16
-    starts: int = 2
-    iterations: int = 5
+    effort: Effort = Effort()
 
     def __post_init__(self) -> None:
         if not self.n_agents or min(self.n_agents) < 2:
@@ -183,9 +181,7 @@ def _search_scenario(filt: SafetyFilter, states: list, scenario: dict, config: R
     model, spec = filt.model, filt.spec
     targets, gradients = _targets(filt, meta)
     settings = SearchSettings(eps=eps, gamma=gamma, per_vessel=not model.uniform_current,
-                              dt=model.dt, substeps=config.substeps,
-                              directions=config.directions, random_points=config.random_points,
-                              starts=config.starts, iterations=config.iterations)
+                              dt=model.dt, substeps=config.substeps, effort=config.effort)
     geometry = Geometry(spec.safety_distance, spec.fov_radius, spec.fov_half_angle,
                         spec.keep_off, spec.pair_lead)
     worst = WorstCase(geometry, pack_vessel(model.vessel), settings, rng)
@@ -211,7 +207,9 @@ def _first_level(filt: SafetyFilter, meta: list, targets: Targets, gradients: np
     s = np.array([meta[t].step["rows"].s[meta[t].barrier] for t in chained])
     delta = np.array([meta[t].step["delta"][meta[t].barrier] for t in chained])
     objective = FirstLevel(filt, s, delta, found.current[chained], config.substeps)
-    lighter = replace(settings, starts=1, iterations=max(settings.iterations // 2, 1))
+    effort = settings.effort
+    lighter = replace(settings, effort=replace(effort, starts=1,
+                                               iterations=max(effort.iterations // 2, 1)))
     search = WorstCase(geometry, pack_vessel(filt.model.vessel), lighter, rng,
                        objective=objective)
     chain = search.search(targets.subset(chained), gradients[chained],

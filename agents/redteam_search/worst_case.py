@@ -73,16 +73,11 @@ class Targets:
 
 
 @dataclass(frozen=True)
-class SearchSettings:
+class Effort:
     """How hard :class:`WorstCase` searches: ``directions`` sampled current directions,
     ``random_points`` random points of the eps-sphere, ``starts`` best screened points each
     ascended ``iterations`` times (finite differences of ``fd_step`` eps)."""
 
-    eps: float
-    gamma: float
-    per_vessel: bool  # one current direction per vessel (a non-uniform declared model)
-    dt: float
-    substeps: int
     directions: int = 16
     random_points: int = 16
     starts: int = 2
@@ -90,12 +85,31 @@ class SearchSettings:
     fd_step: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("substeps", "directions", "starts"):
+        for name in ("directions", "random_points", "starts", "iterations"):
             if getattr(self, name) < 1:
-                raise ValueError(f"SearchSettings.{name}={getattr(self, name)!r}: expected >= 1")
-        if self.eps < 0 or self.gamma < 0 or self.dt <= 0:
+                raise ValueError(f"Effort.{name}={getattr(self, name)!r}: expected >= 1")
+        if not 0 < self.fd_step < 1:
+            raise ValueError(f"Effort.fd_step={self.fd_step!r}: expected a fraction in (0, 1)")
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """The declared bounds ``eps``, ``gamma`` (``per_vessel``: one current direction per
+    vessel, a non-uniform declared model), the held step (``dt`` on ``substeps`` RK4
+    sub-steps, where ``h`` is checked) and the :class:`Effort`."""
+
+    eps: float
+    gamma: float
+    per_vessel: bool
+    dt: float
+    substeps: int
+    effort: Effort = Effort()
+
+    def __post_init__(self) -> None:
+        if self.substeps < 1 or self.eps < 0 or self.gamma < 0 or self.dt <= 0:
             raise ValueError(f"SearchSettings: eps={self.eps!r}, gamma={self.gamma!r}, "
-                             f"dt={self.dt!r}: expected eps, gamma >= 0 and dt > 0")
+                             f"dt={self.dt!r}, substeps={self.substeps!r}: expected eps, "
+                             "gamma >= 0, dt > 0 and substeps >= 1")
 
 
 @dataclass
@@ -143,7 +157,8 @@ class WorstCase:
         self.geometry, self.vessel, self.settings, self.rng = geometry, vessel, settings, rng
         self.chunk = chunk
         self._objective = self._largest_h if objective is None else objective
-        angle = 2.0 * np.pi * np.arange(settings.directions) / settings.directions
+        count = settings.effort.directions
+        angle = 2.0 * np.pi * np.arange(count) / count
         self.directions = np.stack([np.cos(angle), np.sin(angle)], axis=1)
         self.times = np.arange(settings.substeps + 1) * (settings.dt / settings.substeps)
 
@@ -184,7 +199,7 @@ class WorstCase:
             axis[d + np.arange(d), np.arange(d)] = -eps
             grads = _block_unit(gradients[t]) * eps
             grads[:, d:] = 0.0
-            rand = _block_unit(self.rng.standard_normal((self.settings.random_points,
+            rand = _block_unit(self.rng.standard_normal((self.settings.effort.random_points,
                                                           NOISE_DIM))) * eps
             rand[:, d:] = 0.0
             pts = np.concatenate([np.zeros((1, NOISE_DIM)), axis, grads, -grads, rand])
@@ -197,7 +212,7 @@ class WorstCase:
     def search(self, targets: Targets, gradients: np.ndarray, deep: np.ndarray) -> Found:
         """The worst case per target: the screen of :meth:`screen_points`, then, for the
         targets where ``deep``, projected ascent from the ``starts`` best points."""
-        s, n = self.settings, len(targets)
+        s, effort, n = self.settings, self.settings.effort, len(targets)
         owner, noise = self.screen_points(targets, gradients)
         ev = self.evaluate(targets, owner, noise)
         found = Found(np.full(n, -np.inf), np.full(n, -np.inf), np.zeros((n, NOISE_DIM)),
@@ -209,10 +224,10 @@ class WorstCase:
             return found
         order = np.lexsort((-ev.value, owner))  # by target, best first
         first = np.searchsorted(owner[order], chosen)  # every target has > starts points
-        pick = np.concatenate([order[first + k] for k in range(s.starts)])
+        pick = np.concatenate([order[first + k] for k in range(effort.starts)])
         start_owner, centre, value = owner[pick], noise[pick].copy(), ev.value[pick].copy()
         step = 0.5 * s.eps
-        for _ in range(s.iterations):
+        for _ in range(effort.iterations):
             owner_fd, noise_fd, index, weight = self._stencil(targets, start_owner, centre)
             ev_fd = self.evaluate(targets, owner_fd, noise_fd)
             self._keep(found, owner_fd, noise_fd, ev_fd)
@@ -230,7 +245,7 @@ class WorstCase:
         """Central differences around each centre along its barrier's noise components:
         ``(owner, noise, index, weight)``, the sample of row ``r`` counting ``weight[r]``
         (``+-1 / (2 h)`` at its component) in the slope of centre ``index[r]``."""
-        h = self.settings.fd_step * self.settings.eps
+        h = self.settings.effort.fd_step * self.settings.eps
         rows, owners, index, weights = [], [], [], []
         for i, d in enumerate(targets.dims[owner]):
             offsets = np.zeros((2 * d, NOISE_DIM))

@@ -15,6 +15,7 @@ counterexample to ``shields.certificate``, saved with what replays it. Writes
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             cell["seconds"] = time.perf_counter() - began
             cells.append(cell)
     seconds = time.perf_counter() - start
-    record = {"config": config.__dict__, "seconds": seconds, "cells": cells}
+    record = {"config": dataclasses.asdict(config), "seconds": seconds, "cells": cells}
     (out / "redteam_search.json").write_text(json.dumps(json_ready(record), indent=1))
     print(text(cells))
     found = counterexamples(cells)

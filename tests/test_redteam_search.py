@@ -4,6 +4,7 @@ that finds no counterexample under ``margin="full"``, and runs where it must fin
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -150,6 +151,30 @@ def test_with_a_broken_certificate_the_search_reports_departures_that_replay(mon
         assert record["replayed"] == pytest.approx(record["value"], abs=1e-9)
 
 
+def test_with_the_lipschitz_constants_zeroed_the_search_breaks_the_certificate(monkeypatch):
+    """The certified margins without their constants (``l_h_bar``, ``l_row``, ``M`` set to 0,
+    ``shields.rows.lipschitz``): the first level's chain breaks on every kind, and at eps 0.3
+    a certified barrier leaves its set; each kept case replays."""
+    real = shields.filter.cached_calibration
+
+    def zeroed(case):
+        bounds = real(case)
+        return replace(bounds, **{name: np.where(np.isfinite(table), 0.0, table)
+                                  for name, table in (("l_h_bar", bounds.l_h_bar),
+                                                      ("l_row", bounds.l_row),
+                                                      ("row_rate", bounds.row_rate))})
+
+    monkeypatch.setattr(shields.filter, "cached_calibration", zeroed)
+    result = run_cell(_quick(), eps=0.3, gamma=0.5)["margins"]["full"]
+    kinds = result["kinds"]
+    assert all(k["first_level_breaks"] > 0 for k in kinds.values())
+    assert sum(k["counterexamples"] for k in kinds.values()) > 0
+    for record in result["counterexamples"][:3]:
+        assert record["replayed"] == pytest.approx(record["value"], abs=1e-9)
+        assert record["value"] > 0.0
+    assert all(r["excess"] > 0 for r in result["first_level_breaks"])
+
+
 def test_the_command_line_writes_the_json_and_exits_0_without_counterexamples(tmp_path,
                                                                              capsys):
     code = redteam_search.main(["--quick", "--no-progress", "--out", str(tmp_path),
@@ -159,6 +184,8 @@ def test_the_command_line_writes_the_json_and_exits_0_without_counterexamples(tm
     cell = written["cells"][0]
     assert (cell["eps"], cell["gamma"], cell["band"]) == (0.1, 0.5, 0.5)
     assert set(cell["margins"]["full"]["kinds"]) == set(KIND_NAMES)
+    assert written["config"]["effort"] == {"directions": 8, "random_points": 8, "starts": 2,
+                                           "iterations": 3, "fd_step": 0.02}
     assert "counterex." in capsys.readouterr().out
     with pytest.raises(SystemExit):
         redteam_search.main(["--out", str(tmp_path), "--band", "0"])

@@ -24,6 +24,7 @@ from agents.redteam_search.held_step import replay
 from agents.redteam_search.sampling import BoundarySampler, pose_gradient, proposals
 from agents.redteam_search.worst_case import (
     Effort,
+    Found,
     Geometry,
     SearchSettings,
     Targets,
@@ -104,10 +105,11 @@ class _Target(NamedTuple):
 @dataclass
 class MarginResult:
     """Per barrier kind the tallies of one margin (:func:`_tally`'s keys), and the kept
-    counterexamples."""
+    counterexamples and breaks of the first level's chain (:func:`_record`'s)."""
 
     kinds: dict = field(default_factory=lambda: {k: _tally() for k in KIND_NAMES})
     counterexamples: list = field(default_factory=list)
+    first_level_breaks: list = field(default_factory=list)
     steps: int = 0  # filter calls
     certified_steps: int = 0  # of them, with at least one certified barrier
 
@@ -186,24 +188,26 @@ def _search_scenario(filt: SafetyFilter, states: list, scenario: dict, config: R
                         spec.keep_off, spec.pair_lead)
     worst = WorstCase(geometry, pack_vessel(model.vessel), settings, rng)
     found = worst.search(targets, gradients, np.array([target.deep for target in meta]))
-    excess = _first_level(filt, meta, targets, gradients, found, settings, geometry, rng,
-                          config)
+    chain = _first_level(filt, meta, targets, gradients, found, settings, geometry, rng, config)
     for t, target in enumerate(meta):
-        _tally_target(result, target, targets.kind[t], found, t, excess[t], filt, scenario,
-                      config)
+        _tally_target(result, target, targets.kind[t], found, chain, t, filt, scenario, config)
 
 
 def _first_level(filt: SafetyFilter, meta: list, targets: Targets, gradients: np.ndarray,
                  found, settings: SearchSettings, geometry: Geometry,
-                 rng: np.random.Generator, config: RedTeamConfig) -> np.ndarray:
-    """(T,) the largest first-level excess found (``first_level``) for the certified
-    near-boundary targets whose ``s`` is within the band (``-inf`` for the others): the same
-    search (one start, fewer iterations), each under the current worst for its ``h``."""
+                 rng: np.random.Generator, config: RedTeamConfig) -> Found:
+    """Per target the worst first-level excess found (``first_level``; its ``value``, ``-inf``
+    where not searched): for the certified near-boundary targets whose ``s`` is within the
+    band, the same search (one start, fewer iterations), each under the current worst for its
+    ``h``."""
     chained = np.flatnonzero([t.certified and t.deep
                               and t.step["rows"].s[t.barrier] >= -config.band for t in meta])
-    excess = np.full(len(meta), -np.inf)
+    n = len(meta)
+    out = Found(np.full(n, -np.inf), np.full(n, -np.inf), np.zeros((n, 12)), np.zeros((n, 4)),
+                np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64),
+                np.zeros(n, dtype=np.int64))
     if len(chained) == 0:
-        return excess
+        return out
     s = np.array([meta[t].step["rows"].s[meta[t].barrier] for t in chained])
     delta = np.array([meta[t].step["delta"][meta[t].barrier] for t in chained])
     objective = FirstLevel(filt, s, delta, found.current[chained], config.substeps)
@@ -214,8 +218,9 @@ def _first_level(filt: SafetyFilter, meta: list, targets: Targets, gradients: np
                        objective=objective)
     chain = search.search(targets.subset(chained), gradients[chained],
                           np.ones(len(chained), dtype=bool))
-    excess[chained] = chain.value
-    return excess
+    for name in ("value", "env_value", "noise", "current", "step", "evaluations", "cases"):
+        getattr(out, name)[chained] = getattr(chain, name)
+    return out
 
 
 def _filter_steps(filt: SafetyFilter, states: list, config: RedTeamConfig,
@@ -245,15 +250,16 @@ def _filter_steps(filt: SafetyFilter, states: list, config: RedTeamConfig,
     return meta
 
 
-def _tally_target(result: MarginResult, target: _Target, kind: int, found, t: int,
-                  excess: float, filt: SafetyFilter, scenario: dict,
+def _tally_target(result: MarginResult, target: _Target, kind: int, found: Found,
+                  chain: Found, t: int, filt: SafetyFilter, scenario: dict,
                   config: RedTeamConfig) -> None:
-    """Target ``t``'s worst case into its kind's tally (:func:`_tally`) and, where a
-    counterexample, its record into ``result``."""
+    """Target ``t``'s worst cases (its ``h``: ``found``; its first level: ``chain``) into its
+    kind's tally (:func:`_tally`) and, for a counterexample or a break of the chain, its
+    record into ``result``."""
     tally = result.kinds[KIND_NAMES[kind]]
-    tally["evaluations"] += int(found.evaluations[t])
-    tally["cases"] += int(found.cases[t])
-    value = float(found.value[t])
+    tally["evaluations"] += int(found.evaluations[t] + chain.evaluations[t])
+    tally["cases"] += int(found.cases[t] + chain.cases[t])
+    value, excess = float(found.value[t]), float(chain.value[t])
     if target.placed:
         tally["placed_steps"] += 1
     if not target.certified:
@@ -263,22 +269,29 @@ def _tally_target(result: MarginResult, target: _Target, kind: int, found, t: in
         return
     tally["certified"] += 1
     tally["near_boundary"] += target.deep
+    at = float(found.step[t]) * filt.model.dt / config.substeps
     if value > tally["closest"]:
-        tally["closest"] = value
-        tally["closest_at"] = float(found.step[t]) * filt.model.dt / config.substeps
+        tally["closest"], tally["closest_at"] = value, at
     tally["closest_env"] = max(tally["closest_env"], float(found.env_value[t]))
-    if np.isfinite(excess):
-        tally["first_level_searched"] += 1
-        tally["first_level_max"] = max(tally["first_level_max"], float(excess))
-        tally["first_level_breaks"] += excess > FIRST_LEVEL_TOL
     if target.placed:
         tally["placed_certified"] += 1
         tally["placed_closest"] = max(tally["placed_closest"], value)
+    if np.isfinite(excess):
+        tally["first_level_searched"] += 1
+        tally["first_level_max"] = max(tally["first_level_max"], excess)
+    if excess > FIRST_LEVEL_TOL:
+        tally["first_level_breaks"] += 1
+        if len(result.first_level_breaks) < KEEP_COUNTEREXAMPLES:
+            result.first_level_breaks.append({
+                **_record(filt, scenario, target, chain.noise[t], chain.current[t], config),
+                "excess": excess,
+                "time": float(chain.step[t]) * filt.model.dt / config.substeps})
     if value > 0.0:
         tally["counterexamples"] += 1
         if len(result.counterexamples) < KEEP_COUNTEREXAMPLES:
-            result.counterexamples.append(_record(filt, scenario, target.step, target.barrier,
-                                                  found, t, config))
+            result.counterexamples.append({
+                **_record(filt, scenario, target, found.noise[t], found.current[t], config),
+                "value": value, "env_value": float(found.env_value[t]), "time": at})
 
 
 def _targets(filt: SafetyFilter, meta: list) -> tuple[Targets, np.ndarray]:
@@ -310,14 +323,17 @@ def _noise_and_current(n_agents: int, a: int, b: int, noise: np.ndarray,
     return n, w
 
 
-def _record(filt: SafetyFilter, scenario: dict, step: dict, m: int, found, t: int,
-            config: RedTeamConfig) -> dict:
-    """A counterexample with what replays it, and its value replayed by
-    ``worst_case.replay`` (each vessel integrated under its own current)."""
+def _record(filt: SafetyFilter, scenario: dict, target: _Target, noise: np.ndarray,
+            current: np.ndarray, config: RedTeamConfig) -> dict:
+    """What replays a target's case (``noise`` (12,) and ``current`` (4,) of its slots), and
+    the barrier's largest value over the step replayed by ``held_step.replay`` (each vessel
+    integrated under its own current; ``replayed``: the certificate's ``h``, ``replayed_env``:
+    the env's)."""
+    step, m = target.step, target.barrier
     lay = step["layout"]
     a = int(lay.agent_a[m])
     b = int(lay.agent_b[m]) if lay.kind[m] == PAIR else a
-    n, w = _noise_and_current(len(step["x_hat"]), a, b, found.noise[t], found.current[t])
+    n, w = _noise_and_current(len(step["x_hat"]), a, b, noise, current)
     model = filt.model
     replayed = replay(step["x_hat"] + n, step["tau"], w, pack_vessel(model.vessel), model.dt,
                       config.substeps, [filt.spec, model.scenario.safety], lay)
@@ -327,8 +343,6 @@ def _record(filt: SafetyFilter, scenario: dict, step: dict, m: int, found, t: in
             "kind": KIND_NAMES[lay.kind[m]], "proposal_kind": step["name"],
             "x_hat": step["x_hat"].tolist(), "proposal": step["proposal"].tolist(),
             "applied": step["applied"].tolist(), "noise": n.tolist(), "current": w.tolist(),
-            "value": float(found.value[t]), "env_value": float(found.env_value[t]),
-            "time": float(found.step[t] * model.dt / config.substeps),
             "replayed": float(replayed[0][m]), "replayed_env": float(replayed[1][m])}
 
 

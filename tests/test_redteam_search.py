@@ -195,6 +195,7 @@ def test_the_command_line_writes_the_json_and_exits_0_without_counterexamples(tm
     (lambda: RedTeamConfig(n_agents=(1, 2)), "n_agents"),
     (lambda: RedTeamConfig(band=0.0), "band"),
     (lambda: RedTeamConfig(states=0), "states"),
+    (lambda: RedTeamConfig(margins=("tight",)), "margins"),
     (lambda: Effort(starts=0), "starts"),
     (lambda: SearchSettings(eps=-0.1, gamma=0.5, per_vessel=True, dt=0.05, substeps=2), "eps"),
 ])

@@ -30,9 +30,11 @@ from agents.redteam_search.worst_case import (
     Targets,
     WorstCase,
 )
+from marine_env.disturbances import CURRENTS
 from marine_env.physics import pack_vessel
 from marine_env.safety import KIND_NAMES, N_KINDS, PAIR
-from shields.config import ShieldConfig
+from marine_env.validation import check_choice, check_int, check_positive
+from shields.config import MARGINS, ShieldConfig
 from shields.filter import FilterModel, SafetyFilter
 
 #: Most counterexamples kept per cell and margin (all are counted).
@@ -63,16 +65,21 @@ class RedTeamConfig:
     effort: Effort = Effort()
 
     def __post_init__(self) -> None:
-        if not self.n_agents or min(self.n_agents) < 2:
-            raise ValueError(f"RedTeamConfig.n_agents={self.n_agents!r}: expected counts >= 2 "
-                             "(a pair barrier needs two agents)")
+        where = "RedTeamConfig"
+        if not isinstance(self.n_agents, (tuple, list)) or not self.n_agents:
+            raise ValueError(f"{where}.n_agents={self.n_agents!r}: expected agent counts")
+        object.__setattr__(self, "n_agents", tuple(
+            check_int(f"{where}.n_agents", n, 2) for n in self.n_agents))  # a pair needs two
         for name in ("scenarios", "states", "substeps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"RedTeamConfig.{name}={getattr(self, name)!r}: expected >= 1")
-        if not self.band > 0:
-            raise ValueError(f"RedTeamConfig.band={self.band!r}: expected > 0")
+            object.__setattr__(self, name, check_int(f"{where}.{name}", getattr(self, name), 1))
+        object.__setattr__(self, "band", check_positive(f"{where}.band", self.band))
+        check_choice(f"{where}.current", self.current, CURRENTS)
         if not self.margins:
-            raise ValueError("RedTeamConfig.margins: expected at least one margin")
+            raise ValueError(f"{where}.margins=(): expected one or more of {list(MARGINS)}")
+        for margin in self.margins:
+            check_choice(f"{where}.margins", margin, MARGINS)
+        if not isinstance(self.effort, Effort):
+            raise ValueError(f"{where}.effort={self.effort!r}: expected an Effort")
 
 
 def _tally() -> dict:

@@ -26,6 +26,7 @@ from numba import njit
 
 from agents.redteam_search.held_step import interleave, trajectory
 from marine_env.safety import ANGLE, KEEP, PAIR, RANGE, barrier_one
+from marine_env.validation import check_int, check_number, check_positive
 
 NOISE_DIM = 12  # (n_a, n_b): the errors of a barrier's (at most two) agents
 
@@ -86,10 +87,9 @@ class Effort:
 
     def __post_init__(self) -> None:
         for name in ("directions", "random_points", "starts", "iterations"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"Effort.{name}={getattr(self, name)!r}: expected >= 1")
-        if not 0 < self.fd_step < 1:
-            raise ValueError(f"Effort.fd_step={self.fd_step!r}: expected a fraction in (0, 1)")
+            object.__setattr__(self, name, check_int(f"Effort.{name}", getattr(self, name), 1))
+        object.__setattr__(self, "fd_step", check_number(
+            "Effort.fd_step", self.fd_step, 0.0, 1.0, low_open=True, high_open=True))
 
 
 @dataclass(frozen=True)
@@ -106,10 +106,11 @@ class SearchSettings:
     effort: Effort = Effort()
 
     def __post_init__(self) -> None:
-        if self.substeps < 1 or self.eps < 0 or self.gamma < 0 or self.dt <= 0:
-            raise ValueError(f"SearchSettings: eps={self.eps!r}, gamma={self.gamma!r}, "
-                             f"dt={self.dt!r}, substeps={self.substeps!r}: expected eps, "
-                             "gamma >= 0, dt > 0 and substeps >= 1")
+        for name in ("eps", "gamma", "dt"):
+            object.__setattr__(self, name, check_positive(
+                f"SearchSettings.{name}", getattr(self, name), allow_zero=name != "dt"))
+        object.__setattr__(self, "substeps", check_int("SearchSettings.substeps",
+                                                       self.substeps, 1))
 
 
 @dataclass

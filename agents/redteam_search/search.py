@@ -84,17 +84,17 @@ class RedTeamConfig:
 
 def _tally() -> dict:
     """Per kind: certified barriers searched (``near_boundary``: of them, with ``h_hat`` or
-    ``h_bar_hat`` within the band, ascended), noise samples and (noise, current) cases, the
+    ``h_bar_hat`` within the band, ascended; ``certified_on_fallback``: of them, on a step
+    whose QP fell back, ``shields.fallback``), noise samples and (noise, current) cases, the
     largest true ``h`` found on a certified step (the certificate's, and the time in the step
     where it was found; ``closest_env``: the env's), the first level's largest excess over its
     bound (:func:`_first_level`: certified barriers with ``s`` within the band, searched) and
     how often it was positive, counterexamples; the placed barrier's steps, certified and its
     closest; the placed barrier where uncertified: searched, departures found, closest."""
-    return {"certified": 0, "near_boundary": 0, "evaluations": 0, "cases": 0,
-            "closest": -np.inf, "closest_at": None, "closest_env": -np.inf,
+    return {"certified": 0, "near_boundary": 0, "certified_on_fallback": 0, "evaluations": 0,
+            "cases": 0, "closest": -np.inf, "closest_at": None, "closest_env": -np.inf,
             "first_level_searched": 0, "first_level_max": -np.inf, "first_level_breaks": 0,
-            "counterexamples": 0,
-            "placed_steps": 0, "placed_certified": 0, "placed_closest": -np.inf,
+            "counterexamples": 0, "placed_steps": 0, "placed_certified": 0, "placed_closest": -np.inf,
             "uncertified_searched": 0, "uncertified_departures": 0,
             "uncertified_closest": -np.inf}
 
@@ -250,7 +250,7 @@ def _filter_steps(filt: SafetyFilter, states: list, config: RedTeamConfig,
             near = (rows.h_hat >= -config.band) | (rows.h_bar_hat >= -config.band)
             step = {"x_hat": placed.x_hat, "proposal": proposal, "applied": applied,
                     "name": name, "layout": lay, "rows": rows, "delta": report.delta_cbf,
-                    "tau": applied * model.action_scale}
+                    "tau": applied * model.action_scale, "fallback": report.fallback}
             for m in np.flatnonzero(certified | placed_here):
                 meta.append(_Target(step, int(m), bool(certified[m]),
                                     bool(near[m] | placed_here[m]), bool(placed_here[m])))
@@ -276,6 +276,7 @@ def _tally_target(result: MarginResult, target: _Target, kind: int, found: Found
         return
     tally["certified"] += 1
     tally["near_boundary"] += target.deep
+    tally["certified_on_fallback"] += target.step["fallback"] != "none"
     at = float(found.step[t]) * filt.model.dt / config.substeps
     if value > tally["closest"]:
         tally["closest"], tally["closest_at"] = value, at

@@ -94,8 +94,8 @@ def _tally() -> dict:
     return {"certified": 0, "near_boundary": 0, "certified_on_fallback": 0, "evaluations": 0,
             "cases": 0, "closest": -np.inf, "closest_at": None, "closest_env": -np.inf,
             "first_level_searched": 0, "first_level_max": -np.inf, "first_level_breaks": 0,
-            "counterexamples": 0, "placed_steps": 0, "placed_certified": 0, "placed_closest": -np.inf,
-            "uncertified_searched": 0, "uncertified_departures": 0,
+            "counterexamples": 0, "placed_steps": 0, "placed_certified": 0,
+            "placed_closest": -np.inf, "uncertified_searched": 0, "uncertified_departures": 0,
             "uncertified_closest": -np.inf}
 
 

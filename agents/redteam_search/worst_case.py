@@ -49,7 +49,7 @@ class Geometry:
 
 @dataclass(frozen=True)
 class Targets:
-    """``T`` certified barriers of one scenario: kind, the true-state slots ``a`` and ``b``
+    """``T`` barriers of one scenario to search: kind, the true-state slots ``a`` and ``b``
     (estimates and held inputs in N and N m; ``b`` repeats ``a`` for a view barrier) and the
     point of interest of ``a``."""
 

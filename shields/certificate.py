@@ -1,6 +1,8 @@
 """The per-step, per-barrier certificate of the shield.
 
-Guarantee behind ``certified`` (per step, per agent): the solve succeeded, no fallback acted, and
+Guarantee behind ``certified`` (per step, per agent): the solve gave an answer (the plain QP's or
+the elastic fallback's: the certificate checks the applied action itself, so a relaxed row fails
+it unless the action meets the full row anyway; braking is never certified), and
 for every barrier of the agent, with ``s = h_bar(x_hat) + l_h_bar eps``:
 
 1. every true state the step can reach (the eps-ball of ``x_hat``, moved by the largest

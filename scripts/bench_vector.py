@@ -1,6 +1,7 @@
-"""Raw rollout throughput of the unshielded env: agent-steps per CPU-second of
+"""Raw rollout throughput, unshielded and shielded: agent-steps per CPU-second of
 ``marine_env.vector_env`` (B scenarios in one compiled call per step) against a loop over B
-``marine_env.parallel_env`` (one ``env.step`` each), side by side in one run.
+``marine_env.parallel_env`` (one ``env.step`` each), and of ``shields.VectorShield`` over it
+against a loop over B ``shields.Shield`` (the RL shield, ``clf=False``), side by side in one run.
 
 Cells: B in ``--num-envs`` (1, 8, 64, 256) x N in ``--n-agents`` (4, 16), both kinds per cell, in
 the interleaved rounds of ``agents.bench.rounds``; the env flags (``--scenario`` random,
@@ -13,7 +14,8 @@ case runs ``--steps`` steps at B N = 256, as many agent-steps at the other cells
 4 times the steps); the loop case a tenth of that. With ``vmas`` importable (not a dependency),
 VMAS's ``navigation`` scenario on the CPU is timed in the same cells.
 
-Target: ``vector_env(B=64, N=4) >= 1e6 agent-steps per CPU-s``.
+Targets at B = 64, N = 4: ``vector_env >= 1e6`` agent-steps per CPU-s; shielded
+(``VectorShield``) ``>= 2e5``, and the shielded over the unshielded CPU time ``<= 3``.
 
 Usage::
 
@@ -36,18 +38,21 @@ import numpy as np
 import marine_env
 from agents import cli_args
 from agents.bench import cli, output, rounds, stats
+from shields import Shield, VectorShield
 
 DEFAULTS = {"n_agents": ((4, 16), (4,)), "steps": (2000, 40), "min_steps": (10, 5),
             "warmup": (20, 3), "rounds": (5, 2)}
 NUM_ENVS, QUICK_NUM_ENVS = (1, 8, 64, 256), (1, 8)
 ACTION_SETS = 64
 TARGET_CELL, TARGET = (64, 4), 1e6  # vector_env at (B, N), agent-steps per CPU-s, at least
-KINDS = ("vector", "loop", "vmas")
+SHIELDED_TARGET, SHIELDED_RATIO = 2e5, 3.0  # VectorShield there: at least; its cost, at most
+KINDS = ("vector", "loop", "vector+shield", "loop+shield", "vmas")
+SHIELD = {"clf": False}  # the RL shield (agents.rl)
 
 
 class RolloutCase(rounds.Case):
     """``steps`` steps of B scenarios of N agents: ``kind`` "vector" (``vector_env``), "loop"
-    (B single envs) or "vmas"."""
+    (B single envs), either with "+shield" (``VectorShield``, B ``Shield``s) or "vmas"."""
 
     def __init__(self, kind: str, num_envs: int, n: int, steps: int, warmup: int, seed: int,
                  env_kwargs: dict) -> None:
@@ -60,13 +65,17 @@ class RolloutCase(rounds.Case):
         b, n = self.num_envs, self.n
         rng = np.random.default_rng([self.seed, KINDS.index(self.kind), b, n])
         draws = rng.uniform(-1.0, 1.0, (ACTION_SETS, b, n, 2)).astype(np.float32)
-        if self.kind == "vector":
+        if self.kind.startswith("vector"):
             self.env = marine_env.vector_env(b, seed=self.seed, **self.env_kwargs)
-            self.env.reset()
+            stepper = VectorShield(self.env, **SHIELD) if self.kind.endswith("shield") \
+                else self.env
+            stepper.reset()
             self.actions = cycle(list(draws))
-            self._step = self.env.step
-        elif self.kind == "loop":
+            self._step = stepper.step
+        elif self.kind.startswith("loop"):
             self.envs = [marine_env.parallel_env(**self.env_kwargs) for _ in range(b)]
+            if self.kind.endswith("shield"):
+                self.envs = [Shield(env, **SHIELD) for env in self.envs]
             for k, env in enumerate(self.envs):
                 env.reset(seed=self.seed + k)
             agents = self.envs[0].possible_agents
@@ -102,17 +111,17 @@ class RolloutCase(rounds.Case):
 
     def _check_alive(self) -> None:
         """Raise if an episode ended during timing (a reset would have been timed)."""
-        if self.kind == "vector" and (self.env.time != self.done * self.env.dt).any():
+        if self.kind.startswith("vector") and (self.env.time != self.done * self.env.dt).any():
             raise RuntimeError(f"{self.label}: an episode ended during timing")
-        if self.kind == "loop":
+        if self.kind.startswith("loop"):
             for env in self.envs:
                 rounds.check_alive(env, self.n, self.label)
 
     def close(self) -> None:
-        if self.kind == "loop":
+        if self.kind.startswith("loop"):
             for env in self.envs:
                 env.close()
-        elif self.kind == "vector":
+        elif self.kind.startswith("vector"):
             self.env.close()
 
     def stats(self) -> dict:
@@ -126,19 +135,19 @@ def steps_for(kind: str, num_envs: int, n: int, base: int, floor: int) -> int:
     """The vector case's steps: ``base`` at B N = 256, as many agent-steps elsewhere (within
     ``base / 4`` and ``4 base``); a tenth for the loop; never under ``floor``."""
     steps = min(max(base * 256 // (num_envs * n), base // 4), 4 * base)
-    return max(floor, steps // 10 if kind == "loop" else steps)
+    return max(floor, steps if kind == "vector" else steps // 10)
 
 
 def table(rows: list[dict]) -> str:
-    head = (f"{'B':>5}{'N':>5}  {'kind':<8}{'steps':>7}{'CPU us/step':>13}"
+    head = (f"{'B':>5}{'N':>5}  {'kind':<14}{'steps':>7}{'CPU us/step':>13}"
             f"{'agent-steps/CPU-s':>19}{'vector / loop':>15}")
     lines = [head, "-" * len(head)]
     by = {(r["kind"], r["num_envs"], r["n_agents"]): r for r in rows}
     for r in rows:
-        loop = by.get(("loop", r["num_envs"], r["n_agents"]))
+        loop = by.get((r["kind"].replace("vector", "loop"), r["num_envs"], r["n_agents"]))
         ratio = (f"{r['agent_steps_per_cpu_s'] / loop['agent_steps_per_cpu_s']:.1f}x"
-                 if r["kind"] == "vector" and loop else "")
-        lines.append(f"{r['num_envs']:>5}{r['n_agents']:>5}  {r['kind']:<8}"
+                 if r["kind"].startswith("vector") and loop else "—")
+        lines.append(f"{r['num_envs']:>5}{r['n_agents']:>5}  {r['kind']:<14}"
                      f"{r['timed_steps']:>7}{r['cpu_us_per_step']['median']:>13.1f}"
                      f"{r['agent_steps_per_cpu_s']:>19,.0f}{ratio:>15}")
     return "\n".join(lines)
@@ -146,7 +155,8 @@ def table(rows: list[dict]) -> str:
 
 def plot(rows: list[dict]):
     fig, ax = output.figure(1, (7.0, 5.0))
-    styles = {"vector": "o-", "loop": "s--", "vmas": "^:"}
+    styles = {"vector": "o-", "loop": "s--", "vector+shield": "o-.", "loop+shield": "s:",
+              "vmas": "^:"}
     for kind in KINDS:
         for n in sorted({r["n_agents"] for r in rows}):
             mine = [r for r in rows if (r["kind"], r["n_agents"]) == (kind, n)]
@@ -161,7 +171,7 @@ def plot(rows: list[dict]):
     ax.set_xticks(num_envs, [str(b) for b in num_envs])
     ax.set_xlabel("scenarios B")
     ax.set_ylabel("agent-steps per CPU-second")
-    ax.set_title("unshielded rollout throughput", fontsize=10)
+    ax.set_title("rollout throughput, unshielded and shielded", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     return fig
@@ -185,20 +195,33 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {"scenario": args.scenario, "current": args.current, "gamma": args.gamma,
                   "noise": args.noise, "eps": args.eps}
     has_vmas = importlib.util.find_spec("vmas") is not None
-    kinds = KINDS if has_vmas else KINDS[:2]
+    kinds = KINDS if has_vmas else KINDS[:-1]
     cases = [RolloutCase(kind, b, n, steps_for(kind, b, n, args.steps, args.min_steps),
                          args.warmup, args.seed, env_kwargs)
              for n in args.n_agents for b in args.num_envs for kind in kinds]
     wall = rounds.run_interleaved(cases, args.rounds, args.seed, not args.no_progress)
     rows = [c.stats() for c in cases]
     by = {(r["kind"], r["num_envs"], r["n_agents"]): r for r in rows}
-    ratios = [{"num_envs": b, "n_agents": n, "vector_over_loop": stats.ratio(
-        by[("vector", b, n)]["agent_steps_per_cpu_s"], by[("loop", b, n)]["agent_steps_per_cpu_s"])}
-        for n in args.n_agents for b in args.num_envs]
+    ratios = [{"num_envs": b, "n_agents": n, "shielded": shield == "+shield",
+               "vector_over_loop": stats.ratio(
+                   by[("vector" + shield, b, n)]["agent_steps_per_cpu_s"],
+                   by[("loop" + shield, b, n)]["agent_steps_per_cpu_s"])}
+              for n in args.n_agents for b in args.num_envs for shield in ("", "+shield")]
     cell = by.get(("vector", *TARGET_CELL))
-    targets = {"vector_b64_n4_agent_steps_per_cpu_s": stats.target(
-        f"vector_env B={TARGET_CELL[0]} N={TARGET_CELL[1]} agent-steps per CPU-s",
-        cell["agent_steps_per_cpu_s"] if cell else None, TARGET, "min", "/s")}
+    shielded = by.get(("vector+shield", *TARGET_CELL))
+    where = f"B={TARGET_CELL[0]} N={TARGET_CELL[1]}"
+    targets = {
+        "vector_b64_n4_agent_steps_per_cpu_s": stats.target(
+            f"vector_env {where} agent-steps per CPU-s",
+            cell["agent_steps_per_cpu_s"] if cell else None, TARGET, "min", "/s"),
+        "shielded_b64_n4_agent_steps_per_cpu_s": stats.target(
+            f"VectorShield {where} agent-steps per CPU-s",
+            shielded["agent_steps_per_cpu_s"] if shielded else None, SHIELDED_TARGET, "min",
+            "/s"),
+        "shielded_over_unshielded_b64_n4": stats.target(
+            f"VectorShield / vector_env CPU time at {where}",
+            stats.ratio(cell["agent_steps_per_cpu_s"], shielded["agent_steps_per_cpu_s"])
+            if cell and shielded else None, SHIELDED_RATIO, "max", "x")}
     result = {
         **head,
         "method": {

@@ -201,8 +201,10 @@ def test_the_bench_script_runs_and_writes_its_json(tmp_path):
             "--rounds", "1", "--steps", "5", "--warmup", "2"]
     assert bench_vector.main(argv) == 0
     result = json.loads((tmp_path / "bench_vector.json").read_text())
-    assert {(r["kind"], r["num_envs"]) for r in result["results"]} == {("vector", 2), ("loop", 2)}
-    assert result["ratios"][0]["vector_over_loop"] > 0
+    assert {(r["kind"], r["num_envs"]) for r in result["results"]} == {
+        ("vector", 2), ("loop", 2), ("vector+shield", 2), ("loop+shield", 2)}
+    assert all(r["vector_over_loop"] > 0 for r in result["ratios"])
+    assert {r["shielded"] for r in result["ratios"]} == {False, True}
 
 
 def test_a_pickled_vector_env_continues_bit_for_bit():

@@ -129,6 +129,16 @@ class ShieldConfig:
         return out
 
     @classmethod
+    def given(cls, config: ShieldConfig | None, options: dict, where: str) -> ShieldConfig:
+        """A wrapper's options, given either as ``config`` or as keyword ``options``
+        (:meth:`from_options`); ``where`` names the wrapper in the errors."""
+        if config is not None and not isinstance(config, cls):
+            raise TypeError(f"{where}(config={config!r}): expected a ShieldConfig or None")
+        if config is not None and options:
+            raise TypeError(f"{where}: pass either config or options, not both ({options})")
+        return config if config is not None else cls.from_options(options)
+
+    @classmethod
     def from_options(cls, options: dict | None = None) -> ShieldConfig:
         """The config of ``options``: keys ``name`` (a top-level field; a group's takes its
         dataclass or a dict), ``"group.field"``, or, as stored runs from before the grouping

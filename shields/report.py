@@ -121,7 +121,7 @@ class StepReport:
         the layout."""
         view = _view(layout)
         per_barrier, per_agent, actions = self._gather(view)
-        rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then 3 more (_gather)
+        rows = per_agent.tolist()  # per agent: the FLAT_KEYS values, then 4 more (_gather)
         solve_time = self.solve_time if timings else None
         if not flat_only:
             own_names, delta_names, bounds = view.names, view.delta_names, view.bounds
@@ -273,19 +273,18 @@ def _gather(delta, h_hat, h_bar_hat, elastic, n_clf_rows, certified, applied, pr
                     break
                 top = max(top, value)
             per_agent[i, 2 + q] = top
+        outside = False  # a barrier outside its set (h_hat or h_bar_hat > 0; NaN: not)
         for col in range(lo + 1, start[i + 1] + i + 1):
             if per_barrier[4, col] > 0.0:
                 good = 0.0
             fell = max(fell, per_barrier[3, col])
+            if per_barrier[1, col] > 0.0 or per_barrier[2, col] > 0.0:
+                outside = True
         per_agent[i, 6] = 1.0 if brake_all or fell > 0.0 else 0.0
         # Python's max(fell, clf): the first unless the second is larger
         per_agent[i, 7] = clf_relaxed[i] if clf_relaxed[i] > fell else fell
         per_agent[i, 8], per_agent[i, 9] = good, 1.0 if flips[i] else 0.0
         per_agent[i, 10], per_agent[i, 11], per_agent[i, 12] = fell, v[i], clf_relaxed[i]
-        outside = False
-        for col in range(lo + 1, start[i + 1] + i + 1):
-            if per_barrier[1, col] > 0.0 or per_barrier[2, col] > 0.0:
-                outside = True
         per_agent[i, 13] = (4.0 if braking else 3.0 if brake_all or fell > 0.0 else
                             2.0 if outside else 0.0 if good > 0.0 else 1.0)
         for c in range(2):

@@ -45,10 +45,8 @@ class VectorShield:
         if not isinstance(venv, MarineVectorEnv):
             raise TypeError(f"VectorShield(venv={venv!r}): expected a MarineVectorEnv "
                             "(marine_env.vector_env); a single env takes shields.Shield")
-        if config is not None and options:
-            raise TypeError("VectorShield: give a ShieldConfig or keyword options, not both")
         self.venv = venv
-        self.config = config if config is not None else ShieldConfig.from_options(options)
+        self.config = ShieldConfig.given(config, options, "VectorShield")
         self.num_envs = venv.num_envs
         self.cores = [SafetyFilter(FilterModel.from_env(venv.scenario_env(b)), self.config)
                       for b in range(self.num_envs)]

@@ -37,11 +37,7 @@ class Shield(BaseParallelWrapper):
 
     def __init__(self, env, config: ShieldConfig | None = None, **options) -> None:
         super().__init__(env)
-        if config is not None and not isinstance(config, ShieldConfig):
-            raise TypeError(f"Shield(config={config!r}): expected a ShieldConfig or None")
-        if config is not None and options:
-            raise TypeError(f"Shield: pass either config or options, not both ({options})")
-        self.config = config if config is not None else ShieldConfig.from_options(options)
+        self.config = ShieldConfig.given(config, options, "Shield")
         base = env.unwrapped
         missing = [name for name in MODEL_ATTRIBUTES if not hasattr(type(base), name)
                    and not hasattr(base, name)]

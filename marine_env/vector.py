@@ -103,8 +103,9 @@ class MarineVectorEnv(VectorEnv):
     its generator's stream: its episodes are those of one env reset once with its seed, then
     with ``reset()`` after each episode. The step returns its first observation of the next
     episode; rewards, truncations and every info array are those of the step taken.
-    ``infos["_final"]`` (B,) marks these scenarios, and ``infos["final_obs"]`` (present when
-    any is marked) holds their last observation.
+    ``infos["_final"]`` (B,) marks these scenarios, and ``infos["final_obs"]`` and
+    ``infos["final_x_hat"]`` (present when any is marked) hold their last observation and the
+    estimate it was made from.
 
     ## Info (dict of arrays; as the single env's per-agent info, true state)
     ``t`` (B,), ``h_ij`` (B, N, N-1), ``h_ij_max``, ``h_R``, ``h_phi``, ``h_c``, ``h_max``, ``V``,
@@ -239,7 +240,7 @@ class MarineVectorEnv(VectorEnv):
                  "_final": done}
         truncations = np.repeat(done[:, None], n, axis=1)
         if done.any():
-            infos["final_obs"] = obs.copy()
+            infos["final_obs"], infos["final_x_hat"] = obs.copy(), x_hat.copy()
             for k in np.flatnonzero(done):
                 self._envs[k].reset()
                 self._load(k)

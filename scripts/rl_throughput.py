@@ -56,9 +56,9 @@ def main(argv=None) -> dict:
                    help="simulated agent-steps per timed case")
     p.add_argument("--decision-interval", type=int, nargs="+", default=[1, 5],
                    help="env steps a decision is held (one or more)")
-    p.add_argument("--layout", nargs="+", default=["1", "2", "2-subproc"],
-                   help="envs per rollout (one or more): N (in process) or N-subproc (worker "
-                        "processes)")
+    p.add_argument("--layout", nargs="+", default=["4", "16", "16/2"],
+                   help="scenarios per rollout (one or more): B (one batched env in this "
+                        "process) or B/W (split over W worker processes)")
     p.add_argument("--warmup-resets", type=int, default=100,
                    help="resets of the untimed warm-up (module docstring; 0: no warm-up)")
     p.add_argument("--repeats", type=int, default=1,
@@ -69,17 +69,14 @@ def main(argv=None) -> dict:
         p.error(f"--warmup-resets={args.warmup_resets}: expected an integer >= 0")
     if args.repeats < 1:
         p.error(f"--repeats={args.repeats}: expected an integer >= 1")
+    layouts = []
     for layout in args.layout:
-        n, _, sub = layout.partition("-")
-        if not n.isdigit() or int(n) < 1 or sub not in ("", "subproc"):
-            p.error(f"--layout {layout}: expected N or N-subproc, N >= 1")
-    configs = []
-    for shield in (True, False):
-        for k in args.decision_interval:
-            for layout in args.layout:
-                n, _, sub = layout.partition("-")
-                configs.append(TrainConfig(shield=shield, decision_interval=k, n_envs=int(n),
-                                           subproc=sub == "subproc", eval_every=0))
+        n, _, w = layout.partition("/")
+        if not n.isdigit() or not (w or "1").isdigit() or not 1 <= int(w or 1) <= int(n or 0):
+            p.error(f"--layout {layout}: expected B or B/W, 1 <= W <= B")
+        layouts.append((int(n), int(w or 1)))
+    configs = [TrainConfig(shield=shield, decision_interval=k, n_envs=n, workers=w, eval_every=0)
+               for shield in (True, False) for k in args.decision_interval for n, w in layouts]
     warm = warm_up(configs, args.warmup_resets) if args.warmup_resets else 0.0
     print(f"warm-up ({args.warmup_resets} resets per shield setting, one short learn): "
           f"{warm:.1f} s")
@@ -108,7 +105,7 @@ def main(argv=None) -> dict:
     for row in rows:
         per_cpu = "       — " if row["per_cpu_s"] is None else f"{row['per_cpu_s']:8.0f} "
         print(f"{row['variant']:<16} k={row['decision_interval']} envs={row['n_envs']}"
-              f"{' subproc' if row['subproc'] else ''}: {per_cpu}/CPU-s "
+              f"{'/' + str(row['workers']) if row['workers'] > 1 else ''}: {per_cpu}/CPU-s "
               f"{row['per_wall_s']:8.0f} /wall-s"
               + (f"  (runs /CPU-s: {', '.join(f'{v:.0f}' for v in row['per_cpu_s_runs'])})"
                  if row["repeats"] > 1 and row["per_cpu_s"] is not None else ""))
@@ -118,7 +115,7 @@ def main(argv=None) -> dict:
     return {"rows": rows, "files": [str(table), str(report)]}
 
 
-CASE_KEYS = ("variant", "decision_interval", "n_envs", "subproc")
+CASE_KEYS = ("variant", "decision_interval", "n_envs", "workers")
 
 
 def median_row(runs: list[dict]) -> dict:
@@ -136,12 +133,12 @@ def cpu_ratios(rows: list[dict]) -> dict:
     """Shielded over unshielded CPU time at equal simulated steps (their per-CPU-s rates
     inverted), per decision interval and layout measured both ways."""
     rate = {(r["variant"].endswith("_shielded"), r["decision_interval"], r["n_envs"],
-             r["subproc"]): r["per_cpu_s"] for r in rows}
+             r["workers"]): r["per_cpu_s"] for r in rows}
     out = {}
-    for (shielded, k, n, sub), value in rate.items():
-        other = rate.get((False, k, n, sub))
+    for (shielded, k, n, w), value in rate.items():
+        other = rate.get((False, k, n, w))
         if shielded and value and other:
-            out[f"k={k} envs={n}{' subproc' if sub else ''}"] = other / value
+            out[f"k={k} envs={n}{f'/{w}' if w > 1 else ''}"] = other / value
     return out
 
 

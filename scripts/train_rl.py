@@ -62,7 +62,7 @@ def config_of(args, variant: str):
         lagrangian=lagrangian, ppo=ppo, sim_steps=args.sim_steps, seed=args.seed,
         eval_seeds=tuple(range(args.eval_seed, args.eval_seed + args.eval_episodes)),
         eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
-        n_envs=args.n_envs, subproc=args.subproc)
+        n_envs=args.n_envs, workers=args.workers)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -133,8 +133,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--view-decel", type=float, default=RL_SHIELD["view.decel"],
                    help="the braking view barrier's share of the yaw authority")
     p.add_argument("--n-envs", type=int, default=t.n_envs,
-                   help="envs per rollout (their agents side by side, one shared policy)")
-    p.add_argument("--subproc", action="store_true", help="one worker process per env")
+                   help="scenarios per rollout, one batched env (their agents side by side, "
+                        "one shared policy)")
+    p.add_argument("--workers", type=int, default=t.workers,
+                   help="processes the scenarios are split over (1: this process)")
     cli_args.add(p, "seed", t.seed, help="seed of the run: PPO's and the training scenarios'")
     cli_args.add_env(p)
     p.add_argument("--eval-episodes", type=int, default=20,

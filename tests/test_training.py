@@ -275,40 +275,6 @@ def test_loaded_policy_holds_its_decision(saved):
     np.testing.assert_allclose(calls, np.arange(0, 20, 5) * dt)
 
 
-def test_parallel_envs_in_process_and_in_workers_agree():
-    """Two envs side by side (seeds s, s + 1) give the same transitions stepped in turn in
-    this process, in worker processes, and as two separate single envs."""
-    from agents.rl.parallel import concat_vec_env, subproc_vec_env
-    from agents.rl.training import marine_vec_env
-
-    config = tiny(shield=True, n_envs=2)
-    from functools import partial
-
-    singles = [marine_vec_env(config, j) for j in range(2)]
-    inline = concat_vec_env([marine_vec_env(config, j) for j in range(2)])
-    workers = subproc_vec_env([partial(marine_vec_env, config, j) for j in range(2)])
-    try:
-        assert inline.num_envs == workers.num_envs == 4
-        starts = [np.concatenate([s.reset() for s in singles]), inline.reset(), workers.reset()]
-        np.testing.assert_array_equal(starts[0], starts[1])
-        np.testing.assert_array_equal(starts[0], starts[2])
-        assert [i["V"] for i in inline.reset_infos] == [i["V"] for i in workers.reset_infos]
-        rng = np.random.default_rng(0)
-        for _ in range(5):  # past the end of the first episodes (4 decisions)
-            actions = rng.uniform(-1, 1, (4, 2)).astype(np.float32)
-            a = [s.step(actions[2 * j:2 * j + 2]) for j, s in enumerate(singles)]
-            b, c = inline.step(actions), workers.step(actions)
-            expected = np.concatenate([r[0] for r in a])
-            np.testing.assert_array_equal(b[0], expected)
-            np.testing.assert_array_equal(c[0], expected)
-            np.testing.assert_array_equal(b[1], c[1])
-            np.testing.assert_array_equal(b[2], c[2])
-        assert workers.get_attr("dt") == [0.05] * 4
-    finally:
-        inline.close()
-        workers.close()
-
-
 def test_short_training_beats_random_on_fixed_seeds(tmp_path):
     """A learning test that can fail: after 60 k simulated agent-steps of shielded PPO on the
     fixed two-agent crossing, the env return (1 per metre of progress, 10 on arrival) behind the

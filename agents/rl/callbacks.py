@@ -12,12 +12,12 @@ from agents.rl.extra import require_sb3
 
 @cache
 def callback_classes():
-    """``(SafetyLogger, HeldOutEval, TqdmProgress)``."""
+    """``(SafetyLogger, TqdmProgress)``."""
     require_sb3()
-    from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+    from stable_baselines3.common.callbacks import BaseCallback
 
     class SafetyLogger(BaseCallback):
-        """Per rollout, from the folded infos of :class:`agents.rl.vec_env.MarineVecEnv` (true
+        """Per rollout, from the folded infos of :class:`agents.rl.batch_vec_env.BatchVecEnv` (true
         state): agent-steps with ``h_max > 0`` (``safety/unsafe_agent_steps`` and its running
         total ``safety/cum_unsafe_agent_steps``), the fraction of agent-steps under a shield
         fallback, the mean intervention ``|a_applied - a_proposed|``, and over the episodes
@@ -79,16 +79,6 @@ def callback_classes():
                     self.logger.record(f"rollout/{key}", record[key])
             self._new()
 
-    class HeldOutEval(EvalCallback):
-        """SB3's ``EvalCallback`` that starts the eval env's ``episode_seeds`` over before every
-        evaluation, so every evaluation runs the same held-out scenarios. ``eval/success_rate``
-        is the goal reach within T_bar (``info["is_success"]``)."""
-
-        def _on_step(self) -> bool:
-            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
-                self.eval_env.unwrapped.restart_seeds()  # evaluate_policy resets next
-            return super()._on_step()
-
     class TqdmProgress(BaseCallback):
         """A plain tqdm bar (SB3's own needs ``rich``) over the simulated agent-steps of the
         budget (``sim_steps``, as ``--sim-steps`` counts them: env steps x agents, summed
@@ -120,4 +110,4 @@ def callback_classes():
                 self.bar.close()
                 self.bar = None
 
-    return SafetyLogger, HeldOutEval, TqdmProgress
+    return SafetyLogger, TqdmProgress

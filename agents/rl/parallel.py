@@ -1,7 +1,8 @@
-"""Several marine_env envs behind one SB3 ``VecEnv`` (one shared policy over all their agents):
-in this process (:class:`ConcatVecEnv`, envs stepped one after the other) or one env per worker
-process (:func:`subproc_vec_env`). Workers build their env from a picklable factory inside the
-subprocess, so nothing stepped (a shield's solver session) is ever pickled."""
+"""Several VecEnvs of marine_env scenarios (e.g. :class:`agents.rl.batch_vec_env.BatchVecEnv`s,
+each a share of a batch) behind one SB3 ``VecEnv``, one per worker process
+(:func:`subproc_vec_env`), one shared policy over all their agents. Workers build their VecEnv
+from a picklable factory inside the subprocess, so nothing stepped (a shield's solver session)
+is ever pickled."""
 
 from __future__ import annotations
 
@@ -46,39 +47,35 @@ def _classes():
     from stable_baselines3.common.vec_env import VecEnv
 
     class _Concat(VecEnv):
-        """Entries of several VecEnvs side by side; ``parts`` are stepped in turn (in process)
-        or by worker processes (``remotes``)."""
+        """Entries of several VecEnvs side by side, each stepped by its worker process."""
 
-        def __init__(self, parts=None, remotes=None, counts=None, spaces=None) -> None:
-            self.parts, self.remotes = parts, remotes
-            if parts is not None:
-                counts = [p.num_envs for p in parts]
-                spaces = (parts[0].observation_space, parts[0].action_space)
+        def __init__(self, remotes, counts, spaces) -> None:
+            self.remotes = remotes
             self.counts = list(counts)
             self.bounds = np.cumsum([0, *self.counts])
             self._actions = None
             super().__init__(int(self.bounds[-1]), *spaces)
 
         def _call(self, command, per_part=None):
-            n = len(self.counts)
-            data = per_part if per_part is not None else [None] * n
-            if self.parts is not None:
-                return [getattr(p, command)(*(() if d is None else (d,)))
-                        for p, d in zip(self.parts, data)]
+            data = per_part if per_part is not None else [None] * len(self.counts)
             for remote, d in zip(self.remotes, data):
                 remote.send((command, d))
             return [remote.recv() for remote in self.remotes]
 
         def seed(self, seed=None):
-            seeds = [None if seed is None else int(seed) + j for j in range(len(self.counts))]
-            return sum(self._call("seed", seeds), [])
+            """The parts seeded one after the other, each from the seed after the last one
+            its predecessor used (the scenarios of all parts get distinct seeds)."""
+            seeds = []
+            for remote in self.remotes:
+                remote.send(("seed", seed))
+                used = remote.recv()
+                seeds += used
+                if seed is not None:
+                    seed = max(s for s in used if s is not None) + 1
+            return seeds
 
         def reset(self):
-            if self.parts is not None:
-                obs = [p.reset() for p in self.parts]
-                infos = [p.reset_infos for p in self.parts]
-            else:
-                obs, infos = zip(*self._call("reset"))
+            obs, infos = zip(*self._call("reset"))
             self.reset_infos = sum((list(i) for i in infos), [])
             self._reset_seeds()
             self._reset_options()
@@ -95,10 +92,6 @@ def _classes():
                     sum((list(i) for i in infos), []))
 
         def close(self):
-            if self.parts is not None:
-                for p in self.parts:
-                    p.close()
-                return
             for remote in self.remotes:
                 remote.send(("close", None))
             for process in self.processes:
@@ -122,14 +115,10 @@ def _classes():
     return _Concat
 
 
-def concat_vec_env(venvs):
-    """One VecEnv over the entries of ``venvs`` (stepped in turn, in this process)."""
-    return _classes()(parts=list(venvs))
-
-
 def subproc_vec_env(factories, start_method: str = "forkserver"):
-    """One VecEnv over ``factories`` (picklable callables returning a ``MarineVecEnv``), each
-    built and stepped in its own worker process."""
+    """One VecEnv over ``factories`` (picklable callables returning a VecEnv, e.g.
+    ``partial(agents.rl.training.batch_vec_env, config, share, first_seed)``), each built and
+    stepped in its own worker process."""
     ctx = mp.get_context(start_method)
     remotes, processes = [], []
     for factory in factories:
@@ -142,6 +131,6 @@ def subproc_vec_env(factories, start_method: str = "forkserver"):
     for remote in remotes:
         remote.send(("spec", None))
     specs = [remote.recv() for remote in remotes]
-    venv = _classes()(remotes=remotes, counts=[s[0] for s in specs], spaces=specs[0][1:])
+    venv = _classes()(remotes, [s[0] for s in specs], specs[0][1:])
     venv.processes = processes
     return venv

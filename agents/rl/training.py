@@ -3,8 +3,9 @@ held-out evaluation, the saved model with its sidecar.
 
 The VecEnv stack, bottom to top (:func:`build_vec_env`)::
 
-    marine_env (in Shield(env, clf=False) if shielded)
-      -> MarineVecEnv   one entry per agent, decision held k env steps, residual, features
+    marine_env.vector_env (in VectorShield(venv, clf=False) if shielded): B scenarios
+      -> BatchVecEnv    one entry per agent of every scenario, decision held k env steps,
+                        residual, features (the B scenarios split over ``workers`` processes)
       -> VecMonitor     episode returns of the env's own reward
       -> TrainingReward potential shaping on V, intervention penalty, Lagrangian cost
       -> VecNormalize   observations (saved with the model) and reward scale
@@ -20,17 +21,21 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
+
 import marine_env
 from agents.rl.callbacks import callback_classes
 from agents.rl.lagrangian import LagrangianConfig, lagrangian_callback
-from agents.rl.parallel import concat_vec_env, subproc_vec_env
+from agents.rl.batch_vec_env import batch_vec_env_class
+from agents.rl.parallel import subproc_vec_env
 from agents.rl.redteam_reward import OBJECTIVES, violation_reward_class
-from agents.rl.sb3 import make_env, require_sb3, save_model
+from agents.rl.sb3 import require_sb3, save_model
 from agents.rl.setpoint import SetpointConfig, check_action
 from agents.rl.shaping import training_reward_class
-from agents.rl.vec_env import _check_features, vec_env_class
+from agents.rl.vec_env import _check_features
 from marine_env.config import EnvConfig
 from marine_env.validation import check_bool, check_choice, check_int, check_number
+from shields import VectorShield
 from shields.config import ShieldConfig
 from shields.filter import FilterModel
 from shields.resolved import resolve_for
@@ -113,8 +118,8 @@ class TrainConfig:
     eval_every: int = 200_000  # simulated agent-steps between held-out evaluations (0: never)
     checkpoint_every: int = 0  # simulated agent-steps between checkpoints (0: never)
     threads: int = 1
-    n_envs: int = 4  # envs (scenarios) per rollout, their agents side by side
-    subproc: bool = False  # one worker process per env (else stepped in turn, in process)
+    n_envs: int = 4  # scenarios per rollout (one batched env), their agents side by side
+    workers: int = 1  # processes the scenarios are split over (1: stepped in this process)
 
     def __post_init__(self) -> None:
         def where(name: str) -> str:
@@ -133,10 +138,13 @@ class TrainConfig:
         if not isinstance(self.shield_config, ShieldConfig):
             raise ValueError(f"{where('shield_config')}={self.shield_config!r}: expected a "
                              "ShieldConfig or a dict of its options")
-        for name in ("shield", "norm_obs", "norm_reward", "subproc"):
+        for name in ("shield", "norm_obs", "norm_reward"):
             store(name, check_bool(where(name), getattr(self, name)))
-        for name in ("n_envs", "decision_interval", "sim_steps", "threads"):
+        for name in ("n_envs", "decision_interval", "sim_steps", "threads", "workers"):
             store(name, _positive(where(name), getattr(self, name), integer=True))
+        if self.workers > self.n_envs:
+            raise ValueError(f"{where('workers')}={self.workers}: expected at most n_envs="
+                             f"{self.n_envs} (every worker steps one scenario or more)")
         if self.residual_scale is not None:
             store("residual_scale", _positive(where("residual_scale"), self.residual_scale))
         if self.action is None:
@@ -185,6 +193,8 @@ class TrainConfig:
         data = dict(data)
         if "shield_options" in data:
             data["shield_config"] = data.pop("shield_options")
+        if "subproc" in data:  # one worker process per env
+            data["workers"] = data["n_envs"] if data.pop("subproc") else 1
         data["ppo"] = PPOConfig(**data.get("ppo", {}))
         data["setpoint"] = SetpointConfig(**data.get("setpoint", {}))
         if data.get("lagrangian") is not None:
@@ -193,35 +203,44 @@ class TrainConfig:
                       for k, v in data.items()})
 
 
-def marine_vec_env(config: TrainConfig, index: int = 0, episode_seeds=None):
-    """One :class:`agents.rl.vec_env.MarineVecEnv` of ``config``, its generator seeded with
-    ``config.seed + index`` (a picklable factory for worker processes with ``partial``)."""
-    env = make_env(shield=config.shield, shield_options=config.shield_config,
-                   env_config=config.env)
-    venv = vec_env_class()(env, config.decision_interval, config.residual_scale,
-                           config.features, episode_seeds=episode_seeds,
-                           setpoint=velocity_setpoint(config))
-    venv.seed(config.seed + index)
-    return venv
+def batch_vec_env(config: TrainConfig, num_envs: int, seed: int, episode_seeds=None):
+    """The :class:`agents.rl.batch_vec_env.BatchVecEnv` of ``config`` over ``num_envs``
+    scenarios seeded ``seed + b`` (``episode_seeds``: these scenarios at every reset); a
+    picklable factory for worker processes with ``partial``."""
+    env = marine_env.vector_env(num_envs, seed=seed, config=config.env)
+    if config.shield:
+        env = VectorShield(env, config.shield_config)
+    return batch_vec_env_class()(env, config.decision_interval, config.residual_scale,
+                                 config.features, episode_seeds=episode_seeds,
+                                 setpoint=velocity_setpoint(config))
+
+
+def worker_shares(n_envs: int, workers: int) -> list[int]:
+    """How many of ``n_envs`` scenarios each of ``workers`` processes steps (as even as can
+    be)."""
+    return [n_envs // workers + (j < n_envs % workers) for j in range(workers)]
 
 
 def build_vec_env(config: TrainConfig, episode_seeds=None, training: bool = True):
-    """The VecEnv stack of the module docstring over ``config.n_envs`` envs (one for
-    evaluation); ``episode_seeds`` fixes one seed per episode (held-out evaluation), else each
-    env's generator is seeded once (``config.seed + index``)."""
+    """The VecEnv stack of the module docstring over ``config.n_envs`` scenarios seeded
+    ``config.seed + b`` (``episode_seeds``: those scenarios, started again at every reset,
+    for held-out evaluation)."""
     from functools import partial
     require_sb3()
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    n_envs = 1 if episode_seeds is not None else config.n_envs
-    if n_envs == 1:
-        venv = marine_vec_env(config, 0, episode_seeds)
-    elif config.subproc:
-        venv = subproc_vec_env([partial(marine_vec_env, config, j) for j in range(n_envs)])
+    if episode_seeds is not None:
+        seeds = [int(s) for s in episode_seeds]
+        venv = batch_vec_env(config, len(seeds), seeds[0], seeds)
+    elif config.workers == 1:
+        venv = batch_vec_env(config, config.n_envs, config.seed)
     else:
-        venv = concat_vec_env([marine_vec_env(config, j) for j in range(n_envs)])
+        shares = worker_shares(config.n_envs, config.workers)
+        firsts = config.seed + np.cumsum([0, *shares[:-1]])
+        venv = subproc_vec_env([partial(batch_vec_env, config, share, int(first))
+                                for share, first in zip(shares, firsts)])
     lam = config.lagrangian.lambda_init if config.lagrangian is not None else 0.0
-    goal_level = venv.get_attr("scenario")[0].goal_level
+    goal_level = venv.get_attr("scenario", [0])[0].goal_level
     if config.objective == "violate":
         venv = violation_reward_class()(VecMonitor(venv))
     else:
@@ -262,7 +281,7 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
     require_sb3()
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -280,7 +299,7 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
     else:
         model = build_model(config, venv)
     model.set_logger(configure(str(out), list(formats)))
-    safety_cls, eval_cls, bar_cls = callback_classes()
+    safety_cls, bar_cls = callback_classes()
     safety = safety_cls()
     callbacks = [safety]
     if config.lagrangian is not None:
@@ -290,9 +309,8 @@ def train(config: TrainConfig, out, resume=None, progress: bool = True,
     eval_env = None
     if config.eval_every and config.eval_seeds:
         eval_env = build_vec_env(config, episode_seeds=config.eval_seeds, training=False)
-        n_agents = eval_env.num_envs
-        callbacks.append(eval_cls(
-            eval_env, n_eval_episodes=len(config.eval_seeds) * n_agents,
+        callbacks.append(EvalCallback(  # the same held-out scenarios at every evaluation
+            eval_env, n_eval_episodes=eval_env.num_envs,
             eval_freq=max(1, _decisions(config, config.eval_every) // venv.num_envs),
             log_path=str(out / "eval"), best_model_save_path=None, deterministic=True,
             verbose=0))
@@ -372,7 +390,7 @@ def with_overrides(config: TrainConfig, **changes) -> TrainConfig:
 
 def measure_throughput(config: TrainConfig, sim_steps: int) -> dict:
     """Simulated agent-steps per CPU-second (this process's time) and per wall-second of PPO
-    learning ``sim_steps`` under ``config`` (no evaluation, no logs). With ``subproc`` the
+    learning ``sim_steps`` under ``config`` (no evaluation, no logs). With ``workers`` > 1 the
     workers are children of multiprocessing's forkserver, not of this process, so their CPU time
     is not measurable here: ``per_cpu_s`` is None then."""
     import torch
@@ -385,8 +403,8 @@ def measure_throughput(config: TrainConfig, sim_steps: int) -> dict:
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     venv.close()
     steps = model.num_timesteps * config.decision_interval
-    cpu = None if config.subproc else cpu
+    cpu = None if config.workers > 1 else cpu
     return {"variant": config.variant, "decision_interval": config.decision_interval,
-            "n_envs": config.n_envs, "subproc": config.subproc, "sim_agent_steps": steps,
+            "n_envs": config.n_envs, "workers": config.workers, "sim_agent_steps": steps,
             "cpu_s": cpu, "wall_s": wall, "per_cpu_s": None if cpu is None else steps / cpu,
             "per_wall_s": steps / wall}

@@ -53,7 +53,17 @@ def _check_features(features) -> tuple[str, ...]:
 
 
 def policy_features(obs: np.ndarray, env, features: tuple[str, ...]) -> np.ndarray:
-    """The policy's input (N, obs + extra) from the env's stacked observations ``obs`` (N, obs).
+    """The policy's input (N, obs + extra) from the env's stacked observations ``obs`` (N, obs)
+    (:func:`features_of` at the env's estimate and scenario)."""
+    if not features:
+        return obs
+    base = env.unwrapped
+    return features_of(obs, base.x_hat, base.scenario.safety, features)
+
+
+def features_of(obs: np.ndarray, x_hat: np.ndarray, safety, features: tuple[str, ...]
+                ) -> np.ndarray:
+    """``obs`` (N, obs) with the ``features`` appended, for one scenario (its ``SafetySpec``).
 
     ``"clf"`` appends ``sqrt(2 V(x_hat))`` (paper's case-study V, ``marine_env.safety``), the
     distance-like goal value the reward shaping uses, computed from the estimate only;
@@ -64,8 +74,7 @@ def policy_features(obs: np.ndarray, env, features: tuple[str, ...]) -> np.ndarr
     extra = []
     for name in features:
         if name == "clf":
-            base = env.unwrapped
-            value, _ = clf_geometry(base.x_hat, base.scenario.safety)
+            value, _ = clf_geometry(x_hat, safety)
             extra.append(np.sqrt(2.0 * np.maximum(value, 0.0))[:, None])
         else:
             bearing = np.arctan2(obs[:, 1], obs[:, 0])
@@ -138,11 +147,11 @@ def vec_env_class():
         ``num_envs`` is the number of agents; observations ``(N, obs)`` float32, rewards
         ``(N,)`` float32 (the env's reward summed over the decision), dones ``(N,)`` bool, one
         info per agent. ``seed(s)`` seeds the next reset only; later resets draw from the env's
-        own generator, or from ``episode_seeds`` (one seed per episode, cycled) when given.
+        own generator.
         """
 
         def __init__(self, env, decision_interval: int = 1, residual_scale: float | None = None,
-                     features=(), episode_seeds=None, setpoint=None) -> None:
+                     features=(), setpoint=None) -> None:
             self.env = env
             agents = list(env.possible_agents)
             if not agents:
@@ -168,9 +177,6 @@ def vec_env_class():
             self.residual_scale = residual_scale
             self.nominal = NominalPolicy()
             self.agents = agents
-            self.episode_seeds = None if episode_seeds is None else [int(s) for s in
-                                                                     episode_seeds]
-            self.episode_index = 0
             self._actions: np.ndarray | None = None
             self._seed: int | None = None
             self._raw: np.ndarray | None = None  # the env's last observations (N, obs)
@@ -187,16 +193,9 @@ def vec_env_class():
             self._seed = None if seed is None else int(seed)
             return [self._seed] * self.num_envs
 
-        def restart_seeds(self) -> None:
-            """Start ``episode_seeds`` over at its first seed with the next reset."""
-            self.episode_index = 0
-
         def reset(self) -> np.ndarray:
             options = self._options[0] or None
             seed = self._seed
-            if self.episode_seeds is not None:
-                seed = self.episode_seeds[self.episode_index % len(self.episode_seeds)]
-                self.episode_index += 1
             observations, infos = self.env.reset(seed=seed, options=options)
             self._seed = None
             self._reset_seeds()

@@ -42,27 +42,33 @@ def _finish(plt, fig, axes, path) -> Path:
 def learning_curves(runs: dict[str, dict], path, run_dirs: dict[str, Path] | None = None,
                     ) -> Path:
     """Per run: training reach per rollout, held-out reach (if evaluated), env return,
-    intervention, all against simulated agent-steps."""
+    intervention, all against the CPU-seconds of training (process time; simulated
+    agent-steps for runs recorded without it)."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    per_cpu = all("cpu_s" in h for run in runs.values() for h in run["history"])
+    key = "cpu_s" if per_cpu else "sim_agent_steps"
     for name, run in runs.items():
         hist = [h for h in run["history"] if h["reach"] is not None]
         if not hist:
             continue
-        x = np.array([h["sim_agent_steps"] for h in hist])
+        x = np.array([h[key] for h in hist])
         (line,) = axes[0].plot(x, [h["reach"] for h in hist], alpha=0.5, label=f"{name} (train)")
         interval = run["config"]["decision_interval"]
         curve = _eval_curve(run_dirs[name], interval) if run_dirs and name in run_dirs else None
         if curve is not None:
-            axes[0].plot(*curve, "o-", color=line.get_color(), label=f"{name} (held-out)")
+            steps, reach = curve
+            if per_cpu:  # the evaluation's place on the CPU clock, between rollouts
+                steps = np.interp(steps, [h["sim_agent_steps"] for h in run["history"]],
+                                  [h["cpu_s"] for h in run["history"]])
+            axes[0].plot(steps, reach, "o-", color=line.get_color(), label=f"{name} (held-out)")
         axes[1].plot(x, [h["env_return"] for h in hist], color=line.get_color(), label=name)
         axes[2].plot(x, [h["intervention_mean"] for h in hist], color=line.get_color(),
                      label=name)
-    axes[0].set(title="goal reach within T_bar", xlabel="simulated agent-steps",
-                ylim=(-0.02, 1.02))
-    axes[1].set(title="env return per agent (unshaped)", xlabel="simulated agent-steps")
-    axes[2].set(title="shield intervention |a_applied - a_proposed|",
-                xlabel="simulated agent-steps")
+    xlabel = "training CPU-seconds (process time)" if per_cpu else "simulated agent-steps"
+    axes[0].set(title="goal reach within T_bar", xlabel=xlabel, ylim=(-0.02, 1.02))
+    axes[1].set(title="env return per agent (unshaped)", xlabel=xlabel)
+    axes[2].set(title="shield intervention |a_applied - a_proposed|", xlabel=xlabel)
     return _finish(plt, fig, axes, path)
 
 

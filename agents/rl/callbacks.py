@@ -3,6 +3,7 @@ evaluation on fixed seeds, a tqdm bar. Built on first use (SB3 is an optional de
 
 from __future__ import annotations
 
+import time
 from functools import cache
 
 import numpy as np
@@ -22,7 +23,9 @@ def callback_classes():
         total ``safety/cum_unsafe_agent_steps``), the fraction of agent-steps under a shield
         fallback, the mean intervention ``|a_applied - a_proposed|``, and over the episodes
         that ended in it the goal reach within T_bar (per agent, and all agents in), the env's
-        own return per agent (``VecMonitor``). ``history`` keeps one record per rollout."""
+        own return per agent (``VecMonitor``). ``history`` keeps one record per rollout, with
+        ``cpu_s``, this process's CPU time since training started (learning curves per
+        CPU-second)."""
 
         def __init__(self) -> None:
             super().__init__(verbose=0)
@@ -31,7 +34,11 @@ def callback_classes():
             self.cum_unsafe = 0
             self.cum_fallback = 0
             self.episodes = 0
+            self._cpu0 = time.process_time()
             self._new()
+
+        def _on_training_start(self) -> None:
+            self._cpu0 = time.process_time()
 
         def _new(self) -> None:
             self._unsafe = self._fallback = self._steps = 0
@@ -62,6 +69,7 @@ def callback_classes():
             steps = max(self._steps, 1)
             record = {
                 "timesteps": int(self.num_timesteps), "sim_agent_steps": self.sim_steps,
+                "cpu_s": time.process_time() - self._cpu0,
                 "episodes": self.episodes, "unsafe_agent_steps": self._unsafe,
                 "cum_unsafe_agent_steps": self.cum_unsafe, "fallback_frac": self._fallback / steps,
                 "cum_fallback_steps": self.cum_fallback,

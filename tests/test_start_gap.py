@@ -1,16 +1,27 @@
-"""``shields.start_gap.robust_start_gap``: the least start distance inside the shield's robust
-pair sets, checked at its corners (the bows facing each other) and end to end on the random
-scenario's first step."""
+"""``shields.start_gap.robust_start_gap``: a start distance inside the shield's robust pair sets
+for every estimate in each vessel's 6-D eps-ball (``marine_env.disturbances.EstimationNoise``),
+held against an adversarial search over the 12-D ball, not far from the least such distance,
+non-decreasing in eps for a fixed config, and end to end on the random scenario's first step."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 
 import marine_env
 from shields import Shield, ShieldConfig
-from shields.filter import FilterModel, SafetyFilter
-from shields.start_gap import pair_values, robust_start_gap
+from shields.start_gap import (
+    ball_bound,
+    heading_grid,
+    pair_row_value,
+    pair_values,
+    rest_states,
+    robust_start_gap,
+    shield_core,
+)
+
+HEAD_ON = (0.0, np.pi)
 
 
 @pytest.fixture(scope="module")
@@ -18,23 +29,110 @@ def gap():
     return robust_start_gap(0.5, 0.2)
 
 
-def test_the_gap_is_the_least_distance_of_the_robust_pair_row(gap):
-    """At ``gap - 2 eps`` (the distance the bisection found) every heading pair of a finer grid
-    (and the bows facing each other) is inside; 5 cm closer the facing bows are outside; the
-    gap exceeds the env's own (``marine_env.scenarios.start_gap``) by the bow points and the
-    estimation error."""
-    from marine_env.scenarios import start_gap
+def worst_estimate(core, x: np.ndarray, eps: float, rng: np.random.Generator,
+                   n_samples: int = 300, n_starts: int = 3) -> float:
+    """The largest pair row value ``max(h_hat, h_bar_hat)`` found over the estimates ``x_hat``
+    within ``eps`` of ``x`` per vessel (6-D each, 12-D in all): seeded samples on and inside
+    the balls, then Nelder-Mead from the best ``n_starts`` on the balls parametrized as
+    ``eps z / max(1, |z|)``."""
+    def estimate(z):
+        z = z.reshape(2, 6)
+        return x + eps * z / np.maximum(1.0, np.linalg.norm(z, axis=1, keepdims=True))
 
-    env = marine_env.parallel_env(n_agents=2, scenario="head_on", gamma=0.5, eps=0.2,
-                                  current="adversarial", noise="uniform")
-    env.reset(seed=0)
-    core = SafetyFilter(FilterModel.from_env(env), ShieldConfig())
-    fine = np.linspace(-np.pi, np.pi, 17)
-    headings = np.array([(a, b) for a in fine for b in fine] + [(0.0, np.pi)])
-    assert pair_values(gap - 0.4, headings, core).max() <= 1e-6
-    assert pair_values(gap - 0.45, np.array([(0.0, np.pi)]), core)[0] > 0.0
-    assert gap > start_gap(0.5, 1.0) + 1.0
-    assert robust_start_gap(0.5, 0.0) < gap - 0.4  # the estimation error widens it
+    def value(z):
+        return pair_row_value(estimate(z), core)
+
+    directions = rng.standard_normal((n_samples, 2, 6))
+    directions /= np.linalg.norm(directions, axis=2, keepdims=True)
+    directions *= rng.uniform(0.8, 1.0, (n_samples, 2, 1))  # most of a ball's volume
+    values = np.array([value(z) for z in directions])
+    best = float(values.max())
+    for start in np.argsort(values)[-n_starts:]:
+        result = minimize(lambda z: -value(z), directions[start].ravel(), method="Nelder-Mead",
+                          options={"maxiter": 2400, "xatol": 1e-8, "fatol": 1e-12})
+        best = max(best, -float(result.fun))
+    return best
+
+
+@pytest.mark.parametrize("eps", [0.2, 0.5])
+def test_no_estimate_in_the_eps_ball_leaves_the_pair_row_at_the_gap(eps):
+    """At the gap, for the heading pairs whose bound is largest and the bows facing each other,
+    the adversarial search over the 12-D ball finds no estimate with a positive pair row value;
+    the bound is above every value found. 0.3 m closer the search finds one for the facing
+    bows (the gap is near the least)."""
+    gap = robust_start_gap(0.5, eps)
+    core = shield_core(0.5, eps)
+    headings = heading_grid(12)
+    bound = ball_bound(gap, headings, core)
+    assert bound.max() <= 0.0
+    rng = np.random.default_rng(7)
+    for k in list(np.argsort(bound)[-3:]) + [len(headings) - 1]:
+        found = worst_estimate(core, rest_states(gap, *headings[k]), eps, rng)
+        assert found <= min(bound[k], 0.0), (headings[k], found, bound[k])
+    assert worst_estimate(core, rest_states(gap - 0.3, *HEAD_ON), eps, rng) > 0.0
+
+
+def test_speed_errors_toward_each_other_are_covered():
+    """The surge speeds' estimates off by eps toward each other (the vessels at rest): a
+    position-only gap (the row at ``x_hat = x`` plus ``2 eps``) starts outside the row there,
+    the gap starts inside."""
+    eps = 0.2
+    core = shield_core(0.5, eps)
+    gap = robust_start_gap(0.5, eps)
+    position_only = 5.401  # the least distance of pair_values(d - 2 eps) <= 0, plus 2 eps
+    assert pair_values(position_only - 2 * eps, np.array([HEAD_ON]), core)[0] <= 0.0
+    for distance, outside in ((position_only, True), (gap, False)):
+        x_hat = rest_states(distance, *HEAD_ON)
+        x_hat[0, 3] = x_hat[1, 3] = eps  # headings 0 and pi: both surge toward the other
+        assert (pair_row_value(x_hat, core) > 0.0) == outside
+
+
+@pytest.mark.parametrize("current,options", [
+    ("adversarial", {}), ("constant", {}), ("adversarial", {"barrier.pair_lead": 0.5}),
+    ("adversarial", {"margin": "full"})])
+def test_the_bound_holds_at_sampled_estimates(current, options):
+    """``ball_bound`` is above the pair row at seeded estimates of random rest starts, for a
+    non-uniform and a uniform current, the bow-point row above eps = 0.25 and the full
+    margin."""
+    eps = 0.3
+    core = shield_core(0.5, eps, current, ShieldConfig.from_options(options))
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        distance = rng.uniform(2.0, 9.0)
+        headings = rng.uniform(-np.pi, np.pi, (1, 2))
+        bound = ball_bound(distance, headings, core)[0]
+        x = rest_states(distance, *headings[0])
+        z = rng.standard_normal((25, 2, 6))
+        z *= eps * rng.uniform(0.0, 1.0, (25, 2, 1)) ** (1 / 6) / np.linalg.norm(
+            z, axis=2, keepdims=True)
+        assert max(pair_row_value(x + dz, core) for dz in z) <= bound
+
+
+def test_without_estimation_error_the_gap_is_the_rows_at_the_true_state():
+    """eps = 0: the ball is the true state, and the bound is the row's value: the gap is the
+    least distance of the row at rest, within the bisection's tolerance."""
+    core = shield_core(0.5, 0.0)
+    gap = robust_start_gap(0.5, 0.0)
+    headings = heading_grid(12)
+    np.testing.assert_allclose(ball_bound(gap, headings, core), pair_values(gap, headings, core),
+                               atol=1e-9)
+    assert pair_values(gap - 2e-3, headings, core).max() > 0.0
+
+
+def test_the_gap_of_a_fixed_config_does_not_decrease_with_eps():
+    """With the pair row's lead fixed (the default switches it from 0.5 m to 0 above
+    eps = 0.25, ``shields.resolved.PAIR_LEAD_MAX_EPS``) the gap is non-decreasing in eps,
+    across 0.25 too; the default's drop there is that switch."""
+    eps_values = (0.1, 0.2, 0.25, 0.2501, 0.3)
+    lead = {value: ShieldConfig.from_options({"barrier.pair_lead": value})
+            for value in (0.5, 0.0)}
+    for config in lead.values():
+        gaps = [robust_start_gap(0.5, eps, config=config) for eps in eps_values]
+        assert np.all(np.diff(gaps) >= 0.0), gaps
+    default = {eps: robust_start_gap(0.5, eps) for eps in (0.25, 0.2501)}
+    assert default[0.25] == robust_start_gap(0.5, 0.25, config=lead[0.5])
+    assert default[0.2501] == robust_start_gap(0.5, 0.2501, config=lead[0.0])
+    assert default[0.2501] < default[0.25] - 1.0
 
 
 def test_random_starts_at_the_gap_begin_inside_every_pair_row(gap):

@@ -68,15 +68,15 @@ def config_of(args, variant: str):
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line; the defaults of the run's settings are the config dataclasses' own
     (:class:`agents.rl.training.TrainConfig`, ``PPOConfig``, ``SetpointConfig``,
-    ``LagrangianConfig``, ``RL_SHIELD``); only the budget, evaluation and checkpoint cadence
-    differ (a full run's, not a library call's)."""
+    ``LagrangianConfig``, ``RL_SHIELD``); only the checkpoint cadence differs (a library call
+    writes none)."""
     t, o, sp, lag = TrainConfig(), PPOConfig(), SetpointConfig(), LagrangianConfig()
     p = cli_args.parser("train_rl", __doc__, out="results/rl",
                         progress="no progress bar, no stdout log")
     p.add_argument("--variant", nargs="+", choices=VARIANTS, default=["shielded"],
                    metavar="VARIANT", help=f"what to train ({', '.join(VARIANTS)}; one or "
                    "more, each under <out>/<variant>)")
-    p.add_argument("--sim-steps", type=int, default=3_000_000,
+    p.add_argument("--sim-steps", type=int, default=t.sim_steps,
                    help="budget per variant in simulated agent-steps")
     p.add_argument("--residual", type=float, default=None, metavar="SCALE",
                    help="act as clip(nominal + SCALE * a): a residual on NominalPolicy "
@@ -139,13 +139,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="processes the scenarios are split over (1: this process)")
     cli_args.add(p, "seed", t.seed, help="seed of the run: PPO's and the training scenarios'")
     cli_args.add_env(p)
-    p.add_argument("--eval-episodes", type=int, default=20,
+    p.add_argument("--eval-episodes", type=int, default=len(t.eval_seeds),
                    help="held-out scenarios per evaluation, on seeds EVAL_SEED, EVAL_SEED + 1, "
                         "...")
-    p.add_argument("--eval-seed", type=int, default=20_000, help="first held-out seed of the "
+    p.add_argument("--eval-seed", type=int, default=t.eval_seeds[0], help="first held-out seed of the "
                    "evaluations during training (kept apart from scripts.evaluate's 10000 + k, "
                    "on which the final figures are measured)")
-    p.add_argument("--eval-every", type=int, default=500_000, help="simulated agent-steps "
+    p.add_argument("--eval-every", type=int, default=t.eval_every, help="simulated agent-steps "
                    "between held-out evaluations (0: none)")
     p.add_argument("--checkpoint-every", type=int, default=1_000_000,
                    help="simulated agent-steps between checkpoints (0: none)")

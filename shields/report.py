@@ -17,8 +17,8 @@ from numba import njit
 from marine_env.safety import BarrierLayout
 from shields.certificate import REVERSAL_JUMP, reversal
 
-__all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "SAFETY_STATUSES", "STAGES", "TIMING_KEYS",
-           "StepReport", "reversal"]
+__all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "SAFETY_COLUMN", "SAFETY_STATUSES", "STAGES",
+           "TIMING_KEYS", "StepReport", "reversal"]
 
 
 #: The safety status of an agent's step (``info[agent]["shield"]["safety"]``), from the
@@ -30,6 +30,8 @@ __all__ = ["FLAT_KEYS", "REVERSAL_JUMP", "SAFETY_STATUSES", "STAGES", "TIMING_KE
 #: the elastic fallback, or every row without its margins) and ``braking`` (the last resort). A
 #: relaxed goal (CLF) row is no safety given up: ``relaxed["clf"]`` and ``goal_relaxed``.
 SAFETY_STATUSES = ("certified", "robust", "recovering", "relaxed", "braking")
+#: the column of :meth:`StepReport.agent_table` that holds the safety status's index
+SAFETY_COLUMN = 13
 
 #: Flat scalar keys added to ``info[agent]``.
 FLAT_KEYS = ("shield_intervention", "shield_delta_clf", "shield_delta_cbf_max",
@@ -158,15 +160,12 @@ class StepReport:
             if timings:
                 info["shield_solve_time"] = solve_time
 
-    def agent_arrays(self, layout: BarrierLayout) -> dict[str, np.ndarray]:
-        """The per-agent figures of :meth:`write_infos` as arrays (N,): the flat keys
-        (:data:`FLAT_KEYS`, float) and ``safety``, each agent's status as its index in
-        :data:`SAFETY_STATUSES` (int8), for a caller that stacks scenarios
-        (``shields.vector_wrapper``)."""
-        _, per_agent, _ = self._gather(_view(layout))
-        out = {key: per_agent[:, k] for k, key in enumerate(FLAT_KEYS)}
-        out["safety"] = per_agent[:, 13].astype(np.int8)
-        return out
+    def agent_table(self, layout: BarrierLayout) -> np.ndarray:
+        """The per-agent figures of :meth:`write_infos` as one array (N, 14), for a caller that
+        stacks scenarios (``shields.vector_wrapper``): columns ``0..9`` the flat keys
+        (:data:`FLAT_KEYS`), column :data:`SAFETY_COLUMN` each agent's status as its index in
+        :data:`SAFETY_STATUSES` (a float)."""
+        return self._gather(_view(layout))[1]
 
     def _gather(self, view: _LayoutView):
         """:func:`_gather` of this report over ``view``'s agent order."""

@@ -17,7 +17,7 @@ import numpy as np
 from marine_env.vector import MarineVectorEnv, VectorStep, batch_actions
 from shields.config import ShieldConfig
 from shields.filter import FilterModel, SafetyFilter
-from shields.report import FLAT_KEYS, SAFETY_STATUSES, StepReport
+from shields.report import FLAT_KEYS, SAFETY_COLUMN, SAFETY_STATUSES, StepReport
 
 #: The arrays of ``infos["shield"]`` (each (B, N)), beside ``proposed`` and ``applied``
 #: (B, N, 2): the flat keys of the single shield's ``info[agent]`` and ``safety``.
@@ -82,10 +82,11 @@ class VectorShield:
         for b, core in enumerate(self.cores):
             applied[b], self.reports[b] = core.filter(x_hat[b], proposal[b], self._previous[b])
             self._previous[b] = applied[b]
-        arrays = [report.agent_arrays(core.layout)
-                  for report, core in zip(self.reports, self.cores)]
+        table = np.stack([report.agent_table(core.layout)  # (B, N, columns)
+                          for report, core in zip(self.reports, self.cores)])
         step = self.venv.step(applied)
-        shield = {key: np.stack([a[key] for a in arrays]) for key in ARRAY_KEYS}
+        shield = {key: table[..., k] for k, key in enumerate(FLAT_KEYS)}
+        shield["safety"] = table[..., SAFETY_COLUMN].astype(np.int8)
         shield.update(proposed=proposal, applied=applied,
                       status=np.array([r.status for r in self.reports]),
                       fallback_stage=np.array([r.fallback for r in self.reports]))

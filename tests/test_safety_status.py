@@ -13,7 +13,7 @@ from agents import RandomPolicy
 from agents.rollout import run_episode, summarize
 from marine_env.safety import BarrierLayout
 from shields import Shield
-from shields.report import SAFETY_STATUSES, StepReport
+from shields.report import SAFETY_COLUMN, SAFETY_STATUSES, StepReport
 
 
 def _report(fallback="none", relaxed=0.0, h_hat=-1.0, h_bar_hat=-1.0, certified=True):
@@ -43,7 +43,7 @@ def test_the_status_takes_the_weakest_promise_that_applies(fields, expected):
     report = _report(**fields)
     layout = BarrierLayout(1)
     assert report.agent_infos(["vessel_0"], layout)["vessel_0"]["shield"]["safety"] == expected
-    assert SAFETY_STATUSES[report.agent_arrays(layout)["safety"][0]] == expected
+    assert SAFETY_STATUSES[int(report.agent_table(layout)[0, SAFETY_COLUMN])] == expected
 
 
 def test_every_agent_step_has_one_status_consistent_with_the_rest_of_its_report():

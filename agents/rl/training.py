@@ -42,6 +42,9 @@ from shields.resolved import resolve_for
 
 LR_SCHEDULES = ("constant", "linear")
 HELD_OUT_SEED = 10_000  # evaluation seeds start here; training seeds stay below
+#: the evaluations during training: apart from ``scripts.evaluate``'s ``HELD_OUT_SEED + k``,
+#: on which the final figures are measured
+TRAIN_EVAL_SEED = 20_000
 #: The RL setting's shield options (``ShieldConfig.from_options``): a pure safety filter with the
 #: braking view barrier, named in every sidecar.
 RL_SHIELD = {"clf": False, "view.barrier": "braking", "view.decel": 0.9}
@@ -112,13 +115,13 @@ class TrainConfig:
     objective: str = "task"  # "violate": a learned red team (agents.rl.redteam_reward)
     lagrangian: LagrangianConfig | None = None
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    sim_steps: int = 1_000_000
+    sim_steps: int = 3_000_000
     seed: int = 0
-    eval_seeds: tuple[int, ...] = tuple(range(HELD_OUT_SEED, HELD_OUT_SEED + 10))
-    eval_every: int = 200_000  # simulated agent-steps between held-out evaluations (0: never)
+    eval_seeds: tuple[int, ...] = tuple(range(TRAIN_EVAL_SEED, TRAIN_EVAL_SEED + 20))
+    eval_every: int = 500_000  # simulated agent-steps between held-out evaluations (0: never)
     checkpoint_every: int = 0  # simulated agent-steps between checkpoints (0: never)
     threads: int = 1
-    n_envs: int = 4  # scenarios per rollout (one batched env), their agents side by side
+    n_envs: int = 16  # scenarios per rollout (one batched env), their agents side by side
     workers: int = 1  # processes the scenarios are split over (1: stepped in this process)
 
     def __post_init__(self) -> None:

@@ -86,7 +86,13 @@ def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety,
     from the point. It bounds the true row's mean excess over a held step where
     ``1/2 M dt`` takes the speed cell's steepest corner (and ``l_row eps`` the domain's worst
     gradient); ``tests/test_view_margin.py`` checks it against held steps of the true dynamics
-    under the current, from corner-biased states and points of their eps-balls."""
+    under the current, from corner-biased states and points of their eps-balls.
+
+    It is not a proven bound: the box is evaluated at its 16 corners, not over its faces, and
+    it holds (by search) only inside the speed domain (``SafetyDomain``); outside it, where
+    ``|r| + eps`` exceeds the domain's yaw rate, a search over the eps-ball finds the row's
+    change up to 1.11 times this margin. The certificate asks for the domain, so a certified
+    step never rests on it there; the QP still uses it."""
     state, zero = np.empty((1, 6)), np.zeros((1, 2))
     f, grad = np.empty((1, 6)), np.empty(6)
     state[0, :] = x

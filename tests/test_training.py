@@ -109,7 +109,7 @@ def test_default_is_the_recipe_and_a_residual_acts_on_torque():
     config = TrainConfig()
     assert (config.action, config.goal_shaping, config.features, config.n_envs,
             config.ppo.n_steps, config.ppo.batch_size, config.sim_steps) == (
-        "velocity", 2.0, ("clf", "bearing"), 16, 256, 512, 3_000_000)
+        "velocity", 2.0, ("clf", "bearing"), 8, 128, 512, 3_000_000)
     assert TrainConfig(residual_scale=0.5).action == "torque"
 
 

@@ -62,7 +62,7 @@ class PPOConfig:
     """PPO settings; ``gamma`` is the discount per *decision* (``n_steps`` decisions per agent
     and rollout)."""
 
-    n_steps: int = 256
+    n_steps: int = 128
     batch_size: int = 512
     n_epochs: int = 10
     learning_rate: float = 3e-4
@@ -121,7 +121,7 @@ class TrainConfig:
     eval_every: int = 500_000  # simulated agent-steps between held-out evaluations (0: never)
     checkpoint_every: int = 0  # simulated agent-steps between checkpoints (0: never)
     threads: int = 1
-    n_envs: int = 16  # scenarios per rollout (one batched env), their agents side by side
+    n_envs: int = 8  # scenarios per rollout (one batched env), their agents side by side
     workers: int = 1  # processes the scenarios are split over (1: stepped in this process)
 
     def __post_init__(self) -> None:

@@ -7,11 +7,12 @@ from functools import cache
 
 from agents import POLICIES, load_policy
 from agents.redteam import RedTeamPolicy
-from agents.rl.sb3 import PRETRAINED
+from agents.rl.sb3 import ATTACKER, PRETRAINED
 
 POLICY_CLASSES = {**POLICIES, "redteam": RedTeamPolicy}
 SEEDED_POLICIES = ("random", "redteam")  # built with the episode's seed
-POLICY_NAMES = (*sorted(POLICY_CLASSES), "ppo")  # ppo: agents/pretrained (the rl extra)
+#: ppo and attacker: the shipped models of agents/pretrained (the rl extra)
+POLICY_NAMES = (*sorted(POLICY_CLASSES), "ppo", "attacker")
 
 
 @cache
@@ -28,6 +29,8 @@ def policy_factory(name: str, model: str | None = None) -> Callable[[int], objec
         raise ValueError(f"model={model!r} is only for the policy 'ppo', not {name!r}")
     if name == "ppo":
         return lambda seed: trained_policy(None if model is None else str(model))
+    if name == "attacker":
+        return lambda seed: trained_policy(str(ATTACKER))
     if name not in POLICY_CLASSES:
         raise ValueError(f"policy {name!r}: expected one of {POLICY_NAMES}")
     cls = POLICY_CLASSES[name]

@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = cli_args.parser("adversarial", __doc__)
     cli_args.add(parser, "policy", ["random"], many=True, choices=POLICY_NAMES,
                  note="redteam: into the most critical barrier; ppo: the shipped policy "
-                      "(agents/pretrained) or --model")
+                      "(agents/pretrained) or --model; attacker: the shipped learned attacker")
     cli_args.add(parser, "model", help="saved SB3 model for --policy ppo, e.g. a red team from "
                  "`scripts.train_rl --objective violate` (default: the shipped one)")
     cli_args.add(parser, "gamma", [0.5], many=True)

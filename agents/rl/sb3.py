@@ -30,6 +30,10 @@ from shields import Shield, ShieldConfig
 
 #: The trained default policy shipped with the package (shielded PPO, ``agents.load_policy``).
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained" / "ppo_shielded.zip"
+#: a learned attacker: PPO trained through the pure filter to drive its own true barriers up
+#: (``TrainConfig(objective="violate")``, raw tau at full authority, adversarial current 0.5,
+#: uniform noise 0.2; its sidecar has the rest)
+ATTACKER = PRETRAINED.with_name("attacker.zip")
 
 def _algorithms() -> dict:
     sb3 = require_sb3()
@@ -249,6 +253,6 @@ def load_policy(path, algorithm: str | None = None, deterministic: bool = True) 
                      setpoint=meta.get("setpoint") if velocity else None)
 
 
-__all__ = ["INSTALL_HINT", "PRETRAINED", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822
+__all__ = ["ATTACKER", "INSTALL_HINT", "PRETRAINED", "MarineVecEnv", "SB3Policy", "load_metadata",  # noqa: F822
            "load_model", "load_policy", "make_env", "make_vec_env", "obs_normalization_of",
            "require_sb3", "save_model"]

@@ -232,3 +232,33 @@ def test_shipped_policy_loads_and_acts():
         assert all(info["h_max"] <= 0.0 for info in infos.values())
     # it drives: every agent is closer to its goal after 3 s
     assert all(np.hypot(*observations[a][:2]) < start[a] for a in env.agents)
+
+
+@pytestmark_sb3
+def test_shipped_attacker_pushes_the_filter_and_breaks_the_bare_env():
+    """The learned attacker acts at full authority every step: behind the pure filter it makes
+    the shield intervene strongly and stays safe on the true state over 4 s; in the bare env
+    the same seed's proposals put a true barrier above zero (what it was trained for)."""
+    from agents.registry import policy_factory
+    from agents.rl.sb3 import ATTACKER
+
+    meta = load_metadata(ATTACKER)
+    assert meta["train_config"]["objective"] == "violate" and meta["action"] == "torque"
+    assert meta["env"]["current"] == "adversarial" and meta["env"]["eps"] == 0.2
+    assert ATTACKER.stat().st_size < 1_000_000
+    policy = policy_factory("attacker")(0)
+    env_options = dict(meta["env"], max_time=4.0)
+    shielded = make_env(shield=True, shield_options=meta["shield_options"], **env_options)
+    bare = make_env(**env_options)
+    worst, intervention = {}, []
+    for name, env in (("shield", shielded), ("none", bare)):
+        observations, _ = env.reset(seed=10_003)
+        policy.reset()
+        worst[name] = -np.inf
+        while env.agents:
+            observations, _, _, _, infos = env.step(policy.predict(observations, env))
+            worst[name] = max(worst[name], *(i["h_max"] for i in infos.values()))
+            if name == "shield":
+                intervention += [i["shield_intervention"] for i in infos.values()]
+    assert worst["shield"] <= 0.0 < worst["none"]
+    assert np.mean(intervention) > 0.3

@@ -102,7 +102,7 @@ class SafetyFilter:
         munk = abs(vessel.m11 - vessel.m22) / vessel.tau_r_max  # the Munk moment's share
         self.spec = replace(model.scenario.safety,  # what the rows use (shields.rows.rd2)
                             view_decel=decel if braking else 0.0,
-                            view_munk=munk if braking and r.view_munk else 0.0,
+                            view_munk=munk * r.view_munk if braking else 0.0,
                             pair_lead=r.pair_lead, uniform_current=r.uniform_current)
         self.strategy = make_strategy(model, r)  # shields.strategies: by the mode
         self.layout = model.layout  # the barriers of the last step (decentralized: its pairs)

@@ -4,8 +4,11 @@ h_bar_gain, uniform_current) -> ResolvedShield``.
 Every automatic (``None``) option of :class:`shields.config.ShieldConfig` gets its value here,
 once, from the declared ``eps``, the mode and the env's model; the filter core reads the
 resolved object only, and the step info and summaries carry :meth:`ResolvedShield.as_dict`.
-The eps thresholds (``*_MAX_EPS``) are kept as they were chosen; they are listed in
-``ResolvedShield.thresholds``.
+The robust quantities among them move continuously with ``eps``: each keeps its small-eps
+value up to ``EPS_BLEND[0]`` and reaches its large-eps one at ``EPS_BLEND[1]``, linearly between
+(:func:`small_eps_share`). Only the goal row's form (sampled or the paper's), a choice between
+two rows rather than a quantity, still switches at an ``eps``; ``ResolvedShield.thresholds``
+lists it.
 """
 
 from __future__ import annotations
@@ -17,20 +20,29 @@ import numpy as np
 from marine_env.disturbances import UNIFORM_CURRENTS
 from shields.config import FLAT_NAMES, GROUPS, ShieldConfig
 
-#: ``barrier.pair_lead=None``: the bow points' lead (m) where the declared ``eps`` is at most
-#: ``PAIR_LEAD_MAX_EPS``, the paper's ``h_ij`` (lead 0) above.
-PAIR_LEAD, PAIR_LEAD_MAX_EPS = 0.5, 0.25
-#: ``view.munk=None``: the Munk-aware view row where the declared ``eps`` is at most this.
-VIEW_MUNK_MAX_EPS = 0.25
+#: The declared eps over which the automatic robust defaults go from their small-eps values
+#: (at and below the first) to their large-eps ones (at and above the second), linearly.
+EPS_BLEND = (0.25, 0.5)
+#: ``barrier.pair_lead=None``: the bow points' lead (m) at small eps, times
+#: :func:`small_eps_share` (the paper's ``h_ij``, lead 0, from ``EPS_BLEND[1]`` on).
+PAIR_LEAD = 0.5
+#: (``view.munk=None``: the share of the Munk term in the braking view row is
+#: :func:`small_eps_share`; ``True``: all of it, ``False``: none.)
 #: ``goal.row=None``: the sampled CLF row in centralized mode where the declared ``eps`` is at
 #: most this; the paper's row above and in decentralized mode.
 CLF_SAMPLED_MAX_EPS = 0.25
-#: ``barrier.reverse_speed=None``: the reverse-speed limit (m/s) where the declared ``eps`` is
-#: at most ``REVERSE_MAX_EPS``, off above.
-REVERSE_SPEED, REVERSE_MAX_EPS = 1.0, 0.25
+#: ``barrier.reverse_speed=None``: the reverse-speed limit (m/s) at small eps, divided by
+#: :func:`small_eps_share` (it widens to no limit, 0, at ``EPS_BLEND[1]``).
+REVERSE_SPEED = 1.0
 #: The thresholds in force, by the resolved option they decide.
-THRESHOLDS = (("pair_lead", PAIR_LEAD_MAX_EPS), ("clf_row", CLF_SAMPLED_MAX_EPS),
-              ("view_munk", VIEW_MUNK_MAX_EPS), ("reverse_speed", REVERSE_MAX_EPS))
+THRESHOLDS = (("clf_row", CLF_SAMPLED_MAX_EPS),)
+
+
+def small_eps_share(eps: float) -> float:
+    """1 for ``eps <= EPS_BLEND[0]``, 0 for ``eps >= EPS_BLEND[1]``, linear between: how much
+    of its small-eps value an automatic robust default keeps at the declared ``eps``."""
+    low, high = EPS_BLEND
+    return float(np.clip((high - eps) / (high - low), 0.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -43,8 +55,9 @@ class ResolvedShield:
     ``clf_horizon`` (s; the config's or ``dt``), ``clf_cuts`` (tangent cuts per input channel of
     the sampled row, 0 for the paper's), ``fxt_exponents`` ``(gamma_1, gamma_2) = (1 + 1/mu,
     1 - 1/mu)`` and ``fxt_gain`` ``alpha_1 = alpha_2 = mu pi / (2 T_bar)`` (Th: FxTS new),
-    ``view_munk`` (bool), ``pair_lead`` (m), ``uniform_current`` (the config's or the env's
-    current model), ``reverse_speed`` (m/s, 0: off), ``gain_max = gain_max_dt / dt``.
+    ``view_munk`` (the Munk term's share in [0, 1]), ``pair_lead`` (m), ``uniform_current``
+    (the config's or the env's current model), ``reverse_speed`` (m/s, 0: off),
+    ``gain_max = gain_max_dt / dt``.
     ``automatic``: the options that were ``None`` and were decided here; ``thresholds``: the
     ``(option, largest eps)`` rules those used; ``eps``, ``dt``, ``t_bar``: what it was
     resolved for.
@@ -84,7 +97,7 @@ class ResolvedShield:
     # view
     view_barrier: str
     view_decel: float
-    view_munk: bool
+    view_munk: float
     # barrier
     sigma: float
     pair_lead: float
@@ -147,6 +160,7 @@ def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_
         automatic.append(name)
         return rule
 
+    share = small_eps_share(eps)
     clf_row = auto("clf_row", goal.row, "sampled" if config.mode == "centralized"
                    and eps <= CLF_SAMPLED_MAX_EPS else "paper")
     flat = {flat: getattr(getattr(config, group), name)
@@ -159,14 +173,13 @@ def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_
         clf_row=clf_row,
         clf_horizon=float(auto("clf_horizon", goal.horizon, dt)),
         clf_cuts=goal.grid + 1 if clf_row == "sampled" else 0,
-        view_munk=bool(auto("view_munk", view.munk, eps <= VIEW_MUNK_MAX_EPS)),
-        pair_lead=float(auto("pair_lead", barrier.pair_lead,
-                             PAIR_LEAD if eps <= PAIR_LEAD_MAX_EPS else 0.0)),
+        view_munk=float(auto("view_munk", view.munk, share)),
+        pair_lead=float(auto("pair_lead", barrier.pair_lead, PAIR_LEAD * share)),
         uniform_current=bool(auto("uniform_current", _uniform(barrier.uniform_current,
                                                               uniform_current, current),
                                   uniform_current)),
         reverse_speed=float(auto("reverse_speed", barrier.reverse_speed,
-                                 REVERSE_SPEED if eps <= REVERSE_MAX_EPS else 0.0)))
+                                 REVERSE_SPEED / share if share > 0.0 else 0.0)))
     top = {f.name: getattr(config, f.name) for f in fields(config) if f.name not in GROUPS}
     top.pop("h_bar_gain")
     return ResolvedShield(eps=float(eps), dt=float(dt), t_bar=float(t_bar), **top, **flat,
@@ -193,6 +206,6 @@ def resolve_for(config: ShieldConfig, model) -> ResolvedShield:
                    current=model.current)
 
 
-__all__ = ["CLF_SAMPLED_MAX_EPS", "PAIR_LEAD", "PAIR_LEAD_MAX_EPS", "REVERSE_MAX_EPS",
-           "REVERSE_SPEED", "THRESHOLDS", "VIEW_MUNK_MAX_EPS", "ResolvedShield", "resolve",
+__all__ = ["CLF_SAMPLED_MAX_EPS", "EPS_BLEND", "PAIR_LEAD", "REVERSE_SPEED", "THRESHOLDS",
+           "ResolvedShield", "resolve", "small_eps_share",
            "resolve_for"]

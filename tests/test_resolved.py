@@ -20,15 +20,16 @@ def _at(config: ShieldConfig, eps: float) -> ResolvedShield:
 
 
 @pytest.mark.parametrize("eps, lead, row, reverse, munk", [
-    (0.1, 0.5, "sampled", 1.0, True), (0.5, 0.0, "paper", 0.0, False)])
+    (0.1, 0.5, "sampled", 1.0, 1.0), (0.25, 0.5, "sampled", 1.0, 1.0),
+    (0.375, 0.25, "paper", 2.0, 0.5), (0.5, 0.0, "paper", 0.0, 0.0)])
 def test_the_default_config_resolves_to_the_documented_automatic_values(eps, lead, row, reverse,
                                                                        munk):
     r = _at(ShieldConfig(), eps)
     assert (r.pair_lead, r.clf_row, r.reverse_speed) == (lead, row, reverse)
     assert r.clf_cuts == (ShieldConfig().goal.grid + 1 if row == "sampled" else 0)
     assert r.h_bar_gain == ENV["h_bar_gain"] and r.uniform_current is True
-    assert r.view_munk is False  # off by default; automatic where asked for (view.munk=None)
-    assert _at(ShieldConfig(view={"munk": None}), eps).view_munk is munk
+    assert r.view_munk == 0.0  # off by default; automatic where asked for (view.munk=None)
+    assert _at(ShieldConfig(view={"munk": None}), eps).view_munk == munk
     assert _at(ShieldConfig(mode="decentralized"), eps).clf_row == "paper"
     assert (r.eps, r.dt, r.t_bar) == (eps, ENV["dt"], ENV["t_bar"])
 
@@ -58,12 +59,31 @@ def test_an_explicit_option_is_never_overridden(eps):
         "h_bar_gain": 3.0, "goal.horizon": 1.5})
     r = _at(config, eps)
     assert (r.clf_row, r.pair_lead, r.reverse_speed, r.view_munk, r.uniform_current,
-            r.h_bar_gain, r.clf_horizon) == ("sampled", 0.3, 0.7, True, False, 3.0, 1.5)
+            r.h_bar_gain, r.clf_horizon) == ("sampled", 0.3, 0.7, 1.0, False, 3.0, 1.5)
     assert r.automatic == ()
     opposite = ShieldConfig.from_options({"goal.row": "paper", "barrier.pair_lead": 0.0,
                                           "barrier.reverse_speed": 0.0, "view.munk": False})
     r = _at(opposite, eps)
-    assert (r.clf_row, r.pair_lead, r.reverse_speed, r.view_munk) == ("paper", 0.0, 0.0, False)
+    assert (r.clf_row, r.pair_lead, r.reverse_speed, r.view_munk) == ("paper", 0.0, 0.0, 0.0)
+
+
+def test_the_robust_defaults_move_continuously_with_eps():
+    """The automatic bow lead, Munk share and reverse-speed limit keep their small-eps values
+    up to eps 0.25 and reach their large-eps ones at 0.5 without a jump: on a fine grid, the
+    lead and the Munk share never rise with eps and change by at most their slope times the
+    step; the reverse limit only widens (to off at 0.5)."""
+    grid = [k / 1000 for k in range(0, 601)]
+    config = ShieldConfig(view={"munk": None})
+    lead = [_at(config, e).pair_lead for e in grid]
+    munk = [_at(config, e).view_munk for e in grid]
+    reverse = [_at(config, e).reverse_speed for e in grid]
+    for values, top in ((lead, 0.5), (munk, 1.0)):
+        steps = [b - a for a, b in zip(values, values[1:])]
+        assert max(steps) <= 0.0 and min(steps) >= -top / 0.25 * 0.001 - 1e-12
+        assert values[250] == top and values[500] == 0.0
+    active = [r for r in reverse if r > 0.0]
+    assert all(b >= a for a, b in zip(active, active[1:])) and active[0] == 1.0
+    assert reverse[499] > 100.0 and reverse[500] == 0.0  # the limit widens to none
 
 
 def test_the_shield_reports_the_options_it_resolved_on_the_first_step_of_each_episode():

@@ -119,20 +119,17 @@ def test_without_estimation_error_the_gap_is_the_rows_at_the_true_state():
     assert pair_values(gap - 2e-3, headings, core).max() > 0.0
 
 
-def test_the_gap_of_a_fixed_config_does_not_decrease_with_eps():
-    """With the pair row's lead fixed (the default switches it from 0.5 m to 0 above
-    eps = 0.25, ``shields.resolved.PAIR_LEAD_MAX_EPS``) the gap is non-decreasing in eps,
-    across 0.25 too; the default's drop there is that switch."""
-    eps_values = (0.1, 0.2, 0.25, 0.2501, 0.3)
-    lead = {value: ShieldConfig.from_options({"barrier.pair_lead": value})
-            for value in (0.5, 0.0)}
-    for config in lead.values():
-        gaps = [robust_start_gap(0.5, eps, config=config) for eps in eps_values]
-        assert np.all(np.diff(gaps) >= 0.0), gaps
-    default = {eps: robust_start_gap(0.5, eps) for eps in (0.25, 0.2501)}
-    assert default[0.25] == robust_start_gap(0.5, 0.25, config=lead[0.5])
-    assert default[0.2501] == robust_start_gap(0.5, 0.2501, config=lead[0.0])
-    assert default[0.2501] < default[0.25] - 1.0
+def test_the_gap_does_not_decrease_with_eps_or_gamma():
+    """The default shield's gap is non-decreasing in eps across the band where its automatic
+    bow lead moves from 0.5 m to 0 (``shields.resolved.EPS_BLEND``, 0.25 to 0.5) and in gamma
+    at the domain's corners; with the lead fixed, non-decreasing in eps as well."""
+    gaps = [robust_start_gap(0.5, eps) for eps in (0.0, 0.25, 0.2501, 0.35, 0.5)]
+    assert np.all(np.diff(gaps) >= 0.0), gaps
+    by_gamma = [robust_start_gap(gamma, 0.5) for gamma in (0.0, 0.5, 1.0)]
+    assert np.all(np.diff(by_gamma) >= 0.0), by_gamma
+    fixed = ShieldConfig.from_options({"barrier.pair_lead": 0.5})
+    gaps = [robust_start_gap(0.5, eps, config=fixed) for eps in (0.25, 0.35)]
+    assert np.all(np.diff(gaps) >= 0.0), gaps
 
 
 def test_random_starts_at_the_gap_begin_inside_every_pair_row(gap):

@@ -142,9 +142,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--eval-episodes", type=int, default=len(t.eval_seeds),
                    help="held-out scenarios per evaluation, on seeds EVAL_SEED, EVAL_SEED + 1, "
                         "...")
-    p.add_argument("--eval-seed", type=int, default=t.eval_seeds[0], help="first held-out seed of the "
-                   "evaluations during training (kept apart from scripts.evaluate's 10000 + k, "
-                   "on which the final figures are measured)")
+    p.add_argument("--eval-seed", type=int, default=t.eval_seeds[0],
+                   help="first held-out seed of the evaluations during training (kept apart "
+                        "from scripts.evaluate's 10000 + k, on which the final figures are "
+                        "measured)")
     p.add_argument("--eval-every", type=int, default=t.eval_every, help="simulated agent-steps "
                    "between held-out evaluations (0: none)")
     p.add_argument("--checkpoint-every", type=int, default=1_000_000,

@@ -31,8 +31,13 @@ from typing import Any
 import numpy as np
 
 from agents.rl.extra import require_sb3
-from agents.rl.setpoint import SetpointLoop
-from agents.rl.vec_env import _check_features, combine, features_of, features_size
+from agents.rl.vec_env import (
+    combine,
+    decision_options,
+    features_of,
+    features_size,
+    pending_actions,
+)
 from agents.simple import NominalPolicy
 from marine_env.safety import clf_geometry
 from marine_env.vector import MarineVectorEnv, seed_list
@@ -96,20 +101,9 @@ def batch_vec_env_class():
             self.batch, self.shielded = _batched(env)
             b, n = self.batch.num_envs, self.batch.config.n_agents
             self.shape = (b, n)
-            if isinstance(decision_interval, bool) or not isinstance(
-                    decision_interval, (int, np.integer)) or decision_interval < 1:
-                raise ValueError(f"decision_interval={decision_interval!r}: expected an "
-                                 "integer >= 1")
-            if residual_scale is not None and not residual_scale > 0:
-                raise ValueError(f"residual_scale={residual_scale!r}: expected None or > 0")
-            if residual_scale is not None and setpoint is not None:
-                raise ValueError(f"residual_scale={residual_scale!r} with setpoint="
-                                 f"{setpoint!r}: a residual acts on tau, not on set-points")
-            self.setpoint = None if setpoint is None else SetpointLoop(setpoint,
-                                                                       self.batch.vessel)
-            self.features = _check_features(features)
-            self.decision_interval = int(decision_interval)
-            self.residual_scale = residual_scale
+            (self.decision_interval, self.residual_scale, self.features,
+             self.setpoint) = decision_options(decision_interval, residual_scale, features,
+                                               setpoint, self.batch.vessel)
             self.nominal = NominalPolicy()
             self.episode_seeds = seed_list(episode_seeds, b) if episode_seeds is not None \
                 else None
@@ -143,13 +137,7 @@ def batch_vec_env_class():
             self._actions = np.asarray(actions)
 
         def step_wait(self):
-            actions = self._actions
-            if actions is None:
-                raise RuntimeError("step_wait() without step_async()")
-            self._actions = None
-            if actions.shape != (self.num_envs, *self.action_space.shape):
-                raise ValueError(f"BatchVecEnv: actions of shape {actions.shape}, expected "
-                                 f"{(self.num_envs, *self.action_space.shape)}")
+            actions = pending_actions(self)
             fold = DecisionFold(self.shape)
             scenarios = self.batch.scenarios  # the episodes' (a reset replaces them)
             for _ in range(self.decision_interval):

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 import marine_env
+from agents.rl.batch_vec_env import batch_vec_env_class
 from agents.rl.callbacks import callback_classes
 from agents.rl.lagrangian import LagrangianConfig, lagrangian_callback
-from agents.rl.batch_vec_env import batch_vec_env_class
 from agents.rl.parallel import subproc_vec_env
 from agents.rl.redteam_reward import OBJECTIVES, violation_reward_class
 from agents.rl.sb3 import require_sb3, save_model

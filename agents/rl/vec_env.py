@@ -87,6 +87,35 @@ def features_size(features: tuple[str, ...]) -> int:
     return sum(FEATURE_SIZES[name] for name in features)
 
 
+def decision_options(decision_interval, residual_scale, features, setpoint, vessel):
+    """The checked ``(decision_interval, residual_scale, features, setpoint loop or None)`` of
+    a VecEnv over marine_env agents (this module's and ``agents.rl.batch_vec_env``'s)."""
+    if isinstance(decision_interval, bool) or not isinstance(
+            decision_interval, (int, np.integer)) or decision_interval < 1:
+        raise ValueError(f"decision_interval={decision_interval!r}: expected an integer >= 1")
+    if residual_scale is not None and not residual_scale > 0:
+        raise ValueError(f"residual_scale={residual_scale!r}: expected None or > 0")
+    if residual_scale is not None and setpoint is not None:
+        raise ValueError(f"residual_scale={residual_scale!r} with setpoint={setpoint!r}: a "
+                         "residual acts on tau, not on set-points")
+    loop = None if setpoint is None else SetpointLoop(setpoint, vessel)
+    return int(decision_interval), residual_scale, _check_features(features), loop
+
+
+def pending_actions(venv) -> np.ndarray:
+    """The actions ``venv.step_async`` left (taken, so that a second ``step_wait`` raises),
+    checked against its ``(num_envs, *action_space.shape)``."""
+    actions = venv._actions
+    if actions is None:
+        raise RuntimeError("step_wait() without step_async()")
+    venv._actions = None
+    expected = (venv.num_envs, *venv.action_space.shape)
+    if actions.shape != expected:
+        raise ValueError(f"{type(venv).__name__}: actions of shape {actions.shape}, expected "
+                         f"{expected}")
+    return actions
+
+
 def combine(actions: np.ndarray, obs: np.ndarray, residual_scale: float | None,
             nominal: NominalPolicy, setpoint=None) -> np.ndarray:
     """The proposal (N, 2): the policy's action, or ``clip(nominal(obs) + scale a, -1, 1)``, or
@@ -161,20 +190,9 @@ def vec_env_class():
                 if env.observation_space(agent) != space or env.action_space(agent) != act:
                     raise ValueError("MarineVecEnv shares one policy over all agents: every "
                                      f"agent needs the same spaces ({agent} differs)")
-            if isinstance(decision_interval, bool) or not isinstance(
-                    decision_interval, (int, np.integer)) or decision_interval < 1:
-                raise ValueError(f"decision_interval={decision_interval!r}: expected an "
-                                 "integer >= 1")
-            if residual_scale is not None and not residual_scale > 0:
-                raise ValueError(f"residual_scale={residual_scale!r}: expected None or > 0")
-            if residual_scale is not None and setpoint is not None:
-                raise ValueError(f"residual_scale={residual_scale!r} with setpoint="
-                                 f"{setpoint!r}: a residual acts on tau, not on set-points")
-            self.setpoint = None if setpoint is None else SetpointLoop(setpoint,
-                                                                       env.unwrapped.vessel)
-            self.features = _check_features(features)
-            self.decision_interval = int(decision_interval)
-            self.residual_scale = residual_scale
+            (self.decision_interval, self.residual_scale, self.features,
+             self.setpoint) = decision_options(decision_interval, residual_scale, features,
+                                               setpoint, env.unwrapped.vessel)
             self.nominal = NominalPolicy()
             self.agents = agents
             self._actions: np.ndarray | None = None
@@ -207,13 +225,7 @@ def vec_env_class():
             self._actions = np.asarray(actions)
 
         def step_wait(self):
-            actions = self._actions
-            if actions is None:
-                raise RuntimeError("step_wait() without step_async()")
-            self._actions = None
-            if actions.shape != (self.num_envs, *self.action_space.shape):
-                raise ValueError(f"MarineVecEnv: actions of shape {actions.shape}, expected "
-                                 f"{(self.num_envs, *self.action_space.shape)}")
+            actions = pending_actions(self)
             reward = np.zeros(self.num_envs, dtype=np.float64)
             steps, done = [], False
             joint_step, last = self._joint_step, self.decision_interval - 1

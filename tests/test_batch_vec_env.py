@@ -72,6 +72,7 @@ def test_batch_entries_equal_single_shielded_vec_envs(options):
             if "terminal_observation" in want:
                 np.testing.assert_array_equal(got["terminal_observation"],
                                               want["terminal_observation"])
+            assert sum(got["safety_steps"]) == got["env_steps"]  # one status per agent-step
         ends += bool(dones.any())
     assert ends == 55 // -(-80 // options["decision_interval"])  # decisions per episode
 

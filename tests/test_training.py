@@ -66,10 +66,15 @@ def test_smoke_training_writes_model_logs_and_config(tmp_path, variant):
     for key in ("safety/cum_unsafe_agent_steps", "safety/fallback_frac", "rollout/reach",
                 "eval/success_rate"):
         assert key in header
+    shares = [h["safety_shares"] for h in result["history"]]
     if variant == "shielded":
         assert result["cum_unsafe_agent_steps"] == 0
+        assert "safety/robust" in header  # every agent-step counted in one safety status
+        assert all(sum(s.values()) == pytest.approx(1.0) for s in shares)
         # the sidecar names every shield option, the view barrier among them
         assert meta["shield_options"] == ShieldConfig.from_options(RL_SHIELD).as_options()
+    else:
+        assert shares == [None] * len(shares)
     if variant == "lagrangian":
         history = result["lagrangian"]
         assert history and all(h["lambda"] >= 0 for h in history)

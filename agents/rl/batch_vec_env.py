@@ -8,7 +8,8 @@ holds the two equal): the decision held ``decision_interval`` env steps, the res
 velocity set-point inner loop recomputed at every env step from the current observation, the
 ``features`` appended, and the per-step figures folded into one info per decision (worst true
 barrier, any violation, counts of violating and fallback agent-steps, the intervention, the
-env's reward summed).
+env's reward summed; behind a shield also ``safety_steps``, the agent's steps per safety
+status of ``shields.report.SAFETY_STATUSES``).
 
 Episodes: every scenario of a batch runs the same number of steps (marine_env truncates all
 agents at ``max_time``), so the B scenarios end at the same step and the batched env resets
@@ -41,6 +42,7 @@ from agents.rl.vec_env import (
 from agents.simple import NominalPolicy
 from marine_env.safety import clf_geometry
 from marine_env.vector import MarineVectorEnv, seed_list
+from shields.report import SAFETY_STATUSES
 
 
 def _batched(env) -> tuple[MarineVectorEnv, bool]:
@@ -65,6 +67,8 @@ class DecisionFold:
         self.fov = np.zeros(shape, dtype=bool)
         self.intervention = np.zeros(shape)
         self.fallback = np.zeros(shape, dtype=np.int64)
+        #: agent-steps per safety status (``shields.report.SAFETY_STATUSES``), (statuses, B, N)
+        self.safety = np.zeros((len(SAFETY_STATUSES), *shape), dtype=np.int64)
         self.steps = 0
 
     def add(self, step) -> None:
@@ -78,6 +82,8 @@ class DecisionFold:
         if shield is not None:
             self.intervention += shield["shield_intervention"]
             self.fallback += shield["shield_fallback"] > 0.0
+            for k, count in enumerate(self.safety):
+                count += shield["safety"] == k
         self.steps += 1
 
 
@@ -191,6 +197,8 @@ def batch_vec_env_class():
             if not self.shielded:
                 del columns["shield_intervention"]
             flat = {key: value.reshape(-1).tolist() for key, value in columns.items()}
+            if self.shielded:  # per entry: its agent-steps per safety status
+                flat["safety_steps"] = fold.safety.reshape(len(SAFETY_STATUSES), -1).T.tolist()
             goal_time = infos["goal_time"].reshape(-1).tolist()
             keys = list(flat)
             out = [dict(zip(keys, row)) for row in zip(*flat.values())]

@@ -9,6 +9,7 @@ from functools import cache
 import numpy as np
 
 from agents.rl.extra import require_sb3
+from shields.report import SAFETY_STATUSES
 
 
 @cache
@@ -23,7 +24,9 @@ def callback_classes():
         total ``safety/cum_unsafe_agent_steps``), the fraction of agent-steps under a shield
         fallback, the mean intervention ``|a_applied - a_proposed|``, and over the episodes
         that ended in it the goal reach within T_bar (per agent, and all agents in), the env's
-        own return per agent (``VecMonitor``). ``history`` keeps one record per rollout, with
+        own return per agent (``VecMonitor``), and behind a shield the share of agent-steps in
+        each safety status (``safety/certified`` ... ``safety/braking``,
+        ``shields.report.SAFETY_STATUSES``). ``history`` keeps one record per rollout, with
         ``cpu_s``, this process's CPU time since training started (learning curves per
         CPU-second)."""
 
@@ -42,6 +45,7 @@ def callback_classes():
 
         def _new(self) -> None:
             self._unsafe = self._fallback = self._steps = 0
+            self._safety = np.zeros(len(SAFETY_STATUSES), dtype=np.int64)
             self._intervention = 0.0
             self._reach: list[float] = []
             self._all_in: list[float] = []
@@ -54,6 +58,8 @@ def callback_classes():
                 self._fallback += info["fallback_steps"]
                 self._steps += info["env_steps"]
                 self._intervention += info["intervention_sum"]
+                if "safety_steps" in info:
+                    self._safety += info["safety_steps"]
             if np.any(self.locals["dones"]):
                 success = [bool(info.get("is_success", False)) for info in infos]
                 self._reach.append(float(np.mean(success)))
@@ -77,6 +83,8 @@ def callback_classes():
                 "reach": float(np.mean(self._reach)) if self._reach else None,
                 "all_in": float(np.mean(self._all_in)) if self._all_in else None,
                 "env_return": float(np.mean(self._returns)) if self._returns else None,
+                "safety_shares": (dict(zip(SAFETY_STATUSES, (self._safety / total).tolist()))
+                                  if (total := self._safety.sum()) else None),
             }
             self.history.append(record)
             for key in ("sim_agent_steps", "unsafe_agent_steps", "cum_unsafe_agent_steps",
@@ -85,6 +93,8 @@ def callback_classes():
             for key in ("reach", "all_in", "env_return"):
                 if record[key] is not None:
                     self.logger.record(f"rollout/{key}", record[key])
+            for status, share in (record["safety_shares"] or {}).items():
+                self.logger.record(f"safety/{status}", share)
             self._new()
 
     class TqdmProgress(BaseCallback):

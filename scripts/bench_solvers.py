@@ -3,9 +3,10 @@
 API, ``shields.solve.sessions.PiqpSession``), the centralized QP, per N.
 
 Two shield settings: ``clf`` (the paper's CLF row, as ``scripts.bench_shield``) and ``rl`` (the
-training route's pure filter, ``agents.rl.training.RL_SHIELD``). Every (setting, N, solver) case is
-a ``Shield`` stepped with random proposals in the same interleaved rounds (``agents.bench.rounds``);
-the figures are the medians of ``report.solve_time`` (the filter) and of the solver's own time.
+training route's pure filter, ``agents.rl.train_config.RL_SHIELD``). Every (setting, N, solver)
+case is a ``Shield`` stepped with random proposals in the same interleaved rounds
+(``agents.bench.rounds``); the figures are the medians of ``report.solve_time`` (the filter) and
+of the solver's own time.
 
 Usage::
 
@@ -25,7 +26,7 @@ import numpy as np
 import agents
 import shields
 from agents.bench import cli, output, rounds, stats
-from agents.rl.training import RL_SHIELD
+from agents.rl.train_config import RL_SHIELD
 
 DEFAULTS = {"n_agents": ((2, 4, 6, 8, 10), (2, 4)), "steps": (1000, 30), "min_steps": (200, 30),
             "warmup": (30, 5), "rounds": (5, 2)}

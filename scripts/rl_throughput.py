@@ -30,7 +30,8 @@ from tqdm.auto import tqdm
 from agents import cli_args
 from agents.bench.output import json_safe, machine, versions
 from agents.rl.sb3 import make_env
-from agents.rl.training import TrainConfig, measure_throughput
+from agents.rl.train_config import TrainConfig
+from agents.rl.training import measure_throughput
 
 #: simulated agent-steps of the warm-up's short learn
 WARMUP_SIM_STEPS = 2048

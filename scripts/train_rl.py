@@ -31,7 +31,8 @@ from agents.plots import learning_curves, reach_vs_violations
 from agents.rl.extra import require_sb3
 from agents.rl.lagrangian import LagrangianConfig
 from agents.rl.setpoint import ACTIONS, SetpointConfig
-from agents.rl.training import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig, train
+from agents.rl.train_config import LR_SCHEDULES, RL_SHIELD, PPOConfig, TrainConfig
+from agents.rl.training import train
 from agents.rl.vec_env import FEATURES
 from marine_env import compile_notice
 
@@ -39,7 +40,7 @@ VARIANTS = ("shielded", "unshielded", "lagrangian")
 
 
 def config_of(args, variant: str):
-    """The :class:`agents.rl.training.TrainConfig` of ``variant`` under the command line."""
+    """The :class:`agents.rl.train_config.TrainConfig` of ``variant`` under the command line."""
     env = {"n_agents": args.n_agents, "scenario": args.scenario, "current": args.current,
            "gamma": args.gamma, "noise": args.noise, "eps": args.eps}
     if args.max_time is not None:
@@ -67,7 +68,7 @@ def config_of(args, variant: str):
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line; the defaults of the run's settings are the config dataclasses' own
-    (:class:`agents.rl.training.TrainConfig`, ``PPOConfig``, ``SetpointConfig``,
+    (:class:`agents.rl.train_config.TrainConfig`, ``PPOConfig``, ``SetpointConfig``,
     ``LagrangianConfig``, ``RL_SHIELD``); only the checkpoint cadence differs (a library call
     writes none)."""
     t, o, sp, lag = TrainConfig(), PPOConfig(), SetpointConfig(), LagrangianConfig()

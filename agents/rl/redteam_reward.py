@@ -18,7 +18,7 @@ import numpy as np
 
 from agents.rl.extra import require_sb3
 
-#: The objectives :class:`agents.rl.training.TrainConfig` accepts.
+#: The objectives :class:`agents.rl.train_config.TrainConfig` accepts.
 OBJECTIVES = ("task", "violate")
 
 

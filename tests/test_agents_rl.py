@@ -252,7 +252,7 @@ def test_shipped_attacker_pushes_the_filter_and_breaks_the_bare_env():
     bare = make_env(**env_options)
     worst, intervention = {}, []
     for name, env in (("shield", shielded), ("none", bare)):
-        observations, _ = env.reset(seed=10_003)
+        observations, _ = env.reset(seed=40_003)
         policy.reset()
         worst[name] = -np.inf
         while env.agents:

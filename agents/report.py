@@ -169,7 +169,7 @@ def adversarial_argv(cells: list[dict], out: str) -> list[str]:
     if not first.get("clf", True):
         argv.append("--no-clf")
     shield = first.get("shield", {})
-    if shield.get("margin", "paper") != "paper":
+    if shield.get("margin", "local") != "local":
         argv += ["--margin", shield["margin"]]
     if shield.get("fallback", "elastic") != "elastic":
         argv += ["--fallback", shield["fallback"]]

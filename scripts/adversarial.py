@@ -92,8 +92,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     cli_args.add(parser, "current", "adversarial")
     cli_args.add(parser, "noise", "adversarial")
     parser.add_argument("--no-clf", action="store_true", help="pure safety filter (no CLF rows)")
-    parser.add_argument("--margin", default="paper", choices=list(MARGINS),
-                        help="QP margins (full: the certified Lipschitz margins)")
+    parser.add_argument("--margin", default="local", choices=list(MARGINS),
+                        help="estimation margins (ShieldConfig.margin: local and full bound the eps-ball; paper: the point-gradient heuristic)")
     parser.add_argument("--fallback", default="elastic", choices=list(FALLBACKS),
                         help="what an infeasible QP does")
     cli_args.add(parser, "clf-row", help="form of the CLF row (ShieldConfig.goal.row) "

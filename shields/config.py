@@ -30,7 +30,7 @@ from shields.option_groups import (
     check_solver,
 )
 
-MARGINS = ("paper", "full")
+MARGINS = ("local", "full", "paper")
 FALLBACKS = ("elastic", "relaxed", "brake")
 MODES = ("centralized", "decentralized")  # shields.strategies.centralized
 
@@ -43,10 +43,12 @@ class ShieldConfig:
       small QP per agent on the pairs whose ``h_bar`` can reach 0 within the step, each pair row
       split between its two agents (``shields.strategies``).
     - ``clf``: include the FxT-CLF rows (C2); ``False``: a pure safety filter (RL).
-    - ``margin``: ``"paper"`` the paper's robust rows (the current's worst case, the estimation
-      error as a shift of ``h_bar`` by its gradient norm times ``eps``: eq. hat func def, lemma
-      robust CBF); ``"full"`` also the Lipschitz margins of the Lie derivatives over the
-      eps-ball, under which ``certified`` holds (``shields.rows.lipschitz``).
+    - ``margin``, the estimation error's margins (``shields.rows.margins.row_margins``):
+      ``"local"`` bounds of ``h_bar``'s rise and the row's change over the whole eps-ball, the
+      shift from the gradient at ``x_hat`` plus a curvature bound (the certified rows, eq. hat
+      func def, lemma robust CBF, with ``l`` local); ``"full"`` the same from the speed
+      cell's worst gradient (the paper's ``l eps``, binned); ``"paper"`` a heuristic: ``h_bar``
+      shifted by its gradient norm at ``x_hat`` times ``eps``, no row margin, not a bound.
     - ``sampled_data``: add the margin for holding the input over ``dt``.
     - ``slack_gain``: each barrier row has its own gain ``delta_k`` on ``h_bar_hat`` (C3/C4's
       ``delta_2, delta_3``); ``False``: the fixed class-K gain ``cbf_gain``.
@@ -70,7 +72,7 @@ class ShieldConfig:
 
     mode: str = "centralized"
     clf: bool = True
-    margin: str = "paper"
+    margin: str = "local"
     sampled_data: bool = True
     slack_gain: bool = True
     cbf_gain: float = 1.0

@@ -45,8 +45,9 @@ a difference of increasing terms, ``c`` monotone, a square by its larger end), a
 as a function of ``rho_hat`` concave where ``N'' <= 2 k``, by its left end where it falls
 there. That bounds ``h_bar`` and ``|dh_bar/dX_a| + |dh_bar/dX_b|``, hence the ``paper``
 margin's ``h_bar_hat = h_bar + eps |dh_bar/dX|`` (``shields.rows.margins``); with the ``full``
-margin the shift is the tables' largest finite ``l_h_bar`` over every speed cell and the radius
-bins the ball can reach. ``h_hat = S^2 - (rho_hat - 2 b eps)^2`` (``marine_env.safety``) is
+margin the shift is the tables' largest finite ``l_h_bar`` over the speed cells an estimate at
+rest can fall in and the radius bins the ball can reach, and with the ``local`` margin the smaller of the two bounds, the
+``paper`` one plus ``H eps^2`` with ``H`` the tables' largest curvature there. ``h_hat = S^2 - (rho_hat - 2 b eps)^2`` (``marine_env.safety``) is
 largest at ``rho_hat = rho - 2 b eps``. The largest piece bound is therefore an upper bound of
 the row's values over the whole 12-D ball (both vessels' 6-D balls), not an estimate from
 samples; ``tests/test_start_gap.py`` holds it against an adversarial search. Every piece's
@@ -65,6 +66,8 @@ from numba import njit
 
 import marine_env
 from marine_env.safety import PAIR
+from shields.rows.lipschitz import reach_level
+from shields.rows.stage import REACH_SAFETY
 from shields.config import ShieldConfig
 from shields.filter import FilterModel, SafetyFilter
 
@@ -116,18 +119,31 @@ def heading_grid(n_headings: int) -> np.ndarray:
     return np.array([(a, b) for a in grid for b in grid] + [(0.0, np.pi)])
 
 
-def _full_shift(core: SafetyFilter, lo: float, hi: float) -> float:
-    """The ``full`` margin's largest finite ``l_h_bar`` of the pair row over every speed cell and
-    the radius bins of bow distances in ``[lo, hi]``, clamped as the rows stage clamps them
-    (``shields.rows.margins.row_margins``; an inf constant leaves ``h_bar`` unshifted)."""
+def _rest_cells(core: SafetyFilter) -> int:
+    """The number of speed cells an estimate of a vessel at rest can fall in: its speeds within
+    ``eps`` of 0, its reach level (``shields.rows.lipschitz.reach_level``) at most the largest
+    over the corners of that speed box (the drift's accelerations are largest there)."""
+    eps, model = float(core.model.eps), core.model
+    corners = np.zeros((8, 6))
+    corners[:, 3:] = eps * np.array([[(k >> c) & 1 for c in range(3)] for k in range(8)]) * 2 - eps
+    level = reach_level(corners, eps, model.dt, model.vessel, core.domain, REACH_SAFETY).max()
+    return int(np.searchsorted(np.asarray(core.bounds.speed_edges), level)) + 1
+
+
+def _table_max(core: SafetyFilter, table: int, lo: float, hi: float) -> float:
+    """The pair row's largest finite constant of ``table`` (``LipschitzBounds.tables``: 0
+    ``l_h_bar``, 3 ``h_bar``'s curvature) over the speed cells of a start at rest
+    (:func:`_rest_cells`) and the radius bins of bow distances in ``[lo, hi]``, clamped as the
+    rows stage clamps them (``shields.rows.margins.row_margins``; an inf constant leaves
+    ``h_bar`` unshifted)."""
     tables, finite, width = core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width
     last = tables.shape[3] - 1
     best = 0.0
-    for cell in range(tables.shape[2]):
+    for cell in range(min(_rest_cells(core), tables.shape[2])):
         first, final = finite[0, PAIR, cell], finite[1, PAIR, cell]
         b_lo = min(max(min(int(lo / width), last), first), final)
         b_hi = min(max(min(int(hi / width), last), first), final)
-        values = tables[0, PAIR, cell, b_lo:b_hi + 1]
+        values = tables[table, PAIR, cell, b_lo:b_hi + 1]
         values = values[np.isfinite(values)]
         if values.size:
             best = max(best, float(values.max()))
@@ -146,16 +162,19 @@ def ball_bound(distance: float, headings: np.ndarray, core: SafetyFilter) -> np.
     rho = np.hypot(dx, dy)
     y_a = np.abs(-dx * np.sin(psi_a) + dy * np.cos(psi_a))  # |D . w_a^perp|
     y_b = np.abs(-dx * np.sin(psi_b) + dy * np.cos(psi_b))
-    full = r.margin == "full"
-    shift = 0.0
-    if full and eps > 0.0:
-        reach = 2.0 * np.hypot(1.0, lead) * eps
-        shift = eps * _full_shift(core, max(float(rho.min()) - reach, 0.0),
-                                  float(rho.max()) + reach)
-    return _bound_kernel(rho, y_a, y_b, eps, lead, spec.safety_distance + 2.0 * lead,
-                         float(core.model.gamma), float(r.h_bar_gain), float(r.sigma),
-                         bool(spec.uniform_current), full, shift, ANGLE_PIECES, RHO_PIECE,
-                         SPEED_PIECE)
+    args = (rho, y_a, y_b, eps, lead, spec.safety_distance + 2.0 * lead, float(core.model.gamma),
+            float(r.h_bar_gain), float(r.sigma), bool(spec.uniform_current))
+    pieces = (ANGLE_PIECES, RHO_PIECE, SPEED_PIECE)
+    if r.margin == "paper" or eps == 0.0:
+        return _bound_kernel(*args, False, 0.0, *pieces)
+    reach = 2.0 * np.hypot(1.0, lead) * eps
+    lo, hi = max(float(rho.min()) - reach, 0.0), float(rho.max()) + reach
+    full = _bound_kernel(*args, True, eps * _table_max(core, 0, lo, hi), *pieces)
+    if r.margin == "full":
+        return full
+    # local: min(l_h_bar eps, eps |dh_bar/dX| + H eps^2) (shields.rows.margins.row_margins)
+    taylor = _bound_kernel(*args, False, 0.0, *pieces) + eps * eps * _table_max(core, 3, lo, hi)
+    return np.minimum(full, taylor)
 
 
 @njit(cache=True)

@@ -9,7 +9,7 @@ import marine_env
 from marine_env.vessel import DEFAULT_VESSEL, derivative
 from shields.certificate import certificate
 from shields.rows.lipschitz import SPEED_EDGES, SafetyDomain, reach_level
-from shields.rows.margins import row_margins
+from shields.rows.margins import MARGIN_CODES, row_margins
 
 ONE = np.array([0])
 
@@ -48,10 +48,10 @@ def test_certificate_row_is_an_inequality_not_an_equality():
     assert not certify(margin=1.101)
 
 
-def margins(eps=0.1, dt=0.05, full=False, sampled=True, cell=0, radius=3.0, grad_norm=2.0,
-            first_bin=0):
-    tables = np.zeros((3, 4, 2, 4))
-    tables[0], tables[1], tables[2] = 5.0, 7.0, 40.0  # l_h_bar, l_row, M
+def margins(eps=0.1, dt=0.05, mode="paper", sampled=True, cell=0, radius=3.0, grad_norm=2.0,
+            first_bin=0, curvature=3.0, pair=False):
+    tables = np.zeros((4, 4, 2, 4))
+    tables[0], tables[1], tables[2], tables[3] = 5.0, 7.0, 40.0, curvature  # l_h_bar, l_row, M, H
     tables[:, :, -1, :] = np.inf
     tables[:, :, :, -1] = np.inf
     tables[:, :, :, :first_bin] = np.inf  # radii below the calibrated domain
@@ -59,8 +59,9 @@ def margins(eps=0.1, dt=0.05, full=False, sampled=True, cell=0, radius=3.0, grad
     finite[0], finite[1] = first_bin, 2
     finite[:, :, -1] = 3
     return row_margins(np.array([-1.0]), np.array([0.5]), np.array([0.25]),
-                       np.array([grad_norm]), np.array([0]), np.array([radius]),
-                       np.array([cell]), tables, finite, 2.0, eps, dt, full, sampled)
+                       np.array([grad_norm]), np.array([0]), np.array([pair]),
+                       np.array([radius]), np.array([cell]), tables, finite, 2.0, eps, dt,
+                       MARGIN_CODES[mode], sampled)
 
 
 def test_paper_margin_shifts_h_bar_by_the_local_gradient_and_adds_half_m_dt():
@@ -71,13 +72,13 @@ def test_paper_margin_shifts_h_bar_by_the_local_gradient_and_adds_half_m_dt():
     assert certified[0] == pytest.approx(7.0 * 0.1 + 1.0) and s[0] == pytest.approx(-0.5)
 
 
-@pytest.mark.parametrize("full", [False, True])
-def test_below_the_calibrated_radii_the_qp_keeps_the_nearest_bins_margins(full):
+@pytest.mark.parametrize("mode", ["paper", "full", "local"])
+def test_below_the_calibrated_radii_the_qp_keeps_the_nearest_bins_margins(mode):
     """A pair at contact sits in bins the calibration cannot fill (below 0.8 d_s, widened by a
     step's motion): nothing is certified there, but the QP's margins are those of the first
     calibrated bin, not 0 (the held step's drift let a pair creep into contact)."""
-    near = margins(full=full, radius=1.0, first_bin=2)  # bin 0: inf in the tables
-    calibrated = margins(full=full, radius=4.0, first_bin=2)  # bin 2
+    near = margins(mode=mode, radius=1.0, first_bin=2)  # bin 0: inf in the tables
+    calibrated = margins(mode=mode, radius=4.0, first_bin=2)  # bin 2
     assert np.isinf(near[2][0]) and np.isfinite(calibrated[2][0])  # certified margin
     assert near[4][0] == pytest.approx(calibrated[4][0]) and near[4][0] > 0  # QP margin
     assert near[1][0] == pytest.approx(calibrated[1][0])  # h_bar_hat
@@ -85,11 +86,25 @@ def test_below_the_calibrated_radii_the_qp_keeps_the_nearest_bins_margins(full):
 
 
 def test_full_margin_uses_the_lipschitz_constants():
-    rhs, h_bar_hat, _, _, margin = margins(full=True)
+    rhs, h_bar_hat, _, _, margin = margins(mode="full")
     assert h_bar_hat[0] == pytest.approx(-1.0 + 5.0 * 0.1)
     assert margin[0] == pytest.approx(7.0 * 0.1 + 1.0)
-    _, _, _, _, margin = margins(full=True, sampled=False)
+    _, _, _, _, margin = margins(mode="full", sampled=False)
     assert margin[0] == pytest.approx(0.7)
+
+
+@pytest.mark.parametrize("pair", [False, True])
+def test_local_margin_shifts_h_bar_by_the_smaller_of_its_two_ball_bounds(pair):
+    """``local``: ``min(l_h_bar eps, eps |grad| + c H eps^2)`` with ``c = 1`` for a pair (its
+    joint displacement is up to ``sqrt(2) eps``) and ``1/2`` for one agent, in ``h_bar_hat``
+    and in the certificate's ``s``; the row margin is ``full``'s."""
+    c = 1.0 if pair else 0.5
+    _, h_bar_hat, certified, s, margin = margins(mode="local", pair=pair)
+    taylor = 0.1 * 2.0 + c * 3.0 * 0.01
+    assert h_bar_hat[0] == pytest.approx(-1.0 + taylor) and s[0] == pytest.approx(-1.0 + taylor)
+    assert margin[0] == pytest.approx(7.0 * 0.1 + 1.0) and certified[0] == pytest.approx(1.7)
+    _, h_bar_hat, _, s, _ = margins(mode="local", pair=pair, curvature=1e3)  # Taylor > l eps
+    assert h_bar_hat[0] == pytest.approx(-0.5) and s[0] == pytest.approx(-0.5)
 
 
 def test_outside_the_calibrated_cells_nothing_is_certified():

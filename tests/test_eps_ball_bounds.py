@@ -26,9 +26,12 @@ from marine_env.safety import (
     barrier_values,
     clf_geometry,
 )
+import marine_env
 from marine_env.scenarios import paper
 from marine_env.vessel import DEFAULT_VESSEL as VESSEL
 from shields.certificate import certificate
+from shields.config import ShieldConfig
+from shields.filter import FilterModel, SafetyFilter
 from shields.rows.clf import clf_rows
 from shields.rows.lipschitz import SafetyDomain, reach_level
 from shields.rows.rd2 import clf_terms
@@ -182,3 +185,44 @@ def test_clf_estimate_covers_the_eps_ball_to_first_order():
     print(f"worst excess / eps |dV/dX|: {shares}")
     assert shares[1e-3] < 0.1, shares
     assert shares[1e-3] <= 0.5 * shares[4e-3] + 1e-6, shares
+
+
+@pytest.mark.parametrize("kind", [ANGLE, PAIR, RANGE, KEEP], ids=["h_phi", "h_ij", "h_R", "h_c"])
+@pytest.mark.parametrize("eps", [0.1, 0.2])
+def test_local_margin_bounds_h_bar_over_the_eps_ball(kind, eps):
+    """The default ``margin="local"`` claims ``h_bar(x) <= s = h_bar(x_hat) + min(l_h_bar eps,
+    eps |dh_bar/dX| + c H eps^2)`` for every true state ``x`` within eps of ``x_hat`` (each
+    agent's 6-D ball; ``shields.rows.margins.row_margins``): the rise of the RD2 barrier's first
+    level that the certificate's ``s <= 0`` rests on. Searched at near-boundary states of every
+    row kind, speeds with corners of the domain, wherever the constants are finite."""
+    env = marine_env.parallel_env(scenario="paper", gamma=GAMMA, eps=eps, current="adversarial",
+                                  noise="uniform")
+    env.reset(seed=0)
+    core = SafetyFilter(FilterModel.from_env(env), ShieldConfig(margin="local"))
+    rng = np.random.default_rng(7100 + int(100 * eps) + kind)
+    layout = core.model.layout
+    m = int(np.flatnonzero((layout.kind == kind) & (layout.agent_a == 0))[0])
+    agents = (0, 1) if kind == PAIR else (0,)
+    rest = env.scenario.initial_states[2:] + np.array([60.0, 60.0, 0, 0, 0, 0])
+    domain = SafetyDomain.for_vessel(VESSEL)
+    checked, worst = 0, 0.0
+    for pair in near_boundary_states(kind, 60, eps, rng):
+        speeds = rng.uniform(-1.0, 1.0, (2, 3)) * domain.scaled(0.5).speed_bounds
+        corner = rng.uniform(size=(2, 3)) < 0.5
+        speeds[corner] = np.sign(speeds[corner]) * domain.scaled(0.5).speed_bounds[
+            np.nonzero(corner)[1]]
+        pair[:, 3:] = speeds
+        x_hat = np.concatenate([pair, rest])
+        step = core.rows(x_hat)
+        if not (np.isfinite(step.s[m]) and step.in_domain[list(agents)].all()):
+            continue
+        true = worst_over_ball(lambda x: core.rows(x).h_bar[m], x_hat, eps, rng, agents,
+                               n_samples=120, n_starts=2)
+        rise, bound = true - step.h_bar[m], step.s[m] - step.h_bar[m]
+        assert true <= step.s[m] + 1e-9 * (1.0 + abs(step.s[m])), (x_hat, true, step.s[m])
+        worst = max(worst, rise / bound)
+        checked += 1
+    # near the keep-off disc the radius bins, widened by the ball and a step's motion, reach below
+    # the domain's rho_min: fewer states there have finite constants
+    assert checked >= (5 if kind == KEEP else 15), checked
+    print(f"{checked} states; largest rise of h_bar over the ball / the local shift: {worst:.3f}")

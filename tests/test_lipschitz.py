@@ -55,7 +55,7 @@ def test_calibrated_constants_bound_fresh_samples(setup):
     # stay inside D: the constants are declared on D only
     keep_agents = domain.contains(perturbed, 0.0) & domain.contains(states, 0.0)
     keep = keep_agents[layout.agent_a] & keep_agents[layout.agent_b]
-    l_h_bar, l_row, _ = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout))
+    l_h_bar, l_row, _, _ = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout))
     args = (sampled, layout, DEFAULT_VESSEL, GAMMA, GAIN, SIGMA)
     h_bar_x = barrier_terms(perturbed, *args).h_bar
     h_bar_hat = barrier_terms(states, *args).h_bar
@@ -81,7 +81,7 @@ def test_sampled_data_rate_bounds_the_row_along_the_motion(setup):
     r0 = row_value(states, tau, *args)
     for _ in range(10):
         x = x + h * derivative(x, tau, current, DEFAULT_VESSEL)
-    _, _, rate = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout))
+    _, _, rate, _ = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout))
     finite = np.isfinite(rate)
     change = np.abs(row_value(x, tau, *args) - r0)
     assert np.all(change[finite] <= rate[finite] * 10 * h * 1.05)
@@ -90,7 +90,7 @@ def test_sampled_data_rate_bounds_the_row_along_the_motion(setup):
 def test_outside_the_domain_nothing_is_bounded(setup):
     _, _, bounds = setup
     kind = np.array([0, 1, 2, 3])
-    l_h_bar, l_row, rate = bounds.per_barrier(kind, np.full(4, 1e3))
+    l_h_bar, l_row, rate, _ = bounds.per_barrier(kind, np.full(4, 1e3))
     assert np.all(np.isinf(l_h_bar)) and np.all(np.isinf(l_row)) and np.all(np.isinf(rate))
     layout = BarrierLayout(2)
     assert layout.n_barriers == 7
@@ -117,7 +117,7 @@ def test_local_rate_bounds_the_row_over_a_held_step_at_the_corners(setup):
         level = reach_level(states, 0.0, DT, DEFAULT_VESSEL, domain)
         cell = bounds.speed_cell(level)
         cell = np.maximum(cell[layout.agent_a], cell[layout.agent_b])
-        _, _, rate = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout), cell)
+        _, _, rate, _ = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout), cell)
         finite = np.isfinite(rate)  # the top cell's corners reach past D: nothing claimed there
         assert finite.sum() > (300 if edge == SPEED_EDGES[-1] else 1500)
         change = np.abs(row_value(x, tau, *args) - r0)

@@ -11,7 +11,7 @@ from marine_env.safety import upper_bound_and_radius
 from shields import Shield
 from shields.rows.clf import clf_rows
 from shields.rows.lipschitz import reach_level
-from shields.rows.margins import local_view_margins, row_margins
+from shields.rows.margins import MARGIN_CODES, local_view_margins, row_margins
 from shields.rows.rd2 import barrier_terms, clf_terms
 
 
@@ -42,9 +42,9 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         agent_cell = core.bounds.speed_cell(level, clamp=True)
         cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
         rhs, h_bar_hat, certified, s, margin = row_margins(
-            ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, radius, cell,
-            core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
-            c.margin == "full", c.sampled_data)
+            ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, lay.has_b, radius,
+            cell, core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
+            MARGIN_CODES[c.margin], c.sampled_data)
         if c.sampled_data:
             local_view_margins(x, lay.kind, lay.agent_a, spec.poi, spec.fov_half_angle, m.gamma,
                                spec.view_decel, spec.view_munk, pack_vessel(m.vessel),

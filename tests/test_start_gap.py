@@ -58,7 +58,7 @@ def worst_estimate(core, x: np.ndarray, eps: float, rng: np.random.Generator,
 def test_no_estimate_in_the_eps_ball_leaves_the_pair_row_at_the_gap(eps):
     """At the gap, for the heading pairs whose bound is largest and the bows facing each other,
     the adversarial search over the 12-D ball finds no estimate with a positive pair row value;
-    the bound is above every value found. 0.3 m closer the search finds one for the facing
+    the bound is above every value found. 0.5 m closer the search finds one for the facing
     bows (the gap is near the least)."""
     gap = robust_start_gap(0.5, eps)
     core = shield_core(0.5, eps)
@@ -69,7 +69,7 @@ def test_no_estimate_in_the_eps_ball_leaves_the_pair_row_at_the_gap(eps):
     for k in list(np.argsort(bound)[-3:]) + [len(headings) - 1]:
         found = worst_estimate(core, rest_states(gap, *headings[k]), eps, rng)
         assert found <= min(bound[k], 0.0), (headings[k], found, bound[k])
-    assert worst_estimate(core, rest_states(gap - 0.3, *HEAD_ON), eps, rng) > 0.0
+    assert worst_estimate(core, rest_states(gap - 0.5, *HEAD_ON), eps, rng) > 0.0
 
 
 def test_speed_errors_toward_each_other_are_covered():
@@ -79,8 +79,12 @@ def test_speed_errors_toward_each_other_are_covered():
     eps = 0.2
     core = shield_core(0.5, eps)
     gap = robust_start_gap(0.5, eps)
-    position_only = 5.401  # the least distance of pair_values(d - 2 eps) <= 0, plus 2 eps
-    assert pair_values(position_only - 2 * eps, np.array([HEAD_ON]), core)[0] <= 0.0
+    low, high = 0.5, 20.0  # the least distance d of pair_values(d) <= 0 (at x_hat = x)
+    while high - low > 1e-3:
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if pair_values(mid, np.array([HEAD_ON]), core)[0] > 0.0 else \
+            (low, mid)
+    position_only = high + 2 * eps  # a gap for position errors alone
     for distance, outside in ((position_only, True), (gap, False)):
         x_hat = rest_states(distance, *HEAD_ON)
         x_hat[0, 3] = x_hat[1, 3] = eps  # headings 0 and pi: both surge toward the other

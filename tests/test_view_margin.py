@@ -74,7 +74,7 @@ def test_local_margin_bounds_the_rows_mean_excess_over_a_held_step(munk, eps):
         margin = local_margins(states, layout, sampled, eps)
         worst = max(worst, float(np.max(mean[view] / margin[view])))
         cell = bounds.speed_cell(reach_level(states, 0.0, DT, VESSEL, domain), clamp=True)
-        _, _, rate = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout),
+        _, _, rate, _ = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout),
                                         cell[layout.agent_a])
         finite = view & np.isfinite(rate)
         below.append(float(np.mean(margin[finite] < 0.5 * rate[finite] * DT)))

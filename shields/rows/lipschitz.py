@@ -125,6 +125,7 @@ class LipschitzBounds:
     l_h_bar: np.ndarray  # (kinds, cells, B)
     l_row: np.ndarray  # (kinds, cells, B)
     row_rate: np.ndarray  # (kinds, cells, B): sup |d r / dt| along the motion (sampled data)
+    h_bar_curvature: np.ndarray  # (kinds, cells, B): sup |d^2 h_bar / dX^2| (spectral norm)
     xdot_max: float
 
     def speed_cell(self, level: np.ndarray, clamp: bool = False) -> np.ndarray:
@@ -135,8 +136,8 @@ class LipschitzBounds:
         return np.minimum(cell, len(self.speed_edges) - 1) if clamp else cell
 
     def per_barrier(self, kind: np.ndarray, radius: np.ndarray, cell: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(l_h_bar, l_row, row_rate)`` for barriers of ``kind`` at estimated radius
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(l_h_bar, l_row, row_rate, h_bar_curvature)`` for barriers of ``kind`` at estimated radius
         ``radius`` in speed ``cell`` (default: the whole domain); ``inf`` outside the
         calibrated domain (nothing is certified there)."""
         b = np.minimum((radius / self.bin_width).astype(np.intp), self.l_row.shape[2])
@@ -160,14 +161,14 @@ class LipschitzBounds:
 
     @property
     def tables(self) -> np.ndarray:
-        """(3, kinds, cells+1, B+1): l_h_bar, l_row, row_rate by kind, speed cell and bin, inf
-        in the extra last cell and bin."""
+        """(4, kinds, cells+1, B+1): l_h_bar, l_row, row_rate, h_bar_curvature by kind, speed
+        cell and bin, inf in the extra last cell and bin."""
         return self._padded
 
     @cached_property
     def _padded(self) -> np.ndarray:
-        """The three tables stacked, with one extra cell and bin of inf past the last."""
-        tables = np.stack([self.l_h_bar, self.l_row, self.row_rate])
+        """The four tables stacked, with one extra cell and bin of inf past the last."""
+        tables = np.stack([self.l_h_bar, self.l_row, self.row_rate, self.h_bar_curvature])
         q, k, c, b = tables.shape
         out = np.full((q, k, c + 1, b + 1), np.inf)
         out[:, :, :c, :b] = tables
@@ -237,6 +238,31 @@ def row_gradient_norms(states, tau, spec, layout, vessel, gamma, gain, sigma, st
     return norm_a + norm_b
 
 
+def h_bar_curvature(states, spec, layout, vessel, gamma, gain, sigma, step=1e-5):
+    """The spectral norm of ``d^2 h_bar / dX^2`` over the joint state ``(X_a, X_b)`` of each
+    barrier's agents (K,), by central differences of the analytic gradient (calibration only)."""
+    parity = np.arange(states.shape[0]) % 2
+    k = layout.n_barriers
+    hess = np.zeros((k, 12, 12))
+    own_side = parity[layout.agent_a]
+    for side in (0, 1):
+        movers = parity == side
+        # a pair (2i, 2i+1) moves slot a with side 0 and slot b with side 1; a view barrier of
+        # agent i moves only with its own parity
+        moved = layout.has_b | (own_side == side)
+        for c in range(6):
+            delta = np.zeros_like(states)
+            delta[movers, c] = step
+            column = (barrier_terms(states + delta, spec, layout, vessel, gamma, gain,
+                                    sigma).grad_h_bar
+                      - barrier_terms(states - delta, spec, layout, vessel, gamma, gain,
+                                      sigma).grad_h_bar) / (2 * step)
+            index = np.where(layout.has_b, 6 * side + c, c)
+            hess[moved, :, index[moved]] = column[moved]
+    hess = 0.5 * (hess + np.transpose(hess, (0, 2, 1)))
+    return np.linalg.norm(hess, ord=2, axis=(1, 2))
+
+
 def calibrate(spec: SafetySpec, vessel: VesselParams, gamma: float, gain: float, sigma: float,
               domain: SafetyDomain, n: int, seed: int, safety: float, eps: float, dt: float,
               bin_width: float = 0.5, speed_edges: tuple = SPEED_EDGES) -> LipschitzBounds:
@@ -263,11 +289,12 @@ def calibrate(spec: SafetySpec, vessel: VesselParams, gamma: float, gain: float,
         wide[..., :-shift] = np.maximum(wide[..., :-shift], tables[..., shift:])
     wide *= safety
     return LipschitzBounds(bin_width=bin_width, speed_edges=tuple(speed_edges), l_h_bar=wide[0],
-                           l_row=wide[1], row_rate=wide[2], xdot_max=safety * xdot_max)
+                           l_row=wide[1], row_rate=wide[2], h_bar_curvature=wide[3],
+                           xdot_max=safety * xdot_max)
 
 
 def _cell_tables(spec, vessel, gamma, gain, sigma, domain, n, rng, bin_width, n_bins):
-    """Largest ``l_h_bar``, ``l_row`` and row rate per (kind, radius bin) over ``n`` samples of
+    """Largest ``l_h_bar``, ``l_row``, row rate and ``h_bar``'s curvature per (kind, radius bin) over ``n`` samples of
     ``domain``; also the sample counts and the sampled flows."""
     states, layout, sampled = sample_domain(spec, domain, n, rng)
     tau = vessel.tau_max * rng.choice([-1.0, 1.0], size=(states.shape[0], 2))
@@ -287,11 +314,12 @@ def _cell_tables(spec, vessel, gamma, gain, sigma, domain, n, rng, bin_width, n_
     radius = barrier_radius(states, sampled, layout)
     bins = np.minimum((radius / bin_width).astype(int), n_bins - 1)
     counts = np.zeros((N_KINDS, n_bins))
-    tables = np.zeros((3, N_KINDS, n_bins))  # (quantity, kind, bin)
+    curvature = h_bar_curvature(states, sampled, layout, vessel, gamma, gain, sigma)
+    tables = np.zeros((4, N_KINDS, n_bins))  # (quantity, kind, bin)
     for kind in range(len(KIND_NAMES)):
         sel = layout.kind == kind
         np.add.at(counts[kind], bins[sel], 1)
-        for q, values in enumerate((l_h_bar, l_row, rate)):
+        for q, values in enumerate((l_h_bar, l_row, rate, curvature)):
             np.maximum.at(tables[q, kind], bins[sel], values[sel])
     return tables, counts, flow
 

@@ -13,52 +13,78 @@ from marine_env.safety import ANGLE
 from shields.rows.rd2 import _braking_view
 
 
-@njit(cache=True)
-def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, finite_bins, bin_width,
-                eps, dt, full, sampled_data):
-    """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
-    certified margin ``l_row eps + 1/2 M dt``, ``s = h_bar + l_h_bar eps`` and the QP's margin.
+#: The estimation margins of ``ShieldConfig.margin``, as the rows kernel takes them.
+MARGIN_CODES = {"paper": 0, "full": 1, "local": 2}
 
-    ``tables`` (3, kinds, cells+1, B+1): ``l_h_bar``, ``l_row``, ``M`` by kind, speed cell and
-    radius bin (``shields.rows.lipschitz``; the last cell and bin inf). ``cell`` is each barrier's
-    speed cell over the step (the larger of its agents'), so the sampled-data margin
-    ``1/2 M dt`` is local: it bounds the row's rate at the speeds this state can reach.
-    Outside the calibrated domain the constants are inf: nothing is certified there. The QP's
-    margins take the radius bin clamped into ``finite_bins`` (the calibrated bins of the kind
-    and cell, ``LipschitzBounds.finite_bins``): the domain starts at ``0.8 d_s`` for pairs and
-    at ``rho_min`` for the point of interest, and the widening by a step's motion makes the
-    first bins inf, which once gave a pair at contact or a vessel inside its keep-off disc no
-    sampled-data margin at all. Past the last speed cell the QP keeps the paper's rows (margin
-    0). In ``paper`` mode the estimation shift is the local gradient norm of
-    ``h_bar`` times eps (the paper's ``l eps`` with ``l`` taken at ``x_hat``).
+
+@njit(cache=True)
+def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, finite_bins,
+                bin_width, eps, dt, mode, sampled_data):
+    """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
+    certified margin ``l_row eps + 1/2 M dt``, ``s`` (a bound of ``h_bar`` over the eps-ball)
+    and the QP's margin.
+
+    ``tables`` (4, kinds, cells+1, B+1): ``l_h_bar``, ``l_row``, ``M`` and ``h_bar``'s
+    curvature ``H`` by kind, speed cell and radius bin (``shields.rows.lipschitz``; the last
+    cell and bin inf). ``cell`` is each barrier's speed cell over the step (the larger of its
+    agents'), so the constants are local: they bound the row at the speeds and radii this
+    state can reach. Outside the calibrated domain the constants are inf: nothing is certified
+    there. The QP's margins take the radius bin clamped into ``finite_bins`` (the calibrated
+    bins of the kind and cell, ``LipschitzBounds.finite_bins``): the domain starts at
+    ``0.8 d_s`` for pairs and at ``rho_min`` for the point of interest, and the widening by a
+    step's motion makes the first bins inf, which once gave a pair at contact or a vessel
+    inside its keep-off disc no sampled-data margin at all. Past the last speed cell the QP
+    keeps the paper's rows (margin 0).
+
+    The estimation shift of ``h_bar`` by ``mode`` (:data:`MARGIN_CODES`):
+
+    - ``local`` (2): ``min(l_h_bar eps, eps |dh_bar/dX(x_hat)| + c H eps^2)``, both bounds of
+      ``h_bar``'s rise over the ball. The second is Taylor's: along the segment to a true state
+      ``X`` (``|X_i - x_hat_i| <= eps`` for each of the barrier's agents) the gradient term is
+      at most ``eps (|dh_bar/dX_a| + |dh_bar/dX_b|)`` and the second-order term
+      ``1/2 H |X - x_hat|^2``, with ``|X - x_hat|^2 <= 2 eps^2`` for a pair (``c = 1``) and
+      ``eps^2`` for one agent (``c = 1/2``). The row margin is ``l_row eps``.
+    - ``full`` (1): ``l_h_bar eps``, the domain cell's worst gradient; the row margin
+      ``l_row eps``.
+    - ``paper`` (0): ``eps |dh_bar/dX(x_hat)|``, the gradient at one point (the paper's ``l
+      eps`` with ``l`` taken at ``x_hat``), no row margin: a heuristic, not a bound over the
+      ball; ``s`` is then ``full``'s, so such a step is certified only where it meets that.
     """
     k = kind.shape[0]
     rhs, h_bar_hat, certified, s, margin = (np.empty(k), np.empty(k), np.empty(k), np.empty(k),
                                             np.empty(k))
     last = tables.shape[3] - 1
     for m in range(k):
+        point = eps * grad_norm[m]
+        second = (1.0 if has_b[m] else 0.5) * eps * eps
         b = min(int(radius[m] / bin_width), last)
         c = cell[m]
         l_h_bar, l_row = tables[0, kind[m], c, b], tables[1, kind[m], c, b]
-        rate = tables[2, kind[m], c, b]
+        rate, curve = tables[2, kind[m], c, b], tables[3, kind[m], c, b]
         if eps == 0.0:
-            l_h_bar, l_row = 0.0, 0.0
+            l_h_bar, l_row, point, second = 0.0, 0.0, 0.0, 0.0
         certified[m] = l_row * eps + 0.5 * rate * dt
-        s[m] = h_bar[m] + l_h_bar * eps
+        bound = l_h_bar * eps
+        if mode == 2:
+            bound = min(bound, point + curve * second)
+        s[m] = h_bar[m] + bound
         # the QP's constants: the nearest calibrated bin (docstring)
         b = min(max(b, finite_bins[0, kind[m], c]), finite_bins[1, kind[m], c])
         l_h_bar, l_row = tables[0, kind[m], c, b], tables[1, kind[m], c, b]
+        curve = tables[3, kind[m], c, b]
         if eps == 0.0:
             l_h_bar, l_row = 0.0, 0.0
         sampled = 0.5 * tables[2, kind[m], c, b] * dt
-        if full:
-            shift = l_h_bar * eps
-            mg = l_row * eps + (sampled if sampled_data else 0.0)
-        else:
-            shift = eps * grad_norm[m]
+        if mode == 0:
+            shift = point
             mg = sampled if sampled_data else 0.0
+        else:
+            shift = l_h_bar * eps
+            if mode == 2:
+                shift = min(shift, point + curve * second)
+            mg = l_row * eps + (sampled if sampled_data else 0.0)
         margin[m] = mg if np.isfinite(mg) else 0.0
-        h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else 0.0)
+        h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else point)
         rhs[m] = -lf[m] - push[m] - margin[m]
     return rhs, h_bar_hat, certified, s, margin
 

@@ -23,7 +23,7 @@ from marine_env.physics import pack_vessel
 from marine_env.safety import BarrierLayout, SafetySpec, _clf_kernel, _upper_bound_kernel
 from shields.rows.clf import _clf_rows, _sampled, sampled_constants
 from shields.rows.lipschitz import LipschitzBounds, SafetyDomain, _reach_kernel
-from shields.rows.margins import local_view_margins, row_margins
+from shields.rows.margins import MARGIN_CODES, local_view_margins, row_margins
 from shields.rows.rd2 import (
     BarrierTerms,
     ClfTerms,
@@ -127,7 +127,7 @@ class RowsStage:
 
     def __init__(self, spec: SafetySpec, layout: BarrierLayout, vessel, *, gamma: float,
                  gain: float, sigma: float, eps: float, dt: float, domain: SafetyDomain,
-                 bounds: LipschitzBounds, full: bool, sampled_data: bool,
+                 bounds: LipschitzBounds, margin: str, sampled_data: bool,
                  clf_constants: tuple[float, float, float, float],
                  sampled: tuple | None = None, view_local: float = 0.0,
                  reverse: tuple[float, float] = (0.0, 0.0)) -> None:
@@ -144,7 +144,7 @@ class RowsStage:
             pack_vessel(vessel), np.asarray(vessel.tau_max, dtype=np.float64),
             domain.speed_bounds, np.asarray(bounds.speed_edges, dtype=np.float64),
             bounds.tables, bounds.finite_bins, np.ascontiguousarray(spec.goals, dtype=np.float64),
-            scalars, bool(full), bool(sampled_data))
+            scalars, MARGIN_CODES[margin], bool(sampled_data))
         self.sampled = None if sampled is None else sampled_constants(*sampled)
 
     def __call__(self, x_hat: np.ndarray) -> StepRows:
@@ -168,7 +168,7 @@ class RowsStage:
 
 @njit(cache=True)
 def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edges, tables,
-                 finite_bins, goals, scalars, full, sampled_data, per_barrier, grad_h_bar, lg_h_bar,
+                 finite_bins, goals, scalars, margin, sampled_data, per_barrier, grad_h_bar, lg_h_bar,
                  per_agent, grad_v_out, per_agent_2):
     """Every kernel of the stage, written into the packed arrays: ``per_barrier`` (11, K): h,
     h_bar, L_f h_bar, push, grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat;
@@ -192,12 +192,12 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     last = edges.shape[0] - 1
     agent_cell = np.minimum(np.searchsorted(edges, level), last)  # clamped (certificate: <= 1)
     cell = np.maximum(agent_cell[agent_a], agent_cell[agent_b])
-    rhs, h_bar_hat, certified, s, margin = row_margins(
-        h_bar, lf, push, norm, kind, dist, cell, tables, finite_bins, bin_width, eps, dt, full,
-        sampled_data)
+    rhs, h_bar_hat, certified, s, qp_margin = row_margins(
+        h_bar, lf, push, norm, kind, agent_b != agent_a, dist, cell, tables, finite_bins,
+        bin_width, eps, dt, margin, sampled_data)
     if view_local > 0.0 and decel > 0.0 and sampled_data:
         local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
-                           view_local, eps, rhs, margin, certified)
+                           view_local, eps, rhs, qp_margin, certified)
     v, grad_v = _clf_kernel(x, goals, c1, c2, rho0_sq)
     lf_v, lg_v, push_v, norm_v = _clf_lie(x, grad_v, vp, gamma)
     lg2, nu, damping = _clf_second_order(x, grad_v, goals, c1, c2, rho0_sq, vp)
@@ -205,7 +205,7 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     lg_h_bar[:] = lg
     grad_v_out[:] = grad_v
     for row, values in enumerate((h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s,
-                                  margin, h_hat)):
+                                  qp_margin, h_hat)):
         per_barrier[row] = values
     clf_rhs, v_hat = _clf_rows(v, lf_v, push_v, norm_v, goal_level, eps, clf_alpha, g1, g2)
     for row, values in enumerate((v, lf_v, push_v, norm_v, level, clf_rhs, v_hat)):

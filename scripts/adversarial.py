@@ -92,8 +92,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     cli_args.add(parser, "current", "adversarial")
     cli_args.add(parser, "noise", "adversarial")
     parser.add_argument("--no-clf", action="store_true", help="pure safety filter (no CLF rows)")
-    parser.add_argument("--margin", default="local", choices=list(MARGINS),
-                        help="estimation margins (ShieldConfig.margin: local and full bound the eps-ball; paper: the point-gradient heuristic)")
+    parser.add_argument("--margin", default=None, choices=list(MARGINS),
+                        help="estimation margins (ShieldConfig.margin: local and full bound the "
+                        "eps-ball, paper is the point-gradient heuristic) (default: "
+                        "ShieldConfig's, local with the view rows easing to paper's above "
+                        "eps 0.25)")
     parser.add_argument("--fallback", default="elastic", choices=list(FALLBACKS),
                         help="what an infeasible QP does")
     cli_args.add(parser, "clf-row", help="form of the CLF row (ShieldConfig.goal.row) "
@@ -120,7 +123,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         extra = parse_options(args.shield_option)
     except ValueError as error:
         parser.error(str(error))
-    options = {"clf": not args.no_clf, "margin": args.margin, "fallback": args.fallback, **extra}
+    options = {"clf": not args.no_clf, "fallback": args.fallback, **extra}
+    if args.margin is not None:
+        options["margin"] = args.margin
     if args.clf_row is not None:
         options["goal.row"] = args.clf_row
     cells = [run_cell(policy, gamma, eps, args.current, args.noise, args.episodes, args.seed,

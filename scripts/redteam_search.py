@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="how far below 0 the placed h_bar_hat or h_hat may sit")
     parser.add_argument("--substeps", type=int, default=10,
                         help="RK4 sub-steps of the held step at which h is checked")
-    parser.add_argument("--margin", nargs="+", default=["full", "paper"], choices=list(MARGINS),
+    parser.add_argument("--margin", nargs="+", default=["local", "full"], choices=list(MARGINS),
                         metavar="MARGIN", help=f"shield margins compared ({', '.join(MARGINS)}) "
                         "(one or more)")
     cli_args.add(parser, "shield-option", [], many=True)

@@ -43,12 +43,16 @@ class ShieldConfig:
       small QP per agent on the pairs whose ``h_bar`` can reach 0 within the step, each pair row
       split between its two agents (``shields.strategies``).
     - ``clf``: include the FxT-CLF rows (C2); ``False``: a pure safety filter (RL).
-    - ``margin``, the estimation error's margins (``shields.rows.margins.row_margins``):
+    - ``margin``, the estimation error's margins in the QP (``shields.rows.margins``):
       ``"local"`` bounds of ``h_bar``'s rise and the row's change over the whole eps-ball, the
       shift from the gradient at ``x_hat`` plus a curvature bound (the certified rows, eq. hat
       func def, lemma robust CBF, with ``l`` local); ``"full"`` the same from the speed
       cell's worst gradient (the paper's ``l eps``, binned); ``"paper"`` a heuristic: ``h_bar``
       shifted by its gradient norm at ``x_hat`` times ``eps``, no row margin, not a bound.
+      ``None`` (automatic): ``"local"`` up to ``eps = 0.25``, then moving linearly to
+      ``"paper"``'s rows by ``eps = 0.5`` (``shields.resolved.small_eps_share``), where the
+      local bounds, the curvature term growing with ``eps^2``, leave the rows no room. The
+      certificate always checks the ``local`` bounds, whatever the QP enforces.
     - ``sampled_data``: add the margin for holding the input over ``dt``.
     - ``slack_gain``: each barrier row has its own gain ``delta_k`` on ``h_bar_hat`` (C3/C4's
       ``delta_2, delta_3``); ``False``: the fixed class-K gain ``cbf_gain``.
@@ -72,7 +76,7 @@ class ShieldConfig:
 
     mode: str = "centralized"
     clf: bool = True
-    margin: str = "local"
+    margin: str | None = None
     sampled_data: bool = True
     slack_gain: bool = True
     cbf_gain: float = 1.0
@@ -96,7 +100,8 @@ class ShieldConfig:
         check_choice(where("mode"), self.mode, MODES)
         for name in ("clf", "sampled_data", "slack_gain", "timings_in_info"):
             object.__setattr__(self, name, check_bool(where(name), getattr(self, name)))
-        check_choice(where("margin"), self.margin, MARGINS)
+        if self.margin is not None:
+            check_choice(where("margin"), self.margin, MARGINS)
         check_choice(where("fallback"), self.fallback, FALLBACKS)
         for name in ("cbf_gain", "residual_tol"):
             object.__setattr__(self, name, check_positive(where(name), getattr(self, name)))

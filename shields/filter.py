@@ -164,7 +164,7 @@ class SafetyFilter:
             stage = self._rows_stage = RowsStage(
                 self.spec, layout, m.vessel, gamma=m.gamma, gain=r.h_bar_gain, sigma=r.sigma,
                 eps=m.eps, dt=m.dt, domain=self.domain, bounds=self.bounds,
-                margin=r.margin, sampled_data=r.sampled_data,
+                margin=r.margin, margin_share=r.margin_share, sampled_data=r.sampled_data,
                 clf_constants=(self.spec.goal_level, r.fxt_gain, g1, g2),
                 sampled=sampled if r.clf and r.clf_row == "sampled" else None,
                 view_local=r.lipschitz_safety, reverse=(r.reverse_speed, r.reverse_gain))

@@ -31,7 +31,9 @@ PAIR_LEAD = 0.5
 #: ``goal.row=None``: the sampled CLF row in centralized mode where the declared ``eps`` is at
 #: most this; the paper's row above and in decentralized mode.
 CLF_SAMPLED_MAX_EPS = 0.25
-#: ``barrier.reverse_speed=None``: the reverse-speed limit (m/s) at small eps, divided by
+#: ``barrier.reverse_speed=None``: the reverse-speed limit (m/s) at small eps and a current of at
+#: most half of it; ``max(REVERSE_SPEED, 2 gamma)`` (a vessel can back at twice the current's
+#: bound, so make way astern over ground against any current), divided by
 #: :func:`small_eps_share` (it widens to no limit, 0, at ``EPS_BLEND[1]``).
 REVERSE_SPEED = 1.0
 #: The thresholds in force, by the resolved option they decide.
@@ -57,7 +59,9 @@ class ResolvedShield:
     1 - 1/mu)`` and ``fxt_gain`` ``alpha_1 = alpha_2 = mu pi / (2 T_bar)`` (Th: FxTS new),
     ``view_munk`` (the Munk term's share in [0, 1]), ``pair_lead`` (m), ``uniform_current``
     (the config's or the env's current model), ``reverse_speed`` (m/s, 0: off),
-    ``gain_max = gain_max_dt / dt``.
+    ``gain_max = gain_max_dt / dt``, ``margin`` (``margin=None``: ``"local"``) and
+    ``margin_share`` (how much of the ``local`` bounds the QP enforces, ``shields.rows.margins``:
+    1 where ``margin="local"`` is given, :func:`small_eps_share` where automatic).
     ``automatic``: the options that were ``None`` and were decided here; ``thresholds``: the
     ``(option, largest eps)`` rules those used; ``eps``, ``dt``, ``t_bar``: what it was
     resolved for.
@@ -70,6 +74,7 @@ class ResolvedShield:
     mode: str
     clf: bool
     margin: str
+    margin_share: float
     sampled_data: bool
     slack_gain: bool
     cbf_gain: float
@@ -144,8 +149,9 @@ class ResolvedShield:
 
 
 def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_gain: float,
-            uniform_current: bool, current: str = "") -> ResolvedShield:
-    """``config`` resolved for an env with the declared estimation bound ``eps``, step ``dt``,
+            uniform_current: bool, current: str = "", gamma: float = 0.0) -> ResolvedShield:
+    """``config`` resolved for an env with the declared current bound ``gamma`` and estimation
+    bound ``eps``, step ``dt``,
     convergence time ``t_bar`` (the scenario's ``T_bar``), the scenario's ``h_bar_gain`` and
     ``uniform_current`` (whether the env's current model is one field at every vessel,
     ``marine_env.disturbances.UNIFORM_CURRENTS``; ``current``: the model's name, for messages)."""
@@ -179,9 +185,12 @@ def resolve(config: ShieldConfig, *, eps: float, dt: float, t_bar: float, h_bar_
                                                               uniform_current, current),
                                   uniform_current)),
         reverse_speed=float(auto("reverse_speed", barrier.reverse_speed,
-                                 REVERSE_SPEED / share if share > 0.0 else 0.0)))
+                                 max(REVERSE_SPEED, 2.0 * gamma) / share if share > 0.0
+                                 else 0.0)))
     top = {f.name: getattr(config, f.name) for f in fields(config) if f.name not in GROUPS}
     top.pop("h_bar_gain")
+    top["margin"] = auto("margin", config.margin, "local")
+    top["margin_share"] = share if config.margin is None else float(top["margin"] == "local")
     return ResolvedShield(eps=float(eps), dt=float(dt), t_bar=float(t_bar), **top, **flat,
                           automatic=tuple(automatic))
 
@@ -200,10 +209,11 @@ def _uniform(given: bool | None, env_uniform: bool, current: str) -> bool | None
 
 def resolve_for(config: ShieldConfig, model) -> ResolvedShield:
     """``config`` resolved for a filter's model (``shields.filter.FilterModel``, e.g.
-    ``FilterModel.from_env(env)``): its declared ``eps``, ``dt``, scenario and current model."""
+    ``FilterModel.from_env(env)``): its declared ``gamma``, ``eps``, ``dt``, scenario and current
+    model."""
     return resolve(config, eps=model.eps, dt=model.dt, t_bar=model.scenario.t_bar,
                    h_bar_gain=model.scenario.h_bar_gain, uniform_current=model.uniform_current,
-                   current=model.current)
+                   current=model.current, gamma=model.gamma)
 
 
 __all__ = ["CLF_SAMPLED_MAX_EPS", "EPS_BLEND", "PAIR_LEAD", "REVERSE_SPEED", "THRESHOLDS",

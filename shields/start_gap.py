@@ -47,7 +47,10 @@ there. That bounds ``h_bar`` and ``|dh_bar/dX_a| + |dh_bar/dX_b|``, hence the ``
 margin's ``h_bar_hat = h_bar + eps |dh_bar/dX|`` (``shields.rows.margins``); with the ``full``
 margin the shift is the tables' largest finite ``l_h_bar`` over the speed cells an estimate at
 rest can fall in and the radius bins the ball can reach, and with the ``local`` margin the smaller of the two bounds, the
-``paper`` one plus ``H eps^2`` with ``H`` the tables' largest curvature there. ``h_hat = S^2 - (rho_hat - 2 b eps)^2`` (``marine_env.safety``) is
+``paper`` one plus ``H eps^2`` with ``H`` the tables' largest curvature there. Where the QP
+enforces only a share of the ``local`` margin (the automatic margin above ``eps = 0.25``),
+the gap is still the whole bound's: a start inside the bound's set is inside the QP's, which is
+larger, and the gap grows with ``eps``. ``h_hat = S^2 - (rho_hat - 2 b eps)^2`` (``marine_env.safety``) is
 largest at ``rho_hat = rho - 2 b eps``. The largest piece bound is therefore an upper bound of
 the row's values over the whole 12-D ball (both vessels' 6-D balls), not an estimate from
 samples; ``tests/test_start_gap.py`` holds it against an adversarial search. Every piece's
@@ -165,16 +168,16 @@ def ball_bound(distance: float, headings: np.ndarray, core: SafetyFilter) -> np.
     args = (rho, y_a, y_b, eps, lead, spec.safety_distance + 2.0 * lead, float(core.model.gamma),
             float(r.h_bar_gain), float(r.sigma), bool(spec.uniform_current))
     pieces = (ANGLE_PIECES, RHO_PIECE, SPEED_PIECE)
+    paper = _bound_kernel(*args, False, 0.0, *pieces)
     if r.margin == "paper" or eps == 0.0:
-        return _bound_kernel(*args, False, 0.0, *pieces)
+        return paper
     reach = 2.0 * np.hypot(1.0, lead) * eps
     lo, hi = max(float(rho.min()) - reach, 0.0), float(rho.max()) + reach
     full = _bound_kernel(*args, True, eps * _table_max(core, 0, lo, hi), *pieces)
     if r.margin == "full":
         return full
     # local: min(l_h_bar eps, eps |dh_bar/dX| + H eps^2) (shields.rows.margins.row_margins)
-    taylor = _bound_kernel(*args, False, 0.0, *pieces) + eps * eps * _table_max(core, 3, lo, hi)
-    return np.minimum(full, taylor)
+    return np.minimum(full, paper + eps * eps * _table_max(core, 3, lo, hi))
 
 
 @njit(cache=True)

@@ -49,7 +49,7 @@ def test_certificate_row_is_an_inequality_not_an_equality():
 
 
 def margins(eps=0.1, dt=0.05, mode="paper", sampled=True, cell=0, radius=3.0, grad_norm=2.0,
-            first_bin=0, curvature=3.0, pair=False):
+            first_bin=0, curvature=3.0, pair=False, share=1.0):
     tables = np.zeros((4, 4, 2, 4))
     tables[0], tables[1], tables[2], tables[3] = 5.0, 7.0, 40.0, curvature  # l_h_bar, l_row, M, H
     tables[:, :, -1, :] = np.inf
@@ -61,7 +61,7 @@ def margins(eps=0.1, dt=0.05, mode="paper", sampled=True, cell=0, radius=3.0, gr
     return row_margins(np.array([-1.0]), np.array([0.5]), np.array([0.25]),
                        np.array([grad_norm]), np.array([0]), np.array([pair]),
                        np.array([radius]), np.array([cell]), tables, finite, 2.0, eps, dt,
-                       MARGIN_CODES[mode], sampled)
+                       MARGIN_CODES[mode], share, sampled)
 
 
 def test_paper_margin_shifts_h_bar_by_the_local_gradient_and_adds_half_m_dt():
@@ -105,6 +105,17 @@ def test_local_margin_shifts_h_bar_by_the_smaller_of_its_two_ball_bounds(pair):
     assert margin[0] == pytest.approx(7.0 * 0.1 + 1.0) and certified[0] == pytest.approx(1.7)
     _, h_bar_hat, _, s, _ = margins(mode="local", pair=pair, curvature=1e3)  # Taylor > l eps
     assert h_bar_hat[0] == pytest.approx(-0.5) and s[0] == pytest.approx(-0.5)
+
+
+def test_a_share_of_the_local_margin_moves_the_qp_not_the_certificate():
+    """``share`` in [0, 1] moves the QP's shift and row margin linearly from ``paper``'s (0) to
+    ``local``'s (1); ``s`` and the certified margin stay the bounds."""
+    paper, local = margins(mode="paper"), margins(mode="local")
+    for share in (0.0, 0.4, 1.0):
+        rhs, h_bar_hat, certified, s, margin = margins(mode="local", share=share)
+        assert h_bar_hat[0] == pytest.approx(paper[1][0] + share * (local[1][0] - paper[1][0]))
+        assert margin[0] == pytest.approx(paper[4][0] + share * (local[4][0] - paper[4][0]))
+        assert certified[0] == local[2][0] and s[0] == local[3][0]
 
 
 def test_outside_the_calibrated_cells_nothing_is_certified():

@@ -44,7 +44,7 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         rhs, h_bar_hat, certified, s, margin = row_margins(
             ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, lay.has_b, radius,
             cell, core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
-            MARGIN_CODES[c.margin], c.sampled_data)
+            MARGIN_CODES[c.margin], c.margin_share, c.sampled_data)
         if c.sampled_data:
             local_view_margins(x, lay.kind, lay.agent_a, spec.poi, spec.fov_half_angle, m.gamma,
                                spec.view_decel, spec.view_munk, pack_vessel(m.vessel),

@@ -74,14 +74,17 @@ def test_a_vessel_told_to_reverse_at_full_thrust_is_held_near_the_limit(limit):
 
 
 def test_the_limit_is_keyed_on_eps_by_default_and_bad_values_are_named():
-    def limit_at(config, eps):
+    def limit_at(config, eps, gamma=0.5):
         return resolve(config, eps=eps, dt=0.1, t_bar=10.0, h_bar_gain=1.0,
-                       uniform_current=False).reverse_speed
+                       uniform_current=False, gamma=gamma).reverse_speed
 
     auto = ShieldConfig()  # barrier.reverse_speed=None: automatic
     assert auto.barrier.reverse_speed is None
     assert limit_at(auto, 0.0) == limit_at(auto, 0.25) == 1.0
     assert limit_at(auto, 0.5) == 0.0  # off where the rows' eps margins need reversing
+    # above a current of half the limit, twice the current: astern over ground against it
+    assert limit_at(auto, 0.0, gamma=1.0) == 2.0 and limit_at(auto, 0.0, gamma=0.0) == 1.0
+    assert limit_at(auto, 0.3, gamma=1.0) > limit_at(auto, 0.2, gamma=1.0)
     assert limit_at(ShieldConfig(barrier={"reverse_speed": 0.0}), 0.0) == 0.0
     assert limit_at(ShieldConfig(barrier={"reverse_speed": 0.8}), 0.5) == 0.8
     for bad in ({"reverse_speed": -0.1}, {"reverse_speed": float("nan")}, {"reverse_gain": 0.0},

@@ -59,7 +59,7 @@ class RedTeamConfig:
     band: float = 0.5
     current: str = "adversarial"
     seed: int = 0
-    margins: tuple = ("full", "paper")
+    margins: tuple = ("local", "full")
     shield_options: dict = field(default_factory=dict)
     substeps: int = 10
     effort: Effort = Effort()

@@ -19,7 +19,7 @@ MARGIN_CODES = {"paper": 0, "full": 1, "local": 2}
 
 @njit(cache=True)
 def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, finite_bins,
-                bin_width, eps, dt, mode, sampled_data):
+                bin_width, eps, dt, mode, share, sampled_data):
     """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
     certified margin ``l_row eps + 1/2 M dt``, ``s`` (a bound of ``h_bar`` over the eps-ball)
     and the QP's margin.
@@ -79,10 +79,11 @@ def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, f
             shift = point
             mg = sampled if sampled_data else 0.0
         else:
-            shift = l_h_bar * eps
+            shift, row = l_h_bar * eps, l_row * eps
             if mode == 2:
-                shift = min(shift, point + curve * second)
-            mg = l_row * eps + (sampled if sampled_data else 0.0)
+                shift = point + share * (min(shift, point + curve * second) - point)
+                row *= share
+            mg = row + (sampled if sampled_data else 0.0)
         margin[m] = mg if np.isfinite(mg) else 0.0
         h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else point)
         rhs[m] = -lf[m] - push[m] - margin[m]

@@ -118,7 +118,9 @@ class RowsStage:
 
     ``clf_constants``: ``(goal_level, alpha, gamma_1, gamma_2)`` of the CLF row (eq. C2);
     ``sampled``: ``(horizon, tau_max, input_gain, n_grid)`` of the sampled CLF row
-    (``shields.rows.clf``), None for the paper's; ``view_local > 0``: the braking view rows' QP
+    (``shields.rows.clf``), None for the paper's; ``margin`` (``ShieldConfig.margin``) and
+    ``margin_share`` (how much of the ``local`` margins the QP enforces,
+    ``shields.rows.margins.row_margins``); ``view_local > 0``: the braking view rows' QP
     and certified margins are their largest change over the box the true state can hold within
     the step (``shields.rows.margins.view_step_change``, accelerations times ``view_local``)
     where that is below the tables'; ``reverse``: ``(u_rev, k)`` of the reverse-speed limit
@@ -128,6 +130,7 @@ class RowsStage:
     def __init__(self, spec: SafetySpec, layout: BarrierLayout, vessel, *, gamma: float,
                  gain: float, sigma: float, eps: float, dt: float, domain: SafetyDomain,
                  bounds: LipschitzBounds, margin: str, sampled_data: bool,
+                 margin_share: float = 1.0,
                  clf_constants: tuple[float, float, float, float],
                  sampled: tuple | None = None, view_local: float = 0.0,
                  reverse: tuple[float, float] = (0.0, 0.0)) -> None:
@@ -137,7 +140,8 @@ class RowsStage:
             spec.safety_distance, spec.fov_radius, spec.fov_half_angle, spec.keep_off,
             spec.view_decel, gamma, gain, sigma, eps, dt, REACH_SAFETY, bounds.bin_width,
             spec.c1, spec.c2, float(spec.goal_blend_radius) ** 2, *clf_constants,
-            spec.pair_lead, spec.view_munk, float(spec.uniform_current), view_local, *reverse],
+            spec.pair_lead, spec.view_munk, float(spec.uniform_current), view_local, *reverse,
+            margin_share],
             dtype=np.float64)
         self.args = (
             layout.kind, layout.agent_a, layout.agent_b, np.ascontiguousarray(spec.poi),
@@ -178,11 +182,11 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     lg2_V, drift_nu, damping_nu."""
     (d_s, radius, alpha, keep, decel, gamma, gain, sigma, eps, dt, reach_safety, bin_width, c1,
      c2, rho0_sq, goal_level, clf_alpha, g1, g2, lead, munk, common, view_local, reverse,
-     reverse_gain) = (
+     reverse_gain, share) = (
         scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5], scalars[6],
         scalars[7], scalars[8], scalars[9], scalars[10], scalars[11], scalars[12], scalars[13],
         scalars[14], scalars[15], scalars[16], scalars[17], scalars[18], scalars[19],
-        scalars[20], scalars[21] > 0.0, scalars[22], scalars[23], scalars[24])
+        scalars[20], scalars[21] > 0.0, scalars[22], scalars[23], scalars[24], scalars[25])
     h, h_bar, grad_bar, lf, lg, push, norm = _barrier_terms_kernel(
         x, kind, agent_a, agent_b, poi, d_s, radius, alpha, keep, decel, munk, gamma, gain, sigma,
         vp, lead, common)
@@ -194,7 +198,7 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     cell = np.maximum(agent_cell[agent_a], agent_cell[agent_b])
     rhs, h_bar_hat, certified, s, qp_margin = row_margins(
         h_bar, lf, push, norm, kind, agent_b != agent_a, dist, cell, tables, finite_bins,
-        bin_width, eps, dt, margin, sampled_data)
+        bin_width, eps, dt, margin, share, sampled_data)
     if view_local > 0.0 and decel > 0.0 and sampled_data:
         local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
                            view_local, eps, rhs, qp_margin, certified)

@@ -11,6 +11,7 @@ import pytest
 import marine_env
 from shields import FilterModel, SafetyFilter, ShieldConfig
 from shields.fallback import RELAXED_TOL
+from shields.report import SAFETY_COLUMN, SAFETY_STATUSES
 from shields.solve.qp import QPStructure, Rows, assemble, unpack
 from shields.solve.solver import solve
 from shields.strategies import cluster
@@ -267,8 +268,10 @@ def test_the_re_solve_takes_the_block_solver_up_to_its_cluster_size_and_piqp_abo
 @pytest.mark.parametrize("clf_row", ["paper", "sampled"])
 def test_filter_reports_the_re_solve_and_its_time(clf_row):
     """In a crowd under current and noise some steps fall back; where the re-solve ran, the
-    report says so and times it, and no barrier row it left relaxed is unflagged; with the
-    option off it never runs."""
+    report says so and times it, and no barrier row it left relaxed is unflagged; an agent with
+    a relaxed row is never reported certified (its barrier's own certificate may still hold
+    where the joint action meets the full row, ``shields.certificate``); with the option off it
+    never runs."""
     env = marine_env.parallel_env(n_agents=16, scenario="random", gamma=0.5,
                                   current="adversarial", eps=0.2, noise="uniform")
     env.reset(seed=7)
@@ -290,7 +293,11 @@ def test_filter_reports_the_re_solve_and_its_time(clf_row):
             flagged = report.fallback_agents(core.layout)
             relaxed = report.relaxed_cbf > 0.0
             assert flagged[core.layout.agent_a[relaxed]].all()
-            assert not report.certified_barrier[relaxed].any()
+            table = report.agent_table(core.layout)
+            status = table[:, SAFETY_COLUMN].astype(int)
+            owners = np.unique(np.concatenate([core.layout.agent_a[relaxed],
+                                               core.layout.agent_b[relaxed]]))
+            assert not (status[owners] == SAFETY_STATUSES.index("certified")).any()
             seen += ran
         runs[on] = seen
     assert runs[True] > 0 and runs[False] == 0

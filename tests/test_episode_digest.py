@@ -12,16 +12,16 @@ import pytest
 from tests.episode_digest import episode_digest
 
 RECORDED = {
-    "centralized": ["426f4da4ac698bbe31a240d0688eddcd211db535363f4457531c9268460b2f07",
-                    "0d52b35ee701b03448a8d7af0504568b62ee7d9dc1f1a02d5d563d6787562248"],
-    "centralized_random": ["33a2f54d5b70873a528b2d01a92c973c4ee4bd933fd9aaebed153edd68c2a6d4",
-                           "805ee315a8bb63bb247221fb2530c2fac6a731b3d369caa83f3b64d2e7bd9f9c"],
-    "paper": ["782a0e5bae90d960901305f595b4734d7bbf56213abc040c6859fe5203f7a6d4",
-              "66a10cbd72e1093f96c1ce21810755727ea7e9906a8d5b2f4780902c5c2cddcb"],
-    "filter_only": ["b9a19caa2ef5e1ead541b553a07febf92d97f5dd616763fc25c76d2f56852dc4",
-                    "9a01dc21da3015bf9f827f1b2234cecce5803d388915dc7a5b5018379dfcd6a2"],
-    "decentralized": ["8e0e5f30ec348d38360d45c7101161cf29d617ee489d29275ef51c28590127e4",
-                      "5572772fa59b2d9ab1ec9ac840321af6ab5e3250ddc3bcc2c7e0e27d726c1dea"],
+    "centralized": ["029480d498058e4745aa71a33281a9921386b2215dce73549a602078bc82e31e",
+                    "c4775fc2e3264da6cc2e4d6c12991f596313d821b25ef18160f5c9483154908b"],
+    "centralized_random": ["33bc6a125f4a9d3e8b79f123ef01780d529ef54fd713de7f8c608dddc9e65d44",
+                           "4030157b54678d536c0b718d46233c63e5b1257a125dc7048d2a72984186b276"],
+    "paper": ["617ceb5c6281080ccad1390a802253295f250fe4e9d605a81a43d81f62296f3e",
+              "9dd9be450a765f0c524a99c7438734f1410627af9f6045209e7273af9f738cfe"],
+    "filter_only": ["20e1abefe0a638ed36a61a0d0eee9824c56279b9817f95462d917895cdea3404",
+                    "8f51acd398f33eea34ed8ef5f586638241ab9d8f4dc69f980f2d9bf7fe3854e9"],
+    "decentralized": ["a2d342fc975a80ab031f9bf32083643cb28e82fd13709f8e0e4a40e3b091111c",
+                      "04acfacd6b99df780e62ab35e5fb9a45e1c17eba3cec26ef061f6b6cb66e358c"],
 }
 SEEDS = (3, 11)
 

@@ -36,11 +36,11 @@ def test_the_default_config_resolves_to_the_documented_automatic_values(eps, lea
 
 def test_automatic_lists_exactly_the_options_that_were_none():
     assert set(_at(ShieldConfig(), 0.1).automatic) == {
-        "clf_row", "h_bar_gain", "pair_lead", "uniform_current", "reverse_speed"}
+        "clf_row", "h_bar_gain", "pair_lead", "uniform_current", "reverse_speed", "margin"}
     given = ShieldConfig.from_options({
         "goal.row": "paper", "h_bar_gain": 1.0, "barrier.pair_lead": 0.2,
         "barrier.uniform_current": False, "barrier.reverse_speed": 0.5, "view.munk": None,
-        "goal.horizon": None})
+        "goal.horizon": None, "margin": "local"})
     assert set(_at(given, 0.1).automatic) == {"view_munk", "clf_horizon"}
     assert _at(given, 0.1).clf_horizon == ENV["dt"]
 
@@ -56,8 +56,9 @@ def test_an_explicit_option_is_never_overridden(eps):
     config = ShieldConfig.from_options({
         "goal.row": "sampled", "mode": "decentralized", "barrier.pair_lead": 0.3,
         "barrier.reverse_speed": 0.7, "view.munk": True, "barrier.uniform_current": False,
-        "h_bar_gain": 3.0, "goal.horizon": 1.5})
+        "h_bar_gain": 3.0, "goal.horizon": 1.5, "margin": "local"})
     r = _at(config, eps)
+    assert (r.margin, r.margin_share) == ("local", 1.0)
     assert (r.clf_row, r.pair_lead, r.reverse_speed, r.view_munk, r.uniform_current,
             r.h_bar_gain, r.clf_horizon) == ("sampled", 0.3, 0.7, 1.0, False, 3.0, 1.5)
     assert r.automatic == ()
@@ -84,6 +85,10 @@ def test_the_robust_defaults_move_continuously_with_eps():
     active = [r for r in reverse if r > 0.0]
     assert all(b >= a for a, b in zip(active, active[1:])) and active[0] == 1.0
     assert reverse[499] > 100.0 and reverse[500] == 0.0  # the limit widens to none
+    share = [_at(config, e).margin_share for e in grid]  # the QP's share of the local margins
+    steps = [b - a for a, b in zip(share, share[1:])]
+    assert max(steps) <= 0.0 and min(steps) >= -1.0 / 0.25 * 0.001 - 1e-12
+    assert share[250] == 1.0 and share[500] == 0.0
 
 
 def test_the_shield_reports_the_options_it_resolved_on_the_first_step_of_each_episode():

@@ -58,8 +58,10 @@ def worst_estimate(core, x: np.ndarray, eps: float, rng: np.random.Generator,
 def test_no_estimate_in_the_eps_ball_leaves_the_pair_row_at_the_gap(eps):
     """At the gap, for the heading pairs whose bound is largest and the bows facing each other,
     the adversarial search over the 12-D ball finds no estimate with a positive pair row value;
-    the bound is above every value found. 0.5 m closer the search finds one for the facing
-    bows (the gap is near the least)."""
+    the bound is above every value found. Where the QP enforces the whole local margin, 0.5 m
+    closer the search finds one for the facing bows (the gap is near the least); above eps 0.25
+    the QP's share of it falls (``shields.resolved``) and the gap, the whole bound's, is wider
+    than the QP's set needs."""
     gap = robust_start_gap(0.5, eps)
     core = shield_core(0.5, eps)
     headings = heading_grid(12)
@@ -69,7 +71,8 @@ def test_no_estimate_in_the_eps_ball_leaves_the_pair_row_at_the_gap(eps):
     for k in list(np.argsort(bound)[-3:]) + [len(headings) - 1]:
         found = worst_estimate(core, rest_states(gap, *headings[k]), eps, rng)
         assert found <= min(bound[k], 0.0), (headings[k], found, bound[k])
-    assert worst_estimate(core, rest_states(gap - 0.5, *HEAD_ON), eps, rng) > 0.0
+    if core.resolved.margin_share == 1.0:
+        assert worst_estimate(core, rest_states(gap - 0.5, *HEAD_ON), eps, rng) > 0.0
 
 
 def test_speed_errors_toward_each_other_are_covered():

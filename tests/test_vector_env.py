@@ -4,6 +4,7 @@ throughput bench (``scripts.bench_vector``) runs."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import pickle
 
@@ -201,8 +202,9 @@ def test_the_bench_script_runs_and_writes_its_json(tmp_path):
             "--rounds", "1", "--steps", "5", "--warmup", "2"]
     assert bench_vector.main(argv) == 0
     result = json.loads((tmp_path / "bench_vector.json").read_text())
+    vmas = {("vmas", 2)} if importlib.util.find_spec("vmas") is not None else set()
     assert {(r["kind"], r["num_envs"]) for r in result["results"]} == {
-        ("vector", 2), ("loop", 2), ("vector+shield", 2), ("loop+shield", 2)}
+        ("vector", 2), ("loop", 2), ("vector+shield", 2), ("loop+shield", 2)} | vmas
     assert all(r["vector_over_loop"] > 0 for r in result["ratios"])
     assert {r["shielded"] for r in result["ratios"]} == {False, True}
 

@@ -14,6 +14,7 @@ from shields.rows.lipschitz import (
     SafetyDomain,
     barrier_radius,
     calibrate,
+    h_bar_curvature,
     reach_level,
     row_value,
     sample_domain,
@@ -124,4 +125,25 @@ def test_local_rate_bounds_the_row_over_a_held_step_at_the_corners(setup):
         ratio = change[finite] / (rate[finite] * DT)
         worst = max(worst, float(ratio.max()))
     print(f"worst ratio of the row change over a held step to M dt: {worst:.3f}")
+    assert worst <= 1.0, worst
+
+
+def test_curvature_table_bounds_fresh_corner_samples_of_every_speed_cell(setup):
+    """``H`` (``LipschitzBounds.h_bar_curvature``) is at least the spectral norm of ``h_bar``'s
+    Hessian at fresh samples of each speed cell, half of the speed components at the cell's
+    corners, in the cell's own table (ratio <= 1); the largest ratio is printed."""
+    spec, domain, bounds = setup
+    rng = np.random.default_rng(4242)  # not the calibration seed
+    worst = 0.0
+    for c, edge in enumerate(SPEED_EDGES):
+        states, layout, sampled = sample_domain(spec, domain.scaled(edge), 1500, rng,
+                                                corner_fraction=0.5)
+        curvature = h_bar_curvature(states, sampled, layout, DEFAULT_VESSEL, GAMMA, GAIN, SIGMA)
+        *_, table = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout),
+                                       np.full(layout.n_barriers, c))
+        finite = np.isfinite(table)
+        assert finite.sum() > 0.5 * layout.n_barriers
+        ratio = curvature[finite] / table[finite]
+        worst = max(worst, float(ratio.max()))
+    print(f"largest ratio of a fresh sample's curvature to H: {worst:.3f}")
     assert worst <= 1.0, worst

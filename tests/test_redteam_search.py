@@ -1,5 +1,6 @@
 """The red-team search of the certificate (``agents.redteam_search``): its pieces, a quick run
-that finds no counterexample under ``margin="full"``, and runs where it must find departures."""
+that finds no counterexample under ``margin="local"`` (the default's bounds), and runs where it
+must find departures."""
 
 from __future__ import annotations
 
@@ -109,12 +110,12 @@ def test_the_sampler_places_states_in_the_band_and_the_domain(kind):
 
 
 def _quick(**changes) -> RedTeamConfig:
-    return RedTeamConfig(**{**QUICK, "margins": ("full",), **changes})
+    return RedTeamConfig(**{**QUICK, "margins": ("local",), **changes})
 
 
 def test_a_quick_search_finds_no_counterexample_under_the_certified_margins():
     cell = run_cell(_quick(), eps=0.1, gamma=0.5)
-    result = cell["margins"]["full"]
+    result = cell["margins"]["local"]
     kinds = result["kinds"]
     assert sum(k["counterexamples"] for k in kinds.values()) == 0, result["counterexamples"]
     assert all(k["certified"] > 0 for k in kinds.values())
@@ -140,7 +141,7 @@ def test_with_a_broken_certificate_the_search_reports_departures_that_replay(mon
     reports them as counterexamples, and each one replays."""
     _certify_everything(monkeypatch)
     cell = run_cell(_quick(), eps=0.1, gamma=0.5)
-    result = cell["margins"]["full"]
+    result = cell["margins"]["local"]
     found = sum(k["counterexamples"] for k in result["kinds"].values())
     assert found > 0 and len(result["counterexamples"]) == min(found, 50)
     for record in result["counterexamples"][:3]:
@@ -152,7 +153,7 @@ def test_with_a_broken_certificate_the_search_reports_departures_that_replay(mon
 
 
 def test_with_the_lipschitz_constants_zeroed_the_search_breaks_the_certificate(monkeypatch):
-    """The certified margins without their constants (``l_h_bar``, ``l_row``, ``M`` set to 0,
+    """The certified margins without their constants (``l_h_bar``, ``l_row``, ``M``, ``H`` 0,
     ``shields.rows.lipschitz``): the first level's chain breaks on every kind, and at eps 0.3
     a certified barrier leaves its set; each kept case replays."""
     real = shields.filter.cached_calibration
@@ -162,10 +163,12 @@ def test_with_the_lipschitz_constants_zeroed_the_search_breaks_the_certificate(m
         return replace(bounds, **{name: np.where(np.isfinite(table), 0.0, table)
                                   for name, table in (("l_h_bar", bounds.l_h_bar),
                                                       ("l_row", bounds.l_row),
-                                                      ("row_rate", bounds.row_rate))})
+                                                      ("row_rate", bounds.row_rate),
+                                                      ("h_bar_curvature",
+                                                       bounds.h_bar_curvature))})
 
     monkeypatch.setattr(shields.filter, "cached_calibration", zeroed)
-    result = run_cell(_quick(), eps=0.3, gamma=0.5)["margins"]["full"]
+    result = run_cell(_quick(), eps=0.3, gamma=0.5)["margins"]["local"]
     kinds = result["kinds"]
     assert all(k["first_level_breaks"] > 0 for k in kinds.values())
     assert sum(k["counterexamples"] for k in kinds.values()) > 0
@@ -178,12 +181,12 @@ def test_with_the_lipschitz_constants_zeroed_the_search_breaks_the_certificate(m
 def test_the_command_line_writes_the_json_and_exits_0_without_counterexamples(tmp_path,
                                                                              capsys):
     code = redteam_search.main(["--quick", "--no-progress", "--out", str(tmp_path),
-                                "--margin", "full"])
+                                "--margin", "local"])
     assert code == 0
     written = json.loads((tmp_path / "redteam_search.json").read_text())
     cell = written["cells"][0]
     assert (cell["eps"], cell["gamma"], cell["band"]) == (0.1, 0.5, 0.5)
-    assert set(cell["margins"]["full"]["kinds"]) == set(KIND_NAMES)
+    assert set(cell["margins"]["local"]["kinds"]) == set(KIND_NAMES)
     assert written["config"]["effort"] == {"directions": 8, "random_points": 8, "starts": 2,
                                            "iterations": 3, "fd_step": 0.02}
     assert "counterex." in capsys.readouterr().out

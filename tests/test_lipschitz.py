@@ -64,8 +64,11 @@ def test_calibrated_constants_bound_fresh_samples(setup):
     r_hat = row_value(states, tau, *args)
     finite = np.isfinite(l_row) & keep
     assert finite.sum() > 0.8 * layout.n_barriers * 0.5
-    assert np.all(np.abs(h_bar_x - h_bar_hat)[finite] <= l_h_bar[finite] * EPS)
-    assert np.all(np.abs(r_x - r_hat)[finite] <= l_row[finite] * EPS)
+    h_ratio = np.abs(h_bar_x - h_bar_hat)[finite] / (l_h_bar[finite] * EPS)
+    r_ratio = np.abs(r_x - r_hat)[finite] / (l_row[finite] * EPS)
+    print(f"largest change over the ball / the bound: h_bar {h_ratio.max():.3f}, "
+          f"row {r_ratio.max():.3f}")
+    assert np.all(h_ratio <= 1.0) and np.all(r_ratio <= 1.0)
 
 
 def test_sampled_data_rate_bounds_the_row_along_the_motion(setup):

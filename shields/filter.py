@@ -30,7 +30,7 @@ from marine_env.scenarios import Scenario
 from marine_env.vessel import VesselParams
 from shields.certificate import certify, reversal
 from shields.config import ShieldConfig
-from shields.fallback import braking_action
+from shields.fallback import braking_action, elastic_rows
 from shields.report import StepReport
 from shields.resolved import ResolvedShield, resolve_for
 from shields.rows.lipschitz import (
@@ -214,7 +214,7 @@ class SafetyFilter:
             # the reverse-speed limit (a viability aid, shields.rows.speed_limit) gives way
             # before any safety row does: no fallback keeps it
             if r.fallback == "elastic":
-                s, retry = self.elastic_structure, replace(rows, surge_floor=None)
+                s, retry = self.elastic_structure, elastic_rows(rows, step)
             else:  # "relaxed": the rows without their margins
                 retry = replace(rows, cbf_rhs=rows.cbf_rhs + step.qp_margin, surge_floor=None)
             retry = plan.qp_rows(retry, lay, proposal)

@@ -65,8 +65,9 @@ def margins(eps=0.1, dt=0.05, mode="paper", sampled=True, cell=0, radius=3.0, gr
 
 
 def test_paper_margin_shifts_h_bar_by_the_local_gradient_and_adds_half_m_dt():
-    rhs, h_bar_hat, certified, s, margin = margins()
+    rhs, h_bar_hat, certified, s, margin, paper_margin, paper_hat = margins()
     assert h_bar_hat[0] == pytest.approx(-1.0 + 0.1 * 2.0)
+    assert paper_margin[0] == margin[0] and paper_hat[0] == h_bar_hat[0]
     assert margin[0] == pytest.approx(0.5 * 40.0 * 0.05)
     assert rhs[0] == pytest.approx(-0.5 - 0.25 - 1.0)
     assert certified[0] == pytest.approx(7.0 * 0.1 + 1.0) and s[0] == pytest.approx(-0.5)
@@ -86,10 +87,10 @@ def test_below_the_calibrated_radii_the_qp_keeps_the_nearest_bins_margins(mode):
 
 
 def test_full_margin_uses_the_lipschitz_constants():
-    rhs, h_bar_hat, _, _, margin = margins(mode="full")
+    rhs, h_bar_hat, _, _, margin, *_ = margins(mode="full")
     assert h_bar_hat[0] == pytest.approx(-1.0 + 5.0 * 0.1)
     assert margin[0] == pytest.approx(7.0 * 0.1 + 1.0)
-    _, _, _, _, margin = margins(mode="full", sampled=False)
+    _, _, _, _, margin, *_ = margins(mode="full", sampled=False)
     assert margin[0] == pytest.approx(0.7)
 
 
@@ -99,11 +100,12 @@ def test_local_margin_shifts_h_bar_by_the_smaller_of_its_two_ball_bounds(pair):
     joint displacement is up to ``sqrt(2) eps``) and ``1/2`` for one agent, in ``h_bar_hat``
     and in the certificate's ``s``; the row margin is ``full``'s."""
     c = 1.0 if pair else 0.5
-    _, h_bar_hat, certified, s, margin = margins(mode="local", pair=pair)
+    _, h_bar_hat, certified, s, margin, paper_margin, paper_hat = margins(mode="local", pair=pair)
+    assert paper_margin[0] == pytest.approx(1.0) and paper_hat[0] == pytest.approx(-0.8)
     taylor = 0.1 * 2.0 + c * 3.0 * 0.01
     assert h_bar_hat[0] == pytest.approx(-1.0 + taylor) and s[0] == pytest.approx(-1.0 + taylor)
     assert margin[0] == pytest.approx(7.0 * 0.1 + 1.0) and certified[0] == pytest.approx(1.7)
-    _, h_bar_hat, _, s, _ = margins(mode="local", pair=pair, curvature=1e3)  # Taylor > l eps
+    _, h_bar_hat, _, s, *_ = margins(mode="local", pair=pair, curvature=1e3)  # Taylor > l eps
     assert h_bar_hat[0] == pytest.approx(-0.5) and s[0] == pytest.approx(-0.5)
 
 
@@ -112,14 +114,14 @@ def test_a_share_of_the_local_margin_moves_the_qp_not_the_certificate():
     ``local``'s (1); ``s`` and the certified margin stay the bounds."""
     paper, local = margins(mode="paper"), margins(mode="local")
     for share in (0.0, 0.4, 1.0):
-        rhs, h_bar_hat, certified, s, margin = margins(mode="local", share=share)
+        rhs, h_bar_hat, certified, s, margin, *_ = margins(mode="local", share=share)
         assert h_bar_hat[0] == pytest.approx(paper[1][0] + share * (local[1][0] - paper[1][0]))
         assert margin[0] == pytest.approx(paper[4][0] + share * (local[4][0] - paper[4][0]))
         assert certified[0] == local[2][0] and s[0] == local[3][0]
 
 
 def test_outside_the_calibrated_cells_nothing_is_certified():
-    _, _, certified, s, margin = margins(cell=1)  # the inf cell past the last edge
+    _, _, certified, s, margin, *_ = margins(cell=1)  # the inf cell past the last edge
     assert np.isinf(certified[0]) and margin[0] == 0.0 and np.isinf(s[0])
 
 

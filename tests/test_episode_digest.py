@@ -14,7 +14,7 @@ from tests.episode_digest import episode_digest
 RECORDED = {
     "centralized": ["029480d498058e4745aa71a33281a9921386b2215dce73549a602078bc82e31e",
                     "c4775fc2e3264da6cc2e4d6c12991f596313d821b25ef18160f5c9483154908b"],
-    "centralized_random": ["33bc6a125f4a9d3e8b79f123ef01780d529ef54fd713de7f8c608dddc9e65d44",
+    "centralized_random": ["0e71a2b9e15cdc2afefd671a46be6bfe425e0c3cd0ceda60d419f17a8b851729",
                            "4030157b54678d536c0b718d46233c63e5b1257a125dc7048d2a72984186b276"],
     "paper": ["617ceb5c6281080ccad1390a802253295f250fe4e9d605a81a43d81f62296f3e",
               "9dd9be450a765f0c524a99c7438734f1410627af9f6045209e7273af9f738cfe"],

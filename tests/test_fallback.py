@@ -12,9 +12,11 @@ import pytest
 from pettingzoo.test import parallel_seed_test
 
 import marine_env
+import shields.filter
 from agents import RandomPolicy
 from marine_env.safety import BarrierLayout
 from shields import Shield, ShieldConfig
+from shields.fallback import elastic_rows
 from shields.solve.qp import QPStructure, Rows, Weights, assemble, unpack
 from shields.solve.solver import solve
 
@@ -196,3 +198,46 @@ def test_info_flags_each_reversal_of_the_applied_input():
     for _ in range(5):
         _, _, _, _, infos = env.step({a: np.array([0.6, 0.0]) for a in env.agents})
         assert not infos["vessel_0"]["shield"]["reversal"]
+
+
+def test_the_elastic_rows_of_a_recovering_barrier_are_the_papers():
+    """``shields.fallback.elastic_rows``: a barrier row outside its robust set (``h_bar_hat >
+    0``) takes the ``paper`` margin's right-hand side and ``h_bar_hat`` in the elastic QP; the
+    others keep theirs; the reverse-speed limit is dropped."""
+    env = Shield(marine_env.parallel_env(n_agents=4, scenario="random", noise="uniform", eps=0.2))
+    env.reset(seed=9)  # a pair starts inside the bounds' band (h_bar_hat > 0)
+    step = env.core.rows(env.unwrapped.x_hat)
+    out = step.h_bar_hat > 0.0
+    assert out.any() and not out.all() and np.any(step.qp_margin[out] > step.paper_margin[out])
+    rows = elastic_rows(step.qp, step)
+    assert rows.surge_floor is None
+    np.testing.assert_array_equal(rows.h_bar_hat[~out], step.qp.h_bar_hat[~out])
+    np.testing.assert_array_equal(rows.cbf_rhs[~out], step.qp.cbf_rhs[~out])
+    np.testing.assert_array_equal(rows.h_bar_hat[out], step.paper_h_bar_hat[out])
+    np.testing.assert_allclose(rows.cbf_rhs[out], (step.qp.cbf_rhs + step.qp_margin
+                                                   - step.paper_margin)[out])
+
+
+def test_recovering_pairs_give_way_less_with_the_papers_rows_in_the_elastic_qp(monkeypatch):
+    """Random starts whose pair rows begin outside their robust sets (the env's start gap is
+    below the shield's), random proposals through the pure filter: with the paper's rows for the
+    recovering barriers the elastic fallback relaxes safety rows on under half as many
+    agent-steps as with every margin kept, and no pair touches."""
+    def relaxed_steps() -> int:
+        env = Shield(marine_env.parallel_env(n_agents=4, scenario="random", noise="uniform",
+                                             eps=0.2, max_cycles=100), clf=False)
+        count = 0
+        for seed in (9, 17, 27, 46, 56, 75):
+            obs, _ = env.reset(seed=seed)
+            policy = RandomPolicy(seed=seed)
+            while env.agents:
+                obs, _, _, _, infos = env.step(policy.predict(obs))
+                assert all(i["h_ij_max"] <= 0.0 for i in infos.values())
+                count += sum(i["shield"]["safety"] == "relaxed" for i in infos.values())
+        return count
+
+    ours = relaxed_steps()
+    monkeypatch.setattr(shields.filter, "elastic_rows",
+                        lambda rows, step: replace(rows, surge_floor=None))
+    kept = relaxed_steps()
+    assert ours < 0.5 * kept, (ours, kept)

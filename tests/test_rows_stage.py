@@ -41,7 +41,7 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         level = reach_level(x, m.eps, m.dt, m.vessel, core.domain)
         agent_cell = core.bounds.speed_cell(level, clamp=True)
         cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
-        rhs, h_bar_hat, certified, s, margin = row_margins(
+        rhs, h_bar_hat, certified, s, margin, paper_margin, paper_hat = row_margins(
             ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, lay.has_b, radius,
             cell, core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
             MARGIN_CODES[c.margin], c.margin_share, c.sampled_data)
@@ -49,7 +49,7 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
             local_view_margins(x, lay.kind, lay.agent_a, spec.poi, spec.fov_half_angle, m.gamma,
                                spec.view_decel, spec.view_munk, pack_vessel(m.vessel),
                                np.asarray(m.vessel.tau_max, dtype=np.float64), m.dt,
-                               c.lipschitz_safety, m.eps, rhs, margin, certified)
+                               c.lipschitz_safety, m.eps, rhs, margin, certified, paper_margin)
         ref_clf = clf_terms(x, spec, m.vessel, m.gamma)
         for name in ref.__dataclass_fields__:
             np.testing.assert_array_equal(getattr(terms, name), getattr(ref, name), err_msg=name)
@@ -58,6 +58,8 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         np.testing.assert_array_equal(rows.cbf_rhs, rhs)
         np.testing.assert_array_equal(rows.h_bar_hat, h_bar_hat)
         np.testing.assert_array_equal(step.certified_margin, certified)
+        np.testing.assert_array_equal(step.paper_margin, paper_margin)
+        np.testing.assert_array_equal(step.paper_h_bar_hat, paper_hat)
         np.testing.assert_array_equal(step.s, s)
         np.testing.assert_array_equal(step.qp_margin, margin)
         np.testing.assert_array_equal(step.h_hat, h_hat)

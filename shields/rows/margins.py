@@ -24,6 +24,9 @@ def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, f
     certified margin ``l_row eps + 1/2 M dt``, ``s`` (a bound of ``h_bar`` over the eps-ball)
     and the QP's margin.
 
+    Also the ``paper`` mode's QP margin and ``h_bar_hat`` (what the elastic fallback gives way
+    to first, ``shields.filter``).
+
     ``tables`` (4, kinds, cells+1, B+1): ``l_h_bar``, ``l_row``, ``M`` and ``h_bar``'s
     curvature ``H`` by kind, speed cell and radius bin (``shields.rows.lipschitz``; the last
     cell and bin inf). ``cell`` is each barrier's speed cell over the step (the larger of its
@@ -53,6 +56,7 @@ def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, f
     k = kind.shape[0]
     rhs, h_bar_hat, certified, s, margin = (np.empty(k), np.empty(k), np.empty(k), np.empty(k),
                                             np.empty(k))
+    paper_margin, paper_h_bar_hat = np.empty(k), np.empty(k)
     last = tables.shape[3] - 1
     for m in range(k):
         point = eps * grad_norm[m]
@@ -87,7 +91,10 @@ def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, f
         margin[m] = mg if np.isfinite(mg) else 0.0
         h_bar_hat[m] = h_bar[m] + (shift if np.isfinite(shift) else point)
         rhs[m] = -lf[m] - push[m] - margin[m]
-    return rhs, h_bar_hat, certified, s, margin
+        paper = sampled if sampled_data else 0.0
+        paper_margin[m] = paper if np.isfinite(paper) else 0.0
+        paper_h_bar_hat[m] = h_bar[m] + point
+    return rhs, h_bar_hat, certified, s, margin, paper_margin, paper_h_bar_hat
 
 
 @njit(cache=True)
@@ -148,10 +155,11 @@ def view_step_change(x, poi, alpha, gamma, decel, munk, vp, tau_max, dt, safety,
 
 @njit(cache=True)
 def local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
-                       safety, eps, rhs, margin, certified):
-    """In place: each braking view row's QP margin and certified margin lowered to
-    :func:`view_step_change` where that is below them (the QP's right-hand side raised by the
-    difference): the box holds every state the true state can reach within the step."""
+                       safety, eps, rhs, margin, certified, paper_margin):
+    """In place: each braking view row's QP margin, certified margin and ``paper`` margin
+    lowered to :func:`view_step_change` where that is below them (the QP's right-hand side
+    raised by the difference): the box holds every state the true state can reach within the
+    step."""
     for m in range(kind.shape[0]):
         if kind[m] == ANGLE:
             a = agent_a[m]
@@ -162,3 +170,5 @@ def local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau
                 margin[m] = local
             if local < certified[m]:
                 certified[m] = local
+            if local < paper_margin[m]:
+                paper_margin[m] = local

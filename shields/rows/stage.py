@@ -38,7 +38,7 @@ REACH_SAFETY = 1.5
 
 #: The rows of :func:`_rows_kernel`'s packed arrays, by name.
 PER_BARRIER = ("h", "h_bar", "lf_h_bar", "push_h_bar", "grad_norm", "cbf_rhs", "h_bar_hat",
-               "certified_margin", "s", "qp_margin", "h_hat")
+               "certified_margin", "s", "qp_margin", "h_hat", "paper_margin", "paper_h_bar_hat")
 PER_AGENT = ("v", "lf_v", "push_v", "norm_v", "level", "clf_rhs", "v_hat", "surge_floor")
 PER_AGENT_2 = ("lg_v", "lg2_v", "drift_nu", "damping_nu")
 
@@ -68,7 +68,8 @@ class StepRows:
     ``grad_norm``, ``cbf_rhs`` (the QP row's right-hand side with its margins), ``h_bar_hat``
     (``h_bar`` shifted by its estimation margin), ``certified_margin``, ``s``
     (``shields.certificate``), ``qp_margin`` (the margins in ``cbf_rhs``), ``h_hat`` (the
-    largest ``h`` over the eps-ball); ``grad_h_bar`` (K, 12), ``lg_h_bar`` (K, 4). Per agent
+    largest ``h`` over the eps-ball), ``paper_margin`` and ``paper_h_bar_hat`` (the ``paper``
+    margin's, which the elastic fallback gives way to first); ``grad_h_bar`` (K, 12), ``lg_h_bar`` (K, 4). Per agent
     (N,): ``v``, ``lf_v``, ``push_v``, ``norm_v``, ``level`` (the reach level, <= 1: every state
     the step can reach is in the domain), ``clf_rhs`` and ``v_hat`` (the paper's CLF row, C2),
     ``surge_floor`` (the least normalized surge input, ``shields.rows.speed_limit``); ``grad_v``
@@ -155,7 +156,7 @@ class RowsStage:
         """The step's rows at ``x_hat``: one compiled call writing the step's packed arrays,
         then the sampled CLF row where configured."""
         k, n = self.shape
-        packs = (np.empty((11, k)), np.empty((k, 12)), np.empty((k, 4)), np.empty((8, n)),
+        packs = (np.empty((13, k)), np.empty((k, 12)), np.empty((k, 4)), np.empty((8, n)),
                  np.empty((n, 6)), np.empty((4, n, 2)))
         _rows_kernel(np.ascontiguousarray(x_hat, dtype=np.float64), *self.args, *packs)
         per_barrier, lg_h_bar, per_agent, per_agent_2 = packs[0], packs[2], packs[3], packs[5]
@@ -174,8 +175,9 @@ class RowsStage:
 def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edges, tables,
                  finite_bins, goals, scalars, margin, sampled_data, per_barrier, grad_h_bar, lg_h_bar,
                  per_agent, grad_v_out, per_agent_2):
-    """Every kernel of the stage, written into the packed arrays: ``per_barrier`` (11, K): h,
-    h_bar, L_f h_bar, push, grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat;
+    """Every kernel of the stage, written into the packed arrays: ``per_barrier`` (13, K): h,
+    h_bar, L_f h_bar, push, grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat,
+    paper_margin, paper_h_bar_hat;
     ``grad_h_bar`` (K, 12); ``lg_h_bar`` (K, 4); ``per_agent`` (8, N): V, L_f V, push_v, |dV/dX|,
     reach level, the CLF row's right-hand side, V_hat and the surge input's floor
     (``shields.rows.speed_limit``); ``grad_v_out`` (N, 6); ``per_agent_2`` (4, N, 2): L_g V,
@@ -196,12 +198,12 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     last = edges.shape[0] - 1
     agent_cell = np.minimum(np.searchsorted(edges, level), last)  # clamped (certificate: <= 1)
     cell = np.maximum(agent_cell[agent_a], agent_cell[agent_b])
-    rhs, h_bar_hat, certified, s, qp_margin = row_margins(
+    rhs, h_bar_hat, certified, s, qp_margin, paper_margin, paper_hat = row_margins(
         h_bar, lf, push, norm, kind, agent_b != agent_a, dist, cell, tables, finite_bins,
         bin_width, eps, dt, margin, share, sampled_data)
     if view_local > 0.0 and decel > 0.0 and sampled_data:
         local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
-                           view_local, eps, rhs, qp_margin, certified)
+                           view_local, eps, rhs, qp_margin, certified, paper_margin)
     v, grad_v = _clf_kernel(x, goals, c1, c2, rho0_sq)
     lf_v, lg_v, push_v, norm_v = _clf_lie(x, grad_v, vp, gamma)
     lg2, nu, damping = _clf_second_order(x, grad_v, goals, c1, c2, rho0_sq, vp)
@@ -209,7 +211,7 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     lg_h_bar[:] = lg
     grad_v_out[:] = grad_v
     for row, values in enumerate((h, h_bar, lf, push, norm, rhs, h_bar_hat, certified, s,
-                                  qp_margin, h_hat)):
+                                  qp_margin, h_hat, paper_margin, paper_hat)):
         per_barrier[row] = values
     clf_rhs, v_hat = _clf_rows(v, lf_v, push_v, norm_v, goal_level, eps, clf_alpha, g1, g2)
     for row, values in enumerate((v, lf_v, push_v, norm_v, level, clf_rhs, v_hat)):

@@ -24,8 +24,9 @@ def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, f
     certified margin ``l_row eps + 1/2 M dt``, ``s`` (a bound of ``h_bar`` over the eps-ball)
     and the QP's margin.
 
-    Also the ``paper`` mode's QP margin and ``h_bar_hat`` (what the elastic fallback gives way
-    to first, ``shields.filter``).
+    Also the ``paper`` mode's QP margin and ``h_bar_hat``, which the elastic fallback gives the
+    rows already outside their robust sets (``shields.fallback.elastic_rows``). Where a shift's
+    constant is inf (past the calibrated speeds), ``h_bar_hat`` takes ``paper``'s shift.
 
     ``tables`` (4, kinds, cells+1, B+1): ``l_h_bar``, ``l_row``, ``M`` and ``h_bar``'s
     curvature ``H`` by kind, speed cell and radius bin (``shields.rows.lipschitz``; the last

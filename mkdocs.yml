@@ -21,6 +21,7 @@ nav:
   - RL behind the shield: rl.md
   - Benchmarks: benchmarks.md
   - Results: results.md
+  - Code layout: layout.md
   - API reference:
       - marine_env: api/marine_env.md
       - shields: api/shields.md

@@ -18,6 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from shields.report import SAFETY_STATUSES
+
 #: The cases of the paper's case study (``agents.case_study.CASES``), as its figures label them.
 CASE_LABELS = {"nominal": "nominal", "see": "SEE", "see_ad": "SEE + AD"}
 BASELINE_FIGURES = ("paths.png", "V_M.png", "h_M.png", "tau_u.png", "tau_r.png")
@@ -179,14 +181,22 @@ def adversarial_argv(cells: list[dict], out: str) -> list[str]:
     return argv
 
 
+def _shares(shares: dict | None) -> str:
+    """A cell's safety shares as ``certified/robust/recovering/relaxed/braking`` percentages."""
+    if not shares:
+        return "-"
+    return "/".join(f"{100 * shares.get(k, 0.0):.1f}" for k in SAFETY_STATUSES)
+
+
 def render_adversarial(cells: list[dict], folder: Path, out: str) -> Section:
     """``scripts.adversarial``'s ``adversarial.json``: one row per cell."""
     rows = [[c.get("mode", "-"), c["policy"], "CLF" if c.get("clf", True) else "filter",
              _num(c["gamma"], "g"), _num(c["eps"], "g"),
              f"{c['violating_episodes']} / {c['episodes']}", str(c.get("unflagged_violations")),
              _num(c.get("worst_true_h")), _pct(c.get("fallback_rate"), ".2%"),
-             _pct(c.get("certified_fraction")), _pct(c.get("reach_rate")),
-             _pct(c.get("chatter_rate"), ".2%"), _num(c.get("mean_intervention"))]
+             _pct(c.get("certified_fraction")), _shares(c.get("safety_shares")),
+             _pct(c.get("reach_rate")), _pct(c.get("chatter_rate"), ".2%"),
+             _num(c.get("mean_intervention"))]
             for c in cells]
     first = cells[0]
     body = [f"Scenario `{first['scenario']}`, current `{first['current']}`, noise "
@@ -194,7 +204,8 @@ def render_adversarial(cells: list[dict], folder: Path, out: str) -> Section:
             "state at every sub-step. Unflagged: violations on a step the shield certified.", ""]
     body += _table(["mode", "policy", "shield", "gamma", "eps", "violating episodes",
                     "unflagged", "worst true h", "fallback (agent-steps)", "certified",
-                    "reach by T_bar", "chatter", "mean intervention"], rows)
+                    "safety % (certified/robust/recovering/relaxed/braking)", "reach by T_bar",
+                    "chatter", "mean intervention"], rows)
     return Section(_command("scripts.adversarial", adversarial_argv(cells, out)), body)
 
 

@@ -192,6 +192,10 @@ def test_report_files(tmp_path, serial_run, serial_results):
     pooled = aggregate(rows, ("shield",))
     assert [a["episodes"] for a in pooled] == [1, 1]
     assert pooled[1]["step_ms"] == pytest.approx(1e3 * rows[1]["cpu_s"] / rows[1]["steps"])
+    # the safety status shares: none unshielded, summing to 100% behind the filter
+    assert pooled[0]["safety"] == "-" and table[0]["safety_certified"] == ""
+    assert sum(float(v) for v in pooled[1]["safety"].split("/")) == pytest.approx(100.0, abs=0.3)
+    assert "| safety |" in summary
 
 
 def test_script_runs_and_writes(tmp_path, capsys):

@@ -187,6 +187,7 @@ def episode_row(cell: Cell, stats: EpisodeStats) -> dict:
         "fallback_rate": shield_rate(stats.fallback_agent_steps),
         "certified_fraction": shield_rate(stats.certified_agent_steps),
         "intervention": shield_rate(stats.intervention_sum),
+        **{f"safety_{k}": shield_rate(n) for k, n in stats.safety.items()},
         "brake_steps": stats.brake_steps, "env_return": stats.env_return,
         "cpu_s": stats.cpu_s, "step_ms": 1e3 * stats.cpu_s / max(stats.steps, 1),
     }

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.plots import _finish, _pyplot
+from shields.report import SAFETY_STATUSES
 
 #: The configuration columns (everything a cell fixes but its seeds).
 CONFIG = ("policy", "shield", "mode", "scenario", "current", "gamma", "noise", "eps", "n_agents",
@@ -18,7 +19,8 @@ CONFIG = ("policy", "shield", "mode", "scenario", "current", "gamma", "noise", "
 #: Summary columns: name, format.
 SUMMARY = (("episodes", "d"), ("violating_episodes", "d"), ("unflagged_violations", "d"),
            ("worst_h", ".3f"), ("reach", ".1%"), ("fallback_rate", ".2%"),
-           ("intervention", ".3f"), ("step_ms", ".3f"), ("first_violations", "s"))
+           ("safety", "s"), ("intervention", ".3f"), ("step_ms", ".3f"),
+           ("first_violations", "s"))
 
 
 def table_rows(results: list[dict]) -> list[dict]:
@@ -44,6 +46,13 @@ def _weighted(rows: list[dict], key: str) -> float | None:
     return sum(v * w for v, w in pairs) / max(sum(w for _, w in pairs), 1)
 
 
+def _safety(rows: list[dict]) -> str:
+    """The shares of agent-steps per safety status (``shields.report.SAFETY_STATUSES``) as
+    ``certified/robust/recovering/relaxed/braking`` percentages, ``-`` when unshielded."""
+    shares = [_weighted(rows, f"safety_{k}") for k in SAFETY_STATUSES]
+    return "-" if shares[0] is None else "/".join(f"{100 * v:.1f}" for v in shares)
+
+
 def _counts(values) -> str:
     """``family: count`` of the non-empty values, e.g. first violations by barrier."""
     counts = Counter(v for v in values if v)
@@ -63,6 +72,7 @@ def aggregate(rows: list[dict], by: tuple = CONFIG) -> list[dict]:
              "first_violations": _counts(r["first_violation"] for r in group),
              "reach": float(np.mean([r["reach"] for r in group])),
              "fallback_rate": _weighted(group, "fallback_rate"),
+             "safety": _safety(group),
              "intervention": _weighted(group, "intervention"),
              "step_ms": 1e3 * sum(r["cpu_s"] for r in group)
              / max(sum(r["steps"] for r in group), 1)}

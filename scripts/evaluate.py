@@ -39,7 +39,9 @@ SHIELDS = ("shield", "none")
 COLUMNS = [("policy", "name", ""), ("shield", "mode", ""), ("reach", "reach", ".3f"),
            ("all in", "all_in", ".2f"), ("violating agent-steps", "unsafe_agent_steps", "d"),
            ("episodes", "episodes_with_violation", "d"), ("worst h", "worst_h", "+.3f"),
-           ("fallback", "fallback_frac", ".2%"), ("intervention", "intervention_mean", ".3f"),
+           ("fallback", "fallback_frac", ".2%"),
+           ("safety % (cert/robust/recov/relaxed/brake)", "safety", ""),
+           ("intervention", "intervention_mean", ".3f"),
            ("agent-steps/CPU-s", "agent_steps_per_cpu_s", ".0f")]
 
 
@@ -95,8 +97,10 @@ def summary_figures(row: dict) -> dict:
     """A row's summary, without the shield's figures (fallback, intervention) where it ran
     unshielded."""
     figures = dict(row["summary"])
+    shares = figures.get("safety_shares") or {}
+    figures["safety"] = "/".join(f"{100 * v:.1f}" for v in shares.values()) if shares else None
     if row["mode"] == "none":
-        figures["fallback_frac"] = figures["intervention_mean"] = None
+        figures["fallback_frac"] = figures["intervention_mean"] = figures["safety"] = None
     return figures
 
 

@@ -206,6 +206,10 @@ def test_train_rl_and_evaluate_smoke(tmp_path, capsys):
         assert row["env"]["scenario"] == "crossing"  # from the model's sidecar
     shielded = [r for r in rows if r["mode"] == "shield"]
     assert all(r["summary"]["unsafe_agent_steps"] == 0 for r in shielded)
+    for row in rows:  # the safety status shares: every agent-step once, behind a shield only
+        shares = row["summary"]["safety_shares"]
+        assert (sum(shares.values()) == pytest.approx(1.0)) if row["mode"] == "shield" \
+            else shares == {}
 
 
 @pytestmark_sb3

@@ -10,6 +10,7 @@ import numpy as np
 
 from agents import rollout
 from agents.rl.sb3 import make_env
+from shields.report import SAFETY_STATUSES
 
 
 @dataclass
@@ -23,6 +24,7 @@ class EpisodeResult:
     fov_violation: bool
     worst_h: float  # max over steps and agents of the true h_max
     fallback_steps: int  # agent-steps where the shield's fallback acted
+    safety: dict  # agent-steps per safety status (shields.report.SAFETY_STATUSES); {} unshielded
     intervention_mean: float | None  # mean |a_applied - a_proposed| per agent-step
     env_return: float  # the env's reward, mean per agent
     agent_steps: int
@@ -43,6 +45,7 @@ def run_episode(env, policy, seed: int) -> EpisodeResult:
         seed=int(seed), reached=stats.reached, unsafe_agent_steps=stats.violating_agent_steps,
         collision=stats.collision, fov_violation=stats.fov_violation,
         worst_h=max(stats.worst.values()), fallback_steps=stats.fallback_agent_steps,
+        safety=dict(stats.safety) if stats.shielded else {},
         intervention_mean=(stats.intervention_sum / stats.agent_steps if stats.shielded
                            else None),
         env_return=stats.env_return, agent_steps=stats.agent_steps, cpu_s=stats.cpu_s)
@@ -50,7 +53,8 @@ def run_episode(env, policy, seed: int) -> EpisodeResult:
 
 def summarize(episodes: list[EpisodeResult]) -> dict:
     """Aggregates over episodes: reach per agent, episodes with all agents in, violations,
-    fallbacks per agent-step, intervention, return, CPU time per agent-step."""
+    fallbacks per agent-step, the shares of agent-steps per safety status (empty unshielded),
+    intervention, return, CPU time per agent-step."""
     steps = sum(e.agent_steps for e in episodes)
     interventions = [e.intervention_mean for e in episodes if e.intervention_mean is not None]
     return {
@@ -63,6 +67,8 @@ def summarize(episodes: list[EpisodeResult]) -> dict:
         "fov_violation_episodes": int(sum(e.fov_violation for e in episodes)),
         "worst_h": float(max(e.worst_h for e in episodes)),
         "fallback_frac": sum(e.fallback_steps for e in episodes) / max(steps, 1),
+        "safety_shares": {k: sum(e.safety.get(k, 0) for e in episodes) / max(steps, 1)
+                          for k in SAFETY_STATUSES} if episodes[0].safety else {},
         "intervention_mean": float(np.mean(interventions)) if interventions else None,
         "env_return": float(np.mean([e.env_return for e in episodes])),
         "agent_steps": int(steps),

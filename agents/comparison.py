@@ -7,7 +7,8 @@ step), the worst barrier value ``max_t max_i h_max`` (``<= 0`` is safe), the fra
 whose first arrival ``goal_time <= T_bar``, their mean arrival time, the mean per-agent return;
 and from ``info[agent]['shield']`` the mean intervention ``|a_applied - a_proposed|``, the
 fraction of agent-steps with ``delta_clf > 0`` (the CLF row relaxed), the steps with a fallback,
-the fraction of agent-steps certified, the shield's solve time per step.
+the fraction of agent-steps certified, the shares of agent-steps per safety status
+(``shields.report.SAFETY_STATUSES``), the shield's solve time per step.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from shields.report import SAFETY_STATUSES
 
 
 @dataclass
@@ -41,6 +44,7 @@ class Episode:
     delta_clf_active: float = float("nan")
     fallback_steps: int = 0
     certified: float = float("nan")
+    safety: dict = field(default_factory=dict)  # agent-steps per safety status
     solve_times: list = field(default_factory=list)
 
     @property
@@ -80,6 +84,7 @@ def run_episode(env, policy, policy_name: str, mode: str, seed: int) -> Episode:
                 if d_clf == d_clf:  # NaN without CLF rows (or on a fallback)
                     clf_active.append(d_clf > 1e-9)
                 certified.append(sh["certified"])
+                record.safety[sh["safety"]] = record.safety.get(sh["safety"], 0) + 1
         if shielded:
             record.solve_times.append(env.last_report.solve_time)
             record.fallback_steps += int(any(infos[a]["shield"]["fallback"] for a in agents))
@@ -127,6 +132,9 @@ def aggregate(episodes: list[Episode]) -> dict:
                                   if shielded else None),
         "fallback_steps": int(sum(e.fallback_steps for e in episodes)) if shielded else None,
         "certified_frac": _mean([e.certified for e in episodes]) if shielded else None,
+        **{f"safety_{k}": (sum(e.safety.get(k, 0) for e in episodes)
+                           / max(sum(sum(e.safety.values()) for e in episodes), 1)
+                           if shielded else None) for k in SAFETY_STATUSES},
         "solve_ms_p50": float(np.percentile(solve, 50) * 1e3) if solve.size else None,
         "solve_ms_p99": float(np.percentile(solve, 99) * 1e3) if solve.size else None,
         "steps": int(steps),
@@ -140,4 +148,4 @@ COLUMNS = ("policy", "mode", "episodes", "collision_rate", "fov_violation_rate",
            "violation_rate", "worst_h_mean", "worst_h_max", "min_distance", "reach_rate",
            "all_reached_rate", "reach_time_mean", "return_mean", "return_std",
            "intervention_mean", "delta_clf_active_frac", "fallback_steps", "certified_frac",
-           "solve_ms_p50", "solve_ms_p99", "steps", "steps_per_s", "reset_s_mean")
+           *(f"safety_{k}" for k in SAFETY_STATUSES), "solve_ms_p50", "solve_ms_p99", "steps", "steps_per_s", "reset_s_mean")

@@ -96,7 +96,9 @@ TABLE = [("policy", "policy", ""), ("mode", "mode", ""), ("coll", "collision_rat
          ("reach", "reach_rate", ".2f"), ("t_reach", "reach_time_mean", ".1f"),
          ("return", "return_mean", ".1f"), ("interv", "intervention_mean", ".3f"),
          ("clf>0", "delta_clf_active_frac", ".2f"), ("fallbk", "fallback_steps", "d"),
-         ("cert", "certified_frac", ".2f"), ("p50 ms", "solve_ms_p50", ".2f"),
+         ("cert", "certified_frac", ".2f"), ("robust", "safety_robust", ".2f"),
+         ("recov", "safety_recovering", ".2f"), ("relax", "safety_relaxed", ".2f"),
+         ("brake", "safety_braking", ".2f"), ("p50 ms", "solve_ms_p50", ".2f"),
          ("p99 ms", "solve_ms_p99", ".2f"), ("step/s", "steps_per_s", ".0f")]
 
 

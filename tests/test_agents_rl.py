@@ -13,6 +13,7 @@ import pytest
 
 import agents.rl.sb3 as sb3_glue
 from agents.rl.sb3 import INSTALL_HINT, require_sb3
+from shields.report import SAFETY_STATUSES
 
 
 def test_missing_sb3_names_the_extra(monkeypatch):
@@ -169,8 +170,11 @@ def test_compare_quick_writes_files(tmp_path, trained):
         if row["mode"] == "shield":
             assert row["solve_ms_p50"] > 0 and 0.0 <= row["certified_frac"] <= 1.0
             assert row["fallback_steps"] >= 0
+            shares = [row[f"safety_{k}"] for k in SAFETY_STATUSES]
+            assert sum(shares) == pytest.approx(1.0)
+            assert shares[0] <= row["certified_frac"] + 1e-12  # certified, none given up
         else:
-            assert row["intervention_mean"] is None
+            assert row["intervention_mean"] is None and row["safety_certified"] is None
 
 
 @pytestmark_sb3

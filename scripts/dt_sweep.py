@@ -19,6 +19,7 @@ from tqdm import tqdm
 import marine_env
 from agents import NominalPolicy, ZeroPolicy, cli_args
 from shields import Shield
+from shields.report import SAFETY_STATUSES
 
 SETTINGS = (("paper", ZeroPolicy), ("head_on", NominalPolicy))
 
@@ -33,6 +34,7 @@ def worst_barriers(scenario: str, policy, dt: float, sampled_data: bool, seed: i
     observations, _ = env.reset(seed=seed)
     worst = {"h_max": -np.inf, "h_ij": -np.inf, "h_R": -np.inf, "h_phi": -np.inf}
     fallbacks, certified, steps = 0, 0, 0
+    safety = dict.fromkeys(SAFETY_STATUSES, 0)
     while env.agents:
         observations, _, _, _, infos = env.step(policy.predict(observations, env))
         steps += 1
@@ -43,8 +45,9 @@ def worst_barriers(scenario: str, policy, dt: float, sampled_data: bool, seed: i
             worst["h_phi"] = max(worst["h_phi"], info["h_phi"])
             certified += info["shield"]["certified"]
             fallbacks += info["shield"]["fallback"]
+            safety[info["shield"]["safety"]] += 1
     return {**worst, "fallbacks": fallbacks, "certified_fraction": certified / (steps * n),
-            "steps": steps}
+            "safety_shares": {k: v / (steps * n) for k, v in safety.items()}, "steps": steps}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -65,11 +68,13 @@ def main(argv: list[str] | None = None) -> dict:
         row = worst_barriers(name, policy(), dt, margin, args.seed, args.max_time)
         results.append({"dt": dt, "sampled_data_margin": margin, "scenario": name, **row})
     lines = ["| dt (s) | margin | scenario | worst h_ij | worst h_R | worst h_phi | fallbacks "
-             "| certified |", "|---|---|---|---|---|---|---|---|"]
+             "| certified | safety % (certified/robust/recovering/relaxed/braking) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r['dt']:g} | {'on' if r['sampled_data_margin'] else 'off'} | "
                      f"{r['scenario']} | {r['h_ij']:+.3f} | {r['h_R']:+.1f} | {r['h_phi']:+.3f} | "
-                     f"{r['fallbacks']} | {r['certified_fraction']:.2f} |")
+                     f"{r['fallbacks']} | {r['certified_fraction']:.2f} | "
+                     + "/".join(f"{100 * v:.1f}" for v in r["safety_shares"].values()) + " |")
     table = "\n".join(lines)
     print(table)
     json_path, md_path = out / "dt_sweep.json", out / "dt_sweep.md"

@@ -47,6 +47,7 @@ def test_dt_sweep_and_adversarial_smoke(tmp_path):
     sweep = dt_sweep.main(["--out", str(tmp_path / "dt"), "--dt", "0.1", "--max-time", "2"])
     assert len(sweep["results"]) == 4  # margin on/off x two settings
     assert (tmp_path / "dt" / "dt_sweep.md").read_text().startswith("| dt (s)")
+    assert all(sum(r["safety_shares"].values()) == pytest.approx(1.0) for r in sweep["results"])
     cells = adversarial.main(["--out", str(tmp_path / "adv"), "--episodes", "2", "--eps", "0",
                               "0.1", "--max-time", "3", "--no-progress"])
     assert [c["eps"] for c in cells] == [0.0, 0.1]

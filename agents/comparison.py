@@ -148,4 +148,5 @@ COLUMNS = ("policy", "mode", "episodes", "collision_rate", "fov_violation_rate",
            "violation_rate", "worst_h_mean", "worst_h_max", "min_distance", "reach_rate",
            "all_reached_rate", "reach_time_mean", "return_mean", "return_std",
            "intervention_mean", "delta_clf_active_frac", "fallback_steps", "certified_frac",
-           *(f"safety_{k}" for k in SAFETY_STATUSES), "solve_ms_p50", "solve_ms_p99", "steps", "steps_per_s", "reset_s_mean")
+           *(f"safety_{k}" for k in SAFETY_STATUSES), "solve_ms_p50", "solve_ms_p99", "steps",
+           "steps_per_s", "reset_s_mean")

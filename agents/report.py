@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shields.report import SAFETY_STATUSES
+from agents.text_table import shares_text
 
 #: The cases of the paper's case study (``agents.case_study.CASES``), as its figures label them.
 CASE_LABELS = {"nominal": "nominal", "see": "SEE", "see_ad": "SEE + AD"}
@@ -181,20 +181,13 @@ def adversarial_argv(cells: list[dict], out: str) -> list[str]:
     return argv
 
 
-def _shares(shares: dict | None) -> str:
-    """A cell's safety shares as ``certified/robust/recovering/relaxed/braking`` percentages."""
-    if not shares:
-        return "-"
-    return "/".join(f"{100 * shares.get(k, 0.0):.1f}" for k in SAFETY_STATUSES)
-
-
 def render_adversarial(cells: list[dict], folder: Path, out: str) -> Section:
     """``scripts.adversarial``'s ``adversarial.json``: one row per cell."""
     rows = [[c.get("mode", "-"), c["policy"], "CLF" if c.get("clf", True) else "filter",
              _num(c["gamma"], "g"), _num(c["eps"], "g"),
              f"{c['violating_episodes']} / {c['episodes']}", str(c.get("unflagged_violations")),
              _num(c.get("worst_true_h")), _pct(c.get("fallback_rate"), ".2%"),
-             _pct(c.get("certified_fraction")), _shares(c.get("safety_shares")),
+             _pct(c.get("certified_fraction")), shares_text(c.get("safety_shares")) or "-",
              _pct(c.get("reach_rate")), _pct(c.get("chatter_rate"), ".2%"),
              _num(c.get("mean_intervention"))]
             for c in cells]

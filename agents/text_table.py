@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+from shields.report import SAFETY_STATUSES
+
 NA = "—"
 
 
@@ -28,3 +30,12 @@ def table(columns: list[tuple[str, str, str]], rows: list[dict]) -> str:
 
     head = line([head for head, _, _ in columns])
     return "\n".join([head, "-" * len(head), *(line(cells) for cells in body)])
+
+
+def shares_text(shares: dict | None) -> str | None:
+    """The shares of agent-steps per safety status (``shields.report.SAFETY_STATUSES``) as
+    ``certified/robust/recovering/relaxed/braking`` percentages; None where there are none (an
+    unshielded run)."""
+    if not shares or not any(shares.values()):
+        return None
+    return "/".join(f"{100 * (shares.get(k) or 0.0):.1f}" for k in SAFETY_STATUSES)

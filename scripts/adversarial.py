@@ -25,6 +25,7 @@ import marine_env
 from agents import cli_args
 from agents.registry import POLICY_NAMES, policy_factory
 from agents.rollout import monte_carlo
+from agents.text_table import NA, shares_text
 from shields import Shield
 from shields.config import FALLBACKS, MARGINS, ShieldConfig, parse_options
 from shields.report import SAFETY_STATUSES
@@ -147,17 +148,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
               f"{c['violating_episodes']:4d}/{c['episodes']:<3d} {c['worst_true_h']:8.3f} "
               f"{c['fallback_rate']:8.2%} {c['certified_fraction']:6.1%} {c['reach_rate']:6.1%} "
               f"{c['chatter_rate']:7.2%} {c['mean_intervention']:7.3f}  "
-              f"{_shares(c.get('safety_shares')):>24s}  {c['first_violation_by_barrier']} "
+              f"{shares_text(c.get('safety_shares')) or NA:>24s}  "
+              f"{c['first_violation_by_barrier']} "
               f"({c['first_violation_during_fallback']})")
     print(f"wrote:\n  {out / 'adversarial.json'}\n  {out / 'adversarial.csv'}")
     return cells
-
-
-def _shares(shares: dict | None) -> str:
-    """The safety statuses' shares of agent-steps in percent, "—" for an unshielded cell."""
-    if not shares or not any(shares.values()):
-        return "—"
-    return "/".join(f"{100 * shares[k]:.1f}" for k in SAFETY_STATUSES)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 import marine_env
 from agents import NominalPolicy, ZeroPolicy, cli_args
+from agents.text_table import shares_text
 from shields import Shield
 from shields.report import SAFETY_STATUSES
 
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> dict:
         lines.append(f"| {r['dt']:g} | {'on' if r['sampled_data_margin'] else 'off'} | "
                      f"{r['scenario']} | {r['h_ij']:+.3f} | {r['h_R']:+.1f} | {r['h_phi']:+.3f} | "
                      f"{r['fallbacks']} | {r['certified_fraction']:.2f} | "
-                     + "/".join(f"{100 * v:.1f}" for v in r["safety_shares"].values()) + " |")
+                     + shares_text(r["safety_shares"]) + " |")
     table = "\n".join(lines)
     print(table)
     json_path, md_path = out / "dt_sweep.json", out / "dt_sweep.md"

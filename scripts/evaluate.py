@@ -30,7 +30,7 @@ from agents.bench.output import json_safe, machine, versions
 from agents.plots import eval_reach_vs_violations, learning_curves, reach_vs_violations
 from agents.rl.evaluation import evaluate
 from agents.rl.sb3 import load_metadata, load_policy, make_env
-from agents.text_table import table
+from agents.text_table import shares_text, table
 from marine_env import compile_notice
 from marine_env.render import record_episode
 
@@ -97,8 +97,7 @@ def summary_figures(row: dict) -> dict:
     """A row's summary, without the shield's figures (fallback, intervention) where it ran
     unshielded."""
     figures = dict(row["summary"])
-    shares = figures.get("safety_shares") or {}
-    figures["safety"] = "/".join(f"{100 * v:.1f}" for v in shares.values()) if shares else None
+    figures["safety"] = shares_text(figures.get("safety_shares"))
     if row["mode"] == "none":
         figures["fallback_frac"] = figures["intervention_mean"] = figures["safety"] = None
     return figures

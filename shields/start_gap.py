@@ -46,13 +46,14 @@ as a function of ``rho_hat`` concave where ``N'' <= 2 k``, by its left end where
 there. That bounds ``h_bar`` and ``|dh_bar/dX_a| + |dh_bar/dX_b|``, hence the ``paper``
 margin's ``h_bar_hat = h_bar + eps |dh_bar/dX|`` (``shields.rows.margins``); with the ``full``
 margin the shift is the tables' largest finite ``l_h_bar`` over the speed cells an estimate at
-rest can fall in and the radius bins the ball can reach, and with the ``local`` margin the smaller of the two bounds, the
-``paper`` one plus ``H eps^2`` with ``H`` the tables' largest curvature there. Where the QP
+rest can fall in and the radius bins the ball can reach, and with the ``local`` margin the
+smaller of the two bounds, the ``paper`` one plus ``H eps^2`` with ``H`` the tables' largest
+curvature there. Where the QP
 enforces only a share of the ``local`` margin (the automatic margin above ``eps = 0.25``),
 the gap is still the whole bound's: a start inside the bound's set is inside the QP's, which is
-larger, and the gap grows with ``eps``. ``h_hat = S^2 - (rho_hat - 2 b eps)^2`` (``marine_env.safety``) is
-largest at ``rho_hat = rho - 2 b eps``. The largest piece bound is therefore an upper bound of
-the row's values over the whole 12-D ball (both vessels' 6-D balls), not an estimate from
+larger, and the gap grows with ``eps``. ``h_hat = S^2 - (rho_hat - 2 b eps)^2``
+(``marine_env.safety``) is largest at ``rho_hat = rho - 2 b eps``. The largest piece bound is
+therefore an upper bound of the row's values over the whole 12-D ball (both vessels' 6-D balls), not an estimate from
 samples; ``tests/test_start_gap.py`` holds it against an adversarial search. Every piece's
 bound grows with ``eps`` (the angular pieces' corners scale with it, the other grids are fixed
 and their pieces only widen), so for a fixed config the gap does not decrease with ``eps``; the
@@ -69,10 +70,10 @@ from numba import njit
 
 import marine_env
 from marine_env.safety import PAIR
-from shields.rows.lipschitz import reach_level
-from shields.rows.stage import REACH_SAFETY
 from shields.config import ShieldConfig
 from shields.filter import FilterModel, SafetyFilter
+from shields.rows.lipschitz import reach_level
+from shields.rows.stage import REACH_SAFETY
 
 #: Angular pieces of the quarter disc of ``(s_a + s_b, t_a + t_b)`` (module docstring).
 ANGLE_PIECES = 48

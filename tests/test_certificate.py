@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import marine_env
+from marine_env.safety import ANGLE, PAIR
 from marine_env.vessel import DEFAULT_VESSEL, derivative
 from shields.certificate import certificate
 from shields.rows.lipschitz import SPEED_EDGES, SafetyDomain, reach_level
@@ -59,7 +60,7 @@ def margins(eps=0.1, dt=0.05, mode="paper", sampled=True, cell=0, radius=3.0, gr
     finite[0], finite[1] = first_bin, 2
     finite[:, :, -1] = 3
     return row_margins(np.array([-1.0]), np.array([0.5]), np.array([0.25]),
-                       np.array([grad_norm]), np.array([0]), np.array([pair]),
+                       np.array([grad_norm]), np.array([PAIR if pair else ANGLE]),
                        np.array([radius]), np.array([cell]), tables, finite, 2.0, eps, dt,
                        MARGIN_CODES[mode], share, sampled)
 

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
+import marine_env
 from marine_env.safety import (
     ANGLE,
     KEEP,
@@ -26,7 +27,6 @@ from marine_env.safety import (
     barrier_values,
     clf_geometry,
 )
-import marine_env
 from marine_env.scenarios import paper
 from marine_env.vessel import DEFAULT_VESSEL as VESSEL
 from shields.certificate import certificate

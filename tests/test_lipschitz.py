@@ -121,7 +121,8 @@ def test_local_rate_bounds_the_row_over_a_held_step_at_the_corners(setup):
         level = reach_level(states, 0.0, DT, DEFAULT_VESSEL, domain)
         cell = bounds.speed_cell(level)
         cell = np.maximum(cell[layout.agent_a], cell[layout.agent_b])
-        _, _, rate, _ = bounds.per_barrier(layout.kind, barrier_radius(states, sampled, layout), cell)
+        radius = barrier_radius(states, sampled, layout)
+        _, _, rate, _ = bounds.per_barrier(layout.kind, radius, cell)
         finite = np.isfinite(rate)  # the top cell's corners reach past D: nothing claimed there
         assert finite.sum() > (300 if edge == SPEED_EDGES[-1] else 1500)
         change = np.abs(row_value(x, tau, *args) - r0)

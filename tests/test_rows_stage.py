@@ -42,8 +42,8 @@ def test_fused_rows_equal_the_kernels_one_by_one(options):
         agent_cell = core.bounds.speed_cell(level, clamp=True)
         cell = np.maximum(agent_cell[lay.agent_a], agent_cell[lay.agent_b])
         rhs, h_bar_hat, certified, s, margin, paper_margin, paper_hat = row_margins(
-            ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, lay.has_b, radius,
-            cell, core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
+            ref.h_bar, ref.lf_h_bar, ref.push_h_bar, ref.grad_norm, lay.kind, radius, cell,
+            core.bounds.tables, core.bounds.finite_bins, core.bounds.bin_width, m.eps, m.dt,
             MARGIN_CODES[c.margin], c.margin_share, c.sampled_data)
         if c.sampled_data:
             local_view_margins(x, lay.kind, lay.agent_a, spec.poi, spec.fov_half_angle, m.gamma,

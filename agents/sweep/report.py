@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.plots import _finish, _pyplot
+from agents.text_table import shares_text
 from shields.report import SAFETY_STATUSES
 
 #: The configuration columns (everything a cell fixes but its seeds).
@@ -47,10 +48,9 @@ def _weighted(rows: list[dict], key: str) -> float | None:
 
 
 def _safety(rows: list[dict]) -> str:
-    """The shares of agent-steps per safety status (``shields.report.SAFETY_STATUSES``) as
-    ``certified/robust/recovering/relaxed/braking`` percentages, ``-`` when unshielded."""
-    shares = [_weighted(rows, f"safety_{k}") for k in SAFETY_STATUSES]
-    return "-" if shares[0] is None else "/".join(f"{100 * v:.1f}" for v in shares)
+    """The shares of agent-steps per safety status over ``rows`` (``agents.text_table.
+    shares_text``), ``-`` when unshielded."""
+    return shares_text({k: _weighted(rows, f"safety_{k}") for k in SAFETY_STATUSES}) or "-"
 
 
 def _counts(values) -> str:

@@ -137,9 +137,9 @@ class LipschitzBounds:
 
     def per_barrier(self, kind: np.ndarray, radius: np.ndarray, cell: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(l_h_bar, l_row, row_rate, h_bar_curvature)`` for barriers of ``kind`` at estimated radius
-        ``radius`` in speed ``cell`` (default: the whole domain); ``inf`` outside the
-        calibrated domain (nothing is certified there)."""
+        """``(l_h_bar, l_row, row_rate, h_bar_curvature)`` for barriers of ``kind`` at
+        estimated radius ``radius`` in speed ``cell`` (default: the whole domain); ``inf``
+        outside the calibrated domain (nothing is certified there)."""
         b = np.minimum((radius / self.bin_width).astype(np.intp), self.l_row.shape[2])
         cell = np.full(len(kind), len(self.speed_edges) - 1) if cell is None else cell
         return tuple(self._padded[:, kind, cell, b])
@@ -294,8 +294,8 @@ def calibrate(spec: SafetySpec, vessel: VesselParams, gamma: float, gain: float,
 
 
 def _cell_tables(spec, vessel, gamma, gain, sigma, domain, n, rng, bin_width, n_bins):
-    """Largest ``l_h_bar``, ``l_row``, row rate and ``h_bar``'s curvature per (kind, radius bin) over ``n`` samples of
-    ``domain``; also the sample counts and the sampled flows."""
+    """Largest ``l_h_bar``, ``l_row``, row rate and ``h_bar``'s curvature per (kind, radius bin)
+    over ``n`` samples of ``domain``; also the sample counts and the sampled flows."""
     states, layout, sampled = sample_domain(spec, domain, n, rng)
     tau = vessel.tau_max * rng.choice([-1.0, 1.0], size=(states.shape[0], 2))
     inner = rng.uniform(size=tau.shape[0]) < 0.25  # a quarter of the inputs inside the box

@@ -9,17 +9,16 @@ import numpy as np
 from numba import njit
 
 from marine_env.physics import derivative_kernel
-from marine_env.safety import ANGLE
+from marine_env.safety import ANGLE, PAIR
 from shields.rows.rd2 import _braking_view
-
 
 #: The estimation margins of ``ShieldConfig.margin``, as the rows kernel takes them.
 MARGIN_CODES = {"paper": 0, "full": 1, "local": 2}
 
 
 @njit(cache=True)
-def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, finite_bins,
-                bin_width, eps, dt, mode, share, sampled_data):
+def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, finite_bins, bin_width,
+                eps, dt, mode, share, sampled_data):
     """Per barrier: the CBF row's right-hand side and ``h_bar_hat`` as enforced in the QP, the
     certified margin ``l_row eps + 1/2 M dt``, ``s`` (a bound of ``h_bar`` over the eps-ball)
     and the QP's margin.
@@ -61,7 +60,7 @@ def row_margins(h_bar, lf, push, grad_norm, kind, has_b, radius, cell, tables, f
     last = tables.shape[3] - 1
     for m in range(k):
         point = eps * grad_norm[m]
-        second = (1.0 if has_b[m] else 0.5) * eps * eps
+        second = (1.0 if kind[m] == PAIR else 0.5) * eps * eps  # a pair: two agents' errors
         b = min(int(radius[m] / bin_width), last)
         c = cell[m]
         l_h_bar, l_row = tables[0, kind[m], c, b], tables[1, kind[m], c, b]

@@ -69,9 +69,9 @@ class StepRows:
     (``h_bar`` shifted by its estimation margin), ``certified_margin``, ``s``
     (``shields.certificate``), ``qp_margin`` (the margins in ``cbf_rhs``), ``h_hat`` (the
     largest ``h`` over the eps-ball), ``paper_margin`` and ``paper_h_bar_hat`` (the ``paper``
-    margin's, which the elastic fallback gives way to first); ``grad_h_bar`` (K, 12), ``lg_h_bar`` (K, 4). Per agent
-    (N,): ``v``, ``lf_v``, ``push_v``, ``norm_v``, ``level`` (the reach level, <= 1: every state
-    the step can reach is in the domain), ``clf_rhs`` and ``v_hat`` (the paper's CLF row, C2),
+    margin's, which the elastic fallback gives way to first); ``grad_h_bar`` (K, 12),
+    ``lg_h_bar`` (K, 4). Per agent (N,): ``v``, ``lf_v``, ``push_v``, ``norm_v``, ``level``
+    (the reach level, <= 1: every state the step can reach is in the domain), ``clf_rhs`` and ``v_hat`` (the paper's CLF row, C2),
     ``surge_floor`` (the least normalized surge input, ``shields.rows.speed_limit``); ``grad_v``
     (N, 6); (N, 2): ``lg_v``, ``lg2_v``, ``drift_nu``, ``damping_nu``. ``qp``: the rows the QP
     takes (:class:`Rows`: the barrier rows, and the CLF rows of the paper or, where configured,
@@ -173,8 +173,8 @@ class RowsStage:
 
 @njit(cache=True)
 def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edges, tables,
-                 finite_bins, goals, scalars, margin, sampled_data, per_barrier, grad_h_bar, lg_h_bar,
-                 per_agent, grad_v_out, per_agent_2):
+                 finite_bins, goals, scalars, margin, sampled_data, per_barrier, grad_h_bar,
+                 lg_h_bar, per_agent, grad_v_out, per_agent_2):
     """Every kernel of the stage, written into the packed arrays: ``per_barrier`` (13, K): h,
     h_bar, L_f h_bar, push, grad_norm, cbf_rhs, h_bar_hat, certified_margin, s, qp_margin, h_hat,
     paper_margin, paper_h_bar_hat;
@@ -199,8 +199,8 @@ def _rows_kernel(x, kind, agent_a, agent_b, poi, vp, tau_max, speed_bounds, edge
     agent_cell = np.minimum(np.searchsorted(edges, level), last)  # clamped (certificate: <= 1)
     cell = np.maximum(agent_cell[agent_a], agent_cell[agent_b])
     rhs, h_bar_hat, certified, s, qp_margin, paper_margin, paper_hat = row_margins(
-        h_bar, lf, push, norm, kind, agent_b != agent_a, dist, cell, tables, finite_bins,
-        bin_width, eps, dt, margin, share, sampled_data)
+        h_bar, lf, push, norm, kind, dist, cell, tables, finite_bins, bin_width, eps, dt, margin,
+        share, sampled_data)
     if view_local > 0.0 and decel > 0.0 and sampled_data:
         local_view_margins(x, kind, agent_a, poi, alpha, gamma, decel, munk, vp, tau_max, dt,
                            view_local, eps, rhs, qp_margin, certified, paper_margin)

@@ -71,7 +71,8 @@ class StepRows:
     largest ``h`` over the eps-ball), ``paper_margin`` and ``paper_h_bar_hat`` (the ``paper``
     margin's, which the elastic fallback gives way to first); ``grad_h_bar`` (K, 12),
     ``lg_h_bar`` (K, 4). Per agent (N,): ``v``, ``lf_v``, ``push_v``, ``norm_v``, ``level``
-    (the reach level, <= 1: every state the step can reach is in the domain), ``clf_rhs`` and ``v_hat`` (the paper's CLF row, C2),
+    (the reach level, <= 1: every state the step can reach is in the domain), ``clf_rhs`` and
+    ``v_hat`` (the paper's CLF row, C2),
     ``surge_floor`` (the least normalized surge input, ``shields.rows.speed_limit``); ``grad_v``
     (N, 6); (N, 2): ``lg_v``, ``lg2_v``, ``drift_nu``, ``damping_nu``. ``qp``: the rows the QP
     takes (:class:`Rows`: the barrier rows, and the CLF rows of the paper or, where configured,

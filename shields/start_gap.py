@@ -54,11 +54,11 @@ the gap is still the whole bound's: a start inside the bound's set is inside the
 larger, and the gap grows with ``eps``. ``h_hat = S^2 - (rho_hat - 2 b eps)^2``
 (``marine_env.safety``) is largest at ``rho_hat = rho - 2 b eps``. The largest piece bound is
 therefore an upper bound of the row's values over the whole 12-D ball (both vessels' 6-D
-balls), not an estimate from samples; ``tests/test_start_gap.py`` holds it against an adversarial search. Every piece's
-bound grows with ``eps`` (the angular pieces' corners scale with it, the other grids are fixed
-and their pieces only widen), so for a fixed config the gap does not decrease with ``eps``; the
-default config's ``barrier.pair_lead`` changes with ``eps`` (``shields.resolved``), and the
-gap with it.
+balls), not an estimate from samples; ``tests/test_start_gap.py`` holds it against an
+adversarial search. Every piece's bound grows with ``eps`` (the angular pieces' corners scale
+with it, the other grids are fixed and their pieces only widen), so for a fixed config the gap
+does not decrease with ``eps``; the default config's ``barrier.pair_lead`` changes with ``eps``
+(``shields.resolved``), and the gap with it.
 """
 
 from __future__ import annotations

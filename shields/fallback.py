@@ -9,9 +9,10 @@ The chain, most specific first:
    QP answer. The relaxed rows and amounts are reported. Every margin is kept, except on the
    barrier rows already outside their robust sets (``h_bar_hat > 0``, recovering, where no
    guarantee is left to keep): those take the ``paper`` margin's rows (:func:`elastic_rows`),
-   so that a recovery asks for what the inputs can give instead of being relaxed wholesale (a
-   pair started inside the bounds' band, with the margins the whole episode beyond its
-   authority, was relaxed until the vessels touched).
+   so that a recovery asks for what the inputs can give instead of being relaxed wholesale
+   (with every margin kept, a pair that starts between the paper's set and the bounds' set can
+   have margins beyond its authority for the whole episode: relaxed on every step, it closes
+   until the vessels touch).
 2. ``relaxed``: the same rows without their margins (sampled-data, and in ``"full"`` mode the
    Lipschitz ones) — the previous behaviour, kept as an option.
 3. ``brake``: surge and yaw rate driven to zero (:func:`braking_action`): the last resort, used

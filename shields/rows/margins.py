@@ -35,7 +35,7 @@ def row_margins(h_bar, lf, push, grad_norm, kind, radius, cell, tables, finite_b
     there. The QP's margins take the radius bin clamped into ``finite_bins`` (the calibrated
     bins of the kind and cell, ``LipschitzBounds.finite_bins``): the domain starts at
     ``0.8 d_s`` for pairs and at ``rho_min`` for the point of interest, and the widening by a
-    step's motion makes the first bins inf, which once gave a pair at contact or a vessel
+    step's motion makes the first bins inf, which would give a pair at contact or a vessel
     inside its keep-off disc no sampled-data margin at all. Past the last speed cell the QP
     keeps the paper's rows (margin 0).
 
